@@ -1,0 +1,3 @@
+from sketchfit.cli import main
+
+raise SystemExit(main())
