@@ -1,0 +1,569 @@
+"""Curves through noisy, unordered points: a one-dimensional Generative Topographic Map.
+
+The paper ("Fitting a Latent Variable Model") models one stroke group's points
+as a constrained Gaussian mixture (Bishop, Svensen & Williams 1998, "GTM: the
+generative topographic mapping"): ``D + 1`` equally spaced latent points
+``t_d`` are mapped by a polynomial ``y(t) = W phi(t)`` into world space; each
+image ``y_d`` is the centre of an isotropic Gaussian with a shared variance
+``sigma^2``, and all centres have equal mixing weights.  EM fits ``W`` and
+``sigma^2``; end components that explain no points are trimmed; what is left is
+the curve.
+
+Decisions where the paper is loose (each one is also noted where it is made):
+
+* **Basis.**  The paper's basis is raw powers ``0, 1, ..., D`` raised to the
+  powers ``0..L``.  Its Gram matrix ``Phi G Phi^T`` has a condition number
+  that grows like ``D^(2L)`` (about 1e25 for ``D = 50, L = 7``), so the M-step
+  solve loses every digit in float64.  We use Legendre polynomials
+  ``P_0..P_L`` of ``t`` in ``[-1, 1]``: the same function space (polynomials
+  of degree ``<= L``), but nearly orthogonal on equally spaced points, so the
+  Gram matrix is well conditioned (about 1e2 for ``L = 7``).
+* **sigma^2 update.**  The paper prints ``sigma^2 = sum_d sum_n R_dn ||W phi_d - z_n||^2``;
+  the maximum-likelihood update divides by the number of (soft) point
+  coordinates, ``3 * sum_dn R_dn`` (``= 3 N`` without the background component).
+* **Ridge (GTM's weight prior).**  The M-step solves
+  ``(Phi G Phi^T + lambda I') W^T = Phi R Z^T`` with ``I'`` the identity
+  except for the constant coefficient (a shift of the whole curve is not
+  penalised), and ``lambda = ridge * N * mean_d ||phi_d||^2 / (L + 1)``, i.e.
+  ``ridge`` times the mean diagonal of ``Phi G Phi^T`` for uniform
+  responsibilities.  ``lambda`` is fixed during a fit, so EM climbs one fixed
+  objective, the penalised (MAP) log-likelihood
+  ``F = log p(Z | W, sigma^2) - lambda ||W'||^2 / (2 sigma^2)``
+  (the prior ``W' ~ N(0, sigma^2 / lambda)`` scales with the noise, a
+  conjugate choice that makes the W-step independent of ``sigma^2``); the
+  matching ``sigma^2`` update is
+  ``(sum_dn R_dn ||y_d - z_n||^2 + lambda ||W'||^2) / (3 sum_dn R_dn)``.
+  ``fit_gtm`` records ``F`` per iteration (``CurveFit.objective``) and the
+  plain log-likelihood (``CurveFit.log_likelihood``); F never decreases.
+* **Outliers.**  A stroke's selection always contains background points, and
+  an isotropic GTM gives every outlier to its nearest centre however far away
+  it is, which drags the curve.  We add one uniform background component over
+  the bounding box of the points (extents floored at 10 % of the largest),
+  with a weight ``epsilon`` learnt by EM (initial ``outlier_fraction``).
+  ``outlier_fraction=0`` is a fixed point of EM and gives the paper's pure GTM.
+* **PCA initialisation.**  The paper's line ``W = [a, n, 0, ..., 0]``: through
+  the mean along the largest principal axis, spanning the 1st to 99th
+  percentile of the projections on it (in Legendre terms ``P_0`` carries the
+  mid-point and ``P_1`` the half extent).  ``sigma^2`` starts from the
+  smallest eigenvalue of the covariance as the paper says, floored at the
+  squared spacing of the initial centres: a curved stroke is far from its
+  PCA line, and a variance as small as the noise would make the first E-step
+  a hard assignment that can fold the curve.
+* **Trimming.**  End components whose mean responsibility
+  ``(1/N) sum_n R_dn`` is below ``trim_threshold`` times the mean over all
+  components (``(1 - epsilon) / (D + 1)``, the share of each component if
+  the points were spread evenly) are removed, repeatedly from each end.  The
+  default 0.25 keeps an end component that still explains a quarter of a
+  typical share (an end centre sitting on the data's end explains about half
+  a share), and drops centres that overhang the data.
+* **The curve.**  The kept latent interval is sampled densely on the
+  polynomial (smoother than the polyline through the centres), then resampled
+  uniformly by arc length to ``n_samples`` points.
+
+Points are centred and scaled to unit RMS radius before EM and everything is
+mapped back to world units at the end.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.polynomial import legendre
+
+from sketchfit.progress import Progress, report
+
+#: Override keys ``fit_gtm`` accepts (also as a session's ``primitives[].params``).
+GTM_PARAMS = ("n_latent", "degree", "ridge", "max_iter", "tol", "trim_threshold",
+              "n_samples", "outlier_fraction", "rng")
+
+DEFAULT_DEGREE = 9
+DEFAULT_TRIM = 0.25
+DEFAULT_SAMPLES = 100
+
+# Variance floor in scaled units (data have unit RMS radius): 1e-5 of the
+# data's size.  Exact, noise-free points would otherwise drive sigma^2 to the
+# round-off of the closed-form update.
+_SIGMA2_MIN = 1e-10
+# Points per E-step block: a (D+1, block) float64 block of 51 x 4096 is 1.7 MB
+# and stays in cache across the six passes made over it.
+_BLOCK = 4096
+# Below this many points one thread is faster than two.
+_THREADED_MIN = 16384
+
+
+@dataclass
+class CurveFit:
+    """A curve fitted to one stroke group's points.
+
+    Attributes
+    ----------
+    ok : bool
+        False when the fit failed; ``reason`` then says why.
+    reason : str
+        Why the fit failed (empty on success).
+    centres : (D+1, 3) float
+        All mixture centres ``W phi(t_d)``, world frame, scene units (before trimming).
+    curve : (m, 3) float
+        The trimmed curve, resampled uniformly by arc length, world frame.
+    sigma2 : float
+        Shared variance of the components, scene units squared.
+    log_likelihood : list of float
+        Log-likelihood of the points (world units) before each M-step and
+        after the last one, so ``len == n_iter + 1``.
+    objective : list of float
+        The objective EM climbs (penalised log-likelihood, see module notes),
+        same indexing; non-decreasing.
+    n_iter : int
+        Number of EM iterations (M-steps) run.
+    rms : float
+        RMS distance of all points (outliers included) to the polyline ``curve``.
+    kept : slice
+        The kept components, ``centres[kept]``.
+    outlier_fraction : float
+        Learnt weight of the uniform background component.
+    converged : bool
+        True if the relative change of the objective fell below ``tol``.
+    """
+
+    ok: bool
+    reason: str = ""
+    centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    curve: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sigma2: float = float("nan")
+    log_likelihood: list = field(default_factory=list)
+    objective: list = field(default_factory=list)
+    n_iter: int = 0
+    rms: float = float("nan")
+    kept: slice = field(default_factory=lambda: slice(0, 0))
+    outlier_fraction: float = 0.0
+    converged: bool = False
+
+    def __bool__(self) -> bool:
+        return bool(self.ok)
+
+
+# --------------------------------------------------------------------------- basis
+
+
+def latent_points(n_latent: int) -> np.ndarray:
+    """The ``D + 1 = n_latent`` equally spaced latent points ``t_d`` in [-1, 1]."""
+    return np.linspace(-1.0, 1.0, int(n_latent))
+
+
+def basis(t: np.ndarray, degree: int) -> np.ndarray:
+    """Legendre basis ``Phi``, shape ``(degree + 1, len(t))``, column d is ``phi(t_d)``.
+
+    Legendre polynomials instead of the paper's raw powers of ``0..D``: the
+    same function space, but a well-conditioned Gram matrix (module notes).
+    """
+    return legendre.legvander(np.asarray(t, float), int(degree)).T
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int = 8192) -> np.ndarray:
+    """Euclidean distance of each point to a polyline.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    polyline : (m, 3) float
+        Vertices in order; ``m >= 1``.
+    chunk : int
+        Points per block (memory is ``chunk * (m - 1)`` floats).
+
+    Returns
+    -------
+    (n,) float
+        Distance to the nearest point of any segment, same units as the input.
+    """
+    points = np.asarray(points, float)
+    polyline = np.asarray(polyline, float)
+    if len(polyline) == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    a = polyline[:-1]
+    d = polyline[1:] - a
+    dd = np.maximum((d * d).sum(axis=1), 1e-300)
+    ad = (a * d).sum(axis=1)
+    aa = (a * a).sum(axis=1)
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk]
+        pp = (p * p).sum(axis=1)[:, None]
+        # |p - a - t d|^2 expanded so that only (chunk, m-1) matrices are built,
+        # with the two products done by BLAS.
+        pd = p @ d.T - ad
+        t = np.clip(pd / dd, 0.0, 1.0)
+        pa = pp - 2.0 * (p @ a.T) + aa
+        d2 = pa - 2.0 * t * pd + t * t * dd
+        out[s:s + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+    return out
+
+
+def resample_polyline(polyline: np.ndarray, n_samples: int) -> np.ndarray:
+    """Resample a polyline uniformly by arc length.
+
+    Parameters
+    ----------
+    polyline : (m, 3) float
+    n_samples : int
+        Number of output points (>= 2).
+
+    Returns
+    -------
+    (n_samples, 3) float
+        Points equally spaced by arc length from the first vertex to the last.
+    """
+    polyline = np.asarray(polyline, float)
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(polyline[:1], n_samples, axis=0)
+    u = np.linspace(0.0, s[-1], int(n_samples))
+    return np.stack([np.interp(u, s, polyline[:, i]) for i in range(3)], axis=1)
+
+
+def polyline_length(polyline: np.ndarray) -> float:
+    """Total length of a polyline ``(m, 3)``."""
+    return float(np.linalg.norm(np.diff(np.asarray(polyline, float), axis=0), axis=1).sum())
+
+
+def log_likelihood(points: np.ndarray, centres: np.ndarray, sigma2: float,
+                   outlier_fraction: float = 0.0, volume: float | None = None) -> float:
+    """Log-likelihood of points under an equal-weight isotropic Gaussian mixture.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    centres : (K, 3) float
+    sigma2 : float
+        Shared variance, units squared.
+    outlier_fraction : float
+        Weight of a uniform background of density ``1 / volume``.
+    volume : float, optional
+        Needed when ``outlier_fraction > 0``.
+
+    Returns
+    -------
+    float
+        ``sum_n log p(z_n)``, in the units of the input (densities per unit^3).
+    """
+    points = np.asarray(points, float)
+    centres = np.asarray(centres, float)
+    k = len(centres)
+    total = 0.0
+    for s in range(0, len(points), _BLOCK):
+        z = points[s:s + _BLOCK]
+        d2 = (z * z).sum(1)[:, None] - 2 * z @ centres.T + (centres * centres).sum(1)
+        a = -0.5 * d2 / sigma2
+        m = a.max(axis=1)
+        lg = m + np.log(np.exp(a - m[:, None]).sum(axis=1)) - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2)
+        if outlier_fraction > 0:
+            lg = np.logaddexp(lg + np.log1p(-outlier_fraction), np.log(outlier_fraction / volume))
+        total += float(lg.sum())
+    return total
+
+
+# --------------------------------------------------------------------------- EM pieces
+
+
+def pca_init(points: np.ndarray, n_latent: int, degree: int) -> tuple[np.ndarray, float]:
+    """The paper's PCA initialisation of W and sigma^2.
+
+    The line through the mean along the largest principal axis, spanning the
+    1st to 99th percentile of the projections on that axis (robust to a few
+    outliers at the ends).  With the Legendre basis, ``P_0 = 1`` carries the
+    line's mid-point and ``P_1 = t`` its half extent; higher coefficients are 0
+    (the paper's ``W = [a, n, 0, ..., 0]``).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        In the frame the fit runs in (``fit_gtm`` passes centred, scaled points).
+    n_latent : int
+        Number of latent points ``D + 1``.
+    degree : int
+        Polynomial degree ``L``.
+
+    Returns
+    -------
+    W : (3, degree + 1) float
+        Legendre coefficients of the initial curve.
+    sigma2 : float
+        The smallest eigenvalue of the covariance, floored at the squared
+        spacing of the initial centres (module notes) and at a tiny absolute
+        value so it is never zero.
+    """
+    points = np.asarray(points, float)
+    mu = points.mean(axis=0)
+    cov = np.cov((points - mu).T) if len(points) > 1 else np.zeros((3, 3))
+    evals, evecs = np.linalg.eigh(cov)
+    n = evecs[:, -1]
+    proj = (points - mu) @ n
+    lo, hi = np.percentile(proj, [1.0, 99.0])
+    W = np.zeros((3, int(degree) + 1))
+    W[:, 0] = mu + n * 0.5 * (lo + hi)
+    if degree >= 1:
+        W[:, 1] = n * 0.5 * (hi - lo)
+    spacing = (hi - lo) / max(int(n_latent) - 1, 1)
+    sigma2 = max(float(evals[0]), spacing ** 2, _SIGMA2_MIN)
+    return W, sigma2
+
+
+class _EStep:
+    """Blocked, optionally two-threaded E-step sufficient statistics.
+
+    For centres ``Y`` (3, K) it returns, without ever forming the (K, N)
+    responsibility matrix in memory at once,
+    ``S = R @ [Z, 1, |Z|^2]`` (K, 5) -- i.e. ``R Z^T``, ``G`` and
+    ``sum_n R_dn |z_n|^2`` -- the background responsibility total and the
+    log-likelihood.  The squared distances are never built: in
+    ``log N(z | y, s2) = (y.z - |y|^2/2)/s2 - |z|^2/(2 s2) + c`` the ``|z|^2``
+    term is constant across components, so one BLAS product gives the
+    softmax argument directly.
+    """
+
+    def __init__(self, z: np.ndarray, threads: int):
+        n = len(z)
+        self.n = n
+        zz = (z * z).sum(axis=1)
+        # [z, 1] transposed for the (K, block) product; [z, 1, |z|^2] for the back product.
+        self.zt = np.ascontiguousarray(np.vstack([z.T, np.ones(n)]))
+        self.zaug = np.ascontiguousarray(np.column_stack([z, np.ones(n), zz]))
+        self.zz = zz
+        blocks = [(s, min(s + _BLOCK, n)) for s in range(0, n, _BLOCK)]
+        if threads > 1 and n >= _THREADED_MIN:
+            half = (len(blocks) + 1) // 2
+            self.parts = [blocks[:half], blocks[half:]]
+            self.pool = ThreadPoolExecutor(max_workers=2)
+        else:
+            self.parts = [blocks]
+            self.pool = None
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+
+    def _run(self, blocks, b, c_gauss, log_bg):
+        k = b.shape[1]
+        s = np.zeros((k, 5))
+        ll = 0.0
+        bg = 0.0
+        for lo, hi in blocks:
+            a = b.T @ self.zt[:, lo:hi]                         # (K, nb)
+            m = a.max(axis=0)
+            a -= m
+            np.exp(a, out=a)
+            tot = a.sum(axis=0)
+            # log of the Gaussian part of p(z_n), then the background mix.
+            lg = m + np.log(tot) - self.zz[lo:hi] * self._inv2s2 + c_gauss
+            if log_bg is None:
+                w = 1.0 / tot
+                lp = lg
+            else:
+                lp = np.logaddexp(lg, log_bg)
+                wg = np.exp(lg - lp)                             # P(not background | z_n)
+                bg += float((1.0 - wg).sum())
+                w = wg / tot
+            ll += float(lp.sum())
+            s += a @ (self.zaug[lo:hi] * w[:, None])
+        return s, ll, bg
+
+    def __call__(self, y: np.ndarray, sigma2: float, eps: float, log_density_bg: float):
+        k = y.shape[1]
+        b = np.empty((4, k))
+        b[:3] = y / sigma2
+        b[3] = -0.5 * (y * y).sum(axis=0) / sigma2
+        self._inv2s2 = 0.5 / sigma2
+        c_gauss = np.log1p(-eps) - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2)
+        log_bg = None if eps <= 0 else np.log(eps) + log_density_bg
+        if self.pool is None:
+            return self._run(self.parts[0], b, c_gauss, log_bg)
+        futs = [self.pool.submit(self._run, p, b, c_gauss, log_bg) for p in self.parts]
+        res = [f.result() for f in futs]
+        return (res[0][0] + res[1][0], res[0][1] + res[1][1], res[0][2] + res[1][2])
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: float = 1e-3,
+            max_iter: int = 200, tol: float = 1e-6, trim_threshold: float = DEFAULT_TRIM,
+            n_samples: int = DEFAULT_SAMPLES, outlier_fraction: float = 0.05, rng=None,
+            threads: int | None = None, progress: Progress | None = None) -> CurveFit:
+    """Fit a curve to unordered 3D points with a one-dimensional GTM.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        One stroke group's selected points, world frame, scene units.
+    n_latent : int
+        Number of latent points / mixture components ``D + 1`` (paper: D ~ 50).
+    degree : int
+        Polynomial degree ``L`` of the curve (default 9, chosen on arcs up to
+        3/4 of a circle, helices up to 1.25 turns and S-curves with 2 % noise and 5 %
+        outliers: degree 9 is the lowest that fits a 1.25-turn helix to well
+        under 1 % of its length, and higher degrees start to follow the noise at
+        the unconstrained ends; see ``benchmarks/bench_gtm.py``).
+    ridge : float
+        Strength of the weight prior relative to the mean diagonal of
+        ``Phi G Phi^T`` (module notes).  0 disables it.
+    max_iter : int
+        Maximum number of EM iterations.
+    tol : float
+        Stop when the per-point objective changes by less than
+        ``tol * max(1, |objective per point|)``.  0 runs ``max_iter`` iterations.
+    trim_threshold : float
+        End components whose mean responsibility is below this fraction of
+        the average component's are trimmed (default 0.25).  0 keeps all.
+    n_samples : int
+        Number of points ``m`` of the output curve (default 100).
+    outlier_fraction : float
+        Initial weight of the uniform background component, learnt by EM
+        (default 0.05); 0 gives the paper's pure GTM.
+    rng : None, int or numpy.random.Generator
+        Accepted for API symmetry with the other fits; the fit is
+        deterministic (PCA initialisation) and does not use it.
+    threads : int, optional
+        Threads for the E-step (default: 2 if the machine has them); results
+        differ only by float round-off.
+    progress : Progress, optional
+        Updated every few iterations; cancellation raises ``Cancelled``.
+
+    Returns
+    -------
+    CurveFit
+        Falsy with a ``reason`` on degenerate input.
+    """
+    del rng
+    try:
+        points = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        return CurveFit(ok=False, reason="points must be an (n, 3) array of numbers")
+    if points.ndim != 2 or points.shape[1] != 3:
+        return CurveFit(ok=False, reason=f"points must have shape (n, 3), got {points.shape}")
+    n_latent, degree, n_samples, max_iter = int(n_latent), int(degree), int(n_samples), int(max_iter)
+    if n_latent < 2:
+        return CurveFit(ok=False, reason=f"n_latent must be at least 2, got {n_latent}")
+    if not 1 <= degree < n_latent:
+        return CurveFit(ok=False, reason=f"degree must be in [1, n_latent - 1] = [1, {n_latent - 1}], got {degree}")
+    if n_samples < 2:
+        return CurveFit(ok=False, reason=f"n_samples must be at least 2, got {n_samples}")
+    if not 0.0 <= outlier_fraction < 1.0:
+        return CurveFit(ok=False, reason=f"outlier_fraction must be in [0, 1), got {outlier_fraction}")
+    if ridge < 0 or trim_threshold < 0 or tol < 0 or max_iter < 0:
+        return CurveFit(ok=False, reason="ridge, trim_threshold, tol and max_iter must not be negative")
+    points = points[np.isfinite(points).all(axis=1)]
+    n = len(points)
+    if n < degree + 1:
+        return CurveFit(ok=False, reason=f"{n} points cannot fit a curve with {degree + 1} basis functions "
+                                         f"(degree {degree}); select more points or lower the degree")
+
+    centre = points.mean(axis=0)
+    scale = float(np.sqrt(((points - centre) ** 2).sum(axis=1).mean()))
+    size = max(float(np.abs(points).max()), 1.0)
+    if not scale > 1e-12 * size:
+        return CurveFit(ok=False, reason="all points are at one place (zero spread): no curve to fit")
+    z = (points - centre) / scale
+
+    t = latent_points(n_latent)
+    phi = basis(t, degree)                                    # (L+1, D+1)
+    W, sigma2 = pca_init(z, n_latent, degree)
+    # Fixed ridge: `ridge` x the mean diagonal of Phi G Phi^T for uniform G.
+    lam = ridge * n * float((phi * phi).sum()) / (n_latent * (degree + 1))
+    pen = np.full(degree + 1, lam)
+    pen[0] = 0.0                                              # do not penalise a shift
+
+    # Uniform background over the (floored) bounding box, in scaled units.
+    ext = z.max(axis=0) - z.min(axis=0)
+    ext = np.maximum(ext, 0.1 * ext.max())
+    log_density_bg = -float(np.log(ext).sum())
+    eps = float(outlier_fraction)
+
+    if threads is None:
+        threads = min(2, os.cpu_count() or 1)
+    estep = _EStep(z, threads)
+    ll_hist: list[float] = []
+    obj_hist: list[float] = []
+    log_jac = 3.0 * n * np.log(scale)                         # density per world unit^3
+    converged = False
+    it = 0
+    try:
+        while True:
+            y = W @ phi                                           # (3, K)
+            s, ll, bg = estep(y, sigma2, eps, log_density_bg)
+            penalty = 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
+            obj = ll - penalty
+            ll_hist.append(ll - log_jac)
+            obj_hist.append(obj - log_jac)
+            if it > 0:
+                prev, cur = obj_hist[-2] / n, obj_hist[-1] / n
+                if abs(cur - prev) <= tol * max(1.0, abs(prev)):
+                    converged = True
+            if converged or it >= max_iter:
+                break
+            if progress is not None and it % 10 == 0:
+                report(progress, it / max(max_iter, 1), f"curve fit, iteration {it}")
+            # M-step.  W^T = (Phi G Phi^T + Lambda)^-1 Phi R Z^T.
+            rz, g, rzz = s[:, :3], s[:, 3], s[:, 4]
+            a_mat = (phi * g) @ phi.T + np.diag(pen)
+            rhs = phi @ rz                                         # (L+1, 3)
+            W = np.linalg.solve(a_mat, rhs).T
+            y = W @ phi
+            # sum_dn R_dn |y_d - z_n|^2 in closed form from the statistics.
+            resid = float((g * (y * y).sum(axis=0)).sum() - 2.0 * (y * rz.T).sum() + rzz.sum())
+            resid += float((pen * (W * W).sum(axis=0)).sum())
+            count = 3.0 * float(g.sum())
+            sigma2 = max(resid / max(count, 1e-300), _SIGMA2_MIN)
+            if eps > 0:
+                # Constrained M-step for the background weight (concave in eps).
+                eps = float(np.clip(bg / n, 1e-6, 0.5))
+            it += 1
+    finally:
+        estep.close()
+
+    g = s[:, 3]
+    kept = trim_components(g / n, trim_threshold)
+    t0, t1 = t[kept.start], t[kept.stop - 1]
+    dense_t = np.linspace(t0, t1, max(8 * (kept.stop - kept.start), 2 * n_samples))
+    dense = (W @ basis(dense_t, degree)).T * scale + centre
+    curve = resample_polyline(dense, n_samples)
+    centres = (W @ phi).T * scale + centre
+    rms = float(np.sqrt(np.mean(distances_to_polyline(points, curve) ** 2)))
+    return CurveFit(ok=True, centres=centres, curve=curve, sigma2=sigma2 * scale * scale,
+                    log_likelihood=ll_hist, objective=obj_hist, n_iter=it, rms=rms, kept=kept,
+                    outlier_fraction=eps, converged=converged)
+
+
+def trim_components(mean_resp: np.ndarray, threshold: float) -> slice:
+    """Components to keep after trimming weak ones from both ends.
+
+    Parameters
+    ----------
+    mean_resp : (D+1,) float
+        Mean responsibility ``(1/N) sum_n R_dn`` of each component.
+    threshold : float
+        Relative to the average component's share ``mean(mean_resp)``.
+
+    Returns
+    -------
+    slice
+        ``slice(first, last + 1)``; at least two components are kept (the two
+        with the most responsibility if everything falls below the threshold).
+    """
+    r = np.asarray(mean_resp, float)
+    cut = threshold * float(r.mean())
+    lo, hi = 0, len(r) - 1
+    # Iteratively from each end, as the paper describes.
+    while lo < hi and r[lo] < cut:
+        lo += 1
+    while hi > lo and r[hi] < cut:
+        hi -= 1
+    if hi - lo < 1:
+        best = int(np.argmax(r))
+        lo, hi = (best, best + 1) if best + 1 < len(r) else (best - 1, best)
+    return slice(lo, hi + 1)

@@ -1,0 +1,330 @@
+"""Meshing helpers shared by the whole-surface fits (ellipsoid, cylinder, plane).
+
+Everything here works on plain arrays and returns ``trimesh.Trimesh`` objects
+built with ``process=False`` so that vertex order and the analytic vertex
+normals we pass in are kept.  The conventions:
+
+- a mesh's face winding agrees with its vertex normals (counter-clockwise seen
+  from the side the normals point to), so ``mesh.face_normals`` and
+  ``mesh.vertex_normals`` agree;
+- no degenerate (zero-area) faces and no unreferenced vertices;
+- trimming cuts faces exactly at the trimming planes (the paper's "remove
+  vertices and faces outside the min/max projected values", done with a clean
+  cut rather than a jagged one).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def grid_faces(n_rows: int, n_cols: int, wrap: bool) -> np.ndarray:
+    """Triangles of a structured ``n_rows x n_cols`` vertex grid.
+
+    Vertex ``(i, j)`` has index ``i * n_cols + j``.  Each quad
+    ``(i, j), (i, j+1), (i+1, j+1), (i+1, j)`` becomes two triangles wound so
+    that the normal is ``d(row) x d(col)`` reversed, i.e. ``d(col) x d(row)``:
+    with columns running counter-clockwise around an axis and rows running
+    along it, that normal points outward.
+
+    Parameters
+    ----------
+    n_rows, n_cols : int
+        Grid size (``n_rows >= 2``, ``n_cols >= 2``).
+    wrap : bool
+        Connect the last column back to the first (a closed tube).
+
+    Returns
+    -------
+    faces : (2 * (n_rows - 1) * n_quads_per_row, 3) int
+    """
+    cols = n_cols if wrap else n_cols - 1
+    i, j = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    jn = (j + 1) % n_cols
+    a = i * n_cols + j
+    b = i * n_cols + jn
+    c = (i + 1) * n_cols + jn
+    d = (i + 1) * n_cols + j
+    # (a, b, c): edge a->b along the column direction, b->c along rows, so the
+    # normal is col x row: outward for columns counter-clockwise about the axis
+    # and rows going along +axis.
+    return np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]).astype(np.int64)
+
+
+def sphere_grid(resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """A UV unit sphere without degenerate pole triangles.
+
+    Parameters
+    ----------
+    resolution : int
+        Number of segments around the z axis (>= 8); ``resolution // 2``
+        latitude bands.
+
+    Returns
+    -------
+    vertices : (m, 3) float
+        Points of the unit sphere.
+    faces : (k, 3) int
+        Triangles with outward winding.
+    """
+    n_lon = max(int(resolution), 8)
+    n_lat = max(n_lon // 2, 4)
+    theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]          # rings, poles excluded
+    phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    ring = np.stack([st * np.cos(phi), st * np.sin(phi), np.broadcast_to(ct, (len(theta), n_lon))], axis=-1)
+    # Rows run from the north pole (z = +1) downwards, i.e. along -z; grid_faces
+    # expects rows along +axis, so build the rings from the south pole up.
+    ring = ring[::-1].reshape(-1, 3)
+    faces = [grid_faces(len(theta), n_lon, wrap=True)]
+    south, north = len(ring), len(ring) + 1
+    j = np.arange(n_lon)
+    jn = (j + 1) % n_lon
+    first, last = 0, (len(theta) - 1) * n_lon
+    faces.append(np.column_stack([np.full(n_lon, south), first + jn, first + j]))
+    faces.append(np.column_stack([np.full(n_lon, north), last + j, last + jn]))
+    vertices = np.vstack([ring, [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])
+    return vertices, np.concatenate(faces).astype(np.int64)
+
+
+def orient_faces(vertices: np.ndarray, faces: np.ndarray, vertex_normals: np.ndarray) -> np.ndarray:
+    """Flip the faces whose winding disagrees with their vertices' normals.
+
+    Parameters
+    ----------
+    vertices : (m, 3) float
+    faces : (k, 3) int
+    vertex_normals : (m, 3) float
+        The intended outward normals.
+
+    Returns
+    -------
+    faces : (k, 3) int
+        Faces wound so that the geometric normal has a positive dot product
+        with the mean of the face's vertex normals.
+    """
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    agree = np.einsum("ij,ij->i", fn, vertex_normals[faces].sum(axis=1))
+    out = faces.copy()
+    flip = agree < 0
+    out[flip] = out[flip][:, ::-1]
+    return out
+
+
+def clean_mesh(vertices, faces, vertex_normals, area_eps: float = 1e-12):
+    """Build a clean ``trimesh.Trimesh``: no degenerate faces, no unused vertices.
+
+    Parameters
+    ----------
+    vertices : (m, 3) float
+    faces : (k, 3) int
+    vertex_normals : (m, 3) float
+        Outward unit normals; faces are re-wound to agree with them.
+    area_eps : float
+        Faces whose area is below ``area_eps * (bounding box diagonal)^2``
+        are dropped.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh or None
+        None when no face is left.
+    """
+    import trimesh
+
+    vertices = np.asarray(vertices, dtype=float)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    normals = np.asarray(vertex_normals, dtype=float)
+    if len(faces) == 0 or len(vertices) == 0:
+        return None
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = normals / np.where(norm > 0, norm, 1.0)
+    tri = vertices[faces]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    diag2 = float(np.sum(np.ptp(vertices, axis=0) ** 2)) or 1.0
+    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    keep = (area2 > 2 * area_eps * diag2) & ~repeated
+    faces = faces[keep]
+    if len(faces) == 0:
+        return None
+    used = np.unique(faces)
+    remap = np.full(len(vertices), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    vertices, normals, faces = vertices[used], normals[used], remap[faces]
+    faces = orient_faces(vertices, faces, normals)
+    return trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals, process=False)
+
+
+def slice_by_slab(vertices, faces, origin, direction, lo, hi):
+    """Keep the part of a triangle mesh with ``lo <= (x - origin) . direction <= hi``.
+
+    Faces crossing a bound are cut exactly at it (new vertices on the plane),
+    using ``trimesh.intersections.slice_mesh_plane``.
+
+    Parameters
+    ----------
+    vertices : (m, 3) float
+    faces : (k, 3) int
+    origin : (3,) float
+    direction : (3,) float
+        Unit vector.
+    lo, hi : float
+        Bounds along ``direction``, in the units of ``vertices``.
+
+    Returns
+    -------
+    vertices : (m', 3) float
+    faces : (k', 3) int
+        Possibly empty.
+    """
+    import trimesh
+    from trimesh.intersections import slice_mesh_plane
+
+    origin = np.asarray(origin, dtype=float)
+    direction = np.asarray(direction, dtype=float)
+    s = (vertices - origin) @ direction
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    if s.min() < lo:
+        mesh = slice_mesh_plane(mesh, direction, origin + lo * direction, cap=False)
+        if len(mesh.faces) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    if s.max() > hi:
+        mesh = slice_mesh_plane(mesh, -direction, origin + hi * direction, cap=False)
+    return np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def angular_range(angles: np.ndarray, min_gap: float) -> tuple[float, float] | None:
+    """The smallest arc that holds all angles, or None when they go all round.
+
+    Parameters
+    ----------
+    angles : (n,) float
+        Radians.
+    min_gap : float
+        Radians; if the largest empty gap between consecutive angles is
+        smaller than this, the data cover the full circle and None is returned.
+
+    Returns
+    -------
+    (start, stop) : tuple of float or None
+        ``start`` in [-pi, pi), ``stop > start``, ``stop - start <= 2 pi``;
+        every angle is within the arc counter-clockwise from start to stop.
+    """
+    a = np.sort(np.mod(np.asarray(angles, dtype=float) + np.pi, 2 * np.pi) - np.pi)
+    if len(a) < 2:
+        return None
+    gaps = np.diff(np.concatenate([a, [a[0] + 2 * np.pi]]))
+    k = int(np.argmax(gaps))
+    if gaps[k] < min_gap:
+        return None
+    start = a[(k + 1) % len(a)]
+    stop = a[k] if k + 1 < len(a) else a[k]
+    if stop < start:
+        stop += 2 * np.pi
+    return float(start), float(stop)
+
+
+def outline_polygon(uv: np.ndarray, outline: str = "concave", max_edge: float | None = None,
+                    fill_holes: bool = True):
+    """The outline of 2D points as a shapely (Multi)Polygon.
+
+    Parameters
+    ----------
+    uv : (n, 2) float
+        In-plane coordinates.
+    outline : {"concave", "convex"}
+        ``"convex"``: the convex hull.  ``"concave"``: an alpha-like shape,
+        the union of the Delaunay triangles whose longest edge is at most
+        ``max_edge``.
+    max_edge : float, optional
+        Edge-length threshold of the concave outline (units of ``uv``);
+        required for ``"concave"``.
+    fill_holes : bool
+        Drop interior rings: holes in a photogrammetry cloud are usually
+        missing data (exactly what the fit is meant to fill), not holes in the
+        surface.
+
+    Returns
+    -------
+    polygon : shapely.Polygon or shapely.MultiPolygon or None
+        None when the points span no area.
+    """
+    import shapely
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+    uv = np.asarray(uv, dtype=float)
+    try:
+        if outline == "convex":
+            hull = ConvexHull(uv)
+            poly = shapely.Polygon(uv[hull.vertices])
+        elif outline == "concave":
+            tri = Delaunay(uv)
+            t = uv[tri.simplices]
+            edges = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]], axis=1)
+            longest = np.linalg.norm(edges, axis=2).max(axis=1)
+            keep = tri.simplices[longest <= max_edge]
+            if len(keep) == 0:
+                return None
+            polys = shapely.polygons(uv[keep])
+            poly = shapely.coverage_union_all(polys)
+        else:
+            raise ValueError(f"outline must be 'concave' or 'convex', not {outline!r}")
+    except QhullError:
+        return None
+    if poly.is_empty or poly.area <= 0:
+        return None
+    if fill_holes:
+        parts = [poly] if poly.geom_type == "Polygon" else list(poly.geoms)
+        parts = [shapely.Polygon(p.exterior) for p in parts]
+        poly = shapely.union_all(parts)
+    # Drop crumbs: components much smaller than the main one are usually
+    # stray outliers that happened to be close together.
+    if poly.geom_type == "MultiPolygon":
+        parts = sorted(poly.geoms, key=lambda p: -p.area)
+        parts = [p for p in parts if p.area >= 0.02 * parts[0].area]
+        poly = shapely.MultiPolygon(parts) if len(parts) > 1 else parts[0]
+    return poly
+
+
+def triangulate_polygon(polygon, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a 2D (Multi)Polygon with roughly uniform triangles.
+
+    The boundary is densified to ``spacing``, a square grid of that spacing
+    fills the inside (grid points closer than ``spacing / 2`` to the boundary
+    are dropped), and the Delaunay triangles whose centroid lies inside the
+    polygon are kept.
+
+    Parameters
+    ----------
+    polygon : shapely.Polygon or shapely.MultiPolygon
+    spacing : float
+        Target edge length, units of the polygon.
+
+    Returns
+    -------
+    uv : (m, 2) float
+    faces : (k, 3) int
+        Counter-clockwise in the (u, v) plane.
+    """
+    import shapely
+    from scipy.spatial import Delaunay
+
+    dense = shapely.segmentize(polygon, spacing)
+    boundary = shapely.get_coordinates(shapely.boundary(dense))
+    x0, y0, x1, y1 = polygon.bounds
+    gx, gy = np.meshgrid(np.arange(x0 + spacing / 2, x1, spacing), np.arange(y0 + spacing / 2, y1, spacing))
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    if len(grid):
+        inner = shapely.buffer(polygon, -0.5 * spacing)
+        grid = grid[shapely.contains_xy(inner, grid[:, 0], grid[:, 1])] if not inner.is_empty else grid[:0]
+    uv = np.unique(np.round(np.vstack([boundary, grid]), 12), axis=0)
+    tri = Delaunay(uv)
+    faces = tri.simplices
+    cent = uv[faces].mean(axis=1)
+    faces = faces[shapely.contains_xy(polygon, cent[:, 0], cent[:, 1])]
+    t = uv[faces]
+    cross = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
+    faces = faces.copy()
+    faces[cross < 0] = faces[cross < 0][:, ::-1]
+    return uv, faces.astype(np.int64)

@@ -1,0 +1,100 @@
+"""Open a scene from disk: a COLMAP folder or a VisualSFM ``.nvm`` file (FORMATS.md section 1)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from sketchfit.errors import InputError
+from sketchfit.io.ply import read_ply
+from sketchfit.scene.scene import Scene
+
+# FORMATS.md: the cloud used for fitting is the first of these that exists, else the sparse points.
+DENSE_CANDIDATES = ("dense/fused.ply", "dense/0/fused.ply", "fused.ply", "points.ply")
+
+
+def _attach_cloud(scene: Scene, ply_path: Path, dense: bool = True) -> Scene:
+    ply = read_ply(ply_path)
+    colors = ply.colors if ply.colors is not None else np.full((len(ply.points), 3), 200, np.uint8)
+    scene.points, scene.colors, scene.normals = ply.points, colors, ply.normals
+    scene.cloud_path, scene.dense, scene.tracks = ply_path, dense, None
+    return scene
+
+
+def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) -> Scene:
+    """Open a scene.
+
+    Parameters
+    ----------
+    path : path
+        A COLMAP scene folder (``images/`` + ``sparse/0`` or ``sparse``, optional
+        dense cloud), a COLMAP model folder itself, or a ``.nvm`` file.
+    cloud : path, optional
+        Use this PLY as the cloud instead of the lookup order.
+
+    Raises
+    ------
+    InputError
+        Naming the file and field at fault.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file or folder")
+    if path.is_file():
+        if path.suffix.lower() != ".nvm":
+            raise InputError(path, "a scene is a COLMAP folder or a VisualSFM .nvm file")
+        scene = _load_nvm(path)
+    else:
+        nvms = sorted(path.glob("*.nvm"))
+        from sketchfit.scene.colmap import find_model_dir
+
+        model_dir = find_model_dir(path)
+        if model_dir is None and nvms:
+            scene = _load_nvm(nvms[0])
+        elif model_dir is None:
+            raise InputError(path, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, "
+                                   "images, points3D as .txt or .bin) and no .nvm file")
+        else:
+            scene = _load_colmap(path, model_dir)
+    if cloud is not None:
+        _attach_cloud(scene, Path(cloud))
+    if len(scene.points) == 0:
+        raise InputError(scene.cloud_path or path, "the scene has no points")
+    return scene
+
+
+def _load_colmap(root: Path, model_dir: Path) -> Scene:
+    from sketchfit.scene.colmap import read_colmap
+
+    views, points, colors, tracks, fmt = read_colmap(model_dir)
+    # The model may be given directly (root is the model folder): images then sit beside it.
+    if model_dir == root and (root.parent / "images").is_dir() and not (root / "images").is_dir():
+        root = root.parent if root.name == "sparse" else root
+    if model_dir.parent.name == "sparse" and model_dir == root:
+        root = model_dir.parent.parent
+    image_dir = root / "images" if (root / "images").is_dir() else root
+    scene = Scene(root, views, points, colors, None, model_dir / f"points3D.{fmt}", False, image_dir,
+                  tracks, f"colmap-{fmt}", model_dir)
+    for rel in DENSE_CANDIDATES:
+        if (root / rel).is_file():
+            _attach_cloud(scene, root / rel, dense=True)
+            break
+    return scene
+
+
+def _load_nvm(path: Path) -> Scene:
+    from sketchfit.scene.nvm import read_nvm
+
+    views, points, colors, tracks = read_nvm(path)
+    root = path.parent
+    scene = Scene(root, views, points, colors, None, path, False, root, tracks, "nvm", path)
+    # PMVS/CMVS output beside the file: <name>.nvm.cmvs/00/models/option-0000.ply, or a .ply of the same stem.
+    cands = [path.with_suffix(".ply"), *sorted(root.glob(f"{path.name}.cmvs/*/models/*.ply")),
+             *(root / rel for rel in DENSE_CANDIDATES)]
+    for c in cands:
+        if c.is_file():
+            _attach_cloud(scene, c, dense=True)
+            break
+    return scene

@@ -1,0 +1,229 @@
+"""The scene: calibrated views plus a point cloud (FORMATS.md section 1).
+
+A :class:`Scene` holds the views (camera + pose + image name), the cloud used
+for fitting (points, colours, optional normals), the sparse tracks when the
+source model has them, and lazy access to the photos.  Images are read only
+when asked for, at full resolution or as cached thumbnails, so a scene with
+hundreds of photos opens at once.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sketchfit.errors import InputError
+from sketchfit.scene.camera import View
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
+
+
+@dataclass
+class Tracks:
+    """Observations of the cloud's points in the views (sparse models only).
+
+    Attributes
+    ----------
+    point : (m,) int
+        Index into ``Scene.points`` of each observation.
+    view : (m,) int
+        Index into ``Scene.views``.
+    xy : (m, 2) float
+        The observed pixel (COLMAP convention).
+    """
+
+    point: np.ndarray
+    view: np.ndarray
+    xy: np.ndarray
+
+
+class ImageCache:
+    """Lazy, thread-safe photo loading with an LRU cache of full images and thumbnails."""
+
+    def __init__(self, max_full: int = 4, max_thumbs: int = 512):
+        self._full: OrderedDict[Path, np.ndarray] = OrderedDict()
+        self._thumbs: OrderedDict[tuple[Path, int], np.ndarray] = OrderedDict()
+        self._max_full, self._max_thumbs = max_full, max_thumbs
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _read(path: Path, reduce: int = 1) -> np.ndarray:
+        import cv2
+
+        flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
+                4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+        img = cv2.imread(str(path), flag)
+        if img is None:
+            if not path.exists():
+                raise InputError(path, "the photo is missing on disk")
+            raise InputError(path, "the photo cannot be decoded (not an image, or corrupt)")
+        return np.ascontiguousarray(img[:, :, ::-1])  # BGR -> RGB
+
+    def full(self, path: Path) -> np.ndarray:
+        with self._lock:
+            if path in self._full:
+                self._full.move_to_end(path)
+                return self._full[path]
+        img = self._read(path)
+        with self._lock:
+            self._full[path] = img
+            while len(self._full) > self._max_full:
+                self._full.popitem(last=False)
+        return img
+
+    def thumbnail(self, path: Path, size: int) -> np.ndarray:
+        key = (path, size)
+        with self._lock:
+            if key in self._thumbs:
+                self._thumbs.move_to_end(key)
+                return self._thumbs[key]
+        import cv2
+
+        # JPEG decoders can downscale by 2/4/8 while decoding: much faster than full decode.
+        img = self._read(path, 8)
+        h, w = img.shape[:2]
+        if h < size and w < size:
+            img = self._read(path, 1)
+            h, w = img.shape[:2]
+        s = size / max(h, w)
+        thumb = cv2.resize(img, (max(1, int(round(w * s))), max(1, int(round(h * s)))),
+                           interpolation=cv2.INTER_AREA)
+        with self._lock:
+            self._thumbs[key] = thumb
+            while len(self._thumbs) > self._max_thumbs:
+                self._thumbs.popitem(last=False)
+        return thumb
+
+
+@dataclass
+class Scene:
+    """Calibrated photos plus a point cloud.
+
+    Attributes
+    ----------
+    root : Path
+        The scene folder (or the folder of the ``.nvm`` file).
+    views : list of View
+        The registered photos, in the model's image-id order.
+    points : (n, 3) float64
+        The cloud used for fitting, world frame, scene units.
+    colors : (n, 3) uint8
+    normals : (n, 3) float32 or None
+        Only when the cloud file carries them.
+    cloud_path : Path
+        Where the cloud came from (a PLY, or the sparse model's points3D).
+    dense : bool
+        True when the cloud is a dense (MVS) cloud rather than sparse points.
+    image_dir : Path
+        Where image names are resolved.
+    tracks : Tracks or None
+        Observations of the points (sparse model cloud only).
+    source : str
+        ``"colmap-txt"``, ``"colmap-bin"``, ``"nvm"`` or ``"synthetic"``.
+    """
+
+    root: Path
+    views: list[View]
+    points: np.ndarray
+    colors: np.ndarray
+    normals: np.ndarray | None = None
+    cloud_path: Path | None = None
+    dense: bool = False
+    image_dir: Path | None = None
+    tracks: Tracks | None = None
+    source: str = ""
+    model_path: Path | None = None
+    extra: dict = field(default_factory=dict)
+    _cache: ImageCache = field(default_factory=ImageCache, repr=False)
+
+    def __post_init__(self):
+        self._by_name = {v.name: i for i, v in enumerate(self.views)}
+
+    # -- views ----------------------------------------------------------------------------
+    @property
+    def image_names(self) -> list[str]:
+        return [v.name for v in self.views]
+
+    def view(self, name_or_index: str | int) -> View:
+        if isinstance(name_or_index, (int, np.integer)):
+            return self.views[int(name_or_index)]
+        try:
+            return self.views[self._by_name[name_or_index]]
+        except KeyError:
+            raise KeyError(f"the scene has no image named {name_or_index!r}") from None
+
+    def view_index(self, name: str) -> int:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"the scene has no image named {name!r}") from None
+
+    def has_image(self, name: str) -> bool:
+        return name in self._by_name
+
+    def image_path(self, name: str) -> Path:
+        return (self.image_dir or self.root) / name
+
+    @property
+    def images_missing(self) -> list[str]:
+        return [v.name for v in self.views if not self.image_path(v.name).is_file()]
+
+    def image(self, name: str) -> np.ndarray:
+        """The photo as (h, w, 3) uint8 RGB, loaded on first use and cached."""
+        return self._cache.full(self.image_path(name))
+
+    def thumbnail(self, name: str, size: int = 160) -> np.ndarray:
+        """A (<= size, <= size, 3) uint8 RGB thumbnail, cached."""
+        return self._cache.thumbnail(self.image_path(name), size)
+
+    # -- geometry -------------------------------------------------------------------------
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) min and max corner of the cloud."""
+        return np.stack([self.points.min(axis=0), self.points.max(axis=0)])
+
+    @property
+    def diagonal(self) -> float:
+        b = self.bounds
+        return float(np.linalg.norm(b[1] - b[0]))
+
+    @property
+    def camera_models(self) -> list[str]:
+        return sorted({v.camera.model for v in self.views})
+
+    @property
+    def n_cameras(self) -> int:
+        return len({v.camera_id for v in self.views}) if self.views else 0
+
+    def info(self) -> dict:
+        """The ``sketchfit info --json`` object (FORMATS.md section 4)."""
+        cloud = self.cloud_path
+        if cloud is not None:
+            try:
+                cloud = cloud.relative_to(self.root)
+            except ValueError:
+                pass
+        return {
+            "images": len(self.views),
+            "images_missing": self.images_missing,
+            "cameras": self.n_cameras,
+            "camera_models": self.camera_models,
+            "points": int(len(self.points)),
+            "dense": bool(self.dense),
+            "cloud": None if cloud is None else Path(cloud).as_posix(),
+            "bounds": self.bounds.tolist() if len(self.points) else None,
+        }
+
+    def with_cloud(self, points: np.ndarray, colors: np.ndarray | None = None,
+                   normals: np.ndarray | None = None, **kw) -> "Scene":
+        """A copy of this scene with another cloud (same views and image cache)."""
+        s = Scene(self.root, self.views, np.asarray(points, dtype=np.float64),
+                  colors if colors is not None else np.full((len(points), 3), 200, np.uint8),
+                  normals, kw.get("cloud_path", self.cloud_path), kw.get("dense", self.dense),
+                  self.image_dir, None, self.source, self.model_path, dict(self.extra))
+        s._cache = self._cache
+        return s
