@@ -1,0 +1,283 @@
+"""The pipeline shared by the GUI and ``sketchfit fit``: select, fit, close, export.
+
+FORMATS.md section 3 is the contract for what :func:`export_results` writes.
+Nothing here imports Qt or VTK; the GUI calls these functions from worker
+threads with a :class:`~sketchfit.progress.Progress` it can cancel.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sketchfit.errors import InputError
+from sketchfit.fitting import CURVE_KINDS, KIND_GROUPS, WHOLE_SURFACE_KINDS, FitResult, fit_curves, fit_surface
+from sketchfit.progress import Progress, report
+
+#: fewer selected points than this and a whole-surface fit is refused (10 quadric parameters, with margin)
+MIN_POINTS = 10
+
+
+def selection_mode_for(session, group: int) -> str:
+    """``"region"`` when a whole-surface primitive uses the group, else the paper's ``"tube"``.
+
+    Curve groups trace edges: the tube around the stroke is what is meant.  A
+    group no primitive uses yet is treated as a surface scribble (the GUI's
+    default kind is a surface).
+    """
+    kinds = [p.kind for p in session.primitives if group in p.groups]
+    if kinds and all(k in CURVE_KINDS for k in kinds):
+        return "tube"
+    return "region"
+
+
+def select_for_group(scene, session, group: int, *, mode: str | None = None, context=None, progress=None):
+    """Select the cloud points under one group's strokes.
+
+    Returns
+    -------
+    sketchfit.selection.SelectionResult
+    """
+    from sketchfit.selection import select_group
+
+    strokes = session.strokes_of_group(group)
+    mode = mode or selection_mode_for(session, group)
+    kw = {"mode": mode, "progress": progress}
+    if context is not None:
+        kw["context"] = context
+    return select_group(scene, strokes, **kw)
+
+
+def fit_primitive(scene, session, index: int, *, context=None, progress: Progress | None = None,
+                  selections: dict | None = None) -> FitResult:
+    """Select the points of primitive ``index``'s groups and fit it.
+
+    Never raises on a failed fit: returns a falsy FitResult whose reason
+    names the primitive and what went wrong (no strokes, too few points,
+    degenerate geometry, ...).
+
+    Parameters
+    ----------
+    selections : dict, optional
+        group -> SelectionResult cache shared between primitives (filled in).
+    """
+    prim = session.primitives[index]
+    kind = prim.kind
+    where = f"primitives[{index}]"
+    if kind not in KIND_GROUPS:
+        return FitResult.failure(kind, f"{where}: unknown kind {kind!r}")
+    if len(prim.groups) != KIND_GROUPS[kind]:
+        return FitResult.failure(kind, f"{where}: {kind} takes {KIND_GROUPS[kind]} group(s), got {len(prim.groups)}")
+    sels = []
+    for g in prim.groups:
+        if not session.strokes_of_group(g):
+            return FitResult.failure(kind, f"{where}: group {g} has no strokes")
+        if selections is not None and g in selections:
+            sel = selections[g]
+        else:
+            sel = select_for_group(scene, session, g, context=context)
+            if selections is not None:
+                selections[g] = sel
+        if not sel or len(sel.indices) < MIN_POINTS:
+            why = getattr(sel, "reason", "") or ""
+            r = FitResult.failure(kind, f"{where}: group {g}: too few selected points "
+                                        f"({len(sel.indices)}, need {MIN_POINTS}){'; ' + why if why else ''}",
+                                  len(sel.indices))
+            r.extra["input_error"] = True
+            return r
+        sels.append(sel)
+    report(progress, 0.5, f"fitting {kind}")
+    params = dict(prim.params or {})
+    try:
+        if kind in WHOLE_SURFACE_KINDS:
+            s = sels[0]
+            result = fit_surface(kind, scene.points[s.indices], s.normals, **params)
+        else:
+            a, b = sels
+            result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,
+                                **params)
+    except Exception as e:  # a fitter bug must not take the session down: report it as a failed fit
+        result = FitResult.failure(kind, f"{where}: {type(e).__name__}: {e}")
+    if not result and not result.reason.startswith(where):
+        result.reason = f"{where}: {result.reason}"
+    result.extra["selections"] = [s.indices for s in sels]
+    return result
+
+
+def close_results(scene, results: list[FitResult], *, depth: int | None = None, colour: bool = True,
+                  progress: Progress | None = None):
+    """Close the successful primitives' meshes into one mesh, coloured from the photos.
+
+    Returns
+    -------
+    sketchfit.closure.ClosureResult
+    """
+    from sketchfit.closure import close_primitives, colour_mesh
+
+    meshes = [r.mesh for r in results if r and r.mesh is not None]
+    kw = {} if depth is None else {"depth": depth}
+    closed = close_primitives(meshes, progress=progress.sub(0.0, 0.8) if progress else None, **kw)
+    if closed and colour:
+        cols = colour_mesh(closed.mesh, scene, progress=progress.sub(0.8, 1.0) if progress else None)
+        closed.mesh.visual.vertex_colors = np.column_stack([cols, np.full(len(cols), 255, np.uint8)])
+    return closed
+
+
+def primitive_file_name(index: int, kind: str) -> str:
+    return f"{index:03d}_{kind}.ply"
+
+
+def build_report(session, results: list[FitResult], closed=None, timings: dict | None = None) -> dict:
+    """The ``report.json`` object of FORMATS.md section 3."""
+    prims = []
+    for i, (p, r) in enumerate(zip(session.primitives, results)):
+        entry = {"index": i, "kind": p.kind, "groups": list(p.groups)}
+        entry.update({k: v for k, v in r.to_report().items() if k != "kind"})
+        if r and r.mesh is not None:
+            entry["mesh"] = f"primitives/{primitive_file_name(i, p.kind)}"
+        prims.append(entry)
+    out = {"primitives": prims}
+    if closed is not None and closed:
+        m = closed.mesh
+        out["closed"] = {"vertices": int(len(m.vertices)), "faces": int(len(m.faces)),
+                         "watertight": bool(m.is_watertight)}
+    elif closed is not None:
+        out["closed"] = {"vertices": 0, "faces": 0, "error": closed.reason}
+    out["timings_s"] = {k: round(float(v), 4) for k, v in (timings or {}).items()}
+    return out
+
+
+def export_results(out_dir, session, results: list[FitResult], closed=None, timings: dict | None = None,
+                   scene=None, colour_primitives: bool = True) -> dict:
+    """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then move).
+
+    Returns the report dict that was written.
+    """
+    from sketchfit.io.atomic import atomic_dir
+    from sketchfit.io.ply import write_mesh_ply
+
+    rep = build_report(session, results, closed, timings)
+    with atomic_dir(Path(out_dir)) as tmp:
+        tmp = Path(tmp)
+        (tmp / "primitives").mkdir(parents=True, exist_ok=True)
+        for i, (p, r) in enumerate(zip(session.primitives, results)):
+            if not r or r.mesh is None:
+                continue
+            cols = None
+            if scene is not None and colour_primitives:
+                try:
+                    from sketchfit.closure import colour_mesh
+
+                    cols = colour_mesh(r.mesh, scene)
+                except Exception:  # colours are a nicety; the geometry must still be written
+                    cols = None
+            write_mesh_ply(tmp / "primitives" / primitive_file_name(i, p.kind), r.mesh, colors=cols)
+        if closed is not None and closed:
+            write_mesh_ply(tmp / "closed.ply", closed.mesh)
+        (tmp / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    return rep
+
+
+@dataclass
+class FitRun:
+    """Everything ``sketchfit fit`` produced."""
+
+    results: list
+    closed: object = None
+    report: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+def load_inputs(scene_path, session_path):
+    """Load and cross-check a scene and a session; raises InputError naming the file and field."""
+    from sketchfit.scene import load_scene
+    from sketchfit.session import load_session, validate_against_images
+
+    scene = load_scene(scene_path)
+    session = load_session(session_path)
+    validate_against_images(session, scene.image_names, session_path)
+    for i, p in enumerate(session.primitives):
+        for g in p.groups:
+            if not session.strokes_of_group(g):
+                raise InputError(session_path, f"group {g} has no strokes", f"primitives[{i}].groups")
+    return scene, session
+
+
+def run_session(scene, session, *, close: bool = True, depth: int | None = None,
+                progress: Progress | None = None) -> FitRun:
+    """Select, fit and (optionally) close every primitive of a session."""
+    timings = {"select": 0.0, "fit": 0.0}
+    results: list[FitResult] = []
+    selections: dict = {}
+    n = max(len(session.primitives), 1)
+    fit_share = 0.5 if close else 1.0
+    for i in range(len(session.primitives)):
+        report(progress, fit_share * i / n, f"primitive {i + 1}/{n}: selecting")
+        t0 = time.perf_counter()
+        for g in session.primitives[i].groups:
+            if g not in selections and session.strokes_of_group(g):
+                selections[g] = select_for_group(scene, session, g)
+        t1 = time.perf_counter()
+        results.append(fit_primitive(scene, session, i, selections=selections))
+        t2 = time.perf_counter()
+        timings["select"] += t1 - t0
+        timings["fit"] += t2 - t1
+    closed = None
+    if close:
+        t0 = time.perf_counter()
+        sub = progress.sub(fit_share, 1.0) if progress is not None else None
+        if any(r and r.mesh is not None for r in results):
+            closed = close_results(scene, results, depth=depth, progress=sub)
+        timings["close"] = time.perf_counter() - t0
+    return FitRun(results, closed, timings=timings)
+
+
+# ---------------------------------------------------------------------------------------------
+# Command-line entry points (sketchfit.cli wires these)
+def run_fit(args) -> int:
+    from sketchfit.progress import TqdmProgress
+
+    t0 = time.perf_counter()
+    scene, session = load_inputs(args.scene, args.session)
+    t_load = time.perf_counter() - t0
+    prog = TqdmProgress("fit", disable=True if getattr(args, "quiet", False) else None)
+    try:
+        run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog)
+    finally:
+        prog.close()
+    timings = {"load": t_load, **run.timings}
+    rep = export_results(args.out, session, run.results, run.closed, timings, scene=scene)
+    failed = [(i, r) for i, r in enumerate(run.results) if not r]
+    for i, r in enumerate(run.results):
+        if r:
+            print(f"  {i:03d} {r.kind:<11} {r.n_points:>7} points  rms {r.rms:.4g}", file=sys.stderr)
+    if run.closed is not None and not run.closed:
+        print(f"sketchfit: closure failed: {run.closed.reason}", file=sys.stderr)
+    if failed:
+        i, r = failed[0]
+        more = f" (and {len(failed) - 1} more; see report.json)" if len(failed) > 1 else ""
+        print(f"sketchfit: error: {args.session}: {r.reason}{more}", file=sys.stderr)
+        return 2 if any(r.extra.get("input_error") for _, r in failed) else 1
+    if run.closed is not None and not run.closed:
+        return 1
+    print(f"wrote {args.out} ({len(run.results)} primitives"
+          f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",
+          file=sys.stderr)
+    return 0
+
+
+def run_select(args) -> int:
+    from sketchfit.selection.cli import run_select as _run
+
+    return _run(args)
+
+
+def run_baseline(args) -> int:
+    from sketchfit.closure.baseline import run_baseline_cli
+
+    return run_baseline_cli(args)
