@@ -1,0 +1,975 @@
+"""The session model: strokes on photos, pen groups and the primitives made from them.
+
+This is the state the GUI edits and ``sketchfit fit`` replays (the session
+JSON of FORMATS.md section 2; reading and writing it is
+:mod:`sketchfit.session.io`).  It is pure Python + numpy: views subscribe to
+``session.events`` (:mod:`sketchfit.session.events`) and the model never calls
+into a widget.
+
+Values are immutable
+--------------------
+:class:`Stroke`, :class:`Group` and :class:`Primitive` are frozen dataclasses
+(a stroke's arrays are read-only).  A change replaces the value by a new one
+(``dataclasses.replace``), so the undo history can keep references to old
+values without copying, and a view holding a value can never see it change
+under its feet.  Their ``extra`` / ``params`` dicts are copied on construction
+and must be treated as read-only too.
+
+Every mutation is a command
+---------------------------
+``add_stroke``, ``erase_strokes``, ``clear_group``, ``add_group``,
+``rename_group``, ``set_group_color``, ``remove_group``, ``add_primitive``,
+``update_primitive``, ``set_primitive_result`` and ``delete_primitive`` go
+through an undo history (``undo()``, ``redo()``, ``can_undo``, ``undo_text``,
+...).  Two changes are deliberately *not* undoable: showing/hiding a group or
+a primitive (``set_group_visible``, ``set_primitive_visible``: a view setting,
+like scrolling, that users do not expect Ctrl+Z to revert; it is saved in the
+file, so it does make the session dirty), and the implicit creation of a group
+by :meth:`Session.group` (picking a new pen colour).
+
+Dirty tracking
+--------------
+``dirty`` is relative to the history position saved by :meth:`Session.mark_saved`:
+undoing back to the saved state makes the session clean again.  A re-fit
+(``set_primitive_result``) is undoable but does not make the session dirty,
+because fit results are not written to the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Iterable, Iterator, Mapping
+
+import numpy as np
+
+from sketchfit.errors import InputError
+from sketchfit.session.events import Event, EventEmitter
+
+__all__ = [
+    "Stroke", "Group", "Primitive", "Session",
+    "PRIMITIVE_KINDS", "GROUP_ROLES", "DEFAULT_PALETTE",
+    "kind_error", "groups_error",
+]
+
+#: Primitive kinds and how many stroke groups each takes (FORMATS.md section 2).
+#: Fitting code may register new kinds here (FORMATS.md allows new kinds).
+PRIMITIVE_KINDS: dict[str, int] = {
+    "ellipsoid": 1, "cylinder": 1, "plane": 1,
+    "interpolate": 2, "extrude": 2,
+}
+
+#: What each group of a kind means, for error messages and the GUI.
+GROUP_ROLES: dict[str, tuple[str, ...]] = {
+    "ellipsoid": ("surface",), "cylinder": ("surface",), "plane": ("surface",),
+    "interpolate": ("first edge curve", "second edge curve"),
+    "extrude": ("profile curve", "path curve"),
+}
+
+#: Pen colours, in the order new groups get them: Okabe & Ito's colour-blind-safe
+#: palette (without black, which vanishes on dark photos) followed by five of
+#: Paul Tol's "muted" colours, chosen to stay apart from the first seven.
+DEFAULT_PALETTE: tuple[str, ...] = (
+    "#e69f00",  # orange
+    "#56b4e9",  # sky blue
+    "#009e73",  # bluish green
+    "#f0e442",  # yellow
+    "#0072b2",  # blue
+    "#d55e00",  # vermillion
+    "#cc79a7",  # reddish purple
+    "#882255",  # wine
+    "#332288",  # indigo
+    "#999933",  # olive
+    "#aa4499",  # purple
+    "#ddcc77",  # sand
+)
+
+_COLOR_RE = re.compile(r"^#[0-9a-fA-F]{6}$")
+
+
+def _is_int(value: Any) -> bool:
+    # bool is an int in Python but never a group number.
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def kind_error(kind: Any) -> str | None:
+    """The message for a bad primitive kind, or None if ``kind`` is known."""
+    if isinstance(kind, str) and kind in PRIMITIVE_KINDS:
+        return None
+    shown = f'"{kind}"' if isinstance(kind, str) else repr(kind)
+    return f"unknown primitive kind {shown}; expected one of {', '.join(sorted(PRIMITIVE_KINDS))}"
+
+
+def groups_error(kind: str, groups: Any) -> tuple[int | None, str] | None:
+    """``(element index or None, message)`` for bad ``groups`` of a known ``kind``, or None."""
+    n = PRIMITIVE_KINDS[kind]
+    roles = GROUP_ROLES.get(kind, ())
+    want = (f"a list of {n} group number{'s' if n > 1 else ''} for {kind}"
+            + (f" ({', '.join(roles)})" if roles else ""))
+    if not isinstance(groups, (list, tuple)):
+        return None, f"expected {want}, got {_short(groups)}"
+    for k, g in enumerate(groups):
+        if not _is_int(g):
+            return k, f"expected a group number (an integer), got {_short(g)}"
+    if len(groups) != n:
+        return None, f"expected {want}, got {len(groups)}: {_short(list(groups))}"
+    return None
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """A value as the user wrote it (JSON-like), truncated."""
+    import json
+
+    try:
+        text = json.dumps(value, ensure_ascii=False)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _plain(value: Any) -> Any:
+    """A deep copy with numpy values made plain (lists, int, float, bool), so
+    params compare with ``==`` and save/load round trips are exact."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return copy.deepcopy(value)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+# --------------------------------------------------------------------------- values
+
+
+@dataclass(frozen=True, eq=False)
+class Stroke:
+    """One pen stroke drawn on one photo.
+
+    Attributes
+    ----------
+    image : str
+        The photo's name exactly as the scene's model names it.
+    group : int
+        The pen group: strokes of one group mark the same surface or curve.
+    width : float
+        Brush width in pixels: the sigma of the stroke's Gaussians.
+    points : (n, 2) float64, read-only
+        The polyline in pixel coordinates (COLMAP: x right, y down, the
+        top-left corner of the image at (0, 0)), in drawing order; n >= 1.
+    pressure : (n,) float64 in [0, 1], read-only, or None
+        Pen pressure per point, when the device gave one.
+    extra : dict
+        Keys of the stroke's JSON object that sketchfit does not know; written back.
+
+    Equality compares the arrays bit for bit.
+    """
+
+    image: str
+    group: int
+    width: float
+    points: np.ndarray
+    pressure: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if not isinstance(self.image, str) or not self.image:
+            raise InputError(None, f"expected an image name, got {_short(self.image)}", "image")
+        if not _is_int(self.group):
+            raise InputError(None, f"expected an integer, got {_short(self.group)}", "group")
+        set_(self, "group", int(self.group))
+        try:
+            width = float(self.width)
+        except (TypeError, ValueError):
+            width = float("nan")
+        if isinstance(self.width, bool) or not (np.isfinite(width) and width > 0):
+            raise InputError(None, f"expected a positive number of pixels, got {_short(self.width)}", "width")
+        set_(self, "width", width)
+        pts = np.array(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
+            raise InputError(None, f"expected an (n, 2) array with n >= 1, got shape {pts.shape}", "points")
+        if not np.isfinite(pts).all():
+            raise InputError(None, "coordinates must be finite", "points")
+        set_(self, "points", _readonly(pts))
+        if self.pressure is not None:
+            pr = np.array(self.pressure, dtype=np.float64)
+            if pr.shape != (len(pts),):
+                raise InputError(None, f"expected shape ({len(pts)},), got {pr.shape}", "pressure")
+            if not (np.isfinite(pr).all() and (pr >= 0).all() and (pr <= 1).all()):
+                raise InputError(None, "pen pressure must be in [0, 1]", "pressure")
+            set_(self, "pressure", _readonly(pr))
+        set_(self, "extra", _plain(self.extra))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Stroke):
+            return NotImplemented
+        return (self.image == other.image and self.group == other.group
+                and np.float64(self.width).tobytes() == np.float64(other.width).tobytes()
+                and _same_array(self.points, other.points)
+                and _same_array(self.pressure, other.pressure)
+                and self.extra == other.extra)
+
+    def __hash__(self) -> int:
+        # A value hash consistent with __eq__ (extra, a dict, is left out: equal
+        # strokes still hash equal).  Cached: the arrays are read-only.
+        h = self.__dict__.get("_hash")
+        if h is None:
+            h = hash((self.image, self.group, np.float64(self.width).tobytes(), self.points.tobytes(),
+                      None if self.pressure is None else self.pressure.tobytes()))
+            object.__setattr__(self, "_hash", h)
+        return h
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def replace(self, **changes: Any) -> "Stroke":
+        """A copy with some fields changed (the stroke itself is immutable)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _same_array(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@dataclass(frozen=True)
+class Group:
+    """A pen group: its number, name, colour and visibility.
+
+    Attributes
+    ----------
+    id : int
+        The number strokes and primitives refer to.
+    name : str
+    color : str
+        ``"#rrggbb"``.
+    visible : bool
+        Whether views draw the group's strokes.
+    extra : dict
+        Unknown keys of the group's JSON object; written back.
+    """
+
+    id: int
+    name: str
+    color: str
+    visible: bool = True
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not _is_int(self.id):
+            raise InputError(None, f"expected an integer, got {_short(self.id)}", "id")
+        object.__setattr__(self, "id", int(self.id))
+        if not isinstance(self.name, str):
+            raise InputError(None, f"expected a string, got {_short(self.name)}", "name")
+        if not isinstance(self.color, str) or not _COLOR_RE.match(self.color):
+            raise InputError(None, f'expected a colour "#rrggbb", got {_short(self.color)}', "color")
+        if not isinstance(self.visible, (bool, np.bool_)):
+            raise InputError(None, f"expected true or false, got {_short(self.visible)}", "visible")
+        object.__setattr__(self, "visible", bool(self.visible))
+        object.__setattr__(self, "extra", _plain(self.extra))
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """A primitive to fit from one or two stroke groups.
+
+    Attributes
+    ----------
+    kind : str
+        A key of :data:`PRIMITIVE_KINDS`: ``ellipsoid``, ``cylinder``,
+        ``plane`` (one group) or ``interpolate``, ``extrude`` (two groups:
+        edge curves; profile then path).
+    groups : tuple of int
+        The stroke groups, in the kind's order.
+    params : dict
+        Overrides for the fit (documented by each fitting function); JSON-like
+        values (numpy arrays and scalars are converted to lists and numbers).
+    name : str
+        Label shown in the GUI; empty means "use the kind".
+    visible : bool
+    result : FitResult or None
+        The last fit; not saved to the file and not part of equality.
+    extra : dict
+        Unknown keys of the primitive's JSON object; written back.
+    """
+
+    kind: str
+    groups: tuple[int, ...]
+    params: dict = field(default_factory=dict)
+    name: str = ""
+    visible: bool = True
+    result: Any = field(default=None, compare=False)
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        msg = kind_error(self.kind)
+        if msg:
+            raise InputError(None, msg, "kind")
+        groups = self.groups.tolist() if isinstance(self.groups, np.ndarray) else self.groups
+        bad = groups_error(self.kind, groups)
+        if bad:
+            k, msg = bad
+            raise InputError(None, msg, "groups" if k is None else f"groups[{k}]")
+        object.__setattr__(self, "groups", tuple(int(g) for g in groups))
+        if not isinstance(self.params, Mapping):
+            raise InputError(None, f"expected an object, got {_short(self.params)}", "params")
+        object.__setattr__(self, "params", _plain(self.params))
+        if not isinstance(self.name, str):
+            raise InputError(None, f"expected a string, got {_short(self.name)}", "name")
+        if not isinstance(self.visible, (bool, np.bool_)):
+            raise InputError(None, f"expected true or false, got {_short(self.visible)}", "visible")
+        object.__setattr__(self, "visible", bool(self.visible))
+        object.__setattr__(self, "extra", _plain(self.extra))
+
+    @property
+    def label(self) -> str:
+        """``name``, or the kind and groups when unnamed."""
+        return self.name or f"{self.kind} {list(self.groups)}"
+
+
+# --------------------------------------------------------------------------- history
+
+
+@dataclass
+class _Command:
+    text: str
+    apply: Callable[[], None]
+    revert: Callable[[], None]
+    modifies_file: bool = True
+    serial: int = 0
+
+
+class Session:
+    """Strokes, pen groups and primitives, with undo/redo and change events.
+
+    Parameters
+    ----------
+    strokes : iterable of Stroke
+    primitives : iterable of Primitive
+    groups : iterable of Group
+        Names/colours of groups; every group a stroke or primitive refers to
+        that is missing here is created with the next palette colour.
+    path : str or PathLike, optional
+        The session file (None for an unsaved session).
+    extra : dict, optional
+        Unknown top-level keys of the file; written back.
+    history_limit : int
+        Most undo steps kept.
+
+    Not thread-safe: mutate it from one thread (the GUI's); a fitting worker
+    hands its FitResult back to that thread, which calls
+    :meth:`set_primitive_result`.  Because values are immutable, a worker may
+    read a snapshot (``session.strokes``) taken on that thread.
+
+    Attributes
+    ----------
+    events : EventEmitter
+        Connect views here (see :mod:`sketchfit.session.events`).
+    path : Path or None
+    extra : dict
+    """
+
+    def __init__(self, strokes: Iterable[Stroke] = (), primitives: Iterable[Primitive] = (),
+                 groups: Iterable[Group] = (), *, path: str | PathLike | None = None,
+                 extra: Mapping | None = None, history_limit: int = 1000):
+        self.events = EventEmitter(self)
+        self._strokes: list[Stroke] = []
+        self._groups: dict[int, Group] = {}
+        self._primitives: list[Primitive] = []
+        self.path: Path | None = None
+        self.extra: dict = {}
+        self.history_limit = int(history_limit)
+        self._undo: list[_Command] = []
+        self._redo: list[_Command] = []
+        self._serial = 0
+        self._base = 0      # the position of the oldest state still reachable by undo
+        self._saved = 0     # the position mark_saved() recorded
+        self._unsaved = False  # a change outside the history (visibility) since the save
+        self._busy = False
+        self._set_content(strokes, primitives, groups, path, extra)
+
+    def _set_content(self, strokes, primitives, groups, path, extra) -> None:
+        strokes, primitives, groups = list(strokes), list(primitives), list(groups)
+        for kind, items in ((Stroke, strokes), (Primitive, primitives), (Group, groups)):
+            for item in items:
+                if not isinstance(item, kind):
+                    raise TypeError(f"expected {kind.__name__}, got {type(item).__name__}")
+        by_id: dict[int, Group] = {}
+        for g in groups:
+            if g.id in by_id:
+                raise InputError(None, f"group {g.id} is defined twice", "groups")
+            by_id[g.id] = g
+        self._strokes, self._groups, self._primitives = strokes, by_id, primitives
+        used = {s.group for s in strokes} | {g for p in primitives for g in p.groups}
+        for gid in sorted(used - set(by_id)):
+            self._groups[gid] = self._default_group(gid)
+        self.path = None if path is None else Path(path)
+        self.extra = copy.deepcopy(dict(extra or {}))
+
+    # ------------------------------------------------------------------ read access
+
+    @property
+    def strokes(self) -> tuple[Stroke, ...]:
+        """All strokes, in drawing order (a snapshot; mutate through the commands)."""
+        return tuple(self._strokes)
+
+    @property
+    def groups(self) -> Mapping[int, Group]:
+        """Group id -> :class:`Group`, a read-only live view."""
+        return MappingProxyType(self._groups)
+
+    @property
+    def primitives(self) -> tuple[Primitive, ...]:
+        """All primitives, in session order (the order of ``fit``'s outputs)."""
+        return tuple(self._primitives)
+
+    def __repr__(self) -> str:
+        return (f"Session({len(self._strokes)} strokes, {len(self._groups)} groups, "
+                f"{len(self._primitives)} primitives, path={str(self.path)!r}, dirty={self.dirty})")
+
+    def strokes_of_group(self, group: int) -> list[Stroke]:
+        """The strokes of pen group ``group``, in drawing order."""
+        return [s for s in self._strokes if s.group == group]
+
+    def strokes_on_image(self, image: str) -> list[Stroke]:
+        """The strokes drawn on photo ``image``, in drawing order."""
+        return [s for s in self._strokes if s.image == image]
+
+    def find_strokes(self, predicate: Callable[[Stroke], bool]) -> list[int]:
+        """Indices of the strokes for which ``predicate(stroke)`` is true."""
+        return [i for i, s in enumerate(self._strokes) if predicate(s)]
+
+    def groups_on_image(self, image: str) -> list[int]:
+        """Sorted ids of the groups with at least one stroke on ``image``."""
+        return sorted({s.group for s in self._strokes if s.image == image})
+
+    def images_of_group(self, group: int) -> list[str]:
+        """Sorted names of the photos ``group`` has strokes on."""
+        return sorted({s.image for s in self._strokes if s.group == group})
+
+    def marked_images(self) -> list[str]:
+        """Sorted names of the photos that carry at least one stroke."""
+        return sorted({s.image for s in self._strokes})
+
+    def next_color(self) -> str:
+        """The first palette colour no group uses yet (cycling once all are used)."""
+        used = {g.color.lower() for g in self._groups.values()}
+        for c in DEFAULT_PALETTE:
+            if c not in used:
+                return c
+        return DEFAULT_PALETTE[len(self._groups) % len(DEFAULT_PALETTE)]
+
+    def next_group_id(self) -> int:
+        """One more than the largest group id (0 for a session without groups)."""
+        return max(self._groups, default=-1) + 1
+
+    def _default_group(self, gid: int) -> Group:
+        return Group(id=gid, name=f"group {gid}", color=self.next_color())
+
+    def group(self, group: int) -> Group:
+        """The group ``group``, created (name ``"group N"``, next palette colour) on first use.
+
+        The creation is not an undoable command and does not make the session
+        dirty: it is what happens when the user picks a new pen.
+        """
+        g = self._groups.get(group)
+        if g is not None:
+            return g
+        if not _is_int(group):
+            raise TypeError(f"group ids are integers, got {group!r}")
+        with self._changing():
+            g = self._default_group(int(group))
+            self._put_group(g)
+        return g
+
+    # ------------------------------------------------------------------ history
+
+    @property
+    def can_undo(self) -> bool:
+        return bool(self._undo)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._redo)
+
+    @property
+    def undo_text(self) -> str:
+        """What :meth:`undo` would undo (``""`` if nothing), e.g. ``"Erase 3 strokes"``."""
+        return self._undo[-1].text if self._undo else ""
+
+    @property
+    def redo_text(self) -> str:
+        return self._redo[-1].text if self._redo else ""
+
+    def undo(self) -> bool:
+        """Undo the last command; False if there was nothing to undo."""
+        if not self._undo:
+            return False
+        with self._changing():
+            cmd = self._undo.pop()
+            cmd.revert()
+            self._redo.append(cmd)
+        self._emit("undo_changed")
+        return True
+
+    def redo(self) -> bool:
+        """Redo the last undone command; False if there was nothing to redo."""
+        if not self._redo:
+            return False
+        with self._changing():
+            cmd = self._redo.pop()
+            cmd.apply()
+            self._undo.append(cmd)
+        self._emit("undo_changed")
+        return True
+
+    def clear_history(self) -> None:
+        """Forget the undo/redo stacks (the dirty flag is kept)."""
+        with self._changing():
+            was_dirty = self.dirty
+            self._undo.clear()
+            self._redo.clear()
+            self._serial += 1
+            self._base = self._serial
+            if was_dirty:
+                self._unsaved = True
+            else:
+                self._saved = self._base
+        self._emit("undo_changed")
+
+    # ------------------------------------------------------------------ dirty
+
+    def _position(self) -> int:
+        return self._undo[-1].serial if self._undo else self._base
+
+    @property
+    def dirty(self) -> bool:
+        """True when the session differs from what was last saved (or loaded)."""
+        if self._unsaved:
+            return True
+        saved = self._saved
+        if saved == self._position():
+            return False
+        # The saved state is behind us (in the undo stack) or ahead (in the redo
+        # stack); dirty if a command in between changes what is written.
+        if saved == self._base:
+            between = self._undo
+        else:
+            undo_serials = [c.serial for c in self._undo]
+            redo_serials = [c.serial for c in self._redo]
+            if saved in undo_serials:
+                between = self._undo[undo_serials.index(saved) + 1:]
+            elif saved in redo_serials:
+                between = self._redo[redo_serials.index(saved):]
+            else:  # on a discarded redo branch, or older than the history kept
+                return True
+        return any(c.modifies_file for c in between)
+
+    def mark_saved(self, path: str | PathLike | None = None) -> None:
+        """Record the current state as saved (to ``path`` if given): ``dirty`` becomes False."""
+        with self._changing():
+            if path is not None:
+                self.path = Path(path)
+            self._saved = self._position()
+            self._unsaved = False
+
+    def mark_modified(self) -> None:
+        """Make the session dirty without a command (e.g. it was recovered from an autosave)."""
+        with self._changing():
+            self._unsaved = True
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _emit(self, type: str, **payload: Any) -> None:
+        self.events.emit(Event(type, source=self, **payload))
+
+    @contextlib.contextmanager
+    def _changing(self) -> Iterator[None]:
+        # A callback that mutates the session while a change is being applied
+        # would interleave with it; refuse (the emitter logs the error and the
+        # change completes normally).
+        if self._busy:
+            raise RuntimeError("the session cannot be changed from inside one of its event callbacks")
+        was_dirty = self.dirty
+        self._busy = True
+        try:
+            yield
+        finally:
+            self._busy = False
+        if self.dirty != was_dirty:
+            self._emit("dirty_changed", value=self.dirty)
+
+    def _execute(self, cmd: _Command) -> None:
+        with self._changing():
+            cmd.apply()
+            self._serial += 1
+            cmd.serial = self._serial
+            self._undo.append(cmd)
+            self._redo.clear()
+            if len(self._undo) > self.history_limit > 0:
+                dropped = self._undo[: len(self._undo) - self.history_limit]
+                del self._undo[: len(dropped)]
+                self._base = dropped[-1].serial
+        self._emit("undo_changed")
+
+    def _insert_strokes(self, pairs: list[tuple[int, Stroke]]) -> None:
+        for i, s in sorted(pairs, key=lambda p: p[0]):
+            self._strokes.insert(i, s)
+            self._emit("stroke_added", index=i, stroke=s)
+        self._emit("strokes_changed", indices=tuple(sorted(i for i, _ in pairs)))
+
+    def _remove_strokes(self, indices: list[int]) -> list[tuple[int, Stroke]]:
+        removed = []
+        for i in sorted(indices, reverse=True):
+            s = self._strokes.pop(i)
+            removed.append((i, s))
+            self._emit("stroke_removed", index=i, stroke=s)
+        self._emit("strokes_changed", indices=tuple(sorted(indices)))
+        return removed[::-1]
+
+    def _put_group(self, g: Group) -> Group | None:
+        old = self._groups.get(g.id)
+        self._groups[g.id] = g
+        if old is None:
+            self._emit("group_added", group=g)
+        else:
+            changes = tuple(f.name for f in dataclasses.fields(Group)
+                            if getattr(old, f.name) != getattr(g, f.name))
+            self._emit("group_changed", group=g, changes=changes)
+        return old
+
+    def _restore_group(self, gid: int, old: Group | None) -> None:
+        if old is None:
+            g = self._groups.pop(gid)
+            self._emit("group_removed", group=g)
+        else:
+            self._put_group(old)
+
+    def _ensure_groups(self, ids: Iterable[int], made: dict[int, Group]) -> list[int]:
+        """Create missing groups; return the ids created (for the command's revert).
+
+        ``made`` keeps the groups a command created, so a redo brings back the
+        very same group (name, colour) rather than a fresh palette pick.
+        """
+        created = []
+        for gid in ids:
+            if gid not in self._groups:
+                if gid not in made:
+                    made[gid] = self._default_group(gid)
+                self._put_group(made[gid])
+                created.append(gid)
+        return created
+
+    def _drop_groups(self, ids: list[int]) -> None:
+        for gid in reversed(ids):
+            self._restore_group(gid, None)
+
+    def _insert_primitive(self, i: int, p: Primitive) -> None:
+        self._primitives.insert(i, p)
+        self._emit("primitive_added", index=i, primitive=p)
+
+    def _remove_primitive(self, i: int) -> Primitive:
+        p = self._primitives.pop(i)
+        self._emit("primitive_removed", index=i, primitive=p)
+        return p
+
+    def _set_primitive(self, i: int, p: Primitive) -> None:
+        old = self._primitives[i]
+        self._primitives[i] = p
+        changes = []
+        for f in dataclasses.fields(Primitive):
+            a, b = getattr(old, f.name), getattr(p, f.name)
+            # Results are compared by identity: a FitResult holds arrays and a mesh.
+            if (a is not b) if f.name == "result" else (a != b):
+                changes.append(f.name)
+        self._emit("primitive_changed", index=i, primitive=p, changes=tuple(changes))
+
+    def _check_busy(self) -> None:
+        if self._busy:
+            raise RuntimeError("the session cannot be changed from inside one of its event callbacks")
+
+    def _group_or_raise(self, group: int) -> Group:
+        try:
+            return self._groups[group]
+        except (KeyError, TypeError):
+            raise KeyError(f"no group {group!r}; the session has groups {sorted(self._groups)}") from None
+
+    def _primitive_index(self, index: int) -> int:
+        if not _is_int(index) or not 0 <= index < len(self._primitives):
+            raise IndexError(f"no primitive {index!r}; the session has {len(self._primitives)}")
+        return int(index)
+
+    # ------------------------------------------------------------------ stroke commands
+
+    def add_stroke(self, stroke: Stroke, index: int | None = None) -> int:
+        """Add ``stroke`` (at the end, or at ``index``); returns its index.
+
+        Its group is created (next palette colour) if it does not exist yet;
+        undo removes that group again.
+        """
+        self._check_busy()
+        if not isinstance(stroke, Stroke):
+            raise TypeError(f"expected a Stroke, got {type(stroke).__name__}")
+        i = len(self._strokes) if index is None else int(index)
+        if not 0 <= i <= len(self._strokes):
+            raise IndexError(f"stroke index {index} out of range 0..{len(self._strokes)}")
+        created: list[int] = []
+        made: dict[int, Group] = {}
+
+        def apply() -> None:
+            created[:] = self._ensure_groups([stroke.group], made)
+            self._insert_strokes([(i, stroke)])
+
+        def revert() -> None:
+            self._remove_strokes([i])
+            self._drop_groups(created)
+
+        self._execute(_Command("Add stroke", apply, revert))
+        return i
+
+    def erase_strokes(self, which: Iterable[int] | Callable[[Stroke], bool],
+                      text: str | None = None) -> list[int]:
+        """Remove strokes (the GUI's eraser); returns the removed indices, ascending.
+
+        Parameters
+        ----------
+        which : iterable of int, (n_strokes,) bool array, or callable(Stroke) -> bool
+            Indices into :attr:`strokes`, a mask, or a predicate selecting strokes.
+        text : str, optional
+            The undo text (default ``"Erase N strokes"``).
+
+        Nothing (no command, no event) when no stroke is selected.
+        """
+        self._check_busy()
+        if callable(which):
+            idx = [i for i, s in enumerate(self._strokes) if which(s)]
+        elif isinstance(which, np.ndarray) and which.dtype == bool:
+            if which.shape != (len(self._strokes),):
+                raise IndexError(f"a mask of {len(self._strokes)} strokes was expected, got shape {which.shape}")
+            idx = np.flatnonzero(which).tolist()
+        else:
+            idx = sorted({int(i) for i in which})
+            bad = [i for i in idx if not 0 <= i < len(self._strokes)]
+            if bad:
+                raise IndexError(f"no stroke {bad[0]}; the session has {len(self._strokes)}")
+        if not idx:
+            return []
+        pairs = [(i, self._strokes[i]) for i in idx]
+        text = text or (f"Erase {len(idx)} strokes" if len(idx) > 1 else "Erase stroke")
+        self._execute(_Command(text, lambda: self._remove_strokes(idx),
+                               lambda: self._insert_strokes(pairs)))
+        return idx
+
+    def clear_group(self, group: int) -> list[int]:
+        """Erase every stroke of ``group`` (the group itself stays); returns the removed indices."""
+        name = self._groups[group].name if group in self._groups else f"group {group}"
+        return self.erase_strokes(lambda s: s.group == group, text=f"Clear {name}")
+
+    # ------------------------------------------------------------------ group commands
+
+    def add_group(self, name: str | None = None, color: str | None = None,
+                  id: int | None = None) -> Group:
+        """Add a pen group (default id: :meth:`next_group_id`, colour: :meth:`next_color`)."""
+        self._check_busy()
+        gid = self.next_group_id() if id is None else id
+        if _is_int(gid) and gid in self._groups:
+            raise ValueError(f"group {gid} exists already")
+        g = Group(id=gid, name=f"group {gid}" if name is None else name,
+                  color=self.next_color() if color is None else color)
+        old: list[Group | None] = [None]
+
+        def apply() -> None:
+            # The id can have been taken meanwhile by an implicit group() (after
+            # an undo): replace it, and give it back on revert.
+            old[0] = self._put_group(g)
+
+        self._execute(_Command(f"Add {g.name}", apply, lambda: self._restore_group(g.id, old[0])))
+        return g
+
+    def _change_group(self, group: int, text: str, **changes: Any) -> Group:
+        self._check_busy()
+        old = self._group_or_raise(group)
+        new = dataclasses.replace(old, **changes)
+        if new == old:
+            return old
+        self._execute(_Command(text, lambda: self._put_group(new), lambda: self._put_group(old)))
+        return new
+
+    def rename_group(self, group: int, name: str) -> Group:
+        """Rename ``group`` (undoable)."""
+        return self._change_group(group, f"Rename {self._group_or_raise(group).name}", name=name)
+
+    def set_group_color(self, group: int, color: str) -> Group:
+        """Set the pen colour (``"#rrggbb"``) of ``group`` (undoable)."""
+        return self._change_group(group, f"Change colour of {self._group_or_raise(group).name}",
+                                  color=color)
+
+    def set_group_visible(self, group: int, visible: bool) -> Group:
+        """Show or hide ``group``'s strokes.  Not undoable (a view setting), but saved: makes the session dirty."""
+        old = self._group_or_raise(group)
+        new = dataclasses.replace(old, visible=visible)
+        if new != old:
+            with self._changing():
+                self._put_group(new)
+                self._unsaved = True
+        return new
+
+    def remove_group(self, group: int) -> list[int]:
+        """Remove ``group`` and all its strokes (undoable); returns the removed stroke indices.
+
+        Raises ValueError while a primitive uses the group.
+        """
+        self._check_busy()
+        g = self._group_or_raise(group)
+        users = [i for i, p in enumerate(self._primitives) if group in p.groups]
+        if users:
+            raise ValueError(f"{g.name} is used by primitive {users[0]} "
+                             f"({self._primitives[users[0]].label}); delete that first")
+        idx = [i for i, s in enumerate(self._strokes) if s.group == group]
+        pairs = [(i, self._strokes[i]) for i in idx]
+
+        def apply() -> None:
+            if idx:
+                self._remove_strokes(idx)
+            self._restore_group(group, None)
+
+        def revert() -> None:
+            self._put_group(g)
+            if pairs:
+                self._insert_strokes(pairs)
+
+        self._execute(_Command(f"Remove {g.name}", apply, revert))
+        return idx
+
+    # ------------------------------------------------------------------ primitive commands
+
+    def add_primitive(self, kind: str, groups: Iterable[int], params: Mapping | None = None,
+                      name: str = "") -> int:
+        """Add a primitive to fit; returns its index.
+
+        Raises
+        ------
+        InputError
+            Unknown ``kind``, or not the number of groups the kind takes
+            (one for ellipsoid, cylinder, plane; two for interpolate, extrude).
+        """
+        self._check_busy()
+        groups = list(groups) if not isinstance(groups, (list, tuple)) else groups
+        p = Primitive(kind=kind, groups=groups, params=dict(params or {}), name=name)
+        i = len(self._primitives)
+        created: list[int] = []
+        made: dict[int, Group] = {}
+
+        def apply() -> None:
+            created[:] = self._ensure_groups(p.groups, made)
+            self._insert_primitive(i, p)
+
+        def revert() -> None:
+            self._remove_primitive(i)
+            self._drop_groups(created)
+
+        self._execute(_Command(f"Add {kind}", apply, revert))
+        return i
+
+    def set_primitive_result(self, index: int, result: Any) -> Primitive:
+        """Store a fit result on primitive ``index``.
+
+        Undoable (undo restores the previous result), but it does not make the
+        session dirty: results are not saved.
+        """
+        self._check_busy()
+        i = self._primitive_index(index)
+        old = self._primitives[i]
+        new = dataclasses.replace(old, result=result)
+        self._execute(_Command(f"Fit {old.label}", lambda: self._set_primitive(i, new),
+                               lambda: self._set_primitive(i, old), modifies_file=False))
+        return new
+
+    def update_primitive(self, index: int, **changes: Any) -> Primitive:
+        """Change ``name``, ``params``, ``kind`` or ``groups`` of primitive ``index`` (undoable).
+
+        ``kind`` and ``groups`` are validated together (:class:`InputError`).
+        The stored result is kept; re-fitting is the caller's decision.
+        """
+        self._check_busy()
+        allowed = {"name", "params", "kind", "groups"}
+        unknown = set(changes) - allowed
+        if unknown:
+            raise TypeError(f"cannot update {sorted(unknown)}; allowed: {sorted(allowed)} "
+                            f"(visibility: set_primitive_visible, result: set_primitive_result)")
+        i = self._primitive_index(index)
+        old = self._primitives[i]
+        if "groups" in changes:
+            changes["groups"] = tuple(changes["groups"]) if not isinstance(
+                changes["groups"], (list, tuple)) else changes["groups"]
+        new = dataclasses.replace(old, **changes)
+        if new == old:
+            return old
+        created: list[int] = []
+        made: dict[int, Group] = {}
+
+        def apply() -> None:
+            created[:] = self._ensure_groups(new.groups, made)
+            self._set_primitive(i, new)
+
+        def revert() -> None:
+            self._set_primitive(i, old)
+            self._drop_groups(created)
+
+        self._execute(_Command(f"Edit {old.label}", apply, revert))
+        return new
+
+    def set_primitive_visible(self, index: int, visible: bool) -> Primitive:
+        """Show or hide primitive ``index``.  Not undoable (a view setting), but saved: makes the session dirty."""
+        i = self._primitive_index(index)
+        old = self._primitives[i]
+        new = dataclasses.replace(old, visible=visible)
+        if new != old:
+            with self._changing():
+                self._set_primitive(i, new)
+                self._unsaved = True
+        return new
+
+    def delete_primitive(self, index: int) -> Primitive:
+        """Remove primitive ``index`` (undoable: undo puts it back, with its result)."""
+        self._check_busy()
+        i = self._primitive_index(index)
+        p = self._primitives[i]
+        self._execute(_Command(f"Delete {p.label}", lambda: self._remove_primitive(i),
+                               lambda: self._insert_primitive(i, p)))
+        return p
+
+    # ------------------------------------------------------------------ whole session
+
+    def replace(self, other: "Session") -> None:
+        """Take over ``other``'s content, path and dirty state (opening a file); clears the history.
+
+        Emits ``reset`` (views rebuild everything), then ``undo_changed``.
+        """
+        if not isinstance(other, Session):
+            raise TypeError(f"expected a Session, got {type(other).__name__}")
+        with self._changing():
+            self._set_content(other._strokes, other._primitives, other._groups.values(),
+                              other.path, other.extra)
+            self._undo.clear()
+            self._redo.clear()
+            self._serial += 1
+            self._base = self._saved = self._serial
+            self._unsaved = other.dirty
+            self._emit("reset")
+        self._emit("undo_changed")
