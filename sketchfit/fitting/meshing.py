@@ -52,39 +52,50 @@ def grid_faces(n_rows: int, n_cols: int, wrap: bool) -> np.ndarray:
     return np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]).astype(np.int64)
 
 
-def sphere_grid(resolution: int) -> tuple[np.ndarray, np.ndarray]:
-    """A UV unit sphere without degenerate pole triangles.
+def sphere_cap_grid(resolution: int, theta_max: float = np.pi) -> tuple[np.ndarray, np.ndarray]:
+    """A UV grid of the unit sphere's cap ``angle from +z <= theta_max``, no degenerate triangles.
+
+    The +z pole is a triangle fan; the -z pole gets one too when the cap is
+    the whole sphere.  Winding is outward; :func:`clean_mesh` re-checks it
+    against the vertex normals anyway.
 
     Parameters
     ----------
     resolution : int
-        Number of segments around the z axis (>= 8); ``resolution // 2``
-        latitude bands.
+        Segments around the z axis (>= 8).  Latitude bands: about
+        ``resolution / 2`` per half turn, scaled to ``theta_max`` (>= 4).
+    theta_max : float
+        Radians in (0, pi].
 
     Returns
     -------
     vertices : (m, 3) float
         Points of the unit sphere.
     faces : (k, 3) int
-        Triangles with outward winding.
     """
     n_lon = max(int(resolution), 8)
-    n_lat = max(n_lon // 2, 4)
-    theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]          # rings, poles excluded
+    theta_max = float(min(max(theta_max, 1e-3), np.pi))
+    full = theta_max >= np.pi - 1e-9
+    n_lat = max(int(np.ceil(0.5 * n_lon * theta_max / np.pi)), 4)
+    theta = np.linspace(0.0, theta_max, n_lat + 1)[1:]
+    if full:
+        theta = theta[:-1]                       # the south pole is a single vertex
     phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
     ring = np.stack([st * np.cos(phi), st * np.sin(phi), np.broadcast_to(ct, (len(theta), n_lon))], axis=-1)
-    # Rows run from the north pole (z = +1) downwards, i.e. along -z; grid_faces
-    # expects rows along +axis, so build the rings from the south pole up.
-    ring = ring[::-1].reshape(-1, 3)
-    faces = [grid_faces(len(theta), n_lon, wrap=True)]
-    south, north = len(ring), len(ring) + 1
+    ring = ring.reshape(-1, 3)
+    faces = [grid_faces(len(theta), n_lon, wrap=True)] if len(theta) > 1 else []
     j = np.arange(n_lon)
     jn = (j + 1) % n_lon
-    first, last = 0, (len(theta) - 1) * n_lon
-    faces.append(np.column_stack([np.full(n_lon, south), first + jn, first + j]))
-    faces.append(np.column_stack([np.full(n_lon, north), last + j, last + jn]))
-    vertices = np.vstack([ring, [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]])
+    north = len(ring)
+    faces.append(np.column_stack([np.full(n_lon, north), j, jn]))
+    extra = [[0.0, 0.0, 1.0]]
+    if full:
+        south = north + 1
+        last = (len(theta) - 1) * n_lon
+        faces.append(np.column_stack([np.full(n_lon, south), last + jn, last + j]))
+        extra.append([0.0, 0.0, -1.0])
+    vertices = np.vstack([ring, extra])
     return vertices, np.concatenate(faces).astype(np.int64)
 
 
@@ -328,3 +339,94 @@ def triangulate_polygon(polygon, spacing: float) -> tuple[np.ndarray, np.ndarray
     faces = faces.copy()
     faces[cross < 0] = faces[cross < 0][:, ::-1]
     return uv, faces.astype(np.int64)
+
+
+# -- input checks shared by the three whole-surface fits ---------------------------------
+
+def reject_unknown(kind: str, unknown: dict, known: tuple[str, ...]) -> None:
+    """Raise :class:`sketchfit.errors.InputError` for unknown session ``params`` keys.
+
+    Parameters
+    ----------
+    kind : str
+        The primitive kind (for the message).
+    unknown : dict
+        Keyword arguments the fit does not know.
+    known : tuple of str
+        The keys it does know.
+    """
+    if unknown:
+        from sketchfit.errors import InputError
+
+        key = sorted(unknown)[0]
+        raise InputError(None, f"unknown parameter {key!r} for a {kind} (known: {', '.join(known)})",
+                         field=f"primitives[].params.{key}")
+
+
+def check_points(kind: str, points, normals=None, min_points: int = 10):
+    """Validate fitting input; returns ``(points, normals, None)`` or ``(None, None, reason)``.
+
+    Parameters
+    ----------
+    kind : str
+    points : (n, 3) float
+    normals : (n, 3) float or None
+    min_points : int
+        Fewer points (or fewer distinct points) is a failure.
+
+    Returns
+    -------
+    points : (n, 3) float or None
+    normals : (n, 3) float or None
+        Unit length; rows that were zero or not finite are set to zero (ignored).
+    reason : str or None
+        Why the input cannot be fitted.
+    """
+    try:
+        P = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        return None, None, f"{kind}: points are not numbers"
+    if P.ndim != 2 or P.shape[1] != 3:
+        return None, None, f"{kind}: points must have shape (n, 3), not {P.shape}"
+    if not np.all(np.isfinite(P)):
+        return None, None, f"{kind}: points contain NaN or infinite coordinates"
+    if len(P) < min_points:
+        return None, None, f"{kind}: {len(P)} points, at least {min_points} are needed"
+    if not np.any(np.ptp(P, axis=0) > 0):
+        return None, None, f"{kind}: all {len(P)} points are identical"
+    # Counting distinct rows sorts them; only worth it when few points could all be repeats.
+    n_distinct = len(np.unique(P, axis=0)) if len(P) < 100 * min_points else len(P)
+    if n_distinct == 1:
+        return None, None, f"{kind}: all {len(P)} points are identical"
+    if n_distinct < min_points:
+        return None, None, f"{kind}: only {n_distinct} distinct points, at least {min_points} are needed"
+    N = None
+    if normals is not None:
+        N = np.asarray(normals, dtype=float)
+        if N.shape != P.shape:
+            return None, None, f"{kind}: normals must have the shape of points {P.shape}, not {N.shape}"
+        N = np.where(np.isfinite(N), N, 0.0)
+        norm = np.linalg.norm(N, axis=1, keepdims=True)
+        N = np.where(norm > 1e-12, N / np.where(norm > 1e-12, norm, 1.0), 0.0)
+        if not np.any(norm > 1e-12):
+            N = None
+    return P, N, None
+
+
+def seen_from_inside(normals, outward) -> bool:
+    """True when most given normals point against the surface's outward normals.
+
+    The given normals face the cameras; if most of them point inwards (a
+    pipe or a bowl seen from inside) the mesh should face inwards too.
+
+    Parameters
+    ----------
+    normals : (n, 3) float or None
+    outward : (n, 3) float
+        Outward normals of the fitted surface at the same points.
+    """
+    if normals is None:
+        return False
+    d = np.einsum("ij,ij->i", normals, outward)
+    d = d[d != 0]
+    return bool(len(d) and np.count_nonzero(d < 0) > 0.5 * len(d))

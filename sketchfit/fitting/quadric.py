@@ -32,16 +32,23 @@ Decisions on the paper's text:
   it is the paper's formula literally (``sigma`` applied to the raw sum), which
   :func:`fit_quadric_map_direct` also computes, as the exactness reference.
 
-The default ``sigma`` (:data:`DEFAULT_SIGMA`) was chosen by an experiment
-(``benchmarks/bench_fitting.py --sigma-sweep``): ellipsoids with radii ratios
-up to 1:0.6, seen over a quarter of their surface, half a surface and small
-caps, noise 0.5-2 % of the mean radius, sigma swept over 1..1000 (normalised
-units).  Small sigma keeps small caps ellipsoidal but biases the radii towards
-a sphere; large sigma removes the bias but lets noisy small caps become
-hyperboloids.  ``sigma = 30`` was the value where the quarter-surface radii
-error was within ~1 % of its large-sigma floor while every cap of half-angle
->= 20 degrees at 1 % noise still gave an ellipsoid; see the sweep table in the
-report of issue 4.
+The default ``sigma`` (:data:`DEFAULT_SIGMA` = 30) was chosen by an experiment
+(``python3 benchmarks/bench_fitting.py --sigma-sweep``; 2000 points, 10
+seeds, noise 0.5/1/2 % of the mean radius, sigma in 1..100 normalised units,
+plain algebraic least squares for comparison).  Median max-radius error:
+
+- a quarter of an ellipsoid with radii (1, 0.9, 0.8) (a 90 degree lune, pole
+  to pole): sigma 3: 13 %, 10: 4 %, 30: 1.0 / 2.4 / 7.6 %, 100: 0.5 / 1.9 / 7.6 %;
+- a 45 degree cap of a sphere: sigma 3: 1 / 4 / 13 %, 30: 25 / 53 / 75 %;
+- caps of 10-20 degrees: every MAP fit (any sigma) is an ellipsoid, while
+  plain least squares gives a hyperboloid in 10-90 % of the seeds.
+
+So the prior always does what the paper wants it for (no two-sheeted or
+open quadrics from a small patch), but the sphere bias is a real trade-off:
+small sigma is right for sphere-like caps, large sigma for elongated
+ellipsoids seen over a large part.  30 is the smallest value that keeps
+quarter surfaces of mildly elongated ellipsoids within ~3 % at 1 % noise;
+for a small, sphere-like cap pass a smaller ``sigma`` (3-5).
 """
 
 from __future__ import annotations
@@ -199,6 +206,40 @@ class Quadric:
         return not isinstance(self.ellipsoid(), str)
 
 
+def monomial_scatter(points, center=None, scale: float = 1.0, chunk: int = 16384) -> np.ndarray:
+    """``X^T X`` of the monomials of ``(points - center) / scale``, without forming ``X``.
+
+    Works through the points in blocks so that the (n, 10) monomial matrix
+    never exists in full (for 1e5 points that allocation alone costs more
+    than the product here).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    center : (3,) float, optional
+        Subtracted first (default: nothing).
+    scale : float
+        Divided by after centring.
+    chunk : int
+        Rows per block.
+
+    Returns
+    -------
+    S : (10, 10) float
+    """
+    z = np.asarray(points, dtype=float).reshape(-1, 3)
+    S = np.zeros((10, 10))
+    for i in range(0, len(z), chunk):
+        block = z[i:i + chunk]
+        if center is not None:
+            block = block - center
+        if scale != 1.0:
+            block = block / scale
+        X = quadric_monomials(block)
+        S += X.T @ X
+    return S
+
+
 def _prior_matrix(prior_precision) -> np.ndarray:
     if prior_precision is None:
         return np.eye(6)
@@ -275,8 +316,10 @@ def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
         Data weight against the sphere prior: smaller is rounder.  With
         ``normalise=True`` it is in normalised units (see below) and the
         default :data:`DEFAULT_SIGMA` was chosen by experiment (module
-        docstring); ``sigma -> inf`` tends to plain algebraic least squares
-        (the smallest singular vector of ``X``).
+        docstring).  ``sigma -> inf`` tends to ``M^-1 [vec(I); 0]``, i.e.
+        algebraic least squares under the trace constraint
+        ``a11 + a22 + a33 = 1``: close to, but not exactly, the plain
+        smallest singular vector of ``X`` (:func:`fit_quadric_lstsq`).
     prior_precision : None, float, (6,) or (6, 6) float
         ``J``, the precision of the prior on ``(a11, a22, a33, a12, a13, a23)``
         around the identity; None is the identity.
@@ -314,14 +357,18 @@ def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
     rhs = np.zeros(10)
     rhs[:6] = J @ SPHERE_PRIOR_MEAN
     if not normalise:
-        X = quadric_monomials(z)
-        return Quadric.from_psi(_solve_psd(sigma ** 2 * (X.T @ X) + E, rhs))
-    m = z.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((z - m) ** 2, axis=1))))
-    if s == 0.0:
+        return Quadric.from_psi(_solve_psd(sigma ** 2 * monomial_scatter(z) + E, rhs))
+    n = len(z)
+    m = (np.ones(n) @ z) / n                # BLAS; z.mean(axis=0) is several times slower on (n, 3)
+    # One pass over the centred points; the scale comes from the (z, z) block
+    # (its trace is the sum of squared radii) and is applied afterwards:
+    # entry (i, j) of the scatter scales as s^-(deg_i + deg_j).
+    S = monomial_scatter(z, m, 1.0)
+    s = float(np.sqrt(np.trace(S[6:9, 6:9]) / n))
+    if s <= 1e-12 * max(float(np.abs(m).max()), 1e-300):
         s = 1.0  # all points identical: nothing to scale; the prior decides
-    X = quadric_monomials((z - m) / s)
-    M = (X.T @ X) / len(z)
+    deg = np.array([2, 2, 2, 2, 2, 2, 1, 1, 1, 0])
+    M = S * s ** -(deg[:, None] + deg[None, :]).astype(float) / n
     A, b, c = _psi_to_abc(_solve_psd(sigma ** 2 * M + E, rhs))
     Aw = A / s ** 2
     bw = b / s - 2.0 * Aw @ m
@@ -332,8 +379,9 @@ def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
 def fit_quadric_lstsq(points) -> Quadric:
     """Plain algebraic least squares: the smallest right singular vector of ``X``.
 
-    The ``sigma -> inf`` limit of the MAP fit up to scale, without any prior;
-    computed on centred, scaled points and mapped back.  For comparison only.
+    No prior and no constraint but ``|psi| = 1`` (the MAP fit's ``sigma -> inf``
+    limit is the trace-constrained variant, close to this one); computed on
+    centred, scaled points and mapped back.  For comparison only.
 
     Parameters
     ----------
@@ -347,7 +395,10 @@ def fit_quadric_lstsq(points) -> Quadric:
     m = z.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((z - m) ** 2, axis=1)))) or 1.0
     X = quadric_monomials((z - m) / s)
-    _, _, vt = np.linalg.svd(X, full_matrices=False)
-    A, b, c = _psi_to_abc(vt[-1])
+    # The smallest eigenvector of X^T X (= the smallest right singular vector
+    # of X; on normalised data squaring the condition number is harmless, and
+    # LAPACK's SVD of a tall matrix is needlessly slow with some OpenBLAS builds).
+    _, v = np.linalg.eigh(X.T @ X)
+    A, b, c = _psi_to_abc(v[:, 0])
     Aw = A / s ** 2
     return Quadric(Aw, b / s - 2.0 * Aw @ m, c - float(b @ m) / s + float(m @ Aw @ m))

@@ -1,0 +1,483 @@
+"""Cylinder fitting that holds up on partial arcs and outliers.
+
+The paper fits cylinders through the same MAP quadric as ellipsoids.  A
+quadric's algebraic residual is a poor proxy for distance on a partial arc,
+so the quadric only provides one of several axis guesses here, and the
+cylinder itself is fitted geometrically:
+
+1. Centre the points and divide by their RMS radius (all solves below are in
+   those units; results are mapped back to the world).
+2. Axis candidates: the smallest-eigenvalue direction of ``sum n n^T`` (the
+   axis is perpendicular to every surface normal) for the given normals and
+   for normals estimated by local PCA, the near-zero-eigenvalue direction of
+   ``A`` of the MAP quadric and of the plain least-squares quadric, and the
+   three principal directions of the points.
+3. For each candidate: an algebraic circle fit of the cross-section (Taubin,
+   which is nearly unbiased on short arcs, unlike Kasa), then
+   ``scipy.optimize.least_squares`` on the true orthogonal distances
+   ``| |(q - p) x d| - r |`` over axis, centre and radius with a robust loss
+   whose ``f_scale`` is a robust (MAD) noise estimate, twice (the second time
+   with the noise re-estimated from the first fit).
+4. Keep the candidate with the lowest robust cost (all candidates scored with
+   one common scale), re-score all points, call inliers the points within
+   ``inlier_threshold`` noise levels, and refine once more on the inliers.
+
+Large clouds are subsampled for steps 2-3 (``max_points``) and the final
+refinement (``refine_points``), then every point is re-scored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sketchfit.fitting.meshing import (angular_range, check_points, clean_mesh, grid_faces,
+                                       reject_unknown, seen_from_inside)
+from sketchfit.fitting.result import FitResult
+
+_KNOWN = ("elliptic", "angular_trim", "loss", "resolution", "f_scale", "inlier_threshold",
+          "max_points", "refine_points", "max_radius_ratio", "seed")
+_LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+_MAD = 1.4826
+
+
+def _frame(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors u, v with (u, v, d) right-handed and orthonormal."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, d)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def _robust_scale(r: np.ndarray) -> float:
+    return float(_MAD * np.median(np.abs(r - np.median(r))))
+
+
+def taubin_circle(xy: np.ndarray) -> tuple[float, float, float] | None:
+    """Taubin's algebraic circle fit (Chernov's SVD form), centred for conditioning.
+
+    Parameters
+    ----------
+    xy : (n, 2) float
+
+    Returns
+    -------
+    (cx, cy, r) or None
+        None when the points are (numerically) on a line.
+    """
+    c0 = xy.mean(axis=0)
+    X, Y = xy[:, 0] - c0[0], xy[:, 1] - c0[1]
+    Z = X * X + Y * Y
+    zm = Z.mean()
+    if zm <= 0:
+        return None
+    Z0 = (Z - zm) / (2 * np.sqrt(zm))
+    G = np.column_stack([Z0, X, Y])
+    _, v = np.linalg.eigh(G.T @ G)         # smallest right singular vector of G
+    A = v[:, 0].copy()
+    A[0] /= 2 * np.sqrt(zm)
+    a, b1, b2, c = A[0], A[1], A[2], -zm * A[0]
+    if abs(a) < 1e-12 * max(abs(b1), abs(b2), 1e-300):
+        return None
+    cx, cy = -b1 / (2 * a) + c0[0], -b2 / (2 * a) + c0[1]
+    r2 = (b1 * b1 + b2 * b2 - 4 * a * c) / (4 * a * a)
+    if not np.isfinite(r2) or r2 <= 0:
+        return None
+    return float(cx), float(cy), float(np.sqrt(r2))
+
+
+def _axis_from_normals(N: np.ndarray) -> np.ndarray | None:
+    N = N[np.linalg.norm(N, axis=1) > 0.5]
+    if len(N) < 5:
+        return None
+    w, v = np.linalg.eigh(N.T @ N)
+    # The axis is perpendicular to all normals: a clear smallest eigenvalue.
+    return v[:, 0] if w[0] < 0.5 * w[1] else None
+
+
+def _local_normals(Q: np.ndarray, k: int = 12) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(Q))
+    _, idx = cKDTree(Q).query(Q, k=k)
+    nb = Q[idx] - Q[idx].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, v = np.linalg.eigh(cov)
+    return v[:, :, 0]
+
+
+def _quadric_axis(Q: np.ndarray, prior: bool) -> np.ndarray:
+    from sketchfit.fitting.quadric import fit_quadric_lstsq, fit_quadric_map
+
+    q = fit_quadric_map(Q) if prior else fit_quadric_lstsq(Q)
+    w, axes = q.principal_axes()
+    # A cylinder's A has one zero eigenvalue, the other two of the same sign.
+    return axes[int(np.argmin(np.abs(w)))]
+
+
+def _axis_candidates(Q: np.ndarray, N: np.ndarray | None) -> list[np.ndarray]:
+    cands = []
+    if N is not None:
+        a = _axis_from_normals(N)
+        if a is not None:
+            cands.append(a)
+    a = _axis_from_normals(_local_normals(Q))
+    if a is not None:
+        cands.append(a)
+    for prior in (True, False):
+        cands.append(_quadric_axis(Q, prior))
+    C = Q - Q.mean(axis=0)
+    _, v = np.linalg.eigh(C.T @ C)
+    cands.extend(v.T[::-1])
+    out = []
+    for c in cands:
+        c = c / np.linalg.norm(c)
+        if all(abs(c @ o) < np.cos(np.radians(3.0)) for o in out):
+            out.append(c)
+    return out
+
+
+def _axis_from_theta(theta, d0, u0, v0):
+    d = d0 + theta[0] * u0 + theta[1] * v0
+    return d / np.linalg.norm(d)
+
+
+def _circle_residuals(theta, Q, d0, u0, v0):
+    d = _axis_from_theta(theta, d0, u0, v0)
+    W = Q - (theta[2] * u0 + theta[3] * v0)
+    t = W @ d
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", W, W) - t * t, 0.0))
+    return dist - theta[4]
+
+
+def _circle_jacobian(theta, Q, d0, u0, v0):
+    """Analytic Jacobian of :func:`_circle_residuals`, (n, 5)."""
+    dt = d0 + theta[0] * u0 + theta[1] * v0
+    nd = np.linalg.norm(dt)
+    d = dt / nd
+    W = Q - (theta[2] * u0 + theta[3] * v0)
+    t = W @ d
+    h = W - np.outer(t, d)
+    dist = np.maximum(np.linalg.norm(h, axis=1), 1e-300)
+    hu, hv = (h @ u0) / dist, (h @ v0) / dist
+    J = np.empty((len(Q), 5))
+    J[:, 0] = -t * hu / nd
+    J[:, 1] = -t * hv / nd
+    J[:, 2] = -hu
+    J[:, 3] = -hv
+    J[:, 4] = -1.0
+    return J
+
+
+def _ellipse_frame(theta, d0, u0, v0):
+    d = _axis_from_theta(theta, d0, u0, v0)
+    u = u0 - (u0 @ d) * d
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    c, s = np.cos(theta[4]), np.sin(theta[4])
+    return d, c * u + s * v, -s * u + c * v
+
+
+def _ellipse_residuals(theta, Q, d0, u0, v0):
+    from sketchfit.fitting.ellipsoid import ellipsoid_distance
+
+    _, e1, e2 = _ellipse_frame(theta, d0, u0, v0)
+    W = Q - (theta[2] * u0 + theta[3] * v0)
+    return ellipsoid_distance(np.column_stack([W @ e1, W @ e2]), np.abs(theta[5:7]), iterations=45)
+
+
+def _robust_cost(r: np.ndarray, f: float, loss: str) -> float:
+    z = (r / f) ** 2
+    if loss == "soft_l1":
+        rho = 2 * (np.sqrt(1 + z) - 1)
+    elif loss == "huber":
+        rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+    elif loss == "cauchy":
+        rho = np.log1p(z)
+    elif loss == "arctan":
+        rho = np.arctan(z)
+    else:
+        rho = z
+    return float(np.sum(rho))
+
+
+def _refine(fun, x0, Q, args, loss, f_scale, max_nfev=100):
+    from scipy.optimize import least_squares
+
+    jac = _circle_jacobian if fun is _circle_residuals else "2-point"
+    sol = least_squares(fun, x0, jac=jac, args=(Q, *args), loss=loss, f_scale=f_scale, method="trf",
+                        x_scale="jac", max_nfev=max_nfev)
+    return sol.x, int(sol.nfev)
+
+
+def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: bool = False,
+                 loss: str = "soft_l1", resolution: int = 64, f_scale: float | None = None,
+                 inlier_threshold: float = 3.0, max_points: int = 1000, refine_points: int = 3000,
+                 max_radius_ratio: float = 20.0, seed: int = 0, **unknown) -> FitResult:
+    """Fit a (circular or elliptic) cylinder robustly and return its trimmed mesh.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        World coordinates (scene units), n >= 10; may be a partial arc and
+        contain outliers.
+    normals : (n, 3) float, optional
+        Unit normals oriented towards the cameras: one more axis guess
+        (the axis is perpendicular to every normal) and the side the mesh
+        faces (outward unless most normals point to the axis: a pipe seen
+        from inside).
+    elliptic : bool
+        Session key ``elliptic``: fit an elliptic cross-section (``radii``
+        and cross-section ``axes`` in ``params``) instead of a circle.
+    angular_trim : bool
+        Session key ``angular_trim``: also trim the mesh to the angular range
+        the inliers cover around the axis (default False: a full tube).
+    loss : str
+        Session key ``loss``: robust loss of ``scipy.optimize.least_squares``,
+        one of ``"soft_l1"`` (default), ``"huber"``, ``"cauchy"``,
+        ``"arctan"``, ``"linear"``.
+    resolution : int
+        Session key ``resolution``: mesh segments per full turn (default 64);
+        rows along the axis are spaced alike.
+    f_scale : float, optional
+        Session key ``f_scale``: the loss's soft threshold in scene units;
+        default: estimated from the residuals (1.4826 MAD).
+    inlier_threshold : float
+        Session key ``inlier_threshold``: inliers are within this many noise
+        levels of the surface (default 3).
+    max_points, refine_points : int
+        Session keys: subsample sizes for the multi-start search (1000) and
+        the final refinement (3000); every point is re-scored at the end.
+    max_radius_ratio : float
+        Session key ``max_radius_ratio``: fail when the radius exceeds this
+        many times the cross-section's extent (default 20): the points are
+        then (nearly) flat and a plane is the right primitive.
+    seed : int
+        Session key ``seed``: seed of the subsampling.
+
+    Returns
+    -------
+    FitResult
+        ``kind="cylinder"``; ``params``: ``point`` (3,) on the axis at the
+        middle of the inliers, ``axis`` (3,) unit (largest component
+        positive), ``radius`` (or, elliptic, ``radii`` (2,) and ``axes``
+        (2, 3), the cross-section's unit directions), ``extent`` [t0, t1]
+        along ``axis`` from ``point``.  ``rms``: RMS true orthogonal distance
+        of the inliers.  ``extra``: ``inliers`` (n,) bool, ``distances`` (n,)
+        signed, ``noise`` (robust residual scale), ``n_inliers``,
+        ``iterations`` (function evaluations), ``candidates`` (axis guesses
+        tried), ``angular_range`` (radians about ``frame[0]`` towards
+        ``frame[1]``, or None), ``frame`` (2, 3), ``seen_from_inside``.
+        A falsy result with ``reason`` for fewer than 10 points, identical,
+        collinear or (nearly) coplanar points.
+
+    Raises
+    ------
+    sketchfit.errors.InputError
+        For an unknown or invalid session parameter.
+    """
+    from sketchfit.errors import InputError
+
+    reject_unknown("cylinder", unknown, _KNOWN)
+    if loss not in _LOSSES:
+        raise InputError(None, f"loss must be one of {', '.join(_LOSSES)}, not {loss!r}",
+                         field="primitives[].params.loss")
+    for key, v in (("resolution", resolution), ("inlier_threshold", inlier_threshold),
+                   ("max_points", max_points), ("refine_points", refine_points),
+                   ("max_radius_ratio", max_radius_ratio)) + ((("f_scale", f_scale),) if f_scale is not None else ()):
+        if not (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                and np.isfinite(v) and v > 0):
+            raise InputError(None, f"{key} must be a positive number, not {v!r}", field=f"primitives[].params.{key}")
+    if int(resolution) < 8:
+        raise InputError(None, f"resolution must be >= 8, not {resolution!r}", field="primitives[].params.resolution")
+    P, N, reason = check_points("cylinder", points, normals, min_points=10)
+    if reason:
+        return FitResult.failure("cylinder", reason, 0 if P is None else len(P))
+    n = len(P)
+    m = P.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
+    Q = (P - m) / s
+    sv = np.linalg.svd(Q[:: max(1, n // 20000)], compute_uv=False)
+    if sv[1] <= 1e-6 * sv[0]:
+        return FitResult.failure("cylinder", "cylinder: the points are collinear", n)
+    if sv[2] <= 1e-9 * sv[0]:
+        return FitResult.failure("cylinder", "cylinder: the points are coplanar: a plane is not a cylinder "
+                                 "(fit a plane instead)", n)
+
+    rng = np.random.default_rng(seed)
+    sub = rng.choice(n, size=max_points, replace=False) if n > max_points else np.arange(n)
+    Qs, Ns = Q[sub], (None if N is None else N[sub])
+
+    fs_user = None if f_scale is None else float(f_scale) / s
+    starts, nfev = [], 0
+    start_nfev = 25
+    for d0 in _axis_candidates(Qs, Ns):
+        u0, v0 = _frame(d0)
+        circ = taubin_circle(np.column_stack([Qs @ u0, Qs @ v0]))
+        if circ is None or circ[2] > 1e6:
+            continue
+        x = np.array([0.0, 0.0, circ[0], circ[1], circ[2]])
+        # A short refinement per start is enough to rank them; the winner is
+        # refined to convergence below.
+        fs = fs_user or max(_robust_scale(_circle_residuals(x, Qs, d0, u0, v0)), 1e-6)
+        x, k = _refine(_circle_residuals, x, Qs, (d0, u0, v0), loss, fs, max_nfev=start_nfev)
+        nfev += k
+        starts.append((x, d0, u0, v0, _circle_residuals(x, Qs, d0, u0, v0)))
+    if not starts:
+        return FitResult.failure("cylinder", "cylinder: no circle fits the cross-section for any axis guess "
+                                 "(the points are nearly flat or collinear)", n)
+    f_common = fs_user or max(min(_robust_scale(st[4]) for st in starts), 1e-6)
+    costs = [_robust_cost(st[4], f_common, loss) for st in starts]
+    x, d0, u0, v0, _ = starts[int(np.argmin(costs))]
+
+    # Re-score everything, refine on the inliers (the loss keeps the remaining outliers harmless).
+    r_all = _circle_residuals(x, Q, d0, u0, v0)
+    probe = r_all[sub]                   # robust statistics from the subsample: medians of 1e5 values are slow
+    noise = fs_user or max(_robust_scale(probe), 1e-9)
+    inl = np.flatnonzero(np.abs(r_all - np.median(probe)) <= inlier_threshold * noise)
+    if len(inl) < 10:
+        inl = np.arange(n)
+    sel = rng.choice(inl, size=refine_points, replace=False) if len(inl) > refine_points else inl
+    for _ in range(2):
+        x, k = _refine(_circle_residuals, x, Q[sel], (d0, u0, v0), loss, noise)
+        nfev += k
+        noise = fs_user or max(_robust_scale(_circle_residuals(x, Q[sel], d0, u0, v0)), 1e-9)
+    fun, args = _circle_residuals, (d0, u0, v0)
+    if elliptic:
+        # The orthogonal distance to an ellipse costs a bisection per point and
+        # the Jacobian is by finite differences: rank three orientations on a
+        # small subsample, then refine the best on a larger one.
+        few = sel[:1000]
+        best = None
+        for phi in (0.0, np.pi / 3, 2 * np.pi / 3):
+            xe = np.array([x[0], x[1], x[2], x[3], phi, 1.02 * x[4], 0.98 * x[4]])
+            xe, k = _refine(_ellipse_residuals, xe, Q[few], (d0, u0, v0), loss, noise, max_nfev=40)
+            nfev += k
+            c = _robust_cost(_ellipse_residuals(xe, Q[few], d0, u0, v0), noise, loss)
+            if best is None or c < best[0]:
+                best = (c, xe)
+        x, k = _refine(_ellipse_residuals, best[1], Q[sel[:3000]], (d0, u0, v0), loss, noise)
+        nfev += k
+        fun = _ellipse_residuals
+    r_all = fun(x, Q, *args)
+    noise = fs_user or max(_robust_scale(r_all[sel]), 1e-12)
+    inliers = np.abs(r_all) <= inlier_threshold * noise
+
+    d = _axis_from_theta(x, d0, u0, v0)
+    c = x[2] * u0 + x[3] * v0
+    if elliptic:
+        _, e1, e2 = _ellipse_frame(x, d0, u0, v0)
+        radii = np.abs(x[5:7])
+        if radii[1] > radii[0]:
+            radii, e1, e2 = radii[::-1], e2, -e1
+        r_big = float(radii[0])
+    else:
+        r_big = float(x[4])
+    if np.count_nonzero(inliers) < 10:
+        inliers = np.ones(n, dtype=bool)
+    t = (Q[inliers] - c) @ d
+    # The cross-section's extent, and angles, from the inliers of the subsample.
+    Ws = Q[sel[inliers[sel]]] - c if inliers[sel].any() else Q[sel] - c
+    cross = Ws - np.outer(Ws @ d, d)
+    span = float(np.max(np.ptp(cross @ np.column_stack(_frame(d)), axis=0)))
+    if not np.isfinite(r_big) or r_big > max_radius_ratio * max(span, 1e-12):
+        return FitResult.failure("cylinder", f"cylinder: the best circle's radius ({r_big * s:.3g}) is over "
+                                 f"{max_radius_ratio:g} times the cross-section's extent ({span * s:.3g}): the "
+                                 "points are (nearly) coplanar; a plane is not a cylinder (fit a plane instead)", n)
+
+    # World frame; canonical axis sign; point at the middle of the inliers.
+    if d[int(np.argmax(np.abs(d)))] < 0:
+        d = -d
+        t = -t
+    t0, t1 = float(t.min()), float(t.max())
+    tm = 0.5 * (t0 + t1)
+    point = m + s * (c + tm * d)
+    extent = [s * (t0 - tm), s * (t1 - tm)]
+    if elliptic:
+        fu, fv = e1, np.cross(d, e1)
+    else:
+        fu, fv = _frame(d)
+    ang_range = None
+    if angular_trim:
+        Wa = Q[inliers] - c
+        ang = np.arctan2(Wa @ fv, Wa @ fu)          # the component along d does not change the angle
+        ang_range = angular_range(ang, min_gap=max(2 * 2 * np.pi / resolution, np.radians(10.0)))
+
+    inward = False
+    if N is not None:
+        idx = np.flatnonzero(inliers)
+        idx = idx[:: max(1, len(idx) // 5000)]
+        Wi = Q[idx] - c
+        outward = Wi - np.outer(Wi @ d, d)
+        if elliptic:
+            outward = np.outer((Wi @ e1) / radii[0] ** 2, e1) + np.outer((Wi @ e2) / radii[1] ** 2, e2)
+        inward = seen_from_inside(N[idx], outward)
+    mesh = cylinder_mesh(point, d, (s * radii) if elliptic else s * r_big, extent, resolution,
+                         frame=(fu, fv), angle_range=ang_range, inward=inward)
+    if mesh is None:
+        return FitResult.failure("cylinder", "cylinder: the mesh is empty", n)
+    params = {"point": point, "axis": d, "extent": extent}
+    if elliptic:
+        params.update(radii=s * radii, axes=np.vstack([e1, np.cross(d, e1)]))
+    else:
+        params["radius"] = s * r_big
+    r_world = s * r_all
+    return FitResult(kind="cylinder", ok=True, params=params, n_points=n,
+                     rms=float(np.sqrt(np.mean(r_world[inliers] ** 2))) if inliers.any() else float(np.sqrt(np.mean(r_world ** 2))),
+                     mesh=mesh,
+                     extra={"inliers": inliers, "distances": r_world, "noise": s * noise,
+                            "n_inliers": int(np.count_nonzero(inliers)), "iterations": nfev,
+                            "candidates": len(starts), "angular_range": ang_range,
+                            "frame": np.vstack([fu, fv]), "seen_from_inside": inward})
+
+
+def cylinder_mesh(point, axis, radius, extent, resolution: int = 64, frame=None, angle_range=None,
+                  inward: bool = False):
+    """Open tube mesh of a circular or elliptic cylinder.
+
+    Parameters
+    ----------
+    point : (3,) float
+        On the axis.
+    axis : (3,) float
+        Unit.
+    radius : float or (2,) float
+        Radius, or the semi-axes along ``frame[0]`` and ``frame[1]``.
+    extent : (2,) float
+        [t0, t1] along ``axis`` from ``point``.
+    resolution : int
+        Segments per full turn; rows along the axis are spaced alike (at
+        least 2, at most ``4 * resolution``).
+    frame : (u, v), optional
+        Unit vectors perpendicular to ``axis`` with (u, v, axis) right-handed;
+        angles are measured from u towards v.
+    angle_range : (a0, a1), optional
+        Radians; None for the full turn.
+    inward : bool
+        Normals towards the axis.
+
+    Returns
+    -------
+    trimesh.Trimesh or None
+    """
+    point, axis = np.asarray(point, dtype=float), np.asarray(axis, dtype=float)
+    u, v = _frame(axis) if frame is None else (np.asarray(frame[0], float), np.asarray(frame[1], float))
+    radii = np.broadcast_to(np.asarray(radius, dtype=float), (2,))
+    t0, t1 = float(extent[0]), float(extent[1])
+    circumference = 2 * np.pi * float(np.mean(radii))
+    if angle_range is None:
+        n_cols, wrap = int(resolution), True
+        phi = np.linspace(0.0, 2 * np.pi, n_cols, endpoint=False)
+    else:
+        a0, a1 = angle_range
+        n_cols, wrap = max(int(np.ceil(resolution * (a1 - a0) / (2 * np.pi))) + 1, 2), False
+        phi = np.linspace(a0, a1, n_cols)
+    n_rows = int(np.clip(np.ceil(resolution * (t1 - t0) / circumference) + 1, 2, 4 * resolution))
+    t = np.linspace(t0, t1, n_rows)
+    cu, cv = radii[0] * np.cos(phi), radii[1] * np.sin(phi)
+    ring = np.outer(cu, u) + np.outer(cv, v)                                   # (n_cols, 3)
+    vertices = (point + t[:, None, None] * axis + ring[None]).reshape(-1, 3)
+    ring_n = np.outer(np.cos(phi) / radii[0], u) + np.outer(np.sin(phi) / radii[1], v)
+    normals = np.broadcast_to(ring_n[None], (n_rows, n_cols, 3)).reshape(-1, 3)
+    if inward:
+        normals = -normals
+    return clean_mesh(vertices, grid_faces(n_rows, n_cols, wrap), normals)
