@@ -1,0 +1,312 @@
+"""The stroke mixture p(y | f_i) of one view, evaluated at many pixels.
+
+The paper (section 4, eq. 1) models the marks on image i as
+
+    p(y | f_i) = (1 / K_i) sum_j N(y | mu_ij, sigma_ij^2 I)
+
+with N the normalised 2-D isotropic Gaussian, 1 / (2 pi sigma^2) exp(-|y - mu|^2 / (2 sigma^2)).
+(The paper says y in N^2, a pixel; we evaluate it at the continuous projection
+of each point, which is what "the pixel the point falls in" means to sub-pixel
+accuracy.)  Everything here returns the natural log of that density.
+
+Three evaluators, one answer
+----------------------------
+:func:`log_mixture_direct`
+    The formula, literally: all K Gaussians at every pixel, logsumexp, in
+    chunks so no (N, K) array is ever held.  O(N K).  The reference.
+:func:`log_mixture_near`
+    The same sum over the samples within ``reach`` (6) sigma_max of each pixel,
+    found with a uniform cell hash.  Samples farther away contribute less than
+    exp(-18) = 1.5e-8 of a single Gaussian's peak, so wherever the density is
+    above 1e-5 of its peak the relative difference to the direct formula is
+    below 1e-3 (in practice 1e-12 near the strokes); pixels with no sample
+    within reach get -inf.  O(pixels near the strokes x samples within reach).
+:func:`log_mixture_fast`
+    A grid pass for every pixel (splat the sample weights bilinearly into a
+    grid of cell sigma / 4 around the strokes, blur with a Gaussian of the
+    remaining variance, gather bilinearly with ``cv2.remap``): O(N + grid
+    cells), but only approximate (a few percent near the strokes, more in
+    the far tails, measured in the tests).  Pixels whose grid density is at
+    least ``refine_rel`` (1e-4) of the grid's peak are then recomputed with
+    :func:`log_mixture_near`, so the answer equals the direct formula to
+    < 1e-3 relative (measured: ~1e-12) wherever the density is above
+    ``refine_rel`` x peak; below that it is the grid value (a few percent, or
+    -inf beyond 6 sigma of every sample: true value < 1.5e-8 of the peak).
+    One grid and blur per distinct sigma in the view (pressure is rounded to
+    eight levels for this reason, see :mod:`sketchfit.selection.strokes`).
+
+:func:`grid_density` (the grid pass alone) is what :func:`select_group
+<sketchfit.selection.select.select_group>` uses first; it then refines only the
+points whose score can reach the selection threshold, which is how the whole
+selection stays exact and fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Samples farther than REACH * sigma_max from a pixel are ignored by the near and grid evaluators.
+REACH = 6.0
+#: Grid cell as a fraction of sigma in the fast path's grid pass.
+CELL_FACTOR = 0.25
+_LOG_2PI = float(np.log(2 * np.pi))
+
+
+def _check(pixels, mu, sigma):
+    px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    mu = np.asarray(mu, dtype=np.float64).reshape(-1, 2)
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(mu),))
+    if len(mu) == 0:
+        raise ValueError("the mixture has no Gaussians (K = 0)")
+    if not (np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
+        raise ValueError("every sigma must be a positive number of pixels")
+    return px, mu, sigma
+
+
+def log_mixture_direct(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                       chunk_pairs: int = 2_000_000) -> np.ndarray:
+    """The paper's eq. 1, literally: log (1/K) sum_j N(y | mu_j, sigma_j^2 I).
+
+    Parameters
+    ----------
+    pixels : (n, 2) float
+        Where to evaluate, pixels.  Non-finite rows give -inf.
+    mu : (K, 2) float
+        Gaussian centres, pixels.
+    sigma : (K,) float or float
+        Standard deviations, pixels.
+    chunk_pairs : int
+        At most this many (pixel, Gaussian) pairs are held at once.
+
+    Returns
+    -------
+    (n,) float64, the natural log of the density (per pixel^2).
+    """
+    px, mu, sigma = _check(pixels, mu, sigma)
+    n, K = len(px), len(mu)
+    out = np.full(n, -np.inf)
+    # log of each component's normalisation, with the 1/K weight folded in.
+    log_c = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
+    inv2s2 = 0.5 / sigma ** 2
+    ok = np.flatnonzero(np.isfinite(px).all(axis=1))
+    step = max(1, chunk_pairs // K)
+    for a in range(0, len(ok), step):
+        idx = ok[a:a + step]
+        p = px[idx]
+        d2 = (p[:, 0, None] - mu[None, :, 0]) ** 2 + (p[:, 1, None] - mu[None, :, 1]) ** 2
+        e = log_c[None, :] - d2 * inv2s2[None, :]
+        m = e.max(axis=1)
+        out[idx] = m + np.log(np.exp(e - m[:, None]).sum(axis=1))
+    return out
+
+
+def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                     reach: float = REACH, chunk_pairs: int = 4_000_000) -> np.ndarray:
+    """The mixture summed over the Gaussians near each pixel (all within ``reach * max(sigma)``).
+
+    Same parameters and result as :func:`log_mixture_direct`; pixels with no
+    Gaussian within reach get -inf.  See the module docstring for the error.
+    The samples are hashed into square cells of ``reach * max(sigma) / 2``;
+    a pixel sums the 5 x 5 cells around its own, which is five contiguous
+    runs of the sorted samples (one per cell row), so the pair expansion is cheap.
+    Arithmetic on the pairs is float32 relative to the pixel's cell (exact to
+    ~1e-6 relative, far below the 1e-3 the callers need), accumulated in float64.
+    """
+    px, mu, sigma = _check(pixels, mu, sigma)
+    n, K = len(px), len(mu)
+    out = np.full(n, -np.inf)
+    c = 0.5 * reach * float(sigma.max())
+    origin = mu.min(axis=0) - 2 * c
+    cmu = np.floor((mu - origin) / c).astype(np.int64)
+    ncx, ncy = int(cmu[:, 0].max()) + 3, int(cmu[:, 1].max()) + 3
+    key = cmu[:, 1] * ncx + cmu[:, 0]
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key, minlength=ncx * ncy)
+    cum = np.concatenate([[0], np.cumsum(counts)])
+    mu_s = (mu[order] - origin).astype(np.float32)
+    logw = (-np.log(K) - _LOG_2PI - 2 * np.log(sigma[order])).astype(np.float32)
+    inv_s = (0.5 / sigma[order] ** 2).astype(np.float32)
+
+    finite = np.isfinite(px).all(axis=1)
+    loc = np.zeros((n, 2))
+    loc[finite] = px[finite] - origin
+    pc = np.full((n, 2), -10, dtype=np.int64)
+    pc[finite] = np.floor(loc[finite] / c).astype(np.int64)
+    near = finite & (pc[:, 0] >= -2) & (pc[:, 0] <= ncx + 1) & (pc[:, 1] >= -2) & (pc[:, 1] <= ncy + 1)
+    cand = np.flatnonzero(near)
+    if len(cand) == 0:
+        return out
+    total = np.zeros(n)
+    occupied = max(1, int((counts > 0).sum()))
+    avg = max(1.0, 25.0 * K / occupied)
+    step = max(1024, int(chunk_pairs / avg))
+    loc32 = loc.astype(np.float32)
+    for a in range(0, len(cand), step):
+        idx = cand[a:a + step]
+        pcx, pcy = pc[idx, 0], pc[idx, 1]
+        x0 = np.clip(pcx - 2, 0, ncx - 1)
+        x1 = np.clip(pcx + 2, 0, ncx - 1)
+        okx = (pcx + 2 >= 0) & (pcx - 2 <= ncx - 1)
+        for dy in (-2, -1, 0, 1, 2):
+            cy = pcy + dy
+            ok = okx & (cy >= 0) & (cy < ncy)
+            if not ok.any():
+                continue
+            q = idx[ok]
+            lo = cum[cy[ok] * ncx + x0[ok]]
+            hi = cum[cy[ok] * ncx + x1[ok] + 1]
+            cnt = hi - lo
+            has = cnt > 0
+            q, lo, cnt = q[has], lo[has], cnt[has]
+            tot = int(cnt.sum())
+            if tot == 0:
+                continue
+            # Pair expansion: each pixel once per sample in its row run.
+            rep_q = np.repeat(q, cnt)
+            s = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(tot)
+            lq = loc32[rep_q]
+            ms = mu_s[s]
+            dd = lq - ms
+            e = logw[s] - (dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1]) * inv_s[s]
+            total += np.bincount(rep_q, weights=np.exp(e), minlength=n)
+    pos = total > 0
+    out[pos] = np.log(total[pos])
+    return out
+
+
+def _remap_gather(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """Bilinear gather of ``grid`` at float coordinates (cell units) with cv2.remap."""
+    import cv2
+
+    n = len(gx)
+    width = 1024
+    rows = -(-n // width)
+    mx = np.full(rows * width, -2.0, dtype=np.float32)
+    my = np.full(rows * width, -2.0, dtype=np.float32)
+    mx[:n], my[:n] = gx, gy
+    out = np.empty(n, dtype=np.float32)
+    # cv2.remap wants fewer than 32767 rows per call.
+    rmax = 32000
+    for r0 in range(0, rows, rmax):
+        r1 = min(rows, r0 + rmax)
+        res = cv2.remap(grid, mx[r0 * width:r1 * width].reshape(-1, width),
+                        my[r0 * width:r1 * width].reshape(-1, width), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).reshape(-1)
+        a, b = r0 * width, min(n, r1 * width)
+        out[a:b] = res[:b - a]
+    return out
+
+
+def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                 image_size: tuple[int, int] | None = None, reach: float = REACH,
+                 cell_factor: float = CELL_FACTOR, max_cells: int = 4_000_000
+                 ) -> tuple[np.ndarray, float]:
+    """The fast path's grid pass: approximate mixture density (not log) at every pixel.
+
+    Parameters
+    ----------
+    pixels : (n, 2) float
+    mu : (K, 2) float
+    sigma : (K,) float
+    image_size : (width, height), optional
+        Only bounds the grids (pixels farther than ``reach`` sigma outside the
+        image are never needed); the result does not depend on it.
+    reach, cell_factor, max_cells
+        Kernel truncation (sigmas), grid cell (fraction of sigma; grown if the
+        grid would exceed ``max_cells``).
+
+    Returns
+    -------
+    density : (n,) float32
+        >= 0, per pixel^2; 0 beyond ``reach`` sigma of every sample.
+    peak : float
+        The largest grid value (a scale for relative thresholds).
+    """
+    import cv2
+
+    px, mu, sigma = _check(pixels, mu, sigma)
+    n, K = len(px), len(mu)
+    dens = np.zeros(n, dtype=np.float32)
+    peak = 0.0
+    finite = np.isfinite(px).all(axis=1)
+    for s in np.unique(sigma):
+        m = mu[sigma == s]
+        h = s * cell_factor
+        lo = m.min(axis=0) - reach * s
+        hi = m.max(axis=0) + reach * s
+        if image_size is not None:
+            lo = np.maximum(lo, [-reach * s, -reach * s])
+            hi = np.minimum(hi, [image_size[0] + reach * s, image_size[1] + reach * s])
+            if np.any(hi <= lo):
+                continue
+        W, H = (np.ceil((hi - lo) / h).astype(int) + 2)
+        if W * H > max_cells:
+            h *= float(np.sqrt(W * H / max_cells))
+            W, H = (np.ceil((hi - lo) / h).astype(int) + 2)
+        # Bilinear splat of the weights 1/K (bincount is the fast scatter-add).
+        g = (m - lo) / h
+        i0 = np.floor(g).astype(np.int64)
+        f = g - i0
+        ix = np.clip(i0[:, 0], 0, W - 2)
+        iy = np.clip(i0[:, 1], 0, H - 2)
+        fx, fy = f[:, 0], f[:, 1]
+        w = 1.0 / K
+        flat = iy * W + ix
+        acc = np.bincount(flat, weights=w * (1 - fx) * (1 - fy), minlength=W * H)
+        acc += np.bincount(flat + 1, weights=w * fx * (1 - fy), minlength=W * H)
+        acc += np.bincount(flat + W, weights=w * (1 - fx) * fy, minlength=W * H)
+        acc += np.bincount(flat + W + 1, weights=w * fx * fy, minlength=W * H)
+        grid = acc.reshape(H, W).astype(np.float32)
+        # The bilinear splat and the bilinear gather each add about h^2 / 6 of
+        # variance per axis: blur with what remains, so the second moment is right.
+        sb = float(np.sqrt(max(s * s - h * h / 3.0, (0.5 * h) ** 2))) / h
+        ks = 2 * int(np.ceil(reach * sb)) + 1
+        grid = cv2.GaussianBlur(grid, (ks, ks), sb, borderType=cv2.BORDER_CONSTANT)
+        # The discrete kernel sums to 1: divide by the cell area to get a density per pixel^2.
+        grid *= np.float32(1.0 / (h * h))
+        peak = max(peak, float(grid.max()))
+        gx = (px[:, 0] - lo[0]) / h
+        gy = (px[:, 1] - lo[1]) / h
+        inside = finite & (gx >= 0) & (gx <= W - 1) & (gy >= 0) & (gy <= H - 1)
+        idx = np.flatnonzero(inside)
+        if len(idx):
+            dens[idx] += np.maximum(_remap_gather(grid, gx[idx], gy[idx]), 0)
+    return dens, peak
+
+
+def log_mixture_fast(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
+                     image_size: tuple[int, int] | None = None, refine_rel: float = 1e-4
+                     ) -> np.ndarray:
+    """The mixture of :func:`log_mixture_direct`, in O(N + grid) plus an exact refinement.
+
+    Parameters
+    ----------
+    pixels : (n, 2) float
+    mu : (K, 2) float
+    sigma : (K,) float
+    image_size : (width, height), optional
+    refine_rel : float
+        Pixels whose grid density is at least this fraction of the grid's peak
+        are recomputed exactly (:func:`log_mixture_near`).
+
+    Returns
+    -------
+    (n,) float64 log density.
+
+    Error
+    -----
+    Where the density is above ``refine_rel`` x peak: the near-exact sum, within
+    1e-3 relative of the direct formula (measured ~1e-12; tested on seeded
+    cases).  Below: the grid value, a few percent off (more in the far tails),
+    and -inf beyond 6 sigma of every sample (true value < 1.5e-8 of a peak).
+    """
+    px, mu, sigma = _check(pixels, mu, sigma)
+    dens, peak = grid_density(px, mu, sigma, image_size)
+    out = np.full(len(px), -np.inf)
+    pos = dens > 0
+    out[pos] = np.log(dens[pos].astype(np.float64))
+    if peak > 0:
+        ref = np.flatnonzero(dens >= refine_rel * peak)
+        if len(ref):
+            out[ref] = log_mixture_near(px[ref], mu, sigma)
+    return out

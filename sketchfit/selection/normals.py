@@ -1,0 +1,119 @@
+"""Normals of selected points: PCA over nearest neighbours, oriented towards a camera that sees them.
+
+The paper (end of section 4): "The interior of the surface is set so that all
+of the normals are pointing towards a candidate camera."  A candidate camera
+of a point is one that sees it (in image, not occluded, when visibility is
+known); among them we use the most frontal one (largest |n . d|) because the
+sign is least ambiguous there.  Points no candidate camera sees (the back of
+a column, grown over by region mode) take the sign of their nearest oriented
+neighbour.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pca_normals(points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Unoriented PCA normals and surface variation over the k nearest neighbours.
+
+    Returns
+    -------
+    normals : (n, 3) float32, unit (eigenvector of the smallest eigenvalue)
+    variation : (n,) float32, lambda_min / (lambda_0 + lambda_1 + lambda_2) in [0, 1/3]
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
+    if n < 3:
+        nr = np.zeros((n, 3), np.float32)
+        nr[:, 2] = 1
+        return nr, np.full(n, 1 / 3, np.float32)
+    k = int(min(max(k, 3), n))
+    centre = pts.mean(axis=0)
+    p = pts - centre  # centred: covariance sums lose no precision far from the origin
+    tree = cKDTree(p)
+    normals = np.empty((n, 3), np.float32)
+    variation = np.empty(n, np.float32)
+    step = 200_000
+    for a in range(0, n, step):
+        q = p[a:a + step]
+        _, nb = tree.query(q, k=k, workers=-1)
+        nbp = p[nb]                                  # (m, k, 3)
+        nbp = nbp - nbp.mean(axis=1, keepdims=True)
+        cov = np.einsum("mki,mkj->mij", nbp, nbp) / k
+        w, v = np.linalg.eigh(cov)                   # ascending eigenvalues
+        normals[a:a + step] = v[:, :, 0]
+        variation[a:a + step] = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300)
+    return normals, variation
+
+
+def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """(n, 3) float32 unit normals by PCA over the k nearest neighbours (unoriented).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        World frame.
+    k : int
+        Neighbourhood size (including the point itself).
+    """
+    return pca_normals(points, k)[0]
+
+
+def orient_normals_to_cameras(points: np.ndarray, normals: np.ndarray, views, visible=None) -> np.ndarray:
+    """Flip normals so each points towards a camera that sees its point.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    normals : (n, 3) float
+    views : sequence of View
+    visible : (n, len(views)) bool, optional
+        Which views see which points.  Default: a view "sees" a point that
+        projects in front of it and inside its image (no occlusion test).
+
+    Returns
+    -------
+    (n, 3) float32 unit normals with n . (camera centre - point) >= 0 for the
+    chosen camera; points no view sees are oriented like their nearest
+    oriented neighbour (or left as they are if there is none).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    nr = np.asarray(normals, dtype=np.float64).copy()
+    n = len(pts)
+    norm = np.linalg.norm(nr, axis=1, keepdims=True)
+    nr = nr / np.where(norm > 0, norm, 1.0)
+    if n == 0 or len(views) == 0:
+        return nr.astype(np.float32)
+    best = np.full(n, -1.0)
+    sign = np.zeros(n)
+    for vi, view in enumerate(views):
+        if visible is not None:
+            sees = np.asarray(visible[:, vi], bool)
+        else:
+            from sketchfit.selection.visibility import project_points
+
+            sees = project_points(view, pts)[2]
+        d = view.center[None, :] - pts
+        d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        dot = np.einsum("ij,ij->i", nr, d)
+        better = sees & (np.abs(dot) > best)
+        best[better] = np.abs(dot[better])
+        sign[better] = np.where(dot[better] >= 0, 1.0, -1.0)
+    done = sign != 0
+    nr[done] *= sign[done, None]
+    todo = ~done
+    if todo.any() and done.any():
+        from scipy.spatial import cKDTree
+
+        _, nb = cKDTree(pts[done]).query(pts[todo], k=1)
+        ref = nr[done][nb]
+        flip = np.einsum("ij,ij->i", nr[todo], ref) < 0
+        sub = nr[todo]
+        sub[flip] *= -1
+        nr[todo] = sub
+    return nr.astype(np.float32)

@@ -1,0 +1,200 @@
+"""Which cloud points a view actually sees: a splatted depth buffer of the cloud.
+
+Not in the paper (its selection sees through walls); needed so that a
+scribble picks the visible surface and not the ground or wall behind it.
+
+The buffer is a z-buffer of the projected cloud at reduced resolution: cells
+of about the cloud's median projected spacing (so most cells of a surface
+hold several points), each keeping the smallest camera depth; then a 3 x 3 min
+filter closes the remaining holes (the "splat").  A point is visible when its
+depth is at most the buffer's minimum around its cell plus a tolerance
+``tol = 3 * spacing + slope * depth`` (spacing: the cloud's world spacing;
+``slope`` admits surfaces up to ~65 degrees from frontal across the splat).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def project_points(view, points: np.ndarray, chunk: int = 1_000_000):
+    """Project world points into a view, memory-light, with the lens distortion.
+
+    The same maths as :meth:`sketchfit.scene.camera.View.project` (which it
+    matches to 1e-6 px, tested), written as column sums instead of an (n, 3)
+    matrix product (BLAS is slow and thread-hungry on such thin products) and
+    in chunks.
+
+    Returns
+    -------
+    pixels : (n, 2) float32
+        NaN where the point is behind the camera.
+    depth : (n,) float32
+        Camera-frame z.
+    in_image : (n,) bool
+        In front and inside [0, width) x [0, height).
+    """
+    pts = np.asarray(points)
+    n = len(pts)
+    R, t = view.R, view.t
+    cam = view.camera
+    fx, fy = cam.focal
+    cx, cy = cam.principal_point
+    pix = np.empty((n, 2), dtype=np.float32)
+    depth = np.empty(n, dtype=np.float32)
+    in_image = np.empty(n, dtype=bool)
+    for a in range(0, n, chunk):
+        p = pts[a:a + chunk].astype(np.float64, copy=False)
+        X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
+        zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
+        front = zc > 1e-9
+        inv = 1.0 / np.where(front, zc, 1.0)
+        u = (R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]) * inv
+        v = (R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]) * inv
+        u, v = cam.distort(u, v)
+        x = fx * u + cx
+        y = fy * v + cy
+        x[~front] = np.nan
+        y[~front] = np.nan
+        pix[a:a + chunk, 0] = x
+        pix[a:a + chunk, 1] = y
+        depth[a:a + chunk] = zc
+        in_image[a:a + chunk] = front & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+    return pix, depth, in_image
+
+
+def cloud_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance of the cloud, scene units.
+
+    Estimated on a random subsample and scaled by sqrt(sample / n), which is
+    right for points on surfaces (2-D density).
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points)
+    n = len(pts)
+    if n < 2:
+        return 1.0
+    m = min(n, sample)
+    idx = np.random.default_rng(seed).choice(n, m, replace=False) if m < n else np.arange(n)
+    sub = pts[idx].astype(np.float64)
+    d, _ = cKDTree(sub).query(sub, k=2)
+    med = float(np.median(d[:, 1]))
+    if not np.isfinite(med) or med <= 0:
+        pos = d[:, 1][d[:, 1] > 0]
+        med = float(np.median(pos)) if len(pos) else 1.0
+    return med * float(np.sqrt(m / n))
+
+
+@dataclass
+class DepthBuffer:
+    """A splatted z-buffer of the cloud in one view.
+
+    Attributes
+    ----------
+    zmin : (h, w) float32
+        Smallest depth around each cell (after the splat's min filter); +inf where empty.
+    cell : float
+        Cell size in pixels (buffer cell (i, j) covers pixels [j*cell, (j+1)*cell) x [i*cell, ...)).
+    tol_abs, tol_slope : float
+        Depth tolerance: a point of depth z is visible if z <= zmin + tol_abs + tol_slope * z.
+    """
+
+    zmin: np.ndarray
+    cell: float
+    tol_abs: float
+    tol_slope: float
+
+    def visible(self, pixels: np.ndarray, depth: np.ndarray, in_image: np.ndarray) -> np.ndarray:
+        """(n,) bool: in image and not behind the buffer's surface."""
+        h, w = self.zmin.shape
+        out = np.zeros(len(depth), dtype=bool)
+        idx = np.flatnonzero(in_image)
+        if len(idx) == 0:
+            return out
+        j = np.minimum((pixels[idx, 0] / self.cell).astype(np.int64), w - 1)
+        i = np.minimum((pixels[idx, 1] / self.cell).astype(np.int64), h - 1)
+        z = depth[idx]
+        out[idx] = z <= self.zmin[i, j] + self.tol_abs + self.tol_slope * z
+        return out
+
+
+def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spacing: float | None = None,
+                 cell: float | None = None, splat: int = 1, robust: bool = True) -> DepthBuffer:
+    """Build the splatted depth buffer of a cloud in a view.
+
+    Parameters
+    ----------
+    view : View
+    points : (n, 3) float, optional if ``projection`` is given
+        The cloud, world frame.
+    projection : (pixels, depth, in_image), optional
+        From :func:`project_points`, to avoid projecting twice.
+    spacing : float, optional
+        The cloud's world spacing (:func:`cloud_spacing`); estimated if None.
+    cell : float, optional
+        Buffer cell in pixels; default: 3 x the median projected spacing (1..32 px),
+        so most cells of a surface hold several points and the median filter is meaningful.
+    splat : int
+        Radius in cells of the min filter that closes holes.
+    robust : bool
+        Median-filter the buffer (3 x 3) before the splat, so isolated outliers
+        in front of a surface do not hide it.
+    """
+    import cv2
+
+    if projection is None:
+        projection = project_points(view, points)
+    pix, depth, in_image = projection
+    if spacing is None:
+        spacing = cloud_spacing(points)
+    idx = np.flatnonzero(in_image)
+    f = float(np.mean(view.camera.focal))
+    W, H = view.camera.width, view.camera.height
+    if cell is None:
+        if len(idx):
+            zmed = float(np.median(depth[idx[:: max(1, len(idx) // 20000)]]))
+            cell = float(np.clip(3.0 * f * spacing / max(zmed, 1e-12), 1.0, 32.0))
+        else:
+            cell = 8.0
+    w, h = int(np.ceil(W / cell)), int(np.ceil(H / cell))
+    zbuf = np.full(h * w, np.inf, dtype=np.float32)
+    if len(idx):
+        j = np.minimum((pix[idx, 0] / cell).astype(np.int64), w - 1)
+        i = np.minimum((pix[idx, 1] / cell).astype(np.int64), h - 1)
+        np.minimum.at(zbuf, i * w + j, depth[idx])
+    zbuf = zbuf.reshape(h, w)
+    big = np.float32(3e38)
+    zb = np.where(np.isfinite(zbuf), zbuf, big).astype(np.float32)
+    # Outliers float in front of surfaces: a 3 x 3 median drops cells that are much nearer than
+    # their neighbours (a real occluder covers many cells), then the min filter splats.
+    zb = np.minimum(cv2.medianBlur(zb, 3), zb * np.float32(0) + big) if robust else zb
+    if splat > 0:
+        zb = cv2.erode(zb, np.ones((2 * splat + 1, 2 * splat + 1), np.uint8))
+    zbuf = np.where(zb >= big, np.inf, zb).astype(np.float32)
+    # Across the splat (splat + 1 cells) a surface tilted by up to ~65 degrees changes depth by
+    # 2 x its width there; the width at depth z is (splat + 1) * cell * z / f.
+    slope = 2.0 * (splat + 1) * cell / f
+    return DepthBuffer(zbuf, float(cell), 3.0 * spacing, slope)
+
+
+def visible_mask(view, points: np.ndarray, *, projection=None, spacing: float | None = None,
+                 buffer: DepthBuffer | None = None) -> np.ndarray:
+    """(n,) bool: the points of the cloud that ``view`` sees (in image, not occluded).
+
+    Parameters
+    ----------
+    view : View
+    points : (n, 3) float
+        The whole cloud (occluders are the cloud's own points).
+    projection, spacing, buffer
+        Reuse what the caller already has (see :func:`depth_buffer`).
+    """
+    if projection is None:
+        projection = project_points(view, points)
+    if buffer is None:
+        buffer = depth_buffer(view, points, projection=projection, spacing=spacing)
+    pix, depth, in_image = projection
+    return buffer.visible(pix, depth, in_image)

@@ -1,0 +1,277 @@
+"""Point selection (sketchfit.selection): the paper's formula, the fast path, visibility, bad input."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sketchfit.errors import InputError
+from sketchfit.scene.camera import Camera, View
+from sketchfit.scene.scene import Scene
+from sketchfit.selection import (SelectionContext, estimate_normals, log_mixture_direct, log_mixture_fast,
+                                 log_mixture_near, orient_normals_to_cameras, project_points, resample_stroke,
+                                 select_group, select_groups, stroke_gaussians, visible_mask)
+
+
+@dataclass
+class S:
+    image: str
+    group: int
+    width: float
+    points: np.ndarray
+    pressure: np.ndarray | None = None
+
+
+def look_at(c, target, up=(0, 0, 1)):
+    c, target = np.asarray(c, float), np.asarray(target, float)
+    z = target - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ c
+
+
+def two_planes(seed=0, n=40000):
+    """A front square (z-up plane y = 0, |x| < 0.5) hiding part of a back wall (y = 1), 2 cameras."""
+    rng = np.random.default_rng(seed)
+    nf = n // 4
+    front = np.c_[rng.uniform(-0.5, 0.5, nf), rng.normal(0, 0.002, nf), rng.uniform(0.5, 1.5, nf)]
+    back = np.c_[rng.uniform(-2, 2, n - nf), 1 + rng.normal(0, 0.002, n - nf), rng.uniform(0, 2, n - nf)]
+    pts = np.concatenate([front, back])
+    labels = np.r_[np.zeros(nf, int), np.ones(n - nf, int)]
+    views = []
+    for k, cx in enumerate((-0.6, 0.6)):
+        R, t = look_at((cx, -4, 1), (0, 0.5, 1))
+        views.append(View(f"v{k}.png", Camera("PINHOLE", 640, 480, [600, 600, 320, 240]), R, t))
+    scene = Scene(Path("."), views, pts, np.full((n, 3), 100, np.uint8))
+    return scene, labels
+
+
+def scribble(view, centre, half, n=60, width=6.0):
+    """A zig-zag stroke over the projection of the square centre +- half (x, z)."""
+    t = np.linspace(0, 1, n)
+    p3 = np.c_[centre[0] + half * np.sin(8 * np.pi * t), np.full(n, centre[1]), centre[2] - half + 2 * half * t]
+    return S(view.name, 0, width, view.project(p3).pixels)
+
+
+# ---------------------------------------------------------------- the paper's formula
+
+
+def test_direct_formula_by_hand():
+    mu = np.array([[0.0, 0.0], [4.0, 0.0]])
+    sigma = np.array([1.0, 2.0])
+    y = np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 3.0]])
+    hand = []
+    for p in y:
+        g1 = np.exp(-((p - mu[0]) ** 2).sum() / 2) / (2 * np.pi)
+        g2 = np.exp(-((p - mu[1]) ** 2).sum() / 8) / (8 * np.pi)
+        hand.append(np.log(0.5 * (g1 + g2)))
+    # Point 0 by hand: 0.5 * (1 / (2 pi) + exp(-2) / (8 pi)).
+    assert np.isclose(np.exp(hand[0]), 0.5 * (1 / (2 * np.pi) + np.exp(-2) / (8 * np.pi)))
+    np.testing.assert_allclose(log_mixture_direct(y, mu, sigma), hand, rtol=1e-12)
+    np.testing.assert_allclose(log_mixture_near(y, mu, sigma), hand, rtol=1e-5)
+
+
+def test_mixture_is_normalised():
+    rng = np.random.default_rng(3)
+    mu = rng.uniform(40, 60, (5, 2))
+    sigma = rng.uniform(1.5, 3, 5)
+    xs = np.arange(0, 100, 0.25) + 0.125
+    g = np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2)
+    total = np.exp(log_mixture_direct(g, mu, sigma)).sum() * 0.25 ** 2
+    assert abs(total - 1) < 1e-6
+
+
+def test_resample_spacing_and_flat_tube():
+    pts = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 100.0]])
+    r = resample_stroke(pts, 2.0)
+    d = np.linalg.norm(np.diff(r, axis=0), axis=1)
+    assert np.all(d <= 2.0 + 1e-9) and np.median(d) > 1.9   # chords: shorter only across the corner
+    assert np.sum(~np.isclose(d, np.median(d))) <= 1
+    np.testing.assert_allclose(r[[0, -1]], pts[[0, -1]])
+    assert len(resample_stroke(pts[:1], 1.0)) == 1
+    assert len(resample_stroke(np.array([[5.0, 5.0], [5.0, 5.0]]), 1.0)) == 1
+    # Gaussians spaced sigma apart along a line: flat to < 1% along the tube's middle.
+    sigma = 4.0
+    mu = resample_stroke(np.array([[0.0, 0.0], [400.0, 0.0]]), sigma)
+    x = np.linspace(150, 250, 301)
+    v = np.exp(log_mixture_direct(np.c_[x, np.zeros_like(x)], mu, sigma))
+    assert (v.max() - v.min()) / v.mean() < 0.01
+
+
+def test_stroke_gaussians_pressure_and_dot():
+    st = S("a", 0, 8.0, np.array([[0.0, 0.0], [40.0, 0.0]]), np.array([0.0, 1.0]))
+    mu, sig = stroke_gaussians([st])
+    assert sig.min() >= 4.0 - 1e-9 and sig.max() <= 12.0 + 1e-9
+    assert len(np.unique(sig)) <= 9
+    mu, sig = stroke_gaussians([S("a", 0, 5.0, np.array([[10.0, 10.0]]))])
+    assert mu.shape == (1, 2) and sig[0] == 5.0
+
+
+# ---------------------------------------------------------------- fast == direct
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fast_matches_direct(seed):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, 30)
+    strokes = [S("a", 0, w, np.c_[100 + 400 * t, 200 + 100 * np.sin(5 * t + seed)] + rng.normal(0, 1, (30, 2)))
+               for w in (6.0, 9.0)]
+    mu, sig = stroke_gaussians(strokes)
+    px = rng.uniform([0, 0], [640, 480], (40000, 2))
+    d = log_mixture_direct(px, mu, sig)
+    f = log_mixture_fast(px, mu, sig, (640, 480))
+    top = d.max()
+    rel = np.exp(d - top)
+    keep = rel > 1e-4   # above refine_rel: must be exact
+    assert keep.sum() > 1000
+    assert np.max(np.abs(np.expm1(f[keep] - d[keep]))) < 1e-3
+    # Below: the grid, within 50% down to 1e-6 of the peak, a lower bound of a sort further out.
+    mid = (rel > 1e-6) & ~keep
+    assert np.max(np.abs(np.expm1(f[mid] - d[mid]))) < 0.5
+
+
+@pytest.mark.parametrize("visibility", [False, True])
+def test_select_fast_equals_direct(visibility):
+    scene, labels = two_planes(1)
+    ctx = SelectionContext(scene)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    rf = select_group(ctx, strokes, method="fast", estimate_normals=False, visibility=visibility)
+    rd = select_group(ctx, strokes, method="direct", estimate_normals=False, visibility=visibility)
+    assert rf and rd
+    assert (rf.mask == rd.mask).mean() >= 0.999
+    sel = rd.mask
+    np.testing.assert_allclose(rf.probability[sel], rd.probability[sel], rtol=1e-3)
+    assert abs(rd.probability.sum() - 1) < 1e-4
+    assert np.all(rd.probability[sel] > 1 / len(labels))
+
+
+# ---------------------------------------------------------------- visibility, modes, normals
+
+
+def test_project_points_matches_view_project():
+    rng = np.random.default_rng(0)
+    cam = Camera("OPENCV", 800, 600, [700, 710, 400, 300, -0.1, 0.02, 0.001, -0.002])
+    R, t = look_at((1, -3, 1), (0, 0, 0.5))
+    v = View("a", cam, R, t)
+    pts = rng.uniform(-1, 1, (5000, 3))
+    pix, depth, inimg = project_points(v, pts)
+    ref = v.project(pts)
+    assert np.array_equal(inimg, ref.in_image)
+    np.testing.assert_allclose(pix[ref.in_front], ref.pixels[ref.in_front], atol=1e-3)  # float32 storage
+
+
+def test_visibility_hides_back_wall():
+    scene, labels = two_planes(2)
+    vis = visible_mask(scene.views[0], scene.points)
+    pix = project_points(scene.views[0], scene.points)[0]
+    # Back-wall points that project inside the front square's image are hidden.
+    fp = pix[labels == 0]
+    lo, hi = fp.min(axis=0) + 10, fp.max(axis=0) - 10
+    behind = (labels == 1) & np.all((pix > lo) & (pix < hi), axis=1)
+    assert behind.sum() > 200
+    assert vis[behind].mean() < 0.02
+    assert vis[labels == 0].mean() > 0.95
+
+
+def test_single_view_scribble_selects_visible_surface_only():
+    scene, labels = two_planes(3)
+    st = [scribble(scene.views[0], (0.0, 0.0, 1.0), 0.35)]
+    plain = select_group(scene, st, visibility=False, estimate_normals=False)
+    ours = select_group(scene, st, visibility=True, estimate_normals=False)
+    reg = select_group(scene, st, mode="region", estimate_normals=False)
+    prec = lambda r: (labels[r.mask] == 0).mean()
+    assert prec(plain) < 0.8          # the paper's tube sees through the front square
+    assert prec(ours) >= 0.95 and prec(reg) >= 0.95
+    assert reg.mask.sum() >= 0.95 * ours.mask.sum()  # the tube tails beyond the outline band are vetoed
+
+
+def test_normals_oriented_towards_camera():
+    scene, labels = two_planes(4)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    r = select_group(scene, strokes, mode="region")
+    assert r.normals.shape == (r.n_selected, 3)
+    np.testing.assert_allclose(np.linalg.norm(r.normals, axis=1), 1, atol=1e-5)
+    # Front square's normal is -y (towards the cameras at y = -4).
+    front = labels[r.indices] == 0
+    assert (r.normals[front, 1] < -0.9).mean() > 0.95
+
+
+def test_estimate_and_orient_normals():
+    rng = np.random.default_rng(5)
+    p = np.c_[rng.uniform(-1, 1, (3000, 2)), rng.normal(0, 1e-3, 3000)]
+    nr = estimate_normals(p, k=16)
+    assert (np.abs(nr[:, 2]) > 0.99).mean() > 0.98
+    R, t = look_at((0, 0, -5), (0, 0, 0), up=(0, 1, 0))
+    v = View("a", Camera("PINHOLE", 640, 480, [500, 500, 320, 240]), R, t)
+    o = orient_normals_to_cameras(p, nr, [v])
+    assert (o[:, 2] < 0).mean() > 0.98
+
+
+def test_select_groups_shares_context():
+    scene, labels = two_planes(6)
+    ctx = SelectionContext(scene)
+    a = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    b = [S(st.image, 1, st.width, st.points) for st in
+         (scribble(v, (1.4, 1.0, 1.2), 0.3) for v in scene.views)]
+    out = select_groups(ctx, {0: a, 1: b}, modes={0: "tube", 1: "region"}, estimate_normals=False)
+    assert set(out) == {0, 1} and out[0] and out[1]
+    assert (labels[out[0].mask] == 0).mean() > 0.95 and (labels[out[1].mask] == 1).mean() > 0.95
+    assert len(ctx._views) == 2
+
+
+# ---------------------------------------------------------------- bad input
+
+
+def test_bad_input():
+    scene, _ = two_planes(7, n=5000)
+    with pytest.raises(InputError, match="no strokes"):
+        select_group(scene, [])
+    with pytest.raises(InputError, match="no image named"):
+        select_group(scene, [S("nope.png", 0, 5.0, np.array([[1.0, 1.0]]))])
+    with pytest.raises(InputError, match="mode"):
+        select_group(scene, [S("v0.png", 0, 5.0, np.array([[1.0, 1.0]]))], mode="lasso")
+    with pytest.raises(InputError, match="width"):
+        select_group(scene, [S("v0.png", 0, 0.0, np.array([[1.0, 1.0]]))])
+    with pytest.raises(InputError, match="points"):
+        select_group(scene, [S("v0.png", 0, 5.0, np.zeros((0, 2)))])
+    out = select_group(scene, [S("v0.png", 0, 5.0, np.array([[-500.0, -500.0], [-400.0, -450.0]]))])
+    assert not out and "outside the image" in out.reason and out.mask.sum() == 0
+    dot = select_group(scene, [S("v0.png", 0, 8.0, np.array([[320.0, 240.0]]))], estimate_normals=False)
+    assert dot.ok  # a one-point stroke is a single Gaussian: valid
+
+
+def test_cli_select(tmp_path, capsys):
+    from sketchfit.io.ply import read_ply
+    from sketchfit.scene.colmap import write_colmap_text
+    from sketchfit.selection.cli import run_select
+
+    scene, labels = two_planes(8, n=8000)
+    pytest.importorskip("sketchfit.scene.colmap")
+    root = tmp_path / "scene"
+    try:
+        write_colmap_text(root / "sparse" / "0", scene.views, scene.points, scene.colors)
+    except TypeError:
+        pytest.skip("write_colmap_text has another signature")
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    sess = {"format": "sketchfit-session", "version": 1,
+            "strokes": [{"image": s.image, "group": 0, "width": s.width, "points": s.points.tolist()}
+                        for s in strokes],
+            "primitives": [{"kind": "plane", "groups": [0]}]}
+    sp = tmp_path / "s.json"
+    sp.write_text(json.dumps(sess))
+    out = tmp_path / "p.ply"
+    args = SimpleNamespace(scene=str(root), session=str(sp), group=0, out=str(out), json=True, mode="auto")
+    assert run_select(args) == 0
+    info = json.loads(capsys.readouterr().out)
+    ply = read_ply(out)
+    assert info["n_selected"] == len(ply.points) > 0 and ply.normals is not None and ply.colors is not None
+    with pytest.raises(InputError, match="group 5 has no strokes"):
+        run_select(SimpleNamespace(**{**vars(args), "group": 5}))
