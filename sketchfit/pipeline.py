@@ -43,6 +43,8 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
     -------
     sketchfit.selection.SelectionResult
     """
+    import inspect
+
     from sketchfit.selection import select_group
 
     strokes = session.strokes_of_group(group)
@@ -50,6 +52,10 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
     kw = {"mode": mode, "progress": progress}
     if context is not None:
         kw["context"] = context
+    # The surface kind lets the selection refine itself against the primitive it is for.
+    kinds = [p.kind for p in session.primitives if group in p.groups and p.kind in WHOLE_SURFACE_KINDS]
+    if kinds and "kind" in inspect.signature(select_group).parameters:
+        kw["kind"] = kinds[0]
     return select_group(scene, strokes, **kw)
 
 
