@@ -13,11 +13,11 @@ Decisions where the paper is loose (each one is also noted where it is made):
 
 * **Basis.**  The paper's basis is raw powers ``0, 1, ..., D`` raised to the
   powers ``0..L``.  Its Gram matrix ``Phi G Phi^T`` has a condition number
-  that grows like ``D^(2L)`` (about 1e25 for ``D = 50, L = 7``), so the M-step
-  solve loses every digit in float64.  We use Legendre polynomials
+  that grows like ``D^(2L)`` (7e23 for ``D = 50, L = 7``, measured), so the
+  M-step solve loses every digit in float64.  We use Legendre polynomials
   ``P_0..P_L`` of ``t`` in ``[-1, 1]``: the same function space (polynomials
   of degree ``<= L``), but nearly orthogonal on equally spaced points, so the
-  Gram matrix is well conditioned (about 1e2 for ``L = 7``).
+  Gram matrix is well conditioned (14 for ``L = 7``).
 * **sigma^2 update.**  The paper prints ``sigma^2 = sum_d sum_n R_dn ||W phi_d - z_n||^2``;
   the maximum-likelihood update divides by the number of (soft) point
   coordinates, ``3 * sum_dn R_dn`` (``= 3 N`` without the background component).
@@ -41,21 +41,36 @@ Decisions where the paper is loose (each one is also noted where it is made):
   the bounding box of the points (extents floored at 10 % of the largest),
   with a weight ``epsilon`` learnt by EM (initial ``outlier_fraction``).
   ``outlier_fraction=0`` is a fixed point of EM and gives the paper's pure GTM.
+  Measured with 5 % outliers (the table in :func:`fit_gtm`'s ``degree``), the
+  pure GTM misses the centreline of arcs, a helix turn and an S-curve by
+  6-17 % of the length (ends by 20-40 %); with the background component by
+  0.2-0.3 %.
 * **PCA initialisation.**  The paper's line ``W = [a, n, 0, ..., 0]``: through
   the mean along the largest principal axis, spanning the 1st to 99th
   percentile of the projections on it (in Legendre terms ``P_0`` carries the
-  mid-point and ``P_1`` the half extent).  ``sigma^2`` starts from the
-  smallest eigenvalue of the covariance as the paper says, floored at the
-  squared spacing of the initial centres: a curved stroke is far from its
-  PCA line, and a variance as small as the noise would make the first E-step
-  a hard assignment that can fold the curve.
+  mid-point and ``P_1`` the half extent).  The paper starts ``sigma^2`` at the
+  smallest eigenvalue of the covariance; we use the middle one (Bishop et
+  al.'s rule for a 1-D latent space: the variance the line leaves
+  unexplained within the curve's plane), floored at the squared centre
+  spacing.  The smallest eigenvalue of a planar stroke is the noise alone, so
+  the first E-step is a hard assignment of a curved stroke to a straight
+  line; measured on a 270-degree arc without outliers it left the ends 16 %
+  of the length short, against 1.3 % with the middle eigenvalue.
+* **A second start.**  EM is a local method: from the PCA line a stroke
+  that curls round (a helix turn seen along its axis) can fold.  By default
+  (``init="auto"``) EM also runs from a geodesic ordering of the points
+  (:func:`graph_init`) and the run with the higher final MAP objective is
+  kept; both climb the same objective, so this is plain multi-start EM.
 * **Trimming.**  End components whose mean responsibility
   ``(1/N) sum_n R_dn`` is below ``trim_threshold`` times the mean over all
   components (``(1 - epsilon) / (D + 1)``, the share of each component if
   the points were spread evenly) are removed, repeatedly from each end.  The
-  default 0.25 keeps an end component that still explains a quarter of a
-  typical share (an end centre sitting on the data's end explains about half
-  a share), and drops centres that overhang the data.
+  default 0.25 drops centres that overhang the data (they explain only the
+  noise tail, far below a quarter share) and keeps any that carry real
+  points even where the stroke is sparse.  On converged fits of evenly
+  sampled strokes the end centres carry 1.1-1.3 times the average share (they
+  also take the points beyond them), so trimming is a guard for overhanging
+  polynomial ends rather than something every fit needs.
 * **The curve.**  The kept latent interval is sampled densely on the
   polynomial (smoother than the polyline through the centres), then resampled
   uniformly by arc length to ``n_samples`` points.
@@ -66,6 +81,7 @@ mapped back to world units at the end.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -77,9 +93,9 @@ from sketchfit.progress import Progress, report
 
 #: Override keys ``fit_gtm`` accepts (also as a session's ``primitives[].params``).
 GTM_PARAMS = ("n_latent", "degree", "ridge", "max_iter", "tol", "trim_threshold",
-              "n_samples", "outlier_fraction", "rng")
+              "n_samples", "outlier_fraction", "init", "rng")
 
-DEFAULT_DEGREE = 9
+DEFAULT_DEGREE = 7
 DEFAULT_TRIM = 0.25
 DEFAULT_SAMPLES = 100
 
@@ -87,9 +103,10 @@ DEFAULT_SAMPLES = 100
 # data's size.  Exact, noise-free points would otherwise drive sigma^2 to the
 # round-off of the closed-form update.
 _SIGMA2_MIN = 1e-10
-# Points per E-step block: a (D+1, block) float64 block of 51 x 4096 is 1.7 MB
-# and stays in cache across the six passes made over it.
-_BLOCK = 4096
+# Points per E-step block: a (D+1, block) float64 block of 51 x 2048 is 0.8 MB
+# and stays in cache across the passes made over it (measured: 2048 is 2-3x
+# faster per point than 4096 or more on this project's 2-core machine).
+_BLOCK = 2048
 # Below this many points one thread is faster than two.
 _THREADED_MIN = 16384
 
@@ -126,6 +143,10 @@ class CurveFit:
         Learnt weight of the uniform background component.
     converged : bool
         True if the relative change of the objective fell below ``tol``.
+    n_points : int
+        Number of (finite) points fitted.
+    init : str
+        The start of the kept EM run, ``"pca"`` or ``"graph"``.
     """
 
     ok: bool
@@ -140,6 +161,8 @@ class CurveFit:
     kept: slice = field(default_factory=lambda: slice(0, 0))
     outlier_fraction: float = 0.0
     converged: bool = False
+    n_points: int = 0
+    init: str = ""
 
     def __bool__(self) -> bool:
         return bool(self.ok)
@@ -180,6 +203,8 @@ def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int =
     -------
     (n,) float
         Distance to the nearest point of any segment, same units as the input.
+        The squared distance is expanded into BLAS products, so distances
+        below about 1e-8 of the coordinates' magnitude are round-off.
     """
     points = np.asarray(points, float)
     polyline = np.asarray(polyline, float)
@@ -310,8 +335,100 @@ def pca_init(points: np.ndarray, n_latent: int, degree: int) -> tuple[np.ndarray
     if degree >= 1:
         W[:, 1] = n * 0.5 * (hi - lo)
     spacing = (hi - lo) / max(int(n_latent) - 1, 1)
-    sigma2 = max(float(evals[0]), spacing ** 2, _SIGMA2_MIN)
+    sigma2 = max(float(evals[1]), spacing ** 2, _SIGMA2_MIN)
     return W, sigma2
+
+
+def graph_init(points: np.ndarray, n_latent: int, degree: int, *, ridge: float = 1e-3,
+               k: int = 8, max_points: int = 2000) -> tuple[np.ndarray, float] | None:
+    """Initialise W and sigma^2 from a geodesic ordering of the points (not in the paper).
+
+    EM from the paper's PCA line can fold the curve into a local optimum when
+    the stroke curls round (a helix turn seen along its axis, nearly closed
+    arcs).  This second start orders the points along the stroke instead: a
+    k-nearest-neighbour graph of a subsample (points whose k-th neighbour is
+    far, i.e. outliers, are left out), one end found by a double sweep of
+    Dijkstra on its largest component, and the geodesic distance from that end
+    as the latent coordinate.  The polynomial is the ridge least-squares fit
+    of the points on those coordinates.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Centred and scaled points (``fit_gtm``'s frame).
+    n_latent, degree : int
+        As in :func:`fit_gtm`.
+    ridge : float
+        As in :func:`fit_gtm`.
+    k : int
+        Neighbours per point in the graph.
+    max_points : int
+        Subsample size (every ``ceil(n / max_points)``-th point: deterministic).
+
+    Returns
+    -------
+    (W (3, degree + 1) float, sigma2 float) or None
+        None when the graph gives no usable ordering.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, dijkstra
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, float)
+    if len(points) > max_points:
+        points = points[::-(-len(points) // max_points)]
+    n = len(points)
+    k = min(k, n - 1)
+    if k < 2:
+        return None
+    dist, idx = cKDTree(points).query(points, k + 1)
+    dk = dist[:, -1]
+    # Twice the median k-th neighbour distance keeps a tube of roughly even
+    # density and drops the sparse background.
+    keep = dk <= 2.0 * np.median(dk)
+    if keep.sum() < degree + 1:
+        return None
+    remap = np.cumsum(keep) - 1
+    dist, idx = dist[keep][:, 1:], idx[keep][:, 1:]
+    ok = keep[idx].ravel()
+    m = int(keep.sum())
+    rows = np.repeat(np.arange(m), k)[ok]
+    cols = remap[idx.ravel()[ok]]
+    graph = coo_matrix((np.maximum(dist.ravel()[ok], 1e-12), (rows, cols)), shape=(m, m)).tocsr()
+    graph = graph.maximum(graph.T)
+    _, labels = connected_components(graph, directed=False)
+    main = labels == np.bincount(labels).argmax()
+    if main.sum() < degree + 1:
+        return None
+    graph = graph[main][:, main]
+    pts = points[keep][main]
+    a = int(np.argmax(dijkstra(graph, indices=0)))
+    da = dijkstra(graph, indices=a)
+    if not np.isfinite(da).all() or da.max() <= 0:
+        return None
+    phi_n = basis(2.0 * da / da.max() - 1.0, degree)           # (L+1, n)
+    pen = np.full(degree + 1, ridge * float((phi_n * phi_n).sum()) / (degree + 1))
+    pen[0] = 0.0
+    W = np.linalg.solve(phi_n @ phi_n.T + np.diag(pen), phi_n @ pts).T
+    resid = float((((W @ phi_n).T - pts) ** 2).sum()) / (3 * len(pts))
+    y = W @ basis(latent_points(n_latent), degree)
+    spacing = float(np.linalg.norm(np.diff(y, axis=1), axis=0).mean())
+    return W, max(resid, spacing ** 2, _SIGMA2_MIN)
+
+
+def _blas_one_thread():
+    """Limit BLAS to one thread while EM runs, if threadpoolctl is installed.
+
+    Every BLAS call in EM is tiny ((51, 2048) x (2048, 5)); OpenBLAS's own
+    threads only add overhead (measured 10-20x slower on a busy 2-core
+    machine) and compete with the E-step's two threads.  The limit is
+    process-wide for its duration.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it EM is only slower
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
 
 
 class _EStep:
@@ -348,15 +465,21 @@ class _EStep:
         if self.pool is not None:
             self.pool.shutdown()
 
-    def _run(self, blocks, b, c_gauss, log_bg):
-        k = b.shape[1]
+    def _run(self, blocks, bt, c_gauss, log_bg):
+        k = bt.shape[0]
         s = np.zeros((k, 5))
         ll = 0.0
         bg = 0.0
         for lo, hi in blocks:
-            a = b.T @ self.zt[:, lo:hi]                         # (K, nb)
+            # einsum, not matmul: with an inner dimension of 4 OpenBLAS gains
+            # nothing, and its threads fight the E-step's own two.
+            a = np.einsum("dk,kn->dn", bt, self.zt[:, lo:hi])   # (K, nb)
             m = a.max(axis=0)
             a -= m
+            # Arguments are clipped at -36 (exp = 2e-16): such terms cannot
+            # change a sum that contains exp(0) = 1 in float64, and glibc's
+            # exp is about 3x slower on arguments that underflow.
+            np.maximum(a, -36.0, out=a)
             np.exp(a, out=a)
             tot = a.sum(axis=0)
             # log of the Gaussian part of p(z_n), then the background mix.
@@ -370,14 +493,15 @@ class _EStep:
                 bg += float((1.0 - wg).sum())
                 w = wg / tot
             ll += float(lp.sum())
+            # R_dn = E_dn w_n: scaling the (nb, 5) right factor instead of E.
             s += a @ (self.zaug[lo:hi] * w[:, None])
         return s, ll, bg
 
     def __call__(self, y: np.ndarray, sigma2: float, eps: float, log_density_bg: float):
         k = y.shape[1]
-        b = np.empty((4, k))
-        b[:3] = y / sigma2
-        b[3] = -0.5 * (y * y).sum(axis=0) / sigma2
+        b = np.empty((k, 4))
+        b[:, :3] = y.T / sigma2
+        b[:, 3] = -0.5 * (y * y).sum(axis=0) / sigma2
         self._inv2s2 = 0.5 / sigma2
         c_gauss = np.log1p(-eps) - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2)
         log_bg = None if eps <= 0 else np.log(eps) + log_density_bg
@@ -393,7 +517,7 @@ class _EStep:
 
 def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: float = 1e-3,
             max_iter: int = 200, tol: float = 1e-6, trim_threshold: float = DEFAULT_TRIM,
-            n_samples: int = DEFAULT_SAMPLES, outlier_fraction: float = 0.05, rng=None,
+            n_samples: int = DEFAULT_SAMPLES, outlier_fraction: float = 0.05, init: str = "auto", rng=None,
             threads: int | None = None, progress: Progress | None = None) -> CurveFit:
     """Fit a curve to unordered 3D points with a one-dimensional GTM.
 
@@ -404,11 +528,23 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
     n_latent : int
         Number of latent points / mixture components ``D + 1`` (paper: D ~ 50).
     degree : int
-        Polynomial degree ``L`` of the curve (default 9, chosen on arcs up to
-        3/4 of a circle, helices up to 1.25 turns and S-curves with 2 % noise and 5 %
-        outliers: degree 9 is the lowest that fits a 1.25-turn helix to well
-        under 1 % of its length, and higher degrees start to follow the noise at
-        the unconstrained ends; see ``benchmarks/bench_gtm.py``).
+        Polynomial degree ``L`` of the curve.  Default 7, chosen by experiment
+        (1000 points, noise 2 % of the length per axis, 5 % outliers, 3 seeds;
+        worst RMS to the true centreline / worst end error, % of the length):
+
+        ======  ==========  ==========  ==========  ==========
+        degree  arc 270deg  helix 1 t.  helix 2 t.  S-curve
+        ======  ==========  ==========  ==========  ==========
+        5       0.22 / 1.5  0.24 / 1.7  0.72 / 3.6  0.21 / 1.9
+        7       0.24 / 1.6  0.25 / 1.8  0.30 / 2.0  0.24 / 2.0
+        9       0.25 / 1.8  0.26 / 1.9  0.25 / 1.5  0.26 / 2.1
+        11      0.32 / 1.8  0.40 / 7.4  0.29 / 1.5  0.28 / 6.7
+        ======  ==========  ==========  ==========  ==========
+
+        5 is too stiff for two helix turns; from 11 the free polynomial ends
+        start to follow the noise; 7 and 9 both pass everywhere and 7 keeps
+        the wider margin from over-fitting.  Raise it for curves with more
+        than about two turns or inflections.
     ridge : float
         Strength of the weight prior relative to the mean diagonal of
         ``Phi G Phi^T`` (module notes).  0 disables it.
@@ -425,9 +561,13 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
     outlier_fraction : float
         Initial weight of the uniform background component, learnt by EM
         (default 0.05); 0 gives the paper's pure GTM.
+    init : {"auto", "pca", "graph"}
+        Start of EM: the paper's PCA line (:func:`pca_init`), a geodesic
+        ordering of the points (:func:`graph_init`), or both, keeping the run
+        with the higher final MAP objective (default ``"auto"``, module notes).
     rng : None, int or numpy.random.Generator
-        Accepted for API symmetry with the other fits; the fit is
-        deterministic (PCA initialisation) and does not use it.
+        Accepted for API symmetry with the other fits and ignored: the fit is
+        deterministic (no random sampling anywhere).
     threads : int, optional
         Threads for the E-step (default: 2 if the machine has them); results
         differ only by float round-off.
@@ -455,6 +595,8 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
         return CurveFit(ok=False, reason=f"n_samples must be at least 2, got {n_samples}")
     if not 0.0 <= outlier_fraction < 1.0:
         return CurveFit(ok=False, reason=f"outlier_fraction must be in [0, 1), got {outlier_fraction}")
+    if init not in ("auto", "pca", "graph"):
+        return CurveFit(ok=False, reason=f"init must be 'auto', 'pca' or 'graph', got {init!r}")
     if ridge < 0 or trim_threshold < 0 or tol < 0 or max_iter < 0:
         return CurveFit(ok=False, reason="ridge, trim_threshold, tol and max_iter must not be negative")
     points = points[np.isfinite(points).all(axis=1)]
@@ -472,61 +614,39 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
 
     t = latent_points(n_latent)
     phi = basis(t, degree)                                    # (L+1, D+1)
-    W, sigma2 = pca_init(z, n_latent, degree)
     # Fixed ridge: `ridge` x the mean diagonal of Phi G Phi^T for uniform G.
     lam = ridge * n * float((phi * phi).sum()) / (n_latent * (degree + 1))
     pen = np.full(degree + 1, lam)
     pen[0] = 0.0                                              # do not penalise a shift
 
-    # Uniform background over the (floored) bounding box, in scaled units.
-    ext = z.max(axis=0) - z.min(axis=0)
-    ext = np.maximum(ext, 0.1 * ext.max())
-    log_density_bg = -float(np.log(ext).sum())
-    eps = float(outlier_fraction)
-
+    starts = []
+    if init in ("pca", "auto"):
+        starts.append(("pca",) + pca_init(z, n_latent, degree))
+    if init in ("graph", "auto"):
+        g = graph_init(z, n_latent, degree, ridge=ridge)
+        if g is not None:
+            starts.append(("graph",) + g)
+    if not starts:
+        return CurveFit(ok=False, reason="the points do not form a connected stroke "
+                                         "(graph initialisation failed); try init='pca'")
     if threads is None:
         threads = min(2, os.cpu_count() or 1)
     estep = _EStep(z, threads)
-    ll_hist: list[float] = []
-    obj_hist: list[float] = []
-    log_jac = 3.0 * n * np.log(scale)                         # density per world unit^3
-    converged = False
-    it = 0
+    best = None
     try:
-        while True:
-            y = W @ phi                                           # (3, K)
-            s, ll, bg = estep(y, sigma2, eps, log_density_bg)
-            penalty = 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
-            obj = ll - penalty
-            ll_hist.append(ll - log_jac)
-            obj_hist.append(obj - log_jac)
-            if it > 0:
-                prev, cur = obj_hist[-2] / n, obj_hist[-1] / n
-                if abs(cur - prev) <= tol * max(1.0, abs(prev)):
-                    converged = True
-            if converged or it >= max_iter:
-                break
-            if progress is not None and it % 10 == 0:
-                report(progress, it / max(max_iter, 1), f"curve fit, iteration {it}")
-            # M-step.  W^T = (Phi G Phi^T + Lambda)^-1 Phi R Z^T.
-            rz, g, rzz = s[:, :3], s[:, 3], s[:, 4]
-            a_mat = (phi * g) @ phi.T + np.diag(pen)
-            rhs = phi @ rz                                         # (L+1, 3)
-            W = np.linalg.solve(a_mat, rhs).T
-            y = W @ phi
-            # sum_dn R_dn |y_d - z_n|^2 in closed form from the statistics.
-            resid = float((g * (y * y).sum(axis=0)).sum() - 2.0 * (y * rz.T).sum() + rzz.sum())
-            resid += float((pen * (W * W).sum(axis=0)).sum())
-            count = 3.0 * float(g.sum())
-            sigma2 = max(resid / max(count, 1e-300), _SIGMA2_MIN)
-            if eps > 0:
-                # Constrained M-step for the background weight (concave in eps).
-                eps = float(np.clip(bg / n, 1e-6, 0.5))
-            it += 1
+        with _blas_one_thread():
+            for i, (name, W0, s20) in enumerate(starts):
+                sub = None if progress is None else progress.sub(i / len(starts), (i + 1) / len(starts))
+                run = _run_em(estep, z, phi, pen, W0, s20, float(outlier_fraction), max_iter, tol, sub)
+                run["init"] = name
+                # Every start climbs the same MAP objective: keep the highest.
+                if best is None or run["objective"][-1] > best["objective"][-1]:
+                    best = run
     finally:
         estep.close()
 
-    g = s[:, 3]
+    W, sigma2, g = best["W"], best["sigma2"], best["g"]
+    log_jac = 3.0 * n * np.log(scale)                         # densities per world unit^3
     kept = trim_components(g / n, trim_threshold)
     t0, t1 = t[kept.start], t[kept.stop - 1]
     dense_t = np.linspace(t0, t1, max(8 * (kept.stop - kept.start), 2 * n_samples))
@@ -535,8 +655,53 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
     centres = (W @ phi).T * scale + centre
     rms = float(np.sqrt(np.mean(distances_to_polyline(points, curve) ** 2)))
     return CurveFit(ok=True, centres=centres, curve=curve, sigma2=sigma2 * scale * scale,
-                    log_likelihood=ll_hist, objective=obj_hist, n_iter=it, rms=rms, kept=kept,
-                    outlier_fraction=eps, converged=converged)
+                    log_likelihood=[v - log_jac for v in best["log_likelihood"]],
+                    objective=[v - log_jac for v in best["objective"]],
+                    n_iter=best["n_iter"], rms=rms, kept=kept,
+                    outlier_fraction=best["eps"], converged=best["converged"], n_points=n,
+                    init=best["init"])
+
+
+def _run_em(estep: "_EStep", z: np.ndarray, phi: np.ndarray, pen: np.ndarray, W: np.ndarray,
+            sigma2: float, eps: float, max_iter: int, tol: float, progress: Progress | None) -> dict:
+    """EM from one start, in scaled units.  Returns the final state and the histories."""
+    n = len(z)
+    # Uniform background over the (floored) bounding box, in scaled units.
+    ext = z.max(axis=0) - z.min(axis=0)
+    ext = np.maximum(ext, 0.1 * ext.max())
+    log_density_bg = -float(np.log(ext).sum())
+    ll_hist: list[float] = []
+    obj_hist: list[float] = []
+    converged = False
+    it = 0
+    while True:
+        y = W @ phi                                               # (3, K)
+        s, ll, bg = estep(y, sigma2, eps, log_density_bg)
+        obj = ll - 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
+        ll_hist.append(ll)
+        obj_hist.append(obj)
+        if it > 0:
+            prev, cur = obj_hist[-2] / n, obj_hist[-1] / n
+            converged = abs(cur - prev) <= tol * max(1.0, abs(prev))
+        if converged or it >= max_iter:
+            break
+        if progress is not None and it % 10 == 0:
+            report(progress, it / max(max_iter, 1), f"curve fit, iteration {it}")
+        # M-step: W^T = (Phi G Phi^T + Lambda)^-1 Phi R Z^T (paper, plus the ridge).
+        rz, g, rzz = s[:, :3], s[:, 3], s[:, 4]
+        W = np.linalg.solve((phi * g) @ phi.T + np.diag(pen), phi @ rz).T
+        y = W @ phi
+        # sum_dn R_dn |y_d - z_n|^2 in closed form from the statistics (no (K, N) pass).
+        resid = float((g * (y * y).sum(axis=0)).sum() - 2.0 * (y * rz.T).sum() + rzz.sum())
+        resid += float((pen * (W * W).sum(axis=0)).sum())
+        sigma2 = max(resid / max(3.0 * float(g.sum()), 1e-300), _SIGMA2_MIN)
+        if eps > 0:
+            # Constrained M-step for the background weight: the objective is
+            # concave in eps, so clipping gives the constrained maximiser.
+            eps = float(np.clip(bg / n, 1e-6, 0.5))
+        it += 1
+    return {"W": W, "sigma2": sigma2, "g": s[:, 3], "eps": eps, "n_iter": it,
+            "converged": converged, "log_likelihood": ll_hist, "objective": obj_hist}
 
 
 def trim_components(mean_resp: np.ndarray, threshold: float) -> slice:

@@ -1,0 +1,403 @@
+"""Surfaces from two fitted curves: interpolation and extrusion (paper, "Fitting a Latent Variable Model").
+
+The user draws two stroke groups; each is fitted with a curve
+(:func:`sketchfit.fitting.gtm.fit_gtm`), then
+
+* ``interpolate``: the two curves are opposite edges of the surface, joined by
+  straight rulings (a ruled surface);
+* ``extrude``: the first group's curve (the profile) is swept along the
+  second group's curve (the path), as in 3-Sweep.
+
+Decisions where the paper is loose:
+
+* **Orientation.**  ``p`` is reversed when ``||q_0 - p_D|| < ||q_0 - p_0||``
+  (the paper's rule), so both edges run the same way and the rulings do not
+  cross.  It matters only for interpolation; for extrusion reversing the path
+  only reverses the grid's second index.
+* **Extrusion.**  The paper prints ``s_kj = q_k + p_j - p_(j-1)``, which moves
+  each row by one step of the path only (every row but the first would lie
+  within one step of the profile).  What it describes -- the profile
+  "copied and translated according to the velocities" of the path -- is the
+  accumulated translation ``s_kj = s_k(j-1) + p_j - p_(j-1) = q_k + p_j - p_0``.
+  We use ``s_kj = q_k + (p_j - p_a)`` where the anchor ``p_a`` is the path
+  point nearest the profile (where the user drew the two curves meeting):
+  the profile stays where it was drawn and is copied along the path in both
+  directions from there.  With the profile at the path's start, ``a = 0`` and
+  this is exactly the accumulated form.
+* **Grid.**  Rows follow the first curve (``k``), columns the rulings or the
+  path (``j``).  Interpolation needs only two columns geometrically; by
+  default it uses about as many columns as keep the cells square, so the
+  later closure step sees an even mesh.
+* **Degenerate pairs.**  Two groups that are the same curve give a
+  zero-area interpolated surface (and a meaningless sweep): detected when the
+  curves lie within the points' noise of each other (twice the RMS distance
+  of the points off their curve, ``sqrt(2 sigma^2)``), or when the
+  interpolated surface is no wider than that; a sweep whose profile and path
+  are (nearly) parallel folds onto itself (mean sine of the angle between them
+  below 0.05).  Each is returned as a failure with a reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sketchfit.errors import InputError
+from sketchfit.fitting.gtm import (GTM_PARAMS, distances_to_polyline, fit_gtm, polyline_length,
+                                   resample_polyline)
+from sketchfit.fitting.result import FitResult
+from sketchfit.progress import Progress, report
+
+#: Override keys :func:`fit_curve_surface` accepts (a session's ``primitives[].params``):
+#: the curve keys of :func:`sketchfit.fitting.gtm.fit_gtm` (``n_latent``, ``degree``,
+#: ``ridge``, ``max_iter``, ``tol``, ``trim_threshold``, ``n_samples``,
+#: ``outlier_fraction``, ``rng``), applied to both curves, plus ``n_across``
+#: (interpolate: number of grid columns between the two edges).
+SURFACE_PARAMS = GTM_PARAMS + ("n_across",)
+
+KINDS = ("interpolate", "extrude")
+
+# A sweep's area is about length(profile) x length(path) x the mean sine of
+# the angle between their tangents; below 0.05 (about 3 degrees) the copies of
+# the profile lie along each other and the surface folds onto itself.
+_SWEEP_MIN_SIN = 0.05
+# Curves closer than this many noise radii are "the same curve".
+_SAME_CURVE_NOISE = 2.0
+
+
+def _as_curve(c, name: str) -> np.ndarray:
+    c = np.asarray(c, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) < 2:
+        raise ValueError(f"{name} must have shape (m, 3) with m >= 2, got {c.shape}")
+    if not np.isfinite(c).all():
+        raise ValueError(f"{name} has non-finite coordinates")
+    return c
+
+
+def orient_curves(q, p) -> tuple[np.ndarray, np.ndarray]:
+    """Orient ``p`` to run the same way as ``q`` (the paper's rule).
+
+    Parameters
+    ----------
+    q, p : (m, 3) float
+        Two curves, any lengths >= 2.
+
+    Returns
+    -------
+    q : (m, 3) float
+        Unchanged.
+    p : (m', 3) float
+        Reversed if ``||q_0 - p_last|| < ||q_0 - p_0||``.
+    """
+    q = _as_curve(q, "q")
+    p = _as_curve(p, "p")
+    if np.linalg.norm(q[0] - p[-1]) < np.linalg.norm(q[0] - p[0]):
+        p = p[::-1].copy()
+    return q, p
+
+
+def interpolate_surface(q, p, n_across: int | None = None, *, orient: bool = True) -> np.ndarray:
+    """Ruled surface between two edge curves: ``s_kj = (j/D) q_k + (1 - j/D) p_k``.
+
+    Parameters
+    ----------
+    q, p : (m, 3) float
+        Edge curves, world frame.  ``p`` is resampled by arc length to
+        ``len(q)`` points if its length differs.
+    n_across : int, optional
+        Number of columns ``D + 1`` (>= 2).  Default: cells about square,
+        ``round(mean |q_k - p_k| / step of q) + 1``, between 2 and ``4 m``.
+    orient : bool
+        Apply :func:`orient_curves` first (default True).
+
+    Returns
+    -------
+    (m, D + 1, 3) float
+        ``grid[k, j]``; column ``j = 0`` is ``p``, column ``D`` is ``q``.
+    """
+    q = _as_curve(q, "q")
+    p = _as_curve(p, "p")
+    if orient:
+        q, p = orient_curves(q, p)
+    if len(p) != len(q):
+        p = resample_polyline(p, len(q))
+    if n_across is None:
+        step = max(polyline_length(q), polyline_length(p)) / max(len(q) - 1, 1)
+        sep = float(np.linalg.norm(q - p, axis=1).mean())
+        n_across = int(np.clip(round(sep / step) + 1 if step > 0 else 2, 2, 4 * len(q)))
+    n_across = int(n_across)
+    if n_across < 2:
+        raise ValueError(f"n_across must be at least 2, got {n_across}")
+    f = np.linspace(0.0, 1.0, n_across)[None, :, None]       # j / D
+    return f * q[:, None, :] + (1.0 - f) * p[:, None, :]
+
+
+def extrude_surface(profile, path, *, anchor: int | None = None) -> tuple[np.ndarray, int]:
+    """Sweep a profile along a path: ``s_kj = q_k + (p_j - p_a)``.
+
+    Parameters
+    ----------
+    profile : (m, 3) float
+        The profile curve ``q`` (the first group), world frame.
+    path : (m', 3) float
+        The path curve ``p`` (the second group), world frame.
+    anchor : int, optional
+        Index ``a`` of the path point that the profile passes through.
+        Default: the path point nearest the profile (see module notes).
+
+    Returns
+    -------
+    grid : (m, m', 3) float
+        ``grid[k, j]``; column ``j = a`` is the profile itself.
+    anchor : int
+        The anchor used.
+    """
+    q = _as_curve(profile, "profile")
+    p = _as_curve(path, "path")
+    if anchor is None:
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(q).query(p)
+        anchor = int(np.argmin(d))
+    anchor = int(anchor)
+    if not 0 <= anchor < len(p):
+        raise ValueError(f"anchor must be in [0, {len(p) - 1}], got {anchor}")
+    grid = q[:, None, :] + (p - p[anchor])[None, :, :]
+    return grid, anchor
+
+
+def grid_faces(n_rows: int, n_cols: int) -> np.ndarray:
+    """Two triangles per cell of an ``(n_rows, n_cols)`` vertex grid, all wound the same way.
+
+    Vertex ``(k, j)`` has index ``k * n_cols + j``.  Returns ``(2 (n_rows-1) (n_cols-1), 3)`` int.
+    """
+    k, j = np.meshgrid(np.arange(n_rows - 1), np.arange(n_cols - 1), indexing="ij")
+    v00 = (k * n_cols + j).ravel()
+    v10, v01 = v00 + n_cols, v00 + 1
+    v11 = v10 + 1
+    return np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted vertex normals and the face cross products (2 x area x normal)."""
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                     vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    vn = np.zeros_like(vertices)
+    for c in range(3):
+        np.add.at(vn, faces[:, c], cross)
+    norm = np.linalg.norm(vn, axis=1)
+    ok = norm > 0
+    vn[ok] /= norm[ok, None]
+    # A vertex of degenerate faces only: give it the mean normal, so no normal is zero.
+    if not ok.all():
+        mean = cross.sum(axis=0)
+        mean = mean / np.linalg.norm(mean) if np.linalg.norm(mean) > 0 else np.array([0.0, 0.0, 1.0])
+        vn[~ok] = mean
+    return vn, cross
+
+
+def grid_mesh(grid, normals_hint=None, points=None):
+    """Triangulate a vertex grid into a mesh with consistent normals.
+
+    Parameters
+    ----------
+    grid : (k, j, 3) float
+        Surface vertices, world frame.
+    normals_hint : (3,) or (n, 3) float, optional
+        Which side the normals should face.  A single direction: the mesh is
+        flipped if its total (area-weighted) normal points against it.  Per
+        point normals (with ``points``): flipped if the majority of them point
+        against the normal of the mesh vertex nearest their point.
+    points : (n, 3) float, optional
+        Where the per-point ``normals_hint`` are; required with them.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        ``process=False``; every face wound the same way (degenerate,
+        zero-area faces dropped), unit ``vertex_normals`` consistent with the
+        winding.
+    """
+    import trimesh
+
+    grid = np.asarray(grid, dtype=float)
+    if grid.ndim != 3 or grid.shape[2] != 3 or grid.shape[0] < 2 or grid.shape[1] < 2:
+        raise ValueError(f"grid must have shape (k, j, 3) with k, j >= 2, got {grid.shape}")
+    rows, cols = grid.shape[:2]
+    vertices = grid.reshape(-1, 3)
+    faces = grid_faces(rows, cols)
+    scale = max(float(np.ptp(vertices, axis=0).max()), 1e-300)
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                     vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    faces = faces[np.linalg.norm(cross, axis=1) > 1e-12 * scale * scale]
+    if len(faces) == 0:
+        faces = grid_faces(rows, cols)
+    vn, cross = _vertex_normals(vertices, faces)
+
+    flip = False
+    if normals_hint is not None:
+        hint = np.asarray(normals_hint, dtype=float)
+        if hint.shape == (3,):
+            flip = float(cross.sum(axis=0) @ hint) < 0
+        else:
+            if points is None:
+                raise ValueError("per-point normals_hint needs the points they belong to")
+            pts = np.asarray(points, dtype=float)
+            if hint.shape != pts.shape or hint.ndim != 2 or hint.shape[1] != 3:
+                raise ValueError(f"normals_hint {hint.shape} and points {pts.shape} must both be (n, 3)")
+            good = np.isfinite(hint).all(axis=1) & np.isfinite(pts).all(axis=1) & (np.abs(hint).sum(axis=1) > 0)
+            if good.any():
+                from scipy.spatial import cKDTree
+
+                _, idx = cKDTree(vertices).query(pts[good])
+                votes = np.einsum("ij,ij->i", vn[idx], hint[good])
+                flip = int((votes < 0).sum()) > int((votes > 0).sum())
+    if flip:
+        faces = faces[:, ::-1]
+        vn = -vn
+    return trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=vn, process=False)
+
+
+def surface_area(grid) -> float:
+    """Area of the triangulated grid ``(k, j, 3)``, scene units squared."""
+    grid = np.asarray(grid, float)
+    v = grid.reshape(-1, 3)
+    f = grid_faces(*grid.shape[:2])
+    return 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
+
+
+def curve_separation(q, p) -> float:
+    """Symmetric mean distance between two polylines ``(m, 3)``, scene units."""
+    return 0.5 * float(distances_to_polyline(q, p).mean() + distances_to_polyline(p, q).mean())
+
+
+def _split_params(kind: str, params: dict) -> tuple[dict, dict, Progress | None]:
+    params = dict(params)
+    progress = params.pop("progress", None)
+    unknown = sorted(set(params) - set(SURFACE_PARAMS))
+    if unknown:
+        raise InputError(None, f"unknown parameter {unknown[0]!r} for a {kind} primitive; "
+                               f"known: {', '.join(SURFACE_PARAMS)}", field=f"params.{unknown[0]}")
+    surf = {k: params.pop(k) for k in ("n_across",) if k in params}
+    return params, surf, progress
+
+
+def _group_points(points, normals, name: str):
+    try:
+        pts = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        return None, None, f"{name}: points must be an (n, 3) array of numbers"
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        return None, None, f"{name}: points must have shape (n, 3), got {pts.shape}"
+    nrm = None
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=float)
+        if nrm.shape != pts.shape:
+            return None, None, f"{name}: normals {nrm.shape} must match points {pts.shape}"
+    return pts, nrm, ""
+
+
+def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=None, **params) -> FitResult:
+    """Fit a curve to each of two stroke groups and build the surface between them.
+
+    Parameters
+    ----------
+    kind : {"interpolate", "extrude"}
+        ``interpolate``: the curves are two edges of a ruled surface.
+        ``extrude``: curve A (the profile) is swept along curve B (the path).
+    points_a, points_b : (n, 3) float
+        The two groups' selected points, world frame, scene units.
+    normals_a, normals_b : (n, 3) float, optional
+        Point normals (facing the cameras); the mesh's normals are made to
+        agree with the majority of them.
+    **params
+        Session overrides (``primitives[].params``), see ``SURFACE_PARAMS``:
+        ``n_latent``, ``degree``, ``ridge``, ``max_iter``, ``tol``,
+        ``trim_threshold``, ``n_samples``, ``outlier_fraction``, ``rng`` go to
+        :func:`sketchfit.fitting.gtm.fit_gtm` for both curves; ``n_across`` to
+        :func:`interpolate_surface`.  ``progress`` (a :class:`Progress`) is
+        also accepted.  An unknown key raises :class:`InputError`.
+
+    Returns
+    -------
+    FitResult
+        ``params = {"curves": [curve_a, curve_b]}`` (``(m, 3)`` each, curve B
+        reversed if interpolation oriented it), ``rms`` of both groups' points
+        to their curves, ``mesh`` the triangulated grid.  ``extra`` holds
+        ``rms_a``/``rms_b``, ``sigma2_a``/``_b``, ``log_likelihood_a``/``_b``,
+        ``n_iter_a``/``_b``, ``converged_a``/``_b``, ``outlier_fraction_a``/``_b``,
+        ``grid`` and, by kind, ``reversed`` or ``anchor``.  Falsy with a
+        ``reason`` when a curve cannot be fitted or the surface is degenerate.
+    """
+    if kind not in KINDS:
+        raise InputError(None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(KINDS)}",
+                         field="kind")
+    gparams, sparams, progress = _split_params(kind, params)
+    if kind == "extrude" and "n_across" in sparams:
+        raise InputError(None, "n_across applies to interpolate primitives only", field="params.n_across")
+    pa, na, err = _group_points(points_a, normals_a, "first group")
+    if err:
+        return FitResult.failure(kind, err)
+    pb, nb, err = _group_points(points_b, normals_b, "second group")
+    if err:
+        return FitResult.failure(kind, err, len(pa))
+    n_total = len(pa) + len(pb)
+
+    roles = ("profile", "path") if kind == "extrude" else ("first edge", "second edge")
+    fits = []
+    for i, pts in enumerate((pa, pb)):
+        sub = None if progress is None else progress.sub(0.45 * i, 0.45 * (i + 1))
+        fit = fit_gtm(pts, progress=sub, **gparams)
+        if not fit:
+            return FitResult.failure(kind, f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}", n_total)
+        fits.append(fit)
+    fa, fb = fits
+    qa, qb = fa.curve, fb.curve
+    report(progress, 0.9, "building the surface")
+
+    # The same curve twice: within the noise of the points of each other.
+    noise = float(np.sqrt(2.0 * max(fa.sigma2, fb.sigma2)))   # RMS distance off a curve, 2 of 3 axes
+    size = max(polyline_length(qa), polyline_length(qb))
+    sep = curve_separation(qa, qb)
+    if sep <= max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
+        return FitResult.failure(kind, f"the two groups give the same curve (mean separation {sep:.3g} is "
+                                       f"within the points' noise {noise:.3g}): draw the second curve "
+                                       f"elsewhere", n_total)
+
+    extra = {}
+    if kind == "interpolate":
+        q, p = orient_curves(qa, qb)
+        extra["reversed"] = bool(np.linalg.norm(qa[0] - qb[-1]) < np.linalg.norm(qa[0] - qb[0]))
+        grid = interpolate_surface(q, p, sparams.get("n_across"), orient=False)
+        curves = [q, p]
+    else:
+        grid, anchor = extrude_surface(qa, qb)
+        extra["anchor"] = anchor
+        curves = [qa, qb]
+    area = surface_area(grid)
+    if kind == "interpolate" and area <= size * max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
+        return FitResult.failure(kind, f"the surface has (almost) zero area ({area:.3g}): it is no wider "
+                                       f"than the points' noise, the two edges coincide", n_total)
+    if kind == "extrude":
+        mean_sin = area / max(polyline_length(qa) * polyline_length(qb), 1e-300)
+        if mean_sin < _SWEEP_MIN_SIN:
+            return FitResult.failure(kind, f"the surface has (almost) zero area ({area:.3g}): the profile and "
+                                           f"the path are (nearly) parallel, so the sweep folds onto itself",
+                                     n_total)
+
+    hint_pts = [x for x, nn in ((pa, na), (pb, nb)) if nn is not None]
+    hint_nrm = [nn for nn in (na, nb) if nn is not None]
+    if hint_nrm:
+        mesh = grid_mesh(grid, np.concatenate(hint_nrm), np.concatenate(hint_pts))
+    else:
+        mesh = grid_mesh(grid)
+    rms = float(np.sqrt((fa.n_points * fa.rms ** 2 + fb.n_points * fb.rms ** 2)
+                        / max(fa.n_points + fb.n_points, 1)))
+    extra.update({"rms_a": fa.rms, "rms_b": fb.rms, "sigma2_a": fa.sigma2, "sigma2_b": fb.sigma2,
+                  "log_likelihood_a": fa.log_likelihood, "log_likelihood_b": fb.log_likelihood,
+                  "n_iter_a": fa.n_iter, "n_iter_b": fb.n_iter,
+                  "converged_a": fa.converged, "converged_b": fb.converged,
+                  "outlier_fraction_a": fa.outlier_fraction, "outlier_fraction_b": fb.outlier_fraction,
+                  "grid": grid, "area": area})
+    report(progress, 1.0, "done")
+    return FitResult(kind=kind, ok=True, params={"curves": curves}, n_points=n_total, rms=rms,
+                     mesh=mesh, extra=extra)

@@ -1,0 +1,174 @@
+"""Curves by a one-dimensional GTM (sketchfit.fitting.gtm)."""
+
+import numpy as np
+import pytest
+
+from sketchfit.fitting.gtm import (CurveFit, basis, distances_to_polyline, fit_gtm, latent_points,
+                                   log_likelihood, pca_init, polyline_length, resample_polyline,
+                                   trim_components)
+
+
+def _rotation(seed):
+    q, _ = np.linalg.qr(np.random.default_rng(1000 + seed).normal(size=(3, 3)))
+    return q
+
+
+def arc(u, angle=1.5 * np.pi, radius=1.0):
+    a = (u - 0.5) * angle
+    return np.stack([radius * np.cos(a), radius * np.sin(a), 0 * a], axis=1)
+
+
+def helix(u, turns=1.5, radius=1.0, pitch=2.0):
+    a = u * turns * 2 * np.pi
+    return np.stack([radius * np.cos(a), radius * np.sin(a), pitch * turns * u], axis=1)
+
+
+def noisy_curve(shape, seed, n=1000, noise=0.02, outliers=0.05, scale=1.0, offset=(3.0, -2.0, 5.0)):
+    """Points around a rotated, shifted curve: Gaussian noise of ``noise`` x length
+    per axis, plus ``outliers`` x n points uniform in the bounding box."""
+    rng = np.random.default_rng(seed)
+    rot = _rotation(seed)
+    true = scale * shape(np.linspace(0, 1, 4001)) @ rot.T + offset
+    length = polyline_length(true)
+    p = scale * shape(rng.uniform(0, 1, n)) @ rot.T + offset
+    p += rng.normal(scale=noise * length, size=p.shape)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    out = rng.uniform(lo, hi, size=(int(round(outliers * n)), 3))
+    pts = np.vstack([p, out])
+    return pts[rng.permutation(len(pts))], true, length
+
+
+def end_errors(curve, true):
+    """Distances of the fitted ends to the true ends, whichever orientation fits."""
+    d_same = max(np.linalg.norm(curve[0] - true[0]), np.linalg.norm(curve[-1] - true[-1]))
+    d_flip = max(np.linalg.norm(curve[0] - true[-1]), np.linalg.norm(curve[-1] - true[0]))
+    return min(d_same, d_flip)
+
+
+@pytest.mark.parametrize("shape", [arc, helix], ids=["arc", "helix"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_curve_recovered_with_noise_and_outliers(shape, seed):
+    pts, true, length = noisy_curve(shape, seed)
+    fit = fit_gtm(pts)
+    assert fit, fit.reason
+    assert fit.curve.shape == (100, 3)
+    rms = np.sqrt(np.mean(distances_to_polyline(fit.curve, true) ** 2))
+    assert rms < 0.01 * length
+    # Trimming keeps the curve within 3 % of the true ends (no overhang, no shortfall).
+    assert end_errors(fit.curve, true) < 0.03 * length
+    # The background component found roughly the 5 % of outliers (4.8 % of all points).
+    assert 0.02 < fit.outlier_fraction < 0.09
+    # sigma is the noise (2 % of the length per axis), within 20 %.
+    assert np.sqrt(fit.sigma2) == pytest.approx(0.02 * length, rel=0.2)
+
+
+def test_curve_is_uniform_by_arc_length_and_rms_is_to_the_polyline():
+    pts, true, length = noisy_curve(arc, 3, outliers=0.0)
+    fit = fit_gtm(pts, n_samples=57)
+    steps = np.linalg.norm(np.diff(fit.curve, axis=0), axis=1)
+    assert len(fit.curve) == 57
+    assert steps.std() < 0.02 * steps.mean()
+    assert fit.rms == pytest.approx(np.sqrt(np.mean(distances_to_polyline(pts, fit.curve) ** 2)))
+    # Without outliers the points' RMS distance is the 2-D noise radius sqrt(2) sigma.
+    assert fit.rms == pytest.approx(np.sqrt(2) * 0.02 * length, rel=0.15)
+
+
+@pytest.mark.parametrize("ridge,outliers", [(1e-3, 0.05), (0.0, 0.0), (1e-1, 0.0)])
+def test_em_objective_never_decreases(ridge, outliers):
+    # With the ridge EM climbs the MAP objective (log-likelihood minus the
+    # weight penalty), so that is what must never decrease; without the ridge
+    # it is the log-likelihood itself.
+    pts, _, _ = noisy_curve(helix, 4)
+    fit = fit_gtm(pts, ridge=ridge, outlier_fraction=outliers, init="pca", tol=0, max_iter=60)
+    obj = np.array(fit.objective)
+    assert fit.n_iter == 60 and len(obj) == 61 and len(fit.log_likelihood) == 61
+    assert np.all(np.diff(obj) >= -1e-9 * np.abs(obj[1:]))
+    assert obj[-1] > obj[0]
+    if ridge == 0:
+        np.testing.assert_allclose(fit.log_likelihood, fit.objective)
+
+
+def test_recorded_log_likelihood_matches_the_mixture():
+    pts, _, _ = noisy_curve(arc, 5, outliers=0.0)
+    fit = fit_gtm(pts, outlier_fraction=0.0)
+    assert fit.log_likelihood[-1] == pytest.approx(log_likelihood(pts, fit.centres, fit.sigma2), rel=1e-9)
+
+
+def test_fit_is_equivariant_to_translation_and_scale():
+    pts, _, _ = noisy_curve(arc, 6)
+    a = fit_gtm(pts)
+    b = fit_gtm(pts * 1000.0 + 5e4)
+    np.testing.assert_allclose(b.curve, a.curve * 1000.0 + 5e4, atol=1e-6 * 1000)
+    assert b.sigma2 == pytest.approx(a.sigma2 * 1e6, rel=1e-6)
+    assert b.log_likelihood[-1] == pytest.approx(a.log_likelihood[-1] - 3 * len(pts) * np.log(1000.0), rel=1e-9)
+
+
+def test_second_start_rescues_a_folded_pca_run():
+    # A nearly closed helix turn: from the PCA line EM folds the curve; the
+    # geodesic start does not, and "auto" keeps the higher objective.
+    pts, true, length = noisy_curve(lambda u: helix(u, turns=1.0, pitch=1.0), 2)
+    pca = fit_gtm(pts, init="pca")
+    auto = fit_gtm(pts)
+    assert auto.objective[-1] >= pca.objective[-1]
+    assert end_errors(auto.curve, true) < 0.03 * length
+    assert np.sqrt(np.mean(distances_to_polyline(auto.curve, true) ** 2)) < 0.01 * length
+
+
+def test_pca_init_is_the_principal_line():
+    rng = np.random.default_rng(0)
+    t = rng.uniform(-2, 2, 500)
+    direction = np.array([1.0, 2.0, 2.0]) / 3
+    pts = np.outer(t, direction) + [1.0, 0.0, -1.0]
+    W, sigma2 = pca_init(pts, 51, 7)
+    y = (W @ basis(latent_points(51), 7)).T
+    assert np.all(W[:, 2:] == 0)
+    # Centres on the line, spanning the 1st-99th percentile of the projections.
+    assert distances_to_polyline(y, np.array([[1, 0, -1] - 3 * direction, [1, 0, -1] + 3 * direction])).max() < 1e-6
+    proj = (y - [1.0, 0.0, -1.0]) @ direction
+    np.testing.assert_allclose(sorted([proj[0], proj[-1]]), np.percentile(t, [1, 99]), atol=1e-12)
+    # Exactly collinear points: the eigenvalue guard keeps sigma^2 positive.
+    assert sigma2 > 0
+
+
+def test_legendre_basis_is_well_conditioned_where_raw_powers_are_not():
+    d, degree = 50, 9
+    legendre_gram = basis(latent_points(d + 1), degree) @ basis(latent_points(d + 1), degree).T
+    raw = np.vander(np.arange(d + 1.0), degree + 1, increasing=True).T       # the paper's Phi
+    assert np.linalg.cond(legendre_gram) < 1e3
+    assert np.linalg.cond(raw @ raw.T) > 1e25
+
+
+def test_trim_components_from_both_ends():
+    r = np.array([0.0, 0.001, 0.03, 0.05, 0.001, 0.06, 0.04, 0.002, 0.0])
+    kept = trim_components(r, 0.25)
+    # Interior weak components stay; only the ends are trimmed.
+    assert kept == slice(2, 7)
+    assert trim_components(r, 0.0) == slice(0, 9)
+
+
+def test_resample_polyline_keeps_ends_and_length():
+    line = np.array([[0.0, 0, 0], [1, 0, 0], [1, 3, 0]])
+    out = resample_polyline(line, 9)
+    np.testing.assert_allclose(out[[0, -1]], line[[0, -1]])
+    np.testing.assert_allclose(np.linalg.norm(np.diff(out, axis=0), axis=1), 0.5)
+
+
+@pytest.mark.parametrize("points,degree,words", [
+    (np.random.default_rng(0).normal(size=(5, 3)), 9, "basis functions"),
+    (np.tile([1.0, 2.0, 3.0], (200, 1)), 9, "zero spread"),
+    (np.zeros((10, 2)), 3, "shape"),
+    (np.full((50, 3), np.nan), 3, "basis functions"),
+])
+def test_degenerate_input_is_an_explained_failure(points, degree, words):
+    fit = fit_gtm(points, degree=degree)
+    assert isinstance(fit, CurveFit)
+    assert not fit
+    assert words in fit.reason
+
+
+def test_bad_parameters_are_explained():
+    pts, _, _ = noisy_curve(arc, 0, n=200)
+    for kw, words in [({"degree": 60}, "degree"), ({"n_samples": 1}, "n_samples"),
+                      ({"outlier_fraction": 1.0}, "outlier_fraction"), ({"init": "x"}, "init")]:
+        fit = fit_gtm(pts, **kw)
+        assert not fit and words in fit.reason
