@@ -1,0 +1,177 @@
+"""The work the GUI runs in worker threads: thin calls into the pipeline.
+
+Each function takes plain values (a scene, a *snapshot* session built on the
+GUI thread, indices) so the worker never reads the live session while the
+artist keeps editing it.  They import the pipeline lazily: the window opens
+before (and without) the fitting stack being imported.
+"""
+
+from __future__ import annotations
+
+import inspect
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from sketchfit.session import PRIMITIVE_KINDS, Primitive, Session
+
+
+def snapshot(session: Session, extra_primitive: Primitive | None = None) -> Session:
+    """An independent session with the same (immutable) strokes, groups and primitives."""
+    prims = list(session.primitives) + ([extra_primitive] if extra_primitive is not None else [])
+    return Session(session.strokes, prims, session.groups.values(), path=session.path,
+                   extra=session.extra)
+
+
+def load(scene_path, session_path=None):
+    """Load a scene and optionally a session: ``(scene, session or None, session error or None)``.
+
+    A broken scene raises (nothing to show); a broken session is returned as
+    the error so the scene still opens.
+    """
+    from sketchfit.errors import InputError
+    from sketchfit.scene import load_scene
+    from sketchfit.session import load_session, validate_against_images
+
+    scene = load_scene(scene_path)
+    if len(scene.points) == 0:
+        raise InputError(scene_path, "the scene has no points")
+    session, error = None, None
+    if session_path is not None:
+        try:
+            session = load_session(session_path)
+            validate_against_images(session, scene.image_names)
+        except InputError as e:
+            session, error = None, e
+        except (OSError, ValueError) as e:
+            session, error = None, InputError(session_path, str(e))
+    return scene, session, error
+
+
+def load_session_for(scene, path):
+    """Load and validate a session against ``scene``'s images (raises InputError)."""
+    from sketchfit.session import load_session, validate_against_images
+
+    session = load_session(path)
+    if scene is not None:
+        validate_against_images(session, scene.image_names)
+    return session
+
+
+def make_context(scene):
+    """A selection cache for ``scene`` when the selection module offers one, else None."""
+    try:
+        from sketchfit.selection import SelectionContext
+    except ImportError:
+        return None
+    try:
+        return SelectionContext(scene)
+    except Exception:  # noqa: BLE001 - the cache is an optimisation
+        return None
+
+
+#: Fits and live selections may run at the same time in two workers; the
+#: selection cache is not thread-safe, so they take turns using it.
+CONTEXT_LOCK = threading.Lock()
+
+
+def selection_mode(session: Session, group: int) -> str:
+    """``"tube"`` for a group a curve-kind primitive uses, else ``"region"`` (a surface scribble)."""
+    for p in session.primitives:
+        if group in p.groups and PRIMITIVE_KINDS.get(p.kind, 1) == 2:
+            return "tube"
+    return "region"
+
+
+def select(scene, session: Session, group: int, context=None):
+    """The live selection of ``group``: (probability (n,) float32 in [0, 1], n selected, result).
+
+    Calls :func:`sketchfit.selection.select_group` directly with
+    ``estimate_normals=False``: the highlight needs no normals, and skipping
+    them keeps the pen-lift-to-highlight time short on big clouds.
+    """
+    from sketchfit.selection import select_group
+
+    strokes = session.strokes_of_group(group)
+    mode = selection_mode(session, group)
+    with CONTEXT_LOCK:
+        res = select_group(context if context is not None else scene, strokes, mode=mode,
+                           estimate_normals=False)
+    return display_weights(res, len(scene.points)) + (res,)
+
+
+def display_weights(res, n: int) -> tuple[np.ndarray, int]:
+    """Per-point highlight strength in [0, 1] and the selected count, from a SelectionResult.
+
+    The result's ``probability`` is normalised over the cloud (it sums to 1),
+    so it is not a display scale.  The strength is read from ``log_score``
+    against the selection ``threshold`` instead: selected points get 0.55 to 1
+    (by how far above the threshold they are, the 90th percentile reaching 1),
+    unselected ones fade as ``0.3 exp(log_score - threshold)``: a soft halo
+    where the artist's strokes almost reach.
+    """
+    mask = getattr(res, "mask", None)
+    mask = np.asarray(mask, bool) if mask is not None and np.shape(mask) == (n,) else None
+    ls, thr = getattr(res, "log_score", None), getattr(res, "threshold", None)
+    if ls is not None and np.shape(ls) == (n,) and thr is not None and np.isfinite(thr) and mask is not None:
+        d = np.nan_to_num(np.asarray(ls, np.float64) - float(thr), nan=-50.0, neginf=-50.0, posinf=50.0)
+        top = np.percentile(d[mask], 90) if mask.any() else 1.0
+        above = np.clip(d / max(top, 1e-9), 0.0, 1.0)
+        below = 0.3 * np.exp(np.clip(d, -50.0, 0.0))
+        w = np.where(mask, 0.55 + 0.45 * above, below).astype(np.float32)
+        return w, int(mask.sum())
+    if mask is not None:
+        return mask.astype(np.float32), int(mask.sum())
+    return np.zeros(n, np.float32), 0
+
+
+def fit(scene, session: Session, index: int, context=None, progress=None):
+    """Fit primitive ``index`` of the snapshot ``session`` (a FitResult; never raises InputError)."""
+    from sketchfit.errors import InputError
+    from sketchfit.fitting.result import FitResult
+    from sketchfit.pipeline import fit_primitive
+
+    kind = session.primitives[index].kind
+    try:
+        if context is None:
+            return fit_primitive(scene, session, index, context=None, progress=progress)
+        with CONTEXT_LOCK:
+            return fit_primitive(scene, session, index, context=context, progress=progress)
+    except InputError as e:
+        return FitResult.failure(kind, e.message if e.message else str(e))
+
+
+def _accepts(fn, name: str) -> bool:
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return False
+    return name in sig.parameters or any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+
+
+def close(scene, results, depth=None, progress=None):
+    """The closure of the fitted ``results`` (a ClosureResult)."""
+    from sketchfit.pipeline import close_results
+
+    kw = {}
+    if depth is not None and _accepts(close_results, "depth"):
+        kw["depth"] = int(depth)
+    return close_results(scene, [r for r in results if r is not None and r.ok], progress=progress, **kw)
+
+
+def export(out_dir, session: Session, results, closed=None, scene=None, progress=None):
+    """Write the FORMATS.md files into ``out_dir`` (atomically); returns the folder.
+
+    ``results`` align with ``session.primitives``; an unfitted primitive (None)
+    is reported as a failed fit, as ``sketchfit fit`` would report it.
+    ``closed`` is the ClosureResult (or None: no ``closed.ply``).
+    """
+    from sketchfit.fitting.result import FitResult
+    from sketchfit.pipeline import export_results
+
+    out_dir = Path(out_dir)
+    results = [r if r is not None else FitResult.failure(p.kind, "not fitted")
+               for p, r in zip(session.primitives, results)]
+    export_results(out_dir, session, results, closed, scene=scene)
+    return out_dir

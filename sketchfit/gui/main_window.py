@@ -1,0 +1,1175 @@
+"""The main window: photo canvas | 3D view in a splitter, pen and primitive panels.
+
+The window owns one :class:`~sketchfit.session.Session` for its lifetime
+(opening a file calls ``session.replace``), so every view stays connected to
+the same event stream.  User actions become session commands; views redraw
+from the events.  Heavy work runs in :mod:`sketchfit.gui.workers`; results
+come back as signals on the GUI thread.
+
+Questions and file choosers go through :attr:`MainWindow.prompts`
+(:class:`Prompts`), which tests replace to run without dialogs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QActionGroup, QColor, QKeySequence, QPainter, QPalette
+from PySide6.QtWidgets import (QApplication, QColorDialog, QDockWidget, QDoubleSpinBox,
+                               QFileDialog, QLabel, QMainWindow, QMessageBox, QProgressBar,
+                               QPushButton, QSpinBox, QSplitter, QStyleFactory, QVBoxLayout,
+                               QWidget)
+
+from sketchfit.errors import Cancelled, InputError
+from sketchfit.gui import jobs
+from sketchfit.gui.canvas import PhotoCanvas, strokes_hit
+from sketchfit.gui.help import HelpDialog
+from sketchfit.gui.panels import KIND_LABELS, FrameStrip, GroupPanel, PrimitivePanel, describe_result
+from sketchfit.gui.view3d import View3D
+from sketchfit.gui.workers import LatestOnly, TaskRunner
+from sketchfit.session import (PRIMITIVE_KINDS, Primitive, Session, Stroke, discard_autosave,
+                               find_autosave, load_autosave, save_autosave, save_session)
+
+AUTOSAVE_MS = 4000
+
+
+def apply_theme(app: QApplication) -> None:
+    """Fusion with a dark neutral palette: photos and colours read true against it."""
+    if app.property("sketchfit_theme"):
+        return
+    app.setProperty("sketchfit_theme", True)
+    app.setStyle(QStyleFactory.create("Fusion"))
+    p = QPalette()
+    base, window, text = QColor("#202226"), QColor("#2b2d31"), QColor("#e6e6e6")
+    p.setColor(QPalette.ColorRole.Window, window)
+    p.setColor(QPalette.ColorRole.WindowText, text)
+    p.setColor(QPalette.ColorRole.Base, base)
+    p.setColor(QPalette.ColorRole.AlternateBase, window)
+    p.setColor(QPalette.ColorRole.ToolTipBase, QColor("#3a3d42"))
+    p.setColor(QPalette.ColorRole.ToolTipText, text)
+    p.setColor(QPalette.ColorRole.Text, text)
+    p.setColor(QPalette.ColorRole.Button, QColor("#34373c"))
+    p.setColor(QPalette.ColorRole.ButtonText, text)
+    p.setColor(QPalette.ColorRole.BrightText, QColor("#ff6b6b"))
+    p.setColor(QPalette.ColorRole.Highlight, QColor("#3d7bd9"))
+    p.setColor(QPalette.ColorRole.HighlightedText, QColor("#ffffff"))
+    p.setColor(QPalette.ColorRole.PlaceholderText, QColor("#8a8f98"))
+    for role in (QPalette.ColorRole.Text, QPalette.ColorRole.ButtonText, QPalette.ColorRole.WindowText):
+        p.setColor(QPalette.ColorGroup.Disabled, role, QColor("#6d7178"))
+    app.setPalette(p)
+    app.setStyleSheet(
+        "QToolBar { border: 0; spacing: 4px; padding: 3px; }"
+        "QDockWidget::title { padding: 5px; background: #25272b; }"
+        "QListWidget { border: 1px solid #3a3d42; }"
+        "QStatusBar QLabel { padding: 0 8px; }"
+        "QSplitter::handle { background: #17191c; }")
+
+
+class Prompts:
+    """Every question and file chooser of the window (tests replace the methods)."""
+
+    def __init__(self, window: "MainWindow"):
+        self.window = window
+        self.last_error: str | None = None
+        self.box: QMessageBox | None = None
+
+    def error(self, title: str, text: str) -> None:
+        """A non-modal message: the window stays usable behind it."""
+        self.last_error = text
+        if self.box is not None:
+            self.box.close()
+        self.box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok,
+                               self.window)
+        self.box.setWindowModality(Qt.WindowModality.NonModal)
+        self.box.show()
+
+    def ask_save_changes(self) -> str:
+        """``"save"``, ``"discard"`` or ``"cancel"``."""
+        b = QMessageBox.question(self.window, "Unsaved changes",
+                                 "The session has unsaved changes. Save them first?",
+                                 QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard
+                                 | QMessageBox.StandardButton.Cancel, QMessageBox.StandardButton.Save)
+        return {QMessageBox.StandardButton.Save: "save",
+                QMessageBox.StandardButton.Discard: "discard"}.get(b, "cancel")
+
+    def offer_recovery(self, path: Path) -> bool:
+        when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime))
+        b = QMessageBox.question(self.window, "Recover unsaved work?",
+                                 f"sketchfit found work autosaved at {when} that was never saved "
+                                 f"(the program may have stopped unexpectedly).\n\nRecover it?",
+                                 QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+                                 QMessageBox.StandardButton.Yes)
+        return b == QMessageBox.StandardButton.Yes
+
+    def open_path(self) -> str | None:
+        path, _ = QFileDialog.getOpenFileName(
+            self.window, "Open a session or a scene", "",
+            "Sessions and scenes (*.json *.nvm cameras.txt cameras.bin images.txt images.bin);;"
+            "Session (*.json);;VisualSFM scene (*.nvm);;COLMAP model (cameras.* images.* points3D.*)")
+        return path or None
+
+    def open_folder(self) -> str | None:
+        return QFileDialog.getExistingDirectory(self.window, "Open a COLMAP scene folder") or None
+
+    def save_path(self, suggestion: str) -> str | None:
+        path, _ = QFileDialog.getSaveFileName(self.window, "Save the session", suggestion,
+                                              "Session (*.json)")
+        if path and not path.lower().endswith(".json"):
+            path += ".json"
+        return path or None
+
+    def export_dir(self, suggestion: str) -> str | None:
+        return QFileDialog.getExistingDirectory(self.window, "Export to a folder", suggestion) or None
+
+
+def scene_root_for(path: Path) -> Path:
+    """The scene folder for a file the user picked inside a COLMAP model (cameras.txt, ...)."""
+    if path.suffix.lower() == ".nvm" or path.is_dir():
+        return path
+    d = path.parent
+    # scene/sparse/0/cameras.txt -> scene ; scene/sparse/cameras.txt -> scene
+    for _ in range(3):
+        if d.name == "sparse" or d.parent.name == "sparse":
+            d = d.parent if d.name != "sparse" else d
+            return d.parent
+        d = d.parent
+    return path.parent
+
+
+class MainWindow(QMainWindow):
+    """The sketching application's window.
+
+    Parameters
+    ----------
+    settings : QSettings, optional
+        Where the layout and preferences are remembered (default: the user's).
+    confirm_close : bool
+        Ask about unsaved changes on close (tests pass False).
+    autosave_ms : int
+        Delay after a change before the autosave is written.
+
+    Signals
+    -------
+    scene_loaded(), load_failed(str), selection_shown(float latency_s),
+    fit_done(int index or -1, FitResult), closure_done(object), export_done(str)
+    """
+
+    scene_loaded = Signal()
+    load_failed = Signal(str)
+    selection_shown = Signal(float)
+    fit_done = Signal(int, object)
+    closure_done = Signal(object)
+    export_done = Signal(str)
+    busy_changed = Signal()
+
+    def __init__(self, settings: QSettings | None = None, confirm_close: bool = True,
+                 autosave_ms: int = AUTOSAVE_MS):
+        super().__init__()
+        apply_theme(QApplication.instance())
+        self.settings = settings if settings is not None else QSettings("sketchfit", "sketchfit")
+        self.confirm_close = confirm_close
+        self.prompts = Prompts(self)
+        self.runner = TaskRunner(threads=4, parent=self)
+        self.session = Session()
+        self.scene = None
+        self.scene_path: Path | None = None
+        self.current_group = 0
+        self.frame_index = 0
+        self.context = None
+        self.closed_result = None
+        self.closure_depth = int(self.settings.value("closure/depth", 8))
+        self._sel_cache: OrderedDict = OrderedDict()
+        self._sel_key = None
+        self._lift_t: float | None = None
+        self.last_selection_count = 0
+        self._fit_strokes: dict[int, frozenset] = {}
+        self._mesh_keys: dict[tuple, object] = {}
+        self._fitting: set[int] = set()
+        self._tasks: dict[str, object] = {}
+        self._closed_flag = False
+
+        self._build_widgets()
+        self._build_actions()
+        self._build_status()
+        self.photo_loader = LatestOnly(self.runner, "photo", self)
+        self.photo_loader.result.connect(lambda name, rgb, dt: self.canvas.set_photo(name, rgb))
+        self.selector = LatestOnly(self.runner, "selection", self)
+        self.selector.result.connect(self._on_selection)
+        self.selector.error.connect(self._on_selection_error)
+        self.selector.idle.connect(lambda: self.run_label.setText(self._running_text()))
+
+        self._refresh_timer = QTimer(self)
+        self._refresh_timer.setSingleShot(True)
+        self._refresh_timer.setInterval(0)
+        self._refresh_timer.timeout.connect(self._refresh_views)
+        self._autosave_timer = QTimer(self)
+        self._autosave_timer.setSingleShot(True)
+        self._autosave_timer.setInterval(int(autosave_ms))
+        self._autosave_timer.timeout.connect(self.autosave)
+        self.session.events.connect(self._on_session_event)
+        self._restore_settings()
+        self._update_title()
+        self._update_actions()
+        self.canvas.message = "Open a scene (Ctrl+O)"
+
+    # ================================================================== construction
+
+    def _build_widgets(self) -> None:
+        self.canvas = PhotoCanvas(self)
+        self.canvas.set_pen(width=float(self.settings.value("pen/width", 12.0)))
+        self.strip = FrameStrip(self)
+        left = QWidget(self)
+        ll = QVBoxLayout(left)
+        ll.setContentsMargins(0, 0, 0, 0)
+        ll.setSpacing(0)
+        ll.addWidget(self.canvas, 1)
+        ll.addWidget(self.strip)
+        self.view3d = View3D(self)
+        self.splitter = QSplitter(Qt.Orientation.Horizontal, self)
+        self.splitter.setObjectName("main_splitter")
+        self.splitter.addWidget(left)
+        self.splitter.addWidget(self.view3d)
+        self.splitter.setStretchFactor(0, 3)
+        self.splitter.setStretchFactor(1, 2)
+        self.splitter.setChildrenCollapsible(False)
+        self.setCentralWidget(self.splitter)
+
+        self.groups_panel = GroupPanel(self)
+        self.prims_panel = PrimitivePanel(self)
+        for title, w, name in (("Pens", self.groups_panel, "dock_pens"),
+                               ("Primitives", self.prims_panel, "dock_primitives")):
+            dock = QDockWidget(title, self)
+            dock.setObjectName(name)
+            dock.setWidget(w)
+            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
+                             | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
+            self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+            setattr(self, name, dock)
+        self.resizeDocks([self.dock_pens, self.dock_primitives], [190, 420], Qt.Orientation.Vertical)
+        self.resizeDocks([self.dock_pens], [270], Qt.Orientation.Horizontal)
+        self.resize(1260, 800)
+
+        self.canvas.stroke_finished.connect(self._on_stroke_finished)
+        self.canvas.erase_requested.connect(self._on_erase)
+        self.canvas.stroke_moved.connect(lambda: self.view3d.postpone_refine())
+        self.strip.frame_changed.connect(self.set_frame)
+        g = self.groups_panel
+        g.current_changed.connect(self.set_current_group)
+        g.add_requested.connect(self.new_group)
+        g.rename_requested.connect(lambda gid, n: self.session.groups[gid].name != n
+                                   and self.session.rename_group(gid, n))
+        g.visible_requested.connect(lambda gid, v: self.session.groups[gid].visible != v
+                                    and self.session.set_group_visible(gid, v))
+        g.clear_requested.connect(lambda gid: self.session.clear_group(gid))
+        g.color_requested.connect(self._choose_color)
+        p = self.prims_panel
+        p.fit_requested.connect(lambda kind, g2: self.fit(kind, None if g2 < 0 else g2))
+        p.refit_requested.connect(self.refit)
+        p.delete_requested.connect(self.delete_primitive)
+        p.rename_requested.connect(lambda i, n: self.session.primitives[i].label != n
+                                   and self.session.update_primitive(i, name=n))
+        p.visible_requested.connect(lambda i, v: self.session.primitives[i].visible != v
+                                    and self.session.set_primitive_visible(i, v))
+
+    def _action(self, text: str, slot, shortcut=None, tip: str = "", checkable: bool = False) -> QAction:
+        a = QAction(text, self)
+        if shortcut is not None:
+            a.setShortcuts(shortcut if isinstance(shortcut, list) else [QKeySequence(shortcut)])
+        a.setShortcutContext(Qt.ShortcutContext.WindowShortcut)
+        if tip:
+            a.setStatusTip(tip)
+            a.setToolTip(f"{tip} ({a.shortcut().toString()})" if shortcut else tip)
+        a.setCheckable(checkable)
+        (a.toggled if checkable else a.triggered).connect(slot)
+        self.addAction(a)
+        return a
+
+    def _build_actions(self) -> None:
+        A = self._action
+        self.act_open = A("&Open…", self.open_dialog, QKeySequence.StandardKey.Open,
+                          "Open a session (.json) or a scene (.nvm, COLMAP model file)")
+        self.act_open_folder = A("Open Scene &Folder…", self.open_folder_dialog, "Ctrl+Shift+O",
+                                 "Open a COLMAP scene folder")
+        self.act_save = A("&Save", self.save, QKeySequence.StandardKey.Save, "Save the session")
+        self.act_save_as = A("Save &As…", self.save_as, "Ctrl+Shift+S", "Save the session to a new file")
+        self.act_export = A("&Export…", self.export_dialog, "Ctrl+E",
+                            "Write the meshes and report.json to a folder")
+        self.act_quit = A("&Quit", self.close, QKeySequence.StandardKey.Quit)
+        self.act_undo = A("&Undo", lambda: self.session.undo(), "Ctrl+Z", "Undo")
+        self.act_redo = A("&Redo", lambda: self.session.redo(), ["Ctrl+Shift+Z", "Ctrl+Y"], "Redo")
+        self.act_pen = A("&Pen", lambda on: on and self.set_tool("pen"), "B", "Draw strokes", True)
+        self.act_eraser = A("&Eraser", lambda on: on and self.set_tool("eraser"), "E", "Erase strokes", True)
+        tools = QActionGroup(self)
+        tools.addAction(self.act_pen)
+        tools.addAction(self.act_eraser)
+        self.act_pen.setChecked(True)
+        self.act_thinner = A("Thinner brush", lambda: self.width_spin.setValue(self.width_spin.value() / 1.25), "[")
+        self.act_wider = A("Wider brush", lambda: self.width_spin.setValue(self.width_spin.value() * 1.25), "]")
+        self.act_new_group = A("&New Pen", self.new_group, "N", "A new pen (group) in the next colour")
+        self.act_clear_group = A("&Clear Pen", lambda: self.session.clear_group(self.current_group), None,
+                                 "Erase every stroke of the current pen")
+        for k in range(1, 10):
+            A(f"Pen {k}", lambda _=False, k=k: self._pick_group_number(k), str(k))
+        self.act_prev = A("Previous Photo", lambda: self.strip.set_current(self.frame_index - 1),
+                          QKeySequence(Qt.Key.Key_PageUp), "Previous photo")
+        self.act_next = A("Next Photo", lambda: self.strip.set_current(self.frame_index + 1),
+                          QKeySequence(Qt.Key.Key_PageDown), "Next photo")
+        self.act_fit_photo = A("Fit Photo to Window", self.canvas.fit_to_view, QKeySequence(Qt.Key.Key_Home))
+        self.act_fit = A("&Fit", lambda: self.fit(), "F", "Fit the chosen kind to the current pen")
+        self.act_fit_all = A("Fit &All", self.fit_all, "Ctrl+Shift+F", "Fit every primitive of the session again")
+        self.act_delete = A("&Delete Primitive", self._delete_selected, QKeySequence(Qt.Key.Key_Delete),
+                            "Delete the selected primitive")
+        self.act_close_mesh = A("&Close Mesh", self.close_mesh, "Ctrl+Shift+C",
+                                "Build one closed mesh from the primitives and the cloud")
+        self.act_look = A("&Look Through Camera", self.look_through, "C",
+                          "Put the 3D view at the current photo's camera")
+        self.act_cams = A("Show &All Cameras", self.view3d.set_show_all_cameras, "A",
+                          "Show every camera in the 3D view", True)
+        self.act_cams.setChecked(self.settings.value("view/all_cameras", True) in (True, "true"))
+        self.act_reset3d = A("&Reset 3D View", lambda: self.view3d.reset_camera(), "R", "Frame the cloud")
+        self.act_show_cloud = A("Show &Cloud", self.view3d.set_cloud_visible, None, "", True)
+        self.act_show_cloud.setChecked(True)
+        self.act_show_prims = A("Show &Primitives", self.view3d.set_primitives_visible, None, "", True)
+        self.act_show_prims.setChecked(True)
+        self.act_show_closed = A("Show Closed &Mesh", self.view3d.set_closed_visible, None, "", True)
+        self.act_show_closed.setChecked(True)
+        self.act_help = A("&Help", self.show_help, QKeySequence(Qt.Key.Key_F1), "Shortcuts and the workflow")
+
+        mb = self.menuBar()
+        m = mb.addMenu("&File")
+        for a in (self.act_open, self.act_open_folder, None, self.act_save, self.act_save_as, None,
+                  self.act_export, None, self.act_quit):
+            m.addSeparator() if a is None else m.addAction(a)
+        m = mb.addMenu("&Edit")
+        for a in (self.act_undo, self.act_redo, None, self.act_pen, self.act_eraser, self.act_thinner,
+                  self.act_wider, None, self.act_new_group, self.act_clear_group):
+            m.addSeparator() if a is None else m.addAction(a)
+        m = mb.addMenu("&Model")
+        for a in (self.act_fit, self.act_fit_all, self.act_delete, None, self.act_close_mesh, self.act_export):
+            m.addSeparator() if a is None else m.addAction(a)
+        m = mb.addMenu("&View")
+        for a in (self.act_prev, self.act_next, self.act_fit_photo, None, self.act_look, self.act_cams,
+                  self.act_reset3d, self.act_show_cloud, self.act_show_prims, self.act_show_closed, None):
+            m.addSeparator() if a is None else m.addAction(a)
+        m.addAction(self.dock_pens.toggleViewAction())
+        m.addAction(self.dock_primitives.toggleViewAction())
+        mb.addMenu("&Help").addAction(self.act_help)
+
+        tb = self.addToolBar("Main")
+        tb.setObjectName("toolbar_main")
+        tb.setMovable(False)
+        for a in (self.act_open, self.act_save, None, self.act_undo, self.act_redo, None,
+                  self.act_pen, self.act_eraser):
+            tb.addSeparator() if a is None else tb.addAction(a)
+        self.width_spin = QDoubleSpinBox(self)
+        self.width_spin.setRange(1.0, 200.0)
+        self.width_spin.setDecimals(0)
+        self.width_spin.setSuffix(" px")
+        self.width_spin.setToolTip("Brush width in photo pixels ([ and ])")
+        self.width_spin.setValue(self.canvas.brush_width)
+        self.width_spin.valueChanged.connect(self._width_changed)
+        tb.addWidget(QLabel(" Width ", self))
+        tb.addWidget(self.width_spin)
+        tb.addSeparator()
+        tb.addAction(self.act_fit)
+        tb.addAction(self.act_close_mesh)
+        tb.addWidget(QLabel(" depth ", self))
+        self.depth_spin = QSpinBox(self)
+        self.depth_spin.setRange(5, 12)
+        self.depth_spin.setValue(self.closure_depth)
+        self.depth_spin.setToolTip("Poisson depth of the closure (higher: finer and slower)")
+        self.depth_spin.valueChanged.connect(lambda v: setattr(self, "closure_depth", int(v)))
+        tb.addWidget(self.depth_spin)
+        tb.addAction(self.act_export)
+        tb.addSeparator()
+        tb.addAction(self.act_look)
+        tb.addAction(self.act_cams)
+        tb.addSeparator()
+        tb.addAction(self.act_help)
+
+    def _build_status(self) -> None:
+        sb = self.statusBar()
+        self.frame_label = QLabel("", self)
+        self.sel_label = QLabel("", self)
+        self.run_label = QLabel("", self)
+        self.progress_bar = QProgressBar(self)
+        self.progress_bar.setRange(0, 1000)
+        self.progress_bar.setMaximumWidth(160)
+        self.progress_bar.setTextVisible(False)
+        self.cancel_btn = QPushButton("Cancel", self)
+        self.cancel_btn.setToolTip("Stop the running closure or fit")
+        self.cancel_btn.clicked.connect(self.cancel_work)
+        for w in (self.progress_bar, self.cancel_btn):
+            w.hide()
+        sb.addWidget(self.frame_label)
+        sb.addWidget(self.sel_label)
+        sb.addPermanentWidget(self.run_label)
+        sb.addPermanentWidget(self.progress_bar)
+        sb.addPermanentWidget(self.cancel_btn)
+
+    # ================================================================== settings, title
+
+    def _restore_settings(self) -> None:
+        s = self.settings
+        geo, state, split = s.value("window/geometry"), s.value("window/state"), s.value("window/splitter")
+        if geo is not None:
+            self.restoreGeometry(geo)
+        if state is not None:
+            self.restoreState(state)
+        if split is not None:
+            self.splitter.restoreState(split)
+        self.view3d.set_show_all_cameras(self.act_cams.isChecked())
+
+    def save_settings(self) -> None:
+        s = self.settings
+        s.setValue("window/geometry", self.saveGeometry())
+        s.setValue("window/state", self.saveState())
+        s.setValue("window/splitter", self.splitter.saveState())
+        s.setValue("pen/width", float(self.canvas.brush_width))
+        s.setValue("view/all_cameras", self.act_cams.isChecked())
+        s.setValue("closure/depth", int(self.closure_depth))
+        s.sync()
+
+    def _update_title(self) -> None:
+        name = self.session.path.name if self.session.path else "untitled session"
+        scene = f" — {self._scene_name()}" if self.scene is not None else ""
+        self.setWindowTitle(f"{name}[*]{scene} — sketchfit")
+        self.setWindowModified(self.session.dirty)
+
+    def _scene_name(self) -> str:
+        p = self.scene_path
+        return "" if p is None else (p.name if p.name not in ("", ".") else str(p))
+
+    def _update_actions(self) -> None:
+        s = self.session
+        self.act_undo.setEnabled(s.can_undo)
+        self.act_redo.setEnabled(s.can_redo)
+        # The text stays short (the toolbar must not jump); the tip says what.
+        self.act_undo.setToolTip(f"Undo {s.undo_text} (Ctrl+Z)" if s.can_undo else "Nothing to undo")
+        self.act_redo.setToolTip(f"Redo {s.redo_text} (Ctrl+Shift+Z)" if s.can_redo else "Nothing to redo")
+        self.act_undo.setStatusTip(self.act_undo.toolTip())
+        self.act_redo.setStatusTip(self.act_redo.toolTip())
+        has_scene = self.scene is not None
+        for a in (self.act_fit, self.act_close_mesh, self.act_export, self.act_look):
+            a.setEnabled(has_scene)
+        self.act_close_mesh.setEnabled(has_scene and "close" not in self._tasks
+                                       and any(p.result is not None and p.result.ok for p in s.primitives))
+
+    # ================================================================== opening
+
+    def open_dialog(self) -> None:
+        path = self.prompts.open_path()
+        if path:
+            self.open_path(path)
+
+    def open_folder_dialog(self) -> None:
+        path = self.prompts.open_folder()
+        if path:
+            self.open_scene(path)
+
+    def open_path(self, path: str | Path) -> None:
+        """Open a session (``.json``, on the current scene) or a scene (folder, ``.nvm``, model file)."""
+        path = Path(path)
+        if path.suffix.lower() == ".json":
+            self.open_session(path)
+        else:
+            self.open_scene(scene_root_for(path))
+
+    def _confirm_discard(self) -> bool:
+        if not self.session.dirty or not self.confirm_close:
+            return True
+        answer = self.prompts.ask_save_changes()
+        if answer == "save":
+            return self.save()
+        if answer == "discard":
+            self._discard_autosaves()
+            return True
+        return False
+
+    def open_scene(self, scene_path, session_path=None):
+        """Load a scene (and a session) in a worker; the window keeps painting.
+
+        A broken scene shows its reason and leaves the current scene open; a
+        broken session shows its reason and opens the scene with an empty session.
+        """
+        if not self._confirm_discard():
+            return None
+        scene_path = Path(scene_path)
+        session_path = None if session_path is None else Path(session_path)
+        self._set_running("load", f"Opening {scene_path.name}…")
+        task = self.runner.submit("load", jobs.load, scene_path, session_path)
+        task.finished.connect(lambda r: self._on_loaded(scene_path, session_path, *r))
+        task.failed.connect(lambda e, tb: self._on_load_failed(scene_path, e, tb))
+        task.done.connect(lambda: self._set_running("load", None))
+        return task
+
+    def _on_load_failed(self, path: Path, e: BaseException, tb: str) -> None:
+        msg = str(e) if isinstance(e, (InputError, OSError)) else f"{path}: {type(e).__name__}: {e}"
+        self.prompts.error("Cannot open the scene", msg)
+        self.statusBar().showMessage(f"Could not open {path}", 8000)
+        self.load_failed.emit(msg)
+
+    def _on_loaded(self, scene_path: Path, session_path: Path | None, scene, session, error) -> None:
+        t0 = time.perf_counter()
+        self.selector.clear()
+        self.scene, self.scene_path = scene, scene_path
+        self.context = jobs.make_context(scene)
+        self._sel_cache.clear()
+        self._sel_key = None
+        self.closed_result = None
+        self.view3d.set_scene(scene)
+        self.view3d.set_show_all_cameras(self.act_cams.isChecked())
+        names = scene.image_names
+        self.strip.set_frames(names)
+        for name in names:
+            t = self.runner.submit("thumb", scene.thumbnail, name, 160)
+            t.finished.connect(lambda rgb, n=name: self.strip.set_thumbnail(n, rgb))
+        self.canvas.message = ""
+        new = session if session is not None else Session(path=None)
+        if session is None and session_path is not None and error is None:
+            new.path = session_path
+        self.session.replace(new)
+        if error is not None:
+            self.prompts.error("Cannot open the session", str(error))
+        self._offer_recovery()
+        self._ensure_group()
+        self.frame_index = -1
+        first = self._first_marked_frame()
+        if first == 0:
+            self.set_frame(0)
+        else:
+            self.strip.set_current(first)
+        self._update_title()
+        self._update_actions()
+        self.statusBar().showMessage(
+            f"Opened {self._scene_name()}: {len(names)} photos, {len(scene.points):,} points"
+            + (f", {len(self.session.strokes)} strokes" if self.session.strokes else ""), 6000)
+        self.load_s = time.perf_counter() - t0
+        self.fit_all()
+        self.scene_loaded.emit()
+
+    def install_scene(self, scene, scene_path=None, session: Session | None = None) -> None:
+        """Show an in-memory scene (benchmarks, scripts); ``open_scene`` is the usual way."""
+        self._on_loaded(Path(scene_path) if scene_path is not None else Path(scene.root), None,
+                        scene, session, None)
+
+    def _first_marked_frame(self) -> int:
+        marked = set(self.session.marked_images())
+        for i, n in enumerate(self.scene.image_names):
+            if n in marked:
+                return i
+        return 0
+
+    def _offer_recovery(self) -> None:
+        path = find_autosave(self.session.path, scene=self.scene_path) if self.session.path else \
+            find_autosave(None, scene=self.scene_path)
+        if path is None:
+            return
+        try:
+            if self.prompts.offer_recovery(path):
+                rec = load_autosave(path, self.session.path)
+                self.session.replace(rec)
+                self.session.mark_modified()
+                self.statusBar().showMessage("Recovered the autosaved work (not saved yet)", 8000)
+            else:
+                self._discard_autosaves()
+        except InputError as e:
+            self.prompts.error("Cannot recover the autosave", str(e))
+
+    def open_session(self, path) -> None:
+        """Open a session file on the current scene (validated against its photos)."""
+        if self.scene is None:
+            self.prompts.error("No scene", "Open a scene first (Ctrl+O), then its session.")
+            return
+        if not self._confirm_discard():
+            return
+        path = Path(path)
+        self._set_running("load", f"Opening {path.name}…")
+        task = self.runner.submit("load-session", jobs.load_session_for, self.scene, path)
+        task.finished.connect(self._install_session)
+        task.failed.connect(lambda e, tb: self.prompts.error(
+            "Cannot open the session", str(e) if isinstance(e, (InputError, OSError)) else f"{path}: {e}"))
+        task.done.connect(lambda: self._set_running("load", None))
+
+    def _install_session(self, session: Session) -> None:
+        self.selector.clear()
+        self._sel_cache.clear()
+        self.closed_result = None
+        self.view3d.set_closed_mesh(None)
+        self.session.replace(session)
+        self._offer_recovery()
+        self._ensure_group()
+        self.strip.set_current(self._first_marked_frame())
+        self._update_title()
+        self._update_actions()
+        self.statusBar().showMessage(f"Opened {session.path.name if session.path else 'session'}", 5000)
+        self.fit_all()
+
+    # ================================================================== saving
+
+    def save(self) -> bool:
+        if self.session.path is None:
+            return self.save_as()
+        return self.save_to(self.session.path)
+
+    def save_as(self) -> bool:
+        base = self.session.path or (self.scene_path / "session.json" if self.scene_path else Path("session.json"))
+        path = self.prompts.save_path(str(base))
+        return self.save_to(path) if path else False
+
+    def save_to(self, path) -> bool:
+        """Write the session atomically to ``path``; on failure nothing is lost and it stays dirty."""
+        old_path = self.session.path
+        try:
+            save_session(self.session, path)
+        except (OSError, ValueError, InputError) as e:
+            self.prompts.error("Cannot save", f"{path}: {e}")
+            return False
+        self._autosave_timer.stop()
+        for target in {old_path, self.session.path} - {None}:
+            try:
+                discard_autosave(target, scene=self.scene_path)
+            except OSError:
+                pass
+        self._discard_autosaves()
+        self._update_title()
+        self.statusBar().showMessage(f"Saved {path}", 4000)
+        return True
+
+    def _discard_autosaves(self) -> None:
+        try:
+            discard_autosave(self.session.path, scene=self.scene_path) if self.session.path else None
+            discard_autosave(None, scene=self.scene_path)
+        except OSError:
+            pass
+
+    def autosave(self) -> Path | None:
+        """Write the autosave now (the timer calls this a few seconds after a change)."""
+        if not self.session.dirty or self.scene_path is None:
+            return None
+        try:
+            path = save_autosave(self.session, scene=self.scene_path)
+        except OSError as e:
+            self.statusBar().showMessage(f"Autosave failed: {e}", 6000)
+            return None
+        self.last_autosave = path
+        return path
+
+    # ================================================================== frames, pens, tools
+
+    def set_frame(self, i: int) -> None:
+        if self.scene is None or not self.scene.views:
+            return
+        i = int(np.clip(i, 0, len(self.scene.views) - 1))
+        if i != self.strip.current:
+            self.strip.set_current(i)  # comes back here through frame_changed
+            return
+        self.frame_index = i
+        view = self.scene.views[i]
+        cam = view.camera
+        thumb = self.strip._thumbs.get(view.name)
+        self.canvas.set_image(view.name, cam.width, cam.height, thumb, placeholder=thumb is not None,
+                              keep_view=True)
+        self.photo_loader.request(view.name, self.scene.image, view.name)
+        self.view3d.set_current_view(view)
+        self._refresh_canvas()
+        self._update_frame_label()
+
+    @property
+    def current_image(self) -> str | None:
+        return None if self.scene is None else self.scene.views[self.frame_index].name
+
+    def _update_frame_label(self) -> None:
+        if self.scene is None:
+            self.frame_label.setText("")
+            return
+        v = self.scene.views[self.frame_index]
+        self.frame_label.setText(f"Photo {self.frame_index + 1}/{len(self.scene.views)}  {v.name}  "
+                                 f"{v.camera.width}×{v.camera.height}")
+
+    def _ensure_group(self) -> None:
+        if not self.session.groups:
+            self.session.group(0)
+        if self.current_group not in self.session.groups:
+            self.current_group = min(self.session.groups)
+        self._apply_pen()
+
+    def set_current_group(self, gid: int) -> None:
+        if gid not in self.session.groups:
+            return
+        self.current_group = int(gid)
+        self._apply_pen()
+        self.groups_panel.refresh(self.session, self.current_group)
+        self.prims_panel.refresh_groups(self.session, self.current_group)
+        self.request_selection()
+
+    def _pick_group_number(self, k: int) -> None:
+        ids = sorted(self.session.groups)
+        if k - 1 < len(ids):
+            self.set_current_group(ids[k - 1])
+
+    def new_group(self) -> int:
+        g = self.session.add_group()
+        self.set_current_group(g.id)
+        return g.id
+
+    def _choose_color(self, gid: int) -> None:
+        c = QColorDialog.getColor(QColor(self.session.groups[gid].color), self, "Pen colour")
+        if c.isValid():
+            self.session.set_group_color(gid, c.name())
+
+    def _apply_pen(self) -> None:
+        g = self.session.groups.get(self.current_group)
+        if g is not None:
+            self.canvas.set_pen(color=g.color)
+
+    def set_tool(self, tool: str) -> None:
+        self.canvas.set_pen(tool=tool)
+        (self.act_pen if tool == "pen" else self.act_eraser).setChecked(True)
+
+    def _width_changed(self, v: float) -> None:
+        self.canvas.set_pen(width=float(v))
+
+    # ================================================================== strokes
+
+    def _on_stroke_finished(self, points: np.ndarray, pressure, width: float) -> None:
+        if self.scene is None or not self.canvas.image_name:
+            return
+        self._lift_t = time.perf_counter()
+        self.session.group(self.current_group)
+        stroke = Stroke(self.canvas.image_name, self.current_group, float(width), points, pressure)
+        self.session.add_stroke(stroke)
+
+    def _on_erase(self, points: np.ndarray, radius: float) -> None:
+        image = self.canvas.image_name
+        shown = self._shown_strokes()
+        # Against the session, not the canvas's copy: that is refreshed on the next event-loop turn.
+        hit = strokes_hit([(s.points, s.width) for _, s in shown], points, radius)
+        idx = [shown[k][0] for k in hit]
+        if idx:
+            self._lift_t = time.perf_counter()
+            self.session.erase_strokes(idx)
+            self.statusBar().showMessage(f"Erased {len(idx)} stroke{'s' if len(idx) > 1 else ''} on {image}", 3000)
+
+    def _shown_strokes(self) -> list[tuple[int, Stroke]]:
+        name = self.canvas.image_name
+        groups = self.session.groups
+        return [(i, s) for i, s in enumerate(self.session.strokes)
+                if s.image == name and groups.get(s.group) is not None and groups[s.group].visible]
+
+    def _refresh_canvas(self) -> None:
+        groups = self.session.groups
+        self.canvas.set_strokes([(s.points, s.pressure, s.width, groups[s.group].color)
+                                 for _, s in self._shown_strokes()])
+
+    # ================================================================== session events
+
+    def _on_session_event(self, ev) -> None:
+        t = ev.type
+        if t == "dirty_changed":
+            self.setWindowModified(bool(ev.value))
+            if ev.value:
+                self._autosave_timer.start()
+            return
+        if t == "undo_changed":
+            self._update_actions()
+            return
+        if t == "strokes_changed" or t == "reset":
+            # A re-selection for the current pen if its strokes changed.
+            self._selection_dirty = True
+        if t in ("group_changed",) and "visible" not in ev.changes:
+            self._selection_dirty = True
+        if t == "reset":
+            self._mesh_dirty = True
+            self._selection_dirty = True
+        if t.startswith("primitive") or t.startswith("group"):
+            self._mesh_dirty = True
+        if t.startswith("stroke") or t == "reset":
+            self._mesh_dirty = True  # stale marks
+        self._refresh_timer.start()
+
+    def _refresh_views(self) -> None:
+        s = self.session
+        if self.current_group not in s.groups and s.groups:
+            self.current_group = min(s.groups)
+        self._apply_pen()
+        self._refresh_canvas()
+        self.groups_panel.refresh(s, self.current_group)
+        self.prims_panel.refresh_groups(s, self.current_group)
+        self.prims_panel.refresh(s, self._stale(), self._fitting)
+        colors = {}
+        for st in s.strokes:
+            g = s.groups.get(st.group)
+            if g is not None and g.color not in colors.setdefault(st.image, []):
+                colors[st.image].append(g.color)
+        self.strip.set_marks(colors)
+        if getattr(self, "_mesh_dirty", False):
+            self._mesh_dirty = False
+            self._sync_meshes()
+        if getattr(self, "_selection_dirty", False):
+            self._selection_dirty = False
+            self.request_selection()
+        self._update_actions()
+        self._update_title()
+
+    def _strokes_key(self, groups) -> frozenset:
+        return frozenset(id(st) for st in self.session.strokes if st.group in groups)
+
+    def _stale(self) -> set[int]:
+        out = set()
+        for i, p in enumerate(self.session.primitives):
+            r = p.result
+            if r is not None and id(r) in self._fit_strokes and \
+                    self._fit_strokes[id(r)] != self._strokes_key(p.groups):
+                out.add(i)
+        return out
+
+    def _sync_meshes(self) -> None:
+        want = {}
+        for p in self.session.primitives:
+            r = p.result
+            if r is None or not r.ok or r.mesh is None:
+                continue
+            g = self.session.groups.get(p.groups[0])
+            color = g.color if g is not None else "#cccccc"
+            want[(id(r), color)] = (r, p.visible)
+        for key in list(self._mesh_keys):
+            if key not in want:
+                self.view3d.set_mesh(key, None, "#ffffff")
+                del self._mesh_keys[key]
+        for key, (r, visible) in want.items():
+            if key not in self._mesh_keys:
+                self.view3d.set_mesh(key, r.mesh, key[1], visible)
+                self._mesh_keys[key] = r
+            else:
+                self.view3d.set_mesh_visible(key, visible)
+        explained = []
+        for (rid, color), (r, visible) in want.items():
+            sel = r.extra.get("selections") if isinstance(r.extra, dict) else None
+            if visible and sel:
+                explained.append((np.concatenate([np.asarray(x, np.int64).ravel() for x in sel]), color))
+        self.view3d.set_explained(explained)
+
+    # ================================================================== live selection
+
+    def request_selection(self) -> None:
+        """Re-select the current pen's points (coalesced, in a worker)."""
+        if self.scene is None:
+            return
+        g = self.current_group
+        strokes = self.session.strokes_of_group(g)
+        if not strokes:
+            self._sel_key = None
+            self.view3d.set_highlight(None, None)
+            self.last_selection_count = 0
+            self.sel_label.setText("")
+            return
+        key = (g, tuple(id(st) for st in strokes))
+        self._sel_key = key
+        if key in self._sel_cache:
+            self._sel_cache.move_to_end(key)
+            self._show_selection(key, *self._sel_cache[key])
+            return
+        self.run_label.setText("Selecting…")
+        self.selector.request(key, jobs.select, self.scene, jobs.snapshot(self.session), g, self.context)
+
+    def _on_selection(self, key, value, seconds: float) -> None:
+        prob, count, res = value
+        self.last_selection_s = seconds
+        self._sel_cache[key] = (prob, count, res)
+        while len(self._sel_cache) > 12:
+            self._sel_cache.popitem(last=False)
+        if key == self._sel_key:
+            self._show_selection(key, prob, count, res)
+
+    def _show_selection(self, key, prob, count, res) -> None:
+        g = self.session.groups.get(key[0])
+        self.view3d.set_highlight(prob, g.color if g else "#ffffff")
+        self.view3d.show_highlight_now()
+        self.last_selection_count = count
+        ok = getattr(res, "ok", True)
+        reason = getattr(res, "reason", "")
+        self.sel_label.setText(f"{count:,} points selected" + ("" if ok or not reason else f" ({reason})"))
+        latency = time.perf_counter() - self._lift_t if self._lift_t is not None else 0.0
+        self._lift_t = None
+        self.selection_shown.emit(latency)
+
+    def _on_selection_error(self, key, e) -> None:
+        if not self.selector.busy:
+            self.run_label.setText(self._running_text())
+        if key == self._sel_key:
+            self.view3d.set_highlight(None, None)
+            self.sel_label.setText(f"selection: {e}")
+            self.selection_shown.emit(-1.0)
+
+    # ================================================================== fitting
+
+    def fit(self, kind: str | None = None, second: int | None = None):
+        """Fit ``kind`` (default: the panel's) to the current pen (and ``second`` for curve kinds).
+
+        The primitive is added only when the fit succeeds; a failed fit shows
+        its reason and changes nothing.
+        """
+        if self.scene is None:
+            return None
+        kind = kind or self.prims_panel.current_kind
+        g = self.current_group
+        groups = [g]
+        if PRIMITIVE_KINDS.get(kind, 1) == 2:
+            if second is None:
+                second = self.prims_panel.second.currentData()
+            if second is None or second == g:
+                self._fit_failed(kind, "pick a second pen for a two-curve kind (the 'with' box)")
+                return None
+            groups.append(int(second))
+        missing = [x for x in groups if not self.session.strokes_of_group(x)]
+        if missing:
+            name = self.session.groups[missing[0]].name if missing[0] in self.session.groups else missing[0]
+            self._fit_failed(kind, f"{name} has no strokes: draw on the photos first")
+            return None
+        prim = Primitive(kind=kind, groups=groups)
+        snap = jobs.snapshot(self.session, prim)
+        index = len(snap.primitives) - 1
+        return self._start_fit(kind, groups, snap, index, None)
+
+    def refit(self, index: int):
+        """Fit primitive ``index`` again on the current strokes (its result is replaced on success)."""
+        if self.scene is None or not 0 <= index < len(self.session.primitives):
+            return None
+        p = self.session.primitives[index]
+        return self._start_fit(p.kind, list(p.groups), jobs.snapshot(self.session), index, p)
+
+    def fit_all(self) -> list:
+        """Fit every primitive of the session in the background (also done on opening a session)."""
+        return [self.refit(i) for i in range(len(self.session.primitives))]
+
+    def _start_fit(self, kind, groups, snap, index, existing):
+        label = KIND_LABELS.get(kind, kind).split(" (")[0]
+        self._set_running(f"fit{id(snap)}", f"Fitting {label.lower()}…")
+        if existing is not None:
+            self._fitting.add(index)
+            self._refresh_timer.start()
+        strokes_key = self._strokes_key(groups)
+        task = self.runner.submit("fit", jobs.fit, self.scene, snap, index, self.context, with_progress=True,
+                                  heavy=True)
+        task.finished.connect(lambda r: self._on_fit(kind, groups, index, existing, strokes_key, r))
+        task.failed.connect(lambda e, tb: self._on_fit(kind, groups, index, existing, strokes_key, e, tb))
+        task.done.connect(lambda: (self._set_running(f"fit{id(snap)}", None), self._fitting.discard(index),
+                                   self._refresh_timer.start()))
+        return task
+
+    def _on_fit(self, kind, groups, index, existing, strokes_key, result, tb: str = "") -> None:
+        if isinstance(result, BaseException):
+            if isinstance(result, Cancelled):
+                self.statusBar().showMessage("Fit cancelled", 4000)
+                return
+            reason = str(result) if isinstance(result, InputError) else f"{type(result).__name__}: {result}"
+            self._fit_failed(kind, reason)
+            self.fit_done.emit(-1, None)
+            return
+        if not result.ok:
+            self._fit_failed(kind, result.reason or "the fit failed")
+            self.fit_done.emit(-1, result)
+            return
+        if existing is None:
+            i = self.session.add_primitive(kind, groups)
+        else:
+            prims = self.session.primitives
+            i = index if index < len(prims) and prims[index] is existing else None
+            if i is None:  # the primitive was edited or deleted meanwhile: find it again
+                i = next((k for k, q in enumerate(prims) if q.kind == kind and list(q.groups) == groups), None)
+            if i is None:
+                self.statusBar().showMessage("The primitive was deleted while it was being fitted", 5000)
+                return
+        self._fit_strokes[id(result)] = strokes_key
+        self.session.set_primitive_result(i, result)
+        text, _ = describe_result(self.session.primitives[i])
+        self.statusBar().showMessage(f"{KIND_LABELS.get(kind, kind).split(' (')[0]}: {text}", 8000)
+        self.prims_panel.refresh(self.session, self._stale(), self._fitting)
+        self.prims_panel.list.setCurrentRow(i)
+        self.fit_done.emit(i, result)
+
+    def _fit_failed(self, kind: str, reason: str) -> None:
+        self.last_fit_error = reason
+        self.statusBar().showMessage(f"{kind} fit failed: {reason}", 10000)
+
+    def _delete_selected(self) -> None:
+        i = self.prims_panel.current
+        if 0 <= i < len(self.session.primitives):
+            self.delete_primitive(i)
+        else:
+            self.statusBar().showMessage("Select a primitive in the Primitives panel to delete it", 4000)
+
+    def delete_primitive(self, index: int) -> None:
+        if 0 <= index < len(self.session.primitives):
+            p = self.session.delete_primitive(index)
+            self.statusBar().showMessage(f"Deleted {p.label} (Ctrl+Z brings it back)", 4000)
+
+    # ================================================================== closure, export
+
+    def fitted_results(self) -> list:
+        return [p.result for p in self.session.primitives]
+
+    def close_mesh(self):
+        """Run the closure in a worker with progress and Cancel; then show the closed mesh."""
+        if self.scene is None or "close" in self._tasks:
+            return None
+        results = [r for r in self.fitted_results() if r is not None and r.ok]
+        if not results:
+            self.statusBar().showMessage("Fit at least one primitive before closing", 5000)
+            return None
+        task = self.runner.submit("close", jobs.close, self.scene, results, self.closure_depth,
+                                  with_progress=True, heavy=True)
+        self._tasks["close"] = task
+        self._set_running("close", "Closing…", progress=True)
+        task.progress_changed.connect(self._on_progress)
+        task.finished.connect(self._on_closed)
+        task.failed.connect(lambda e, tb: self._on_closed(e))
+        task.done.connect(lambda: (self._tasks.pop("close", None), self._set_running("close", None),
+                                   self._update_actions()))
+        self._update_actions()
+        return task
+
+    def _on_closed(self, res) -> None:
+        if isinstance(res, Cancelled):
+            self.statusBar().showMessage("Closure cancelled", 5000)
+            self.closure_done.emit(None)
+            return
+        if isinstance(res, BaseException) or not getattr(res, "ok", False):
+            reason = getattr(res, "reason", None) or str(res)
+            self.statusBar().showMessage(f"Closure failed: {reason}", 10000)
+            self.prompts.error("Closure failed", reason)
+            self.closure_done.emit(None)
+            return
+        self.closed_result = res
+        self.act_show_closed.setChecked(True)
+        self.view3d.set_closed_mesh(res.mesh, True)
+        # The closed mesh stands where the cloud is: hide the cloud (View > Show Cloud brings it back).
+        self.act_show_cloud.setChecked(False)
+        self.act_show_prims.setChecked(False)
+        m = res.mesh
+        self.statusBar().showMessage(f"Closed mesh: {len(m.vertices):,} vertices, {len(m.faces):,} faces", 8000)
+        self.closure_done.emit(res)
+
+    def export_dialog(self) -> None:
+        base = str(self.scene_path / "out") if self.scene_path else ""
+        path = self.prompts.export_dir(base)
+        if path:
+            self.export_to(path)
+
+    def export_to(self, out_dir):
+        """Write the FORMATS.md files (primitive meshes, closed.ply, report.json) into ``out_dir``."""
+        if self.scene is None:
+            return None
+        self._set_running("export", "Exporting…")
+        task = self.runner.submit("export", jobs.export, Path(out_dir), jobs.snapshot(self.session),
+                                  self.fitted_results(), self.closed_result, self.scene, heavy=True)
+        task.finished.connect(lambda d: (self.statusBar().showMessage(f"Exported to {d}", 8000),
+                                         self.export_done.emit(str(d))))
+        task.failed.connect(lambda e, tb: (self.prompts.error("Export failed", str(e)),
+                                           self.export_done.emit("")))
+        task.done.connect(lambda: self._set_running("export", None))
+        return task
+
+    # ================================================================== running work
+
+    def _set_running(self, key: str, text: str | None, progress: bool = False) -> None:
+        if not hasattr(self, "_running"):
+            self._running: dict[str, tuple[str, bool]] = {}
+        if text is None:
+            self._running.pop(key, None)
+        else:
+            self._running[key] = (text, progress)
+        show_progress = any(p for _, p in self._running.values())
+        self.progress_bar.setVisible(show_progress)
+        self.cancel_btn.setVisible(show_progress)
+        if not show_progress:
+            self.progress_bar.setValue(0)
+        self.run_label.setText(self._running_text())
+        self.busy_changed.emit()
+
+    def _running_text(self) -> str:
+        texts = [t for t, _ in getattr(self, "_running", {}).values()]
+        if self.selector.busy:
+            texts.append("Selecting…")
+        return "   ".join(texts)
+
+    def _on_progress(self, fraction: float, message: str) -> None:
+        self.progress_bar.setValue(int(fraction * 1000))
+        if message:
+            self.run_label.setText(f"Closing: {message}")
+
+    @property
+    def busy(self) -> bool:
+        return bool(getattr(self, "_running", {})) or self.selector.busy
+
+    def cancel_work(self) -> None:
+        for t in list(self._tasks.values()):
+            t.cancel()
+        self.run_label.setText("Cancelling…")
+
+    # ================================================================== 3D
+
+    def look_through(self) -> None:
+        if self.scene is not None:
+            self.view3d.look_through(self.scene.views[self.frame_index])
+
+    def show_help(self) -> None:
+        if not hasattr(self, "help_dialog"):
+            self.help_dialog = HelpDialog(self)
+        self.help_dialog.show()
+        self.help_dialog.raise_()
+
+    def snapshot_image(self):
+        """The whole window as a QImage, with the 3D view composited in (for screenshots)."""
+        self.view3d._refine_timer.stop()
+        self.view3d._refine()  # the full cloud, not the quick level of detail
+        img = self.grab().toImage()
+        try:
+            shot = self.view3d.screenshot()
+        except Exception:  # noqa: BLE001 - a screenshot without 3D is still useful
+            return img
+        from sketchfit.gui.canvas import qimage_from_rgb
+
+        w = self.view3d.plotter.interactor
+        pos = w.mapTo(self, w.rect().topLeft())
+        q = qimage_from_rgb(np.ascontiguousarray(shot[:, :, :3]))
+        p = QPainter(img)
+        dpr = img.devicePixelRatio()
+        p.drawImage(pos, q.scaled(int(w.width() * dpr), int(w.height() * dpr)))
+        p.end()
+        return img
+
+    # ================================================================== closing
+
+    def closeEvent(self, event) -> None:  # noqa: N802
+        if self._closed_flag:
+            event.accept()
+            return
+        if not self._confirm_discard():
+            event.ignore()
+            return
+        self.shutdown()
+        event.accept()
+
+    def shutdown(self) -> None:
+        """Stop the workers, remember the layout, close the 3D view (idempotent)."""
+        if self._closed_flag:
+            return
+        self._closed_flag = True
+        self._autosave_timer.stop()
+        self._refresh_timer.stop()
+        self.save_settings()
+        self.runner.cancel_all()
+        self.selector.clear()
+        self.photo_loader.clear()
+        self.runner.wait(15000)
+        if not self.session.dirty:
+            self._discard_autosaves()
+        if hasattr(self, "help_dialog"):
+            self.help_dialog.close()
+        self.view3d.close_view()
