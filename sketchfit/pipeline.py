@@ -268,9 +268,10 @@ def run_fit(args) -> int:
         i, r = failed[0]
         more = f" (and {len(failed) - 1} more; see report.json)" if len(failed) > 1 else ""
         print(f"sketchfit: error: {args.session}: {r.reason}{more}", file=sys.stderr)
-        return 2 if any(r.extra.get("input_error") for _, r in failed) else 1
+        # FORMATS.md knows 0 and 2: a primitive that cannot be fitted from the strokes given is bad input.
+        return 2
     if run.closed is not None and not run.closed:
-        return 1
+        return 2
     print(f"wrote {args.out} ({len(run.results)} primitives"
           f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",
           file=sys.stderr)
