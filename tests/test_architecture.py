@@ -20,7 +20,8 @@ def core_modules() -> list[str]:
     root = Path(sketchfit.__file__).parent
     mods = []
     for info in pkgutil.walk_packages([str(root)], prefix="sketchfit."):
-        if info.name.startswith("sketchfit.gui"):
+        # __main__ runs the command line when imported: not a library module.
+        if info.name.startswith("sketchfit.gui") or info.name.endswith("__main__"):
             continue
         mods.append(info.name)
     return mods
