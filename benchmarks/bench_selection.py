@@ -5,13 +5,17 @@
 Quality: for every synthetic scene (sketchfit.synth, written to a temporary
 folder or read from ``--scenes DIR/NAME``) and every stroke group of its
 session (the simulated user's strokes), the paper's plain tube formula
-(``mode="tube", visibility=False``) beside ours (``mode="region"`` for
-whole-surface groups, ``"tube"`` with visibility for curve groups).
-Precision = share of selected points whose truth label is the group's
-primitive; recall = share of that primitive's cloud points selected (every
-point of the surface, seen or not).  Curve groups mark an edge, not a
-surface: their recall against the whole surface is printed but has no
-target.
+(``mode="tube", visibility=False``) beside ours (``mode="region"`` with
+``kind=`` the primitive's kind, i.e. the surface-aware refinement, for
+whole-surface groups; ``"tube"`` with visibility and view agreement for
+curve groups).  Precision = share of selected points whose truth label is
+the group's primitive; recall = share of that primitive's cloud points
+selected (every point of the surface, seen or not).  Curve groups mark an
+edge, not a surface: their recall against the whole surface has no target;
+instead ``Pe`` (share of selected points of the surface within 2 % of the
+scene diagonal of the true edge curve) and ``cov`` (share of the true
+curve's length with a selected point that close) are printed; the target
+is precision >= the paper's.
 
 Speed: a random cloud on a few surfaces seen by 3 cameras, strokes with
 2,000 samples in total; the direct formula is timed on a subsample and
@@ -58,6 +62,12 @@ def group_table(scene_dir: Path):
     for p in truth["primitives"]:
         for g in (p.get("groups") or [p.get("group")]):
             label_of[int(g)] = int(p["label"])
+    curves = {}
+    for p in truth["primitives"]:
+        if "curves" in p.get("params", {}):
+            for g, c in zip(p["groups"], p["params"]["curves"]):
+                curves[int(g)] = _resample_curve(np.asarray(c, float))
+    tol = 0.02 * float(truth["diagonal"])
     ctx = SelectionContext(scene)
     rows = []
     for g in sorted({s.group for s in strokes}):
@@ -66,17 +76,32 @@ def group_table(scene_dir: Path):
         lab = label_of.get(g)
         n_true = int((labels == lab).sum())
         res = {}
-        for name, kw in (("paper", dict(mode="tube", visibility=False)),
-                         ("ours", dict(mode="region" if kind in WHOLE else "tube", visibility=True))):
+        ours = dict(mode="region", kind=kind) if kind in WHOLE else dict(mode="tube")
+        for name, kw in (("paper", dict(mode="tube", visibility=False)), ("ours", dict(visibility=True, **ours))):
             t = time.perf_counter()
             r = select_group(ctx, sts, estimate_normals=False, **kw)
             dt = time.perf_counter() - t
             sel = labels[r.mask]
             prec = float((sel == lab).mean()) if len(sel) else 0.0
             rec = float((sel == lab).sum() / max(1, n_true))
-            res[name] = (prec, rec, int(r.mask.sum()), dt)
+            edge = None
+            if g in curves and len(sel):
+                from scipy.spatial import cKDTree
+
+                pts = scene.points[r.mask]
+                dd, _ = cKDTree(curves[g]).query(pts)
+                dc, _ = cKDTree(pts).query(curves[g])
+                edge = (float(((dd < tol) & (sel == lab)).mean()), float((dc < tol).mean()))
+            res[name] = (prec, rec, int(r.mask.sum()), dt, edge, r.timings.get("refine"))
         rows.append((scene_dir.name, g, kind, len({s.image for s in sts}), res))
     return rows
+
+
+def _resample_curve(c, n=400):
+    seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    at = np.linspace(0.0, cum[-1], n)
+    return np.stack([np.interp(at, cum, c[:, k]) for k in range(3)], axis=1)
 
 
 def quality(args):
@@ -84,8 +109,8 @@ def quality(args):
 
     base = Path(args.scenes) if args.scenes else Path(tempfile.mkdtemp(prefix="sketchfit-bench-sel-"))
     print("\n== quality on the synthetic scenes (simulated user's strokes) ==")
-    print(f"{'scene':9s} {'grp':>3s} {'kind':11s} {'views':>5s} | {'paper P':>7s} {'R':>6s} {'n':>7s} | "
-          f"{'ours P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} | targets")
+    print(f"{'scene':9s} {'grp':>3s} {'kind':11s} {'views':>5s} | {'paper P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} | "
+          f"{'ours P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} {'refine':>6s} | targets; curves: paper / ours Pe, cov")
     fails = 0
     names = list(SCENES)[:2] if args.quick else list(SCENES)
     for nm in names:
@@ -93,8 +118,8 @@ def quality(args):
         if not (d / "truth" / "labels.npy").is_file():
             make_scene(nm, d, seed=0, scale=0.5 if args.quick else 1.0)
         for scene, g, kind, nv, res in group_table(d):
-            pp, pr, pn, _ = res["paper"]
-            op, orc, on, odt = res["ours"]
+            pp, pr, pn, pdt, pedge, _ = res["paper"]
+            op, orc, on, odt, oedge, oref = res["ours"]
             tgt = []
             if kind in WHOLE:
                 tgt.append("P>=0.95 " + ("ok" if op >= 0.95 else "MISS"))
@@ -102,9 +127,16 @@ def quality(args):
                 if nv >= 2:
                     tgt.append("R>=0.6 " + ("ok" if orc >= 0.6 else "MISS"))
                     fails += orc < 0.6
-            print(f"{scene:9s} {g:3d} {kind:11s} {nv:5d} | {pp:7.3f} {pr:6.3f} {pn:7d} | "
-                  f"{op:7.3f} {orc:6.3f} {on:7d} {odt:6.2f} | {', '.join(tgt)}")
-    print(f"targets missed: {fails}")
+            else:
+                tgt.append("P>=paper " + ("ok" if op >= pp else "MISS"))
+                fails += op < pp
+                if pedge and oedge:
+                    tgt.append(f"Pe {pedge[0]:.2f}/{oedge[0]:.2f} cov {pedge[1]:.2f}/{oedge[1]:.2f}")
+            ref = f"{oref:6.2f}" if oref is not None else "     -"
+            print(f"{scene:9s} {g:3d} {kind:11s} {nv:5d} | {pp:7.3f} {pr:6.3f} {pn:7d} {pdt:6.2f} | "
+                  f"{op:7.3f} {orc:6.3f} {on:7d} {odt:6.2f} {ref} | {', '.join(tgt)}", flush=True)
+    print(f"targets missed: {fails}  (times in s on this machine; 'refine' is the part of 'ours' spent "
+          f"in the surface refinement; the paper's tube is the reference)")
 
 
 class _S:

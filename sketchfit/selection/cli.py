@@ -93,7 +93,9 @@ def run_select(args) -> int:
         mode = auto_mode(kinds.get(group))
     t = time.perf_counter()
     try:
-        res = select_group(scene, [strokes[i] for i in idx_all], mode=mode, estimate_normals=False)
+        kind = kinds.get(group)
+        res = select_group(scene, [strokes[i] for i in idx_all], mode=mode, estimate_normals=False,
+                           kind=kind if kind in WHOLE_SURFACE_KINDS else None)
     except InputError as e:
         raise InputError(args.session, e.message, e.field) from None
     select_s = time.perf_counter() - t

@@ -13,12 +13,25 @@ camera's lens distortion, FORMATS.md); the point index runs 1..N, not 0 < k < N;
 
 Per marked view, a point is
 - *outside* (behind the camera or outside the image): log p = -inf, rejected
-  (the paper), except in region mode where it is neutral (the surface may leave
-  the frame);
-- *hidden* (``visibility=True`` and behind the view's depth buffer): neutral
-  (log 0): users sketch over occluders on purpose;
+  (the paper);
+- *hidden* (``visibility=True`` and behind the view's depth buffer): by
+  default (``hidden="density"``) the mixture's density at its projection,
+  as in the paper, but the view does not count as seeing it;
 - *seen*: the mixture's log density at its projection.
-A point also needs at least one marked view that sees it.
+With visibility, a point must be *seen and under the tube* (log density
+within ``TUBE_K^2 / 2`` = 3.1 nats of the view's on-stroke reference, i.e.
+about 2.5 sigma) in at least ``min(2, marked views)`` views ("agreement").
+Why (measured on the synthetic curve groups, issue 3): the earlier rule made
+a hidden view neutral (log 1), so a point hidden in two marked views and seen
+in one passed through that one view's tube, and since one density (~1e-4 per
+px^2) out-scores a product of three by orders of magnitude, such points also
+set the threshold, pushing out the points all views see: precision on the
+curve groups fell to 0.2-0.7, below the paper's tube.  With a neutral
+"reference" value instead, the background just behind a traced silhouette
+(seen by two views, hidden by the traced surface in the third) still passed;
+the paper's term for hidden views plus agreement is at least as precise as
+the paper's tube on every synthetic curve group (benchmarks/bench_selection.py).
+Without visibility it is the paper's formula exactly.
 
 Observed behaviour of the "mean probability" threshold (documented as the
 brief asks): the product gets sharper with every marked view, so with 3+
@@ -26,7 +39,17 @@ views the threshold sits close to the tube's centre and keeps a thin core,
 while with one view it keeps the whole tube plus some tail; and since the
 mean is C / N, adding far-away points (which add nothing to C) lowers the
 threshold and widens the selection.  Region mode and the visibility test are
-what make it robust (see :mod:`sketchfit.selection.region`).
+what make it robust (see :mod:`sketchfit.selection.region`), and with
+``kind=`` a whole-surface kind, the surface-aware refinement
+(:func:`sketchfit.selection.region.refine_to_surface`: fit the primitive,
+drop the points off it, grow over the cloud points on it connected to the
+selection), which recovers what the marked views do not see.
+
+Soft output: ``probability`` is the paper's normalised p(z_k | Pi).  When the
+region or the refinement changes the selection, points it adds get the
+threshold's probability (exp(threshold) / C, the mean 1 / N) if they scored
+lower, and points it removes get 0, so ``probability >= that value`` still
+reads "selected" (the sum is then no longer exactly 1).
 
 ``method="fast"`` first evaluates every point with the grid pass
 (:func:`~sketchfit.selection.mixture.grid_density`, a few percent off), takes
@@ -52,8 +75,19 @@ from sketchfit.selection.visibility import cloud_spacing, depth_buffer, project_
 
 #: Fast path: per marked view, the score margin (natural log) inside which points are refined exactly.
 REFINE_MARGIN = float(np.log(1.5))
+#: "Under the tube" of a view: log density within TUBE_K^2 / 2 of the view's reference (2.5 sigma off a stroke).
+TUBE_K = 2.5
+#: With visibility, a point must be seen under the tube in min(TUBE_AGREE, marked views) views.
+TUBE_AGREE = 2
+#: With visibility, what a marked view that hides a point contributes to its score (see tube_scores).
+HIDDEN_RULE = "density"
 
 OUTSIDE, HIDDEN, SEEN = 0, 1, 2
+#: The kinds whose selection can be refined against their fitted primitive.
+WHOLE_SURFACE_KINDS = ("ellipsoid", "cylinder", "plane")
+#: Refinement: points a marked view sees farther than this many sigmas outside the strokes' filled
+#: outline are not grown over (None: no such veto).
+REFINE_VETO = {"plane": None, "cylinder": 4.0, "ellipsoid": 1.5}
 
 
 @dataclass
@@ -83,6 +117,10 @@ class SelectionResult:
     reason : str
         Why not ok, or a warning.
     timings : dict of str -> seconds
+    refinement : dict
+        The surface-aware refinement's report (empty when it did not run):
+        ``ok``, ``reason``, ``kind``, ``sigma``, ``params``, ``n_dropped``,
+        ``n_grown``, ``rounds`` (see :func:`sketchfit.selection.region.refine_to_surface`).
     """
 
     mask: np.ndarray
@@ -96,6 +134,7 @@ class SelectionResult:
     ok: bool
     reason: str = ""
     timings: dict = field(default_factory=dict)
+    refinement: dict = field(default_factory=dict)
 
     def __bool__(self) -> bool:
         return bool(self.ok and len(self.indices) > 0)
@@ -112,6 +151,11 @@ class _ViewData:
     seen_pix: np.ndarray     # (m, 2) float32 their pixels
     outside_idx: np.ndarray  # (o,) int64: behind the camera or outside the image
     buffer: object = None
+    hidden_idx: np.ndarray = None   # (h,) int64, sorted: in the image but behind the depth buffer
+    hidden_pix: np.ndarray = None   # (h, 2) float32 their pixels
+
+    def points_of(self, which: str):
+        return (self.seen_idx, self.seen_pix) if which == "seen" else (self.hidden_idx, self.hidden_pix)
 
 
 class SelectionContext:
@@ -160,7 +204,8 @@ class SelectionContext:
         state[inimg] = HIDDEN
         state[seen] = SEEN
         idx = np.flatnonzero(seen)
-        vd = _ViewData(state, idx, pix[idx], np.flatnonzero(~inimg), buf)
+        hid = np.flatnonzero(inimg & ~seen)
+        vd = _ViewData(state, idx, pix[idx], np.flatnonzero(~inimg), buf, hid, pix[hid])
         self._views[key] = vd
         return vd
 
@@ -168,18 +213,21 @@ class SelectionContext:
         """(n,) uint8: OUTSIDE, HIDDEN or SEEN for one view."""
         return self.view_data(name, visibility).state
 
-    def pixels_of(self, name: str, idx: np.ndarray, visibility: bool = True) -> np.ndarray:
-        """(len(idx), 2) float64 pixels of points the view sees (``idx`` sorted or not)."""
+    def pixels_of(self, name: str, idx: np.ndarray, visibility: bool = True, which: str = "seen") -> np.ndarray:
+        """(len(idx), 2) float64 pixels of points the view sees (``which="seen"``) or
+        hides (``"hidden"``); ``idx`` sorted or not, all of that state."""
         vd = self.view_data(name, visibility)
-        pos = np.searchsorted(vd.seen_idx, idx)
-        return vd.seen_pix[pos].astype(np.float64)
+        ref_idx, ref_pix = vd.points_of(which)
+        pos = np.searchsorted(ref_idx, idx)
+        return ref_pix[pos].astype(np.float64)
 
-    def grid_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True):
-        """Cached grid pass of one view's mixture over the points it sees.
+    def grid_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True,
+                     which: str = "seen"):
+        """Cached grid pass of one view's mixture over the points it sees (or hides: ``which="hidden"``).
 
         Returns (idx (m,) sorted point indices with density > 0, density (m,) float32, peak).
         """
-        key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
+        key = (name, bool(visibility), which, mu.tobytes(), sigma.tobytes())
         hit = self._mix.get(key)
         if hit is not None:
             return hit
@@ -190,16 +238,32 @@ class SelectionContext:
 
         r = REACH * float(sigma.max())
         lo, hi = mu.min(axis=0) - r, mu.max(axis=0) + r
-        sp = vd.seen_pix
+        ref_idx, sp = vd.points_of(which)
         box = np.flatnonzero((sp[:, 0] >= lo[0]) & (sp[:, 0] <= hi[0]) & (sp[:, 1] >= lo[1]) & (sp[:, 1] <= hi[1]))
-        dens, peak = grid_density(sp[box], mu, sigma, (view.camera.width, view.camera.height))
-        keep = dens > 0
-        hit = (vd.seen_idx[box[keep]], dens[keep], peak)
+        if len(box) == 0:
+            hit = (np.zeros(0, np.int64), np.zeros(0, np.float32), 0.0)
+        else:
+            dens, peak = grid_density(sp[box], mu, sigma, (view.camera.width, view.camera.height))
+            keep = dens > 0
+            hit = (ref_idx[box[keep]], dens[keep], peak)
         # Keep a few recent mixtures (the live re-select touches one view at a time).
         if len(self._mix) > 32:
             self._mix.pop(next(iter(self._mix)))
         self._mix[key] = hit
         return hit
+
+    def normals_of(self, idx: np.ndarray) -> np.ndarray | None:
+        """(len(idx), 3) float64 unit normals of cloud points (unoriented use only).
+
+        The cloud's own normals when it has them, else PCA normals of the
+        whole cloud (computed once, :meth:`pca`).
+        """
+        nr = getattr(self.scene, "normals", None)
+        if nr is not None:
+            v = np.asarray(nr)[idx].astype(np.float64)
+        else:
+            v = self.pca()[0][idx].astype(np.float64)
+        return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
 
     def pca(self):
         """Unoriented normals and surface variation of the whole cloud (computed once)."""
@@ -246,8 +310,20 @@ def _empty(n, views, mode, reason, timings) -> SelectionResult:
                            views, mode, False, reason, timings)
 
 
+def view_reference(mu: np.ndarray, sigma: np.ndarray) -> float:
+    """Log density of a view's mixture on its own strokes: the median over the samples.
+
+    The scale of "under the tube" in that view (a point at the centre of a
+    straight stroke scores about this; 2.5 sigma off it, 3.1 nats less), and
+    the value a point hidden in the view takes (see :func:`tube_scores`).
+    """
+    step = max(1, len(mu) // 256)   # the median of a few hundred samples is plenty
+    return float(np.median(log_mixture_near(mu[::step], mu, sigma)))
+
+
 def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="fast",
-                outside_neutral=False, progress=None) -> tuple[np.ndarray, float, dict]:
+                outside_neutral=False, agree: int = 0, hidden: str = "one", progress=None
+                ) -> tuple[np.ndarray, float, dict]:
     """Log scores of every cloud point for the strokes of one group (the paper's product).
 
     Parameters
@@ -256,6 +332,20 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     gauss : dict image name -> (mu (K, 2), sigma (K,))
     visibility, method, outside_neutral
         See :func:`select_group`.
+    agree : int
+        A point must be *seen and under the tube* (log density at least the
+        view's reference minus ``TUBE_K^2 / 2``, see :func:`view_reference`)
+        in at least ``agree`` marked views, else its score is -inf.  0: off.
+    hidden : {"one", "reference", "density"}
+        What a view contributes for a point it does not see (visibility on):
+        ``"one"`` log 1 = 0 (neutral in the product); ``"reference"`` the
+        view's reference log density, as if the point were on the stroke;
+        ``"density"`` its mixture density at the point's projection, as if
+        the view saw it (the paper's term; the visibility test then only
+        decides which views count for ``agree``).
+        With "one", a point hidden in some views out-scores by orders of
+        magnitude the points every view sees (a density is ~1e-4 per px^2),
+        so it sets the threshold and the well-seen points fall below it.
 
     Returns
     -------
@@ -263,25 +353,38 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     threshold : float
         log(C / N): the log of the mean unnormalised probability.
     info : dict
-        ``states``: name -> (n,) uint8 states; ``n_refined``.
+        ``states``: name -> (n,) uint8 states; ``n_refined``; ``reference``:
+        name -> the view's reference log density.
     """
     n = ctx.n
     names = list(gauss)
     states = {name: ctx.states(name, visibility) for name in names}
+    ref = {name: view_reference(*gauss[name]) for name in names}
+    hid = {name: (ref[name] if hidden == "reference" else 0.0) for name in names}
+    under_min = {name: ref[name] - 0.5 * TUBE_K ** 2 for name in names}
     if method == "direct":
         score = np.zeros(n)
         n_seen = np.zeros(n, np.uint8)
+        n_under = np.zeros(n, np.uint8)
         for vi, name in enumerate(names):
             report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
             mu, sig = gauss[name]
             vd = ctx.view_data(name, visibility)
             if not outside_neutral:
                 score[vd.outside_idx] = -np.inf
+            if hidden == "density":
+                if len(vd.hidden_idx):
+                    score[vd.hidden_idx] += log_mixture_direct(vd.hidden_pix.astype(np.float64), mu, sig)
+            elif hid[name] != 0.0:
+                score[states[name] == HIDDEN] += hid[name]
             lv = log_mixture_direct(vd.seen_pix.astype(np.float64), mu, sig)
             score[vd.seen_idx] += lv
             n_seen[vd.seen_idx[np.isfinite(lv)]] += 1
+            n_under[vd.seen_idx[lv >= under_min[name]]] += 1
         score[n_seen == 0] = -np.inf
-        return score, _logsumexp(score) - np.log(n), {"states": states, "n_refined": 0}
+        if agree > 0:
+            score[n_under < agree] = -np.inf
+        return score, _logsumexp(score) - np.log(n), {"states": states, "n_refined": 0, "reference": ref}
 
     # Fast: only points within reach of the strokes in some view that sees them can score.
     grids = {}
@@ -295,49 +398,79 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     cand = np.flatnonzero(any_reach)
     del any_reach
     sc = np.zeros(len(cand))
+    n_under = np.zeros(len(cand), np.uint8)
     for name in names:
         idx, dens, _ = grids[name]
         st = states[name][cand]
         if not outside_neutral:
             sc[st == OUTSIDE] = -np.inf
+        if hidden == "density":
+            hidx, hdens, _ = ctx.grid_density(name, *gauss[name], visibility, which="hidden")
+            hmask = st == HIDDEN
+            hc = cand[hmask]
+            hp = np.minimum(np.searchsorted(hidx, hc), max(len(hidx) - 1, 0))
+            hh = (hidx[hp] == hc) if len(hidx) else np.zeros(len(hc), bool)
+            add = np.full(len(hc), -np.inf)
+            add[hh] = np.log(hdens[hp[hh]].astype(np.float64))
+            sc[hmask] += add
+        elif hid[name] != 0.0:
+            sc[st == HIDDEN] += hid[name]
         pos = np.searchsorted(idx, cand)
         pos_c = np.minimum(pos, max(len(idx) - 1, 0))
         hit = (len(idx) > 0) & (idx[pos_c] == cand) if len(idx) else np.zeros(len(cand), bool)
         seen = st == SEEN
         sc[seen & ~hit] = -np.inf          # seen but beyond reach of every sample
-        sc[hit] += np.log(dens[pos_c[hit]].astype(np.float64))
+        lv = np.log(dens[pos_c[hit]].astype(np.float64))
+        sc[hit] += lv
+        n_under[np.flatnonzero(hit)[lv >= under_min[name]]] += 1
+    # The agreement test is decided again on the exact values: the refinement below starts from
+    # the scores without it, so a point the grid's error rejected or kept is decided exactly
+    # whenever its score could reach the threshold.
+    approx = sc.copy()
+    if agree > 0:
+        sc[n_under < agree] = -np.inf
     # Refine exactly every point whose score may reach the threshold (see the module docstring).
     n_refined = 0
     margin = REFINE_MARGIN * len(names)
     refined = np.zeros(len(cand), bool)
-    approx = sc.copy()
     for _ in range(4):
         t = _logsumexp(sc) - np.log(n)
         todo = np.flatnonzero(np.isfinite(approx) & (approx >= t - margin) & ~refined)
         if len(todo) == 0:
             break
         new = np.zeros(len(todo))
+        und = np.zeros(len(todo), np.uint8)
         pts = cand[todo]
         for name in names:
             mu, sig = gauss[name]
             st = states[name][pts]
             sel = st == SEEN
             if sel.any():
-                new[sel] += log_mixture_near(ctx.pixels_of(name, pts[sel], visibility), mu, sig)
+                lv = log_mixture_near(ctx.pixels_of(name, pts[sel], visibility), mu, sig)
+                new[sel] += lv
+                und[np.flatnonzero(sel)[lv >= under_min[name]]] += 1
+            hsel = st == HIDDEN
+            if hidden == "density" and hsel.any():
+                new[hsel] += log_mixture_near(ctx.pixels_of(name, pts[hsel], visibility, "hidden"), mu, sig)
+            elif hid[name] != 0.0:
+                new[hsel] += hid[name]
             if not outside_neutral:
                 new[st == OUTSIDE] = -np.inf
+        if agree > 0:
+            new[und < agree] = -np.inf
         sc[todo] = new
         refined[todo] = True
         n_refined += len(todo)
     score = np.full(n, -np.inf)
     score[cand] = sc
     threshold = _logsumexp(sc) - np.log(n)
-    return score, threshold, {"states": states, "n_refined": n_refined}
+    return score, threshold, {"states": states, "n_refined": n_refined, "reference": ref}
 
 
 def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True, method: str = "fast",
-                 estimate_normals: bool = True, progress=None, context: SelectionContext | None = None
-                 ) -> SelectionResult:
+                 estimate_normals: bool = True, progress=None, context: SelectionContext | None = None,
+                 kind: str | None = None, refine: bool | None = None, agree: int | None = None,
+                 hidden: str | None = None) -> SelectionResult:
     """Select the cloud points one group of strokes marks.
 
     Parameters
@@ -351,7 +484,8 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         the surface under the scribbles' filled outline, grown over the cloud's
         smooth surface (:mod:`sketchfit.selection.region`).
     visibility : bool
-        Depth-test each point in each marked view (hidden -> neutral).
+        Depth-test each point in each marked view: a point needs ``agree``
+        views that see it under their tube (see :func:`tube_scores`).
     method : {"fast", "direct"}
         ``"direct"`` evaluates the paper's formula for every point and Gaussian
         (the reference); ``"fast"`` gives the same selection in O(N + pixels).
@@ -361,6 +495,27 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
     progress : Progress, optional
     context : SelectionContext, optional
         Same as passing it as ``scene``.
+    kind : {"plane", "cylinder", "ellipsoid"} or None
+        The whole-surface primitive the group is for (curve kinds and None:
+        no refinement).
+    refine : bool, optional
+        Surface-aware refinement (:func:`sketchfit.selection.region.refine_to_surface`):
+        fit ``kind`` to the selection, drop the points off it, grow over the
+        cloud points on it that are connected to the selection.  Default: on
+        when ``kind`` is a whole-surface kind; a failed fit falls back to
+        the unrefined selection (``refinement["reason"]`` says why).
+    agree : int, optional
+        The number of marked views that must see a point under their tube
+        (:func:`tube_scores`).  Default ``min(2, marked views)`` with
+        visibility (else a point hidden in every view but one passes on one
+        view's tube alone), 0 without (the paper).
+    hidden : {"density", "reference", "one"}, optional
+        What a view contributes for a point it does not see (visibility on);
+        default ``"density"`` (:data:`HIDDEN_RULE`, see :func:`tube_scores`):
+        the paper's term, so a point behind a traced silhouette (seen by two
+        views, hidden by the traced surface in the third) is still rejected by
+        the third view's tube; measured on the synthetic curve groups against
+        ``"reference"`` and ``"one"`` (the previous, neutral rule).
 
     Returns
     -------
@@ -392,8 +547,15 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         ctx.view_data(name, visibility)
     timings["project"] = time.perf_counter() - t0
     t1 = time.perf_counter()
+    if agree is None:
+        agree = min(TUBE_AGREE, len(names)) if visibility else 0
+    if hidden is None:
+        hidden = HIDDEN_RULE
+    if hidden not in ("reference", "one", "density"):
+        raise InputError(None, f"unknown hidden-point rule {hidden!r} (reference, one or density)", "hidden")
     score, threshold, info = tube_scores(ctx, gauss, visibility=visibility, method=method,
-                                         outside_neutral=False, progress=progress)
+                                         outside_neutral=False, agree=int(agree),
+                                         hidden=hidden if visibility else "one", progress=progress)
     n = ctx.n
     mask = np.isfinite(score) & (score > threshold)
     timings["score"] = time.perf_counter() - t1
@@ -404,6 +566,22 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         report(progress, 0.7, "growing the region")
         mask = grow_region(ctx, mask, gauss, info["states"], by_img, visibility=visibility)
         timings["region"] = time.perf_counter() - t2
+    refinement: dict = {}
+    if refine is None:
+        refine = kind in WHOLE_SURFACE_KINDS
+    if refine and kind in WHOLE_SURFACE_KINDS and mask.any():
+        from sketchfit.selection.region import refine_to_surface
+
+        t2 = time.perf_counter()
+        report(progress, 0.75, f"fitting a {kind} to refine")
+        blocked = None
+        veto_dilate = REFINE_VETO.get(kind)
+        if veto_dilate is not None:
+            from sketchfit.selection.region import region_veto
+
+            blocked = region_veto(ctx, by_img, visibility, dilate=veto_dilate) & ~mask
+        mask, refinement = refine_to_surface(ctx, mask, kind, blocked=blocked)
+        timings["refine"] = time.perf_counter() - t2
     timings["select"] = time.perf_counter() - t0
     if not mask.any():
         reason = "no point is selected: the strokes do not cover any point the marked views see"
@@ -419,6 +597,14 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
     prob = np.zeros(n, np.float32)
     fin = np.isfinite(score)
     prob[fin] = np.exp(score[fin] - lse)
+    if mode == "region" or refinement.get("ok"):
+        # Points the region or the refinement adds score below the threshold (or -inf, unseen):
+        # they get the threshold's probability (the mean, 1 / N), so "p >= p_threshold" still
+        # reads "selected"; points they remove get 0.  The sum is then no longer exactly 1.
+        p_t = np.float32(np.exp(threshold - lse)) if np.isfinite(lse) else np.float32(1.0 / n)
+        low = mask & (prob < p_t)
+        prob[low] = p_t
+        prob[~mask & (prob >= p_t)] = 0.0
     idx = np.flatnonzero(mask)
     normals = np.zeros((len(idx), 3), np.float32)
     if estimate_normals:
@@ -428,7 +614,10 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         timings["normals"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
     report(progress, 1.0, f"{len(idx)} points")
-    return SelectionResult(mask, idx, prob, score, float(threshold), normals, names, mode, True, warn, timings)
+    if refinement and not refinement.get("ok"):
+        warn = "; ".join(x for x in (warn, f"not refined: {refinement.get('reason')}") if x)
+    return SelectionResult(mask, idx, prob, score, float(threshold), normals, names, mode, True, warn, timings,
+                           refinement)
 
 
 def _any_inside(view, mu) -> bool:
@@ -451,14 +640,17 @@ def _selection_normals(ctx: SelectionContext, idx: np.ndarray, names, states) ->
     return orient_normals_to_cameras(pts, nr, views, visible)
 
 
-def select_groups(scene, strokes_by_group: dict, modes: dict | str = "tube", **kw) -> dict:
-    """Select several groups in one call, sharing projections and depth buffers.
+def select_groups(scene, strokes_by_group: dict, modes: dict | str = "tube", kind: dict | str | None = None,
+                  **kw) -> dict:
+    """Select several groups in one call, sharing projections, depth buffers and normals.
 
     Parameters
     ----------
     scene : Scene or SelectionContext
     strokes_by_group : dict group id -> sequence of strokes
     modes : dict group id -> mode, or one mode for all
+    kind : dict group id -> primitive kind, or one kind for all, optional
+        Passed to :func:`select_group` (whole-surface kinds turn on the refinement).
     **kw
         Passed to :func:`select_group`.
 
@@ -470,5 +662,6 @@ def select_groups(scene, strokes_by_group: dict, modes: dict | str = "tube", **k
     out = {}
     for g, sts in strokes_by_group.items():
         m = modes.get(g, "tube") if isinstance(modes, dict) else modes
-        out[g] = select_group(ctx, sts, mode=m, **kw)
+        k = kind.get(g) if isinstance(kind, dict) else kind
+        out[g] = select_group(ctx, sts, mode=m, kind=k, **kw)
     return out
