@@ -127,19 +127,48 @@ def main(argv=None):
                       f"{e_u[0]:9.2f} {e_o[0]:6.2f} {e_r[0]:6.2f} | {e_u[1]:9.1f} {e_o[1]:6.1f} {e_r[1]:6.1f} | "
                       f"{t_u:6.3f}s {t_o:6.3f}s {t_u / t_o:5.1f}x", flush=True)
 
-    print(f"\n{n_big} points, D = 50, 100 EM iterations (arc 270, 5 % outliers)")
+    print(f"\n{n_big} points, D = 50, 100 EM iterations (arc 270, 5 % outliers); target (issue 5): < 1 s")
     pts, true, length = make("arc 270", n_big, 0, 0.05)
     _, _, t_u = ugtm_fit(pts)
+    ref_wall, ref_cpu = _reference_exp(n_big)
+    print(f"  reference: one float64 exp of a (51, {n_big}) array: {1e3 * ref_wall:.1f} ms wall, "
+          f"{1e3 * ref_cpu:.1f} ms CPU (median of 5)")
     rows = []
     for label, kw in [("ours, 1 start, 2 threads", {"init": "pca"}),
                       ("ours, 1 start, 1 thread", {"init": "pca", "threads": 1}),
                       ("ours, default (2 starts)", {})]:
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fit = fit_gtm(pts, tol=0, max_iter=100, **kw)
-        rows.append((label, time.perf_counter() - t0, fit.n_iter))
+        rows.append((label, time.perf_counter() - w0, time.process_time() - c0, fit.n_iter))
     print(f"  ugtm (ugtm_core EM)          {t_u:7.3f} s")
-    for label, t, it in rows:
-        print(f"  {label:28s} {t:7.3f} s   ugtm / ours = {t_u / t:5.1f}x   ({it} iterations per start)")
+    print(f"  {'':28s} {'wall':>7s}   {'CPU':>7s}  {'CPU/ref':>7s}  {'before CPU/ref':>14s}  {'speed-up':>8s}")
+    for label, t, c, it in rows:
+        before = BEFORE_CPU_IN_REF.get(label) if n_big == 50_000 else None
+        now = c / ref_cpu
+        extra = f"{before:14.0f}  {before / now:7.1f}x" if before else f"{'-':>14s}  {'-':>8s}"
+        print(f"  {label:28s} {t:6.3f}s   {c:6.3f}s  {now:7.0f}  {extra}   ugtm / ours (wall) = {t_u / t:5.1f}x  "
+              f"({it} iterations)")
+    print("  'before' = the E-step of commit 06e45cc (dense float64 exp), CPU time in units of the reference exp, "
+          "measured on this machine;\n  CPU time is the process total (both threads), so with 2 threads it "
+          "exceeds the wall time when both cores are free.")
+
+
+#: CPU time of the 50,000-point rows before the banded E-step (commit 06e45cc),
+#: in units of the reference exp's CPU time measured in the same run
+#: (3.91 s, 3.76 s and 8.13 s against 19.2 ms, measured on this 2-core machine).
+BEFORE_CPU_IN_REF = {"ours, 1 start, 2 threads": 204.0, "ours, 1 start, 1 thread": 196.0,
+                     "ours, default (2 starts)": 423.0}
+
+
+def _reference_exp(n):
+    a = np.random.default_rng(0).normal(size=(51, n)) * 3.0 - 10.0
+    walls, cpus = [], []
+    for _ in range(5):
+        w0, c0 = time.perf_counter(), time.process_time()
+        np.exp(a)
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return float(np.median(walls)), float(np.median(cpus))
 
 
 if __name__ == "__main__":

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sketchfit.fitting.gtm import (CurveFit, basis, distances_to_polyline, fit_gtm, latent_points,
-                                   log_likelihood, pca_init, polyline_length, resample_polyline,
-                                   trim_components)
+from sketchfit.fitting.gtm import (CurveFit, _EStep, _segment_distances, basis, distances_to_polyline,
+                                   fit_gtm, latent_points, log_likelihood, pca_init, polyline_length,
+                                   resample_polyline, trim_components)
 
 
 def _rotation(seed):
@@ -82,6 +82,11 @@ def test_em_objective_never_decreases(ridge, outliers):
     fit = fit_gtm(pts, ridge=ridge, outlier_fraction=outliers, init="pca", tol=0, max_iter=60)
     obj = np.array(fit.objective)
     assert fit.n_iter == 60 and len(obj) == 61 and len(fit.log_likelihood) == 61
+    # The tolerance is round-off, not slack: the E-step's statistics and the
+    # objective are float64 to ~1e-13 relative (test_banded_estep_matches_dense;
+    # only entries below exp(-12) of a point's maximum are exponentiated in
+    # float32, and below exp(-30) skipped, < 1e-11 per point together), while
+    # the increases here are >= 2e-8 relative to the end (measured).
     assert np.all(np.diff(obj) >= -1e-9 * np.abs(obj[1:]))
     assert obj[-1] > obj[0]
     if ridge == 0:
@@ -172,3 +177,78 @@ def test_bad_parameters_are_explained():
                       ({"outlier_fraction": 1.0}, "outlier_fraction"), ({"init": "x"}, "init")]:
         fit = fit_gtm(pts, **kw)
         assert not fit and words in fit.reason
+
+
+def _dense_estep(z, y, sigma2, eps, log_density_bg):
+    """Reference E-step: the full (K, N) responsibilities in float64."""
+    d2 = ((z[None, :, :] - y.T[:, None, :]) ** 2).sum(axis=2)            # (K, N)
+    k = y.shape[1]
+    lg = -0.5 * d2 / sigma2 - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2) + np.log1p(-eps)
+    lbg = np.log(eps) + log_density_bg
+    top = np.maximum(lg.max(axis=0), lbg)
+    lp = top + np.log(np.exp(lg - top).sum(axis=0) + np.exp(lbg - top))
+    R = np.exp(lg - lp)
+    zaug = np.column_stack([z, np.ones(len(z)), (z * z).sum(axis=1)])
+    return R @ zaug, float(lp.sum()), float((1.0 - R.sum(axis=0)).sum())
+
+
+@pytest.mark.parametrize("n,threads", [(6000, 1), (20000, 2)])
+def test_banded_estep_matches_dense(n, threads):
+    # The fast E-step (band of centres per block of sorted points, float32 exp
+    # on the far rows, two threads) against the dense float64 formula, before
+    # and after the points are re-sorted, at a converged-looking sigma (narrow
+    # bands) and at the wide first-iteration one.
+    pts, _, _ = noisy_curve(arc, 7, n=n)
+    z = (pts - pts.mean(axis=0)) / np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1).mean())
+    fit = fit_gtm(z, init="pca", max_iter=30)
+    y = fit.centres.T
+    est = _EStep(z, threads)
+    try:
+        for sigma2 in (fit.sigma2, 25 * fit.sigma2):
+            ref = _dense_estep(z, y, sigma2, 0.05, -1.0)
+            for _ in range(2):
+                s, ll, bg = est(y, sigma2, 0.05, -1.0)
+                np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
+                assert ll == pytest.approx(ref[1], rel=1e-12)
+                assert bg == pytest.approx(ref[2], rel=1e-10)
+                est.resort()
+            if sigma2 == fit.sigma2:
+                assert est.rows < 0.8          # the band did skip entries at the small sigma
+        # Far outliers (hundreds of sigma: the background's log density is far
+        # above the Gaussian part) keep an exact log-likelihood.
+        zf = np.vstack([z, [[40.0, 0.0, 0.0], [0.0, -60.0, 5.0]]])
+        far = _EStep(zf, 1)
+        ref = _dense_estep(zf, y, fit.sigma2, 0.05, -1.0)
+        s, ll, bg = far(y, fit.sigma2, 0.05, -1.0)
+        np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
+        assert ll == pytest.approx(ref[1], rel=1e-12)
+        assert bg == pytest.approx(ref[2], rel=1e-10)
+        # Small steps reuse the last band detection (with a bound on the drift).
+        for step in (1e-6, 2e-6, 1e-3):
+            y2 = y + step * np.random.default_rng(1).normal(size=y.shape)
+            ref = _dense_estep(z, y2, fit.sigma2, 0.05, -1.0)
+            s, ll, bg = est(y2, fit.sigma2, 0.05, -1.0)
+            np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
+            assert ll == pytest.approx(ref[1], rel=1e-12)
+    finally:
+        est.close()
+
+
+def test_distances_to_polyline_is_exact():
+    # The nearest-vertex shortcut (n >= 4096) against the brute force, with far outliers.
+    rng = np.random.default_rng(3)
+    line = arc(np.linspace(0, 1, 100))
+    pts = np.vstack([arc(rng.uniform(0, 1, 6000)) + rng.normal(scale=0.05, size=(6000, 3)),
+                     rng.uniform(-3, 3, (500, 3))])
+    np.testing.assert_allclose(distances_to_polyline(pts, line), _segment_distances(pts, line), atol=1e-9)
+
+
+def test_auto_start_on_a_subsample_of_a_large_stroke():
+    # Over 4000 points the starts are compared on ~2000 of them, then EM runs
+    # once on all points from the winner: the same run as asking for that start.
+    pts, true, length = noisy_curve(lambda u: helix(u, turns=1.0, pitch=1.0), 2, n=6000)
+    auto = fit_gtm(pts)
+    assert auto.init in ("pca", "graph")
+    np.testing.assert_allclose(auto.objective, fit_gtm(pts, init=auto.init).objective, rtol=1e-12)
+    assert end_errors(auto.curve, true) < 0.03 * length
+    assert np.sqrt(np.mean(distances_to_polyline(auto.curve, true) ** 2)) < 0.01 * length

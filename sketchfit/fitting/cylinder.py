@@ -13,14 +13,18 @@ cylinder itself is fitted geometrically:
    ``A`` of the MAP quadric and of the plain least-squares quadric, and the
    three principal directions of the points.
 3. For each candidate: an algebraic circle fit of the cross-section (Taubin,
-   which is nearly unbiased on short arcs, unlike Kasa), then
-   ``scipy.optimize.least_squares`` on the true orthogonal distances
-   ``| |(q - p) x d| - r |`` over axis, centre and radius with a robust loss
-   whose ``f_scale`` is a robust (MAD) noise estimate, twice (the second time
-   with the noise re-estimated from the first fit).
+   which is nearly unbiased on short arcs, unlike Kasa), then a robust
+   refinement of the true orthogonal distances ``| |(q - p) x d| - r |``
+   over axis, centre and radius (:func:`_irls_circle`: IRLS Gauss-Newton
+   with Levenberg-Marquardt damping and the analytic Jacobian; it replaced
+   ``scipy.optimize.least_squares``, whose per-call overhead dominated) with
+   a robust loss whose ``f_scale`` is a robust (MAD) noise estimate.
 4. Keep the candidate with the lowest robust cost (all candidates scored with
    one common scale), re-score all points, call inliers the points within
-   ``inlier_threshold`` noise levels, and refine once more on the inliers.
+   ``inlier_threshold`` noise levels, and refine on the inliers twice (the
+   second time with the noise re-estimated from the first fit), then polish
+   once with a redescending (Cauchy) loss (see the comment there).
+   The elliptic variant still uses ``scipy.optimize.least_squares``.
 
 Large clouds are subsampled for steps 2-3 (``max_points``) and the final
 refinement (``refine_points``), then every point is re-scored.
@@ -141,31 +145,53 @@ def _axis_from_theta(theta, d0, u0, v0):
     return d / np.linalg.norm(d)
 
 
-def _circle_residuals(theta, Q, d0, u0, v0):
-    d = _axis_from_theta(theta, d0, u0, v0)
-    W = Q - (theta[2] * u0 + theta[3] * v0)
-    t = W @ d
-    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", W, W) - t * t, 0.0))
-    return dist - theta[4]
+def _frame_coords(Q, d0, u0, v0):
+    """Coordinates (3, n) of the points in the fixed frame (u0, v0, d0), one row per axis."""
+    # Column sums, not a BLAS product: (n, 3) @ (3, 3) through OpenBLAS took
+    # 1.3-26 ms on 100,000 points on a busy 2-core machine (thread
+    # contention), these 1.4 ms (measured).
+    x, y, z = Q[:, 0], Q[:, 1], Q[:, 2]
+    return np.stack([x * e[0] + y * e[1] + z * e[2] for e in (u0, v0, d0)])
 
 
-def _circle_jacobian(theta, Q, d0, u0, v0):
-    """Analytic Jacobian of :func:`_circle_residuals`, (n, 5)."""
-    dt = d0 + theta[0] * u0 + theta[1] * v0
-    nd = np.linalg.norm(dt)
-    d = dt / nd
-    W = Q - (theta[2] * u0 + theta[3] * v0)
-    t = W @ d
-    h = W - np.outer(t, d)
-    dist = np.maximum(np.linalg.norm(h, axis=1), 1e-300)
-    hu, hv = (h @ u0) / dist, (h @ v0) / dist
-    J = np.empty((len(Q), 5))
+def _circle_rj(theta, L, jac: bool = True):
+    """Residuals (n,) of :func:`_circle_residuals` and, optionally, their Jacobian (n, 5).
+
+    ``L`` (3, n) are the points' coordinates in the start frame (:func:`_frame_coords`):
+    the axis direction is ``(theta0, theta1, 1) / |.|`` and the axis passes
+    through ``(theta2, theta3, 0)`` in that frame, so every evaluation is a few
+    vector operations on three precomputed columns (no (n, 3) temporaries).
+    """
+    p = L[0] - theta[2]
+    q = L[1] - theta[3]
+    w = L[2]
+    nd = float(np.sqrt(1.0 + theta[0] * theta[0] + theta[1] * theta[1]))
+    a0, a1 = theta[0] / nd, theta[1] / nd
+    t = p * a0 + q * a1 + w / nd                       # along the axis
+    dist = np.sqrt(np.maximum(p * p + q * q + w * w - t * t, 0.0))
+    r = dist - theta[4]
+    if not jac:
+        return r
+    inv = 1.0 / np.maximum(dist, 1e-300)
+    hu = (p - t * a0) * inv
+    hv = (q - t * a1) * inv
+    J = np.empty((len(r), 5))
     J[:, 0] = -t * hu / nd
     J[:, 1] = -t * hv / nd
     J[:, 2] = -hu
     J[:, 3] = -hv
     J[:, 4] = -1.0
-    return J
+    return r, J
+
+
+def _circle_residuals(theta, Q, d0, u0, v0):
+    """Signed distances (n,) of the points to the cylinder ``theta`` (start frame d0, u0, v0)."""
+    return _circle_rj(theta, _frame_coords(Q, d0, u0, v0), jac=False)
+
+
+def _circle_jacobian(theta, Q, d0, u0, v0):
+    """Analytic Jacobian of :func:`_circle_residuals`, (n, 5)."""
+    return _circle_rj(theta, _frame_coords(Q, d0, u0, v0))[1]
 
 
 def _ellipse_frame(theta, d0, u0, v0):
@@ -200,11 +226,85 @@ def _robust_cost(r: np.ndarray, f: float, loss: str) -> float:
     return float(np.sum(rho))
 
 
+def _loss_weights(r: np.ndarray, f: float, loss: str) -> np.ndarray:
+    """IRLS weights ``rho'(z)``, ``z = (r / f)^2``, of the losses of :func:`_robust_cost`."""
+    z = (r / f) ** 2
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    if loss == "arctan":
+        return 1.0 / (1.0 + z * z)
+    return np.ones_like(r)
+
+
+def _irls_circle(x0, Q, d0, u0, v0, loss, f_scale, max_nfev=100):
+    """Robust circular-cylinder refinement: IRLS with Levenberg-Marquardt damping.
+
+    Minimises ``sum_i rho((r_i / f_scale)^2)`` over the 5 parameters of
+    :func:`_circle_residuals` (axis tilt, centre offset in the frame, radius)
+    with the analytic Jacobian.  Each iteration solves the weighted normal
+    equations ``(J^T W J + mu diag(J^T W J)) dx = -J^T W r`` with the IRLS
+    weights ``W = rho'(z)`` (at a stationary point ``sum rho'(z) r J = 0``, the
+    same stationary points as scipy's robust ``least_squares``), and accepts a
+    step only if the robust cost decreases, so the cost never increases.
+    It replaced ``scipy.optimize.least_squares`` (issue 4): the same minimum
+    (measured on the benchmark's 100,000-point 90-degree arc: radius
+    1.998434 against scipy's 1.998437) without scipy's per-call overhead,
+    which dominated on subsamples of 1000-3000 points.
+
+    Returns
+    -------
+    x : (5,) float
+    nfev : int
+        Residual evaluations.
+    """
+    x = np.asarray(x0, float).copy()
+    L = _frame_coords(Q, d0, u0, v0)
+    r, J = _circle_rj(x, L)
+    cost = _robust_cost(r, f_scale, loss)
+    nfev, mu = 1, 1e-4
+    while nfev < max_nfev:
+        w = _loss_weights(r, f_scale, loss)
+        Jw = J * w[:, None]
+        A = Jw.T @ J
+        g = Jw.T @ r
+        diag = np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
+        accepted = None
+        while nfev < max_nfev and mu <= 1e12:
+            try:
+                dx = np.linalg.solve(A + mu * np.diag(diag), -g)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            xn = x + dx
+            rn, Jn = _circle_rj(xn, L)
+            nfev += 1
+            cn = _robust_cost(rn, f_scale, loss)
+            if np.isfinite(cn) and cn <= cost:
+                accepted = (xn, rn, Jn, cn)
+                break
+            mu *= 10.0
+        if accepted is None:
+            break
+        # scipy's default tolerances (ftol = xtol = 1e-8).
+        small = np.linalg.norm(dx) <= 1e-8 * (1e-8 + np.linalg.norm(x))
+        flat = cost - accepted[3] <= 1e-8 * cost
+        x, r, J, cost = accepted
+        mu = max(mu / 10.0, 1e-9)
+        if small or flat:
+            break
+    return x, nfev
+
+
 def _refine(fun, x0, Q, args, loss, f_scale, max_nfev=100):
+    if fun is _circle_residuals:
+        return _irls_circle(x0, Q, *args, loss, f_scale, max_nfev=max_nfev)
     from scipy.optimize import least_squares
 
-    jac = _circle_jacobian if fun is _circle_residuals else "2-point"
-    sol = least_squares(fun, x0, jac=jac, args=(Q, *args), loss=loss, f_scale=f_scale, method="trf",
+    sol = least_squares(fun, x0, jac="2-point", args=(Q, *args), loss=loss, f_scale=f_scale, method="trf",
                         x_scale="jac", max_nfev=max_nfev)
     return sol.x, int(sol.nfev)
 
@@ -232,9 +332,10 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         Session key ``angular_trim``: also trim the mesh to the angular range
         the inliers cover around the axis (default False: a full tube).
     loss : str
-        Session key ``loss``: robust loss of ``scipy.optimize.least_squares``,
-        one of ``"soft_l1"`` (default), ``"huber"``, ``"cauchy"``,
-        ``"arctan"``, ``"linear"``.
+        Session key ``loss``: robust loss (scipy.optimize.least_squares'
+        names and definitions), one of ``"soft_l1"`` (default), ``"huber"``,
+        ``"cauchy"``, ``"arctan"``, ``"linear"``.  Except for ``"linear"``
+        the circular fit ends with one Cauchy polish on the inliers.
     resolution : int
         Session key ``resolution``: mesh segments per full turn (default 64);
         rows along the axis are spaced alike.
@@ -341,6 +442,18 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         x, k = _refine(_circle_residuals, x, Q[sel], (d0, u0, v0), loss, noise)
         nfev += k
         noise = fs_user or max(_robust_scale(_circle_residuals(x, Q[sel], d0, u0, v0)), 1e-9)
+    if loss != "linear" and not elliptic:
+        # A redescending polish: Cauchy weights 1 / (1 + (r / noise)^2) from the
+        # robust solution.  soft_l1 still gives the outliers inside the inlier
+        # band (and the box's asymmetric spread of them around the arc) a
+        # linear pull.  Median radius error over 20 seeds of
+        # benchmarks/bench_fitting.py's generator (10 % outliers), without ->
+        # with: 5 % noise, 45 deg 8.9 -> 6.5 %, 90 deg 1.9 -> 1.2 %, 120 deg
+        # 1.8 -> 0.9 %; 2 % noise, 120 deg 0.29 -> 0.21 %; but 60 deg 2.9 ->
+        # 3.5 % (5 %) and 0.96 -> 1.10 % (2 %).  Started at the soft_l1
+        # minimum, the non-convex loss stays in its basin.
+        x, k = _refine(_circle_residuals, x, Q[sel], (d0, u0, v0), "cauchy", noise)
+        nfev += k
     fun, args = _circle_residuals, (d0, u0, v0)
     if elliptic:
         # The orthogonal distance to an ellipse costs a bisection per point and

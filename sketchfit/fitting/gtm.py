@@ -61,6 +61,13 @@ Decisions where the paper is loose (each one is also noted where it is made):
   (``init="auto"``) EM also runs from a geodesic ordering of the points
   (:func:`graph_init`) and the run with the higher final MAP objective is
   kept; both climb the same objective, so this is plain multi-start EM.
+  On more than 4,000 points the two starts are compared on an even
+  subsample of about 2,000 (every k-th point; the ridge scaled by the
+  sample's share, so the objective per point is the same), and EM then runs
+  once on all points from the start that won: the choice needs only the
+  basin, and it halves the cost of a large fit.  (Warm-starting from the
+  subsample's fit instead was measured to end 100 iterations at a slightly
+  lower objective than the cold start on the 50,000-point benchmark.)
 * **Trimming.**  End components whose mean responsibility
   ``(1/N) sum_n R_dn`` is below ``trim_threshold`` times the mean over all
   components (``(1 - epsilon) / (D + 1)``, the share of each component if
@@ -109,6 +116,9 @@ _SIGMA2_MIN = 1e-10
 _BLOCK = 2048
 # Below this many points one thread is faster than two.
 _THREADED_MIN = 16384
+# init="auto" on more than twice this many points chooses the start on a
+# subsample of about this size (module notes, "A second start").
+_CHOOSE_POINTS = 2000
 
 
 @dataclass
@@ -188,28 +198,8 @@ def basis(t: np.ndarray, degree: int) -> np.ndarray:
 # --------------------------------------------------------------------------- helpers
 
 
-def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int = 8192) -> np.ndarray:
-    """Euclidean distance of each point to a polyline.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-    polyline : (m, 3) float
-        Vertices in order; ``m >= 1``.
-    chunk : int
-        Points per block (memory is ``chunk * (m - 1)`` floats).
-
-    Returns
-    -------
-    (n,) float
-        Distance to the nearest point of any segment, same units as the input.
-        The squared distance is expanded into BLAS products, so distances
-        below about 1e-8 of the coordinates' magnitude are round-off.
-    """
-    points = np.asarray(points, float)
-    polyline = np.asarray(polyline, float)
-    if len(polyline) == 1:
-        return np.linalg.norm(points - polyline[0], axis=1)
+def _segment_distances(points: np.ndarray, polyline: np.ndarray, chunk: int = 8192) -> np.ndarray:
+    """Brute-force distance of each point to the polyline (all segments)."""
     a = polyline[:-1]
     d = polyline[1:] - a
     dd = np.maximum((d * d).sum(axis=1), 1e-300)
@@ -220,12 +210,69 @@ def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int =
         p = points[s:s + chunk]
         pp = (p * p).sum(axis=1)[:, None]
         # |p - a - t d|^2 expanded so that only (chunk, m-1) matrices are built,
-        # with the two products done by BLAS.
-        pd = p @ d.T - ad
+        # with the two products done by np.dot (one BLAS call each).
+        pd = np.dot(p, d.T) - ad
         t = np.clip(pd / dd, 0.0, 1.0)
-        pa = pp - 2.0 * (p @ a.T) + aa
+        pa = pp - 2.0 * np.dot(p, a.T) + aa
         d2 = pa - 2.0 * t * pd + t * t * dd
         out[s:s + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+    return out
+
+
+def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int = 8192,
+                          k: int = 8) -> np.ndarray:
+    """Euclidean distance of each point to a polyline.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    polyline : (m, 3) float
+        Vertices in order; ``m >= 1``.
+    chunk : int
+        Points per block of the brute-force pass (memory ``chunk * (m - 1)`` floats).
+    k : int
+        Nearest vertices whose adjacent segments are tried first.
+
+    Returns
+    -------
+    (n,) float
+        Distance to the nearest point of any segment, same units as the input.
+        Squared distances are expanded into products, so distances below
+        about 1e-8 of the coordinates' magnitude are round-off.
+
+    Notes
+    -----
+    Exact, not approximate: the segment holding a point's nearest polyline
+    point (at distance ``D``) has an endpoint within ``D + L/2`` (``L`` the
+    longest segment).  So with ``D_k`` the distance to the ``k``-th nearest
+    vertex and ``D'`` the best distance over the segments next to the ``k``
+    nearest vertices, a point with ``D_k > D' + L/2`` is done; the others
+    (far outliers, mostly) get the brute-force pass over all segments.  On
+    50,000 points and 100 vertices this is several times faster than the
+    brute force alone.
+    """
+    points = np.asarray(points, float)
+    polyline = np.asarray(polyline, float)
+    if len(polyline) == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    m = len(polyline)
+    if len(points) < 4096 or m <= 2 * k:
+        return _segment_distances(points, polyline, chunk)
+    from scipy.spatial import cKDTree
+
+    half = 0.5 * float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).max())
+    dist_k, idx = cKDTree(polyline).query(points, k)
+    # Segments next to each of the k vertices: (v - 1, v) and (v, v + 1), clipped.
+    seg = np.concatenate([np.clip(idx - 1, 0, m - 2), np.clip(idx, 0, m - 2)], axis=1)
+    a = polyline[seg]                                      # (n, 2k, 3)
+    d = polyline[seg + 1] - a
+    w = points[:, None, :] - a
+    t = np.clip(np.einsum("nsi,nsi->ns", w, d) / np.maximum(np.einsum("nsi,nsi->ns", d, d), 1e-300), 0.0, 1.0)
+    r = w - t[..., None] * d
+    out = np.sqrt(np.einsum("nsi,nsi->ns", r, r).min(axis=1))
+    unsure = np.flatnonzero(dist_k[:, -1] <= out + half)
+    if len(unsure):
+        out[unsure] = _segment_distances(points[unsure], polyline, chunk)
     return out
 
 
@@ -432,7 +479,7 @@ def _blas_one_thread():
 
 
 class _EStep:
-    """Blocked, optionally two-threaded E-step sufficient statistics.
+    """Blocked, banded, optionally two-threaded E-step sufficient statistics.
 
     For centres ``Y`` (3, K) it returns, without ever forming the (K, N)
     responsibility matrix in memory at once,
@@ -440,64 +487,174 @@ class _EStep:
     ``sum_n R_dn |z_n|^2`` -- the background responsibility total and the
     log-likelihood.  The squared distances are never built: in
     ``log N(z | y, s2) = (y.z - |y|^2/2)/s2 - |z|^2/(2 s2) + c`` the ``|z|^2``
-    term is constant across components, so one BLAS product gives the
-    softmax argument directly.
+    term is constant across components, so one product gives the softmax
+    argument directly.
+
+    Speed (issue 5: 50,000 points, 51 centres, 100 iterations).  The exp of
+    the (K, N) arguments dominated.  Two things cut it:
+
+    * **Band.**  A point's responsibilities are negligible except for the few
+      centres near it.  Entries more than ``_CUT`` = 30 below the point's
+      maximum (relative weight < exp(-30) = 9e-14) are skipped: per block only
+      the rows (centres) where some point of the block is within ``_CUT`` of its
+      maximum are exponentiated and multiplied back.  The points are kept
+      sorted by their mean latent position (refreshed by :meth:`resort`), so a
+      block's points share their centres and its band is narrow (measured
+      18-20 of 51 rows on the issue's arc).  Points whose responsibilities are
+      spread wide (background points near a centre of curvature) are sorted
+      into blocks of their own, so they do not widen everybody's band.  The
+      skipped mass changes the log-likelihood by at most ``K exp(-30)`` =
+      5e-12 per point.
+    * **float64 exp, not float32.**  float32 exp is 2x faster per element on
+      this machine, but its rounding biases ``log sum_d exp`` by ~1e-9 per
+      point (measured), and the recorded log-likelihood is a float64 quantity
+      the tests compare at 1e-9 relative.  The band gives more than float32
+      would, and keeps every statistic, the objective and EM's monotonicity
+      exact to float64 round-off.
     """
+
+    #: Skip entries this far below a point's maximum log-responsibility.
+    _CUT = 30.0
+    #: Rows farther than this below every point's maximum are exponentiated in float32.
+    _NEAR = 12.0
+    #: Clip arguments here before exp: glibc's exp is ~3x slower on arguments
+    #: that underflow, and exp(-36) = 2e-16 cannot change a sum containing 1.
+    _CLIP = -36.0
 
     def __init__(self, z: np.ndarray, threads: int):
         n = len(z)
         self.n = n
-        zz = (z * z).sum(axis=1)
-        # [z, 1] transposed for the (K, block) product; [z, 1, |z|^2] for the back product.
-        self.zt = np.ascontiguousarray(np.vstack([z.T, np.ones(n)]))
-        self.zaug = np.ascontiguousarray(np.column_stack([z, np.ones(n), zz]))
-        self.zz = zz
+        self.z = z
+        self.order = np.arange(n)
+        # Mean latent index and spread of each point's responsibilities (sorted order).
+        self.pos = np.zeros(n)
+        self.var = np.ones(n)
+        self._gather()
         blocks = [(s, min(s + _BLOCK, n)) for s in range(0, n, _BLOCK)]
         if threads > 1 and n >= _THREADED_MIN:
-            half = (len(blocks) + 1) // 2
-            self.parts = [blocks[:half], blocks[half:]]
+            # Interleaved, not halves: the wide blocks sit at the end.
+            self.parts = [blocks[0::2], blocks[1::2]]
             self.pool = ThreadPoolExecutor(max_workers=2)
         else:
             self.parts = [blocks]
             self.pool = None
+        self.rows = 0        # band rows exponentiated in the last call (diagnostics)
+
+    def _gather(self) -> None:
+        z = self.z[self.order]
+        n = len(z)
+        zz = (z * z).sum(axis=1)
+        # [z, 1, |z|^2] transposed: rows 0-3 for the (K, block) product, all
+        # five for the back product (as (5, nb) @ (nb, band): 3x faster than
+        # (band, nb) @ (nb, 5) with the scaling, measured).
+        self.zaugt = np.ascontiguousarray(np.vstack([z.T, np.ones(n), zz]))
+        self.zt = self.zaugt[:4]
+        self.zt32 = self.zt.astype(np.float32)
+        self.zmax = float(np.abs(self.zt).max())
+        self.znorm = float(np.sqrt((self.zt * self.zt).sum(axis=0).max()))
+        # Cached band detection per block (keyed by the block's first index).
+        self.rmax = {}
+        self.b_last = None
+        self.drift = 0.0
+        self.slack = 1.0
+        self.zz = zz
+
+    def resort(self) -> None:
+        """Re-sort the points by their mean latent position from the last call.
+
+        Changes only the summation order (round-off), never the result.
+        """
+        k = 1 << 12
+        # A point's band is ~ 7.7 standard deviations of its responsibilities
+        # wide; group points by that width relative to the typical point's
+        # (factors of sqrt(2) in variance), then by position.  Int keys sort by radix.
+        typical = max(float(np.median(self.var[::7])), 1e-12)
+        width = np.clip(2.0 * np.log2(np.maximum(self.var / typical, 1.0)), 0, 7).astype(np.int32)
+        key = np.clip(np.rint(self.pos * 16.0), 0, k - 1).astype(np.int32) + k * width
+        p = np.argsort(key, kind="stable")
+        if np.all(p[1:] > p[:-1]):
+            return
+        self.order = self.order[p]
+        self.pos = self.pos[p]
+        self.var = self.var[p]
+        self._gather()
 
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown()
 
-    def _run(self, blocks, bt, c_gauss, log_bg):
+    def _run(self, blocks, bt, bt32, c_gauss, log_bg, lat, margin):
         k = bt.shape[0]
         s = np.zeros((k, 5))
         ll = 0.0
         bg = 0.0
+        rows = 0
         for lo, hi in blocks:
-            # einsum, not matmul: with an inner dimension of 4 OpenBLAS gains
-            # nothing, and its threads fight the E-step's own two.
-            a = np.einsum("dk,kn->dn", bt, self.zt[:, lo:hi])   # (K, nb)
-            m = a.max(axis=0)
-            a -= m
-            # Arguments are clipped at -36 (exp = 2e-16): such terms cannot
-            # change a sum that contains exp(0) = 1 in float64, and glibc's
-            # exp is about 3x slower on arguments that underflow.
-            np.maximum(a, -36.0, out=a)
-            np.exp(a, out=a)
-            tot = a.sum(axis=0)
-            # log of the Gaussian part of p(z_n), then the background mix.
-            lg = m + np.log(tot) - self.zz[lo:hi] * self._inv2s2 + c_gauss
-            if log_bg is None:
-                w = 1.0 / tot
-                lp = lg
+            # 1. Find the band in float32 (half the cost of the float64 product),
+            # or reuse the last one: ``margin`` bounds how far any argument and
+            # any point's maximum can have moved since (see __call__), plus
+            # the float32 round-off of that detection.
+            if margin is None or lo not in self.rmax:
+                a32 = bt32 @ self.zt32[:, lo:hi]                # (K, nb)
+                a32 -= a32.max(axis=0)
+                self.rmax[lo] = a32.max(axis=1)
+                slack = self.slack
             else:
-                lp = np.logaddexp(lg, log_bg)
-                wg = np.exp(lg - lp)                             # P(not background | z_n)
-                bg += float((1.0 - wg).sum())
-                w = wg / tot
-            ll += float(lp.sum())
-            # R_dn = E_dn w_n: scaling the (nb, 5) right factor instead of E.
-            s += a @ (self.zaug[lo:hi] * w[:, None])
-        return s, ll, bg
+                slack = margin
+            rmax = self.rmax[lo]
+            band = np.flatnonzero(rmax > -(self._CUT + slack))
+            r0, r1 = int(band[0]), int(band[-1]) + 1
+            rows += (r1 - r0) * (hi - lo)
+            # 2. The band's arguments in float64; every point's maximum is in it.
+            # (matmul with BLAS limited to one thread: einsum was 20 % slower
+            # and serialised the two E-step threads, measured.)
+            e = bt[r0:r1] @ self.zt[:, lo:hi]
+            m = e.max(axis=0)
+            e -= m
+            np.maximum(e, self._CLIP, out=e)
+            # 3. exp: float64 where some point of the block is within _NEAR of
+            # its maximum, float32 on the far rows (entries < exp(-12) = 6e-6
+            # of the maximum, float32's 2e-7 relative error makes < 1.2e-12).
+            near = np.flatnonzero(rmax[r0:r1] > -(self._NEAR + slack))
+            n0, n1 = (int(near[0]), int(near[-1]) + 1) if len(near) else (0, 0)
+            for f0, f1 in ((0, n0), (max(n1, n0), r1 - r0)):
+                if f1 > f0:
+                    part = e[f0:f1].astype(np.float32)
+                    np.exp(part, out=part)
+                    e[f0:f1] = part
+            np.exp(e[n0:n1], out=e[n0:n1])
+            tot = e.sum(axis=0)
+            # base_n: log of the Gaussian part at the point's maximum, so that
+            # p(z_n) = exp(base_n) tot_n + exp(log_bg).  Factoring out
+            # c_n = max(base_n, log_bg) keeps both terms <= 1 (a point far
+            # from the curve has base_n << log_bg).
+            base = m - self.zz[lo:hi] * self._inv2s2 + c_gauss
+            if log_bg is None:
+                den = tot
+                w = 1.0 / tot
+                ll += float(base.sum() + np.log(tot).sum())
+            else:
+                c = np.maximum(base, log_bg)
+                gs = np.exp(base - c)
+                hb = np.exp(log_bg - c)
+                den = tot * gs + hb
+                bg += float((hb / den).sum())                   # background responsibilities
+                w = gs / den
+                ll += float(c.sum() + np.log(den).sum())
+            # R_dn = E_dn w_n: scaling the (5, nb) factor instead of E.
+            # np.dot, not @: here matmul kept the two threads from running
+            # concurrently (measured scaling 1.0 against 1.8).
+            s[r0:r1] += np.dot(self.zaugt[:, lo:hi] * w, e.T).T
+            if lat is not None:
+                # Mean and spread of the latent index (for resort).
+                mom = lat[:, r0:r1] @ e                          # (2, nb)
+                mean = mom[0] / tot
+                self.pos[lo:hi] = mean
+                self.var[lo:hi] = mom[1] / tot - mean * mean
+        return s, ll, bg, rows
 
-    def __call__(self, y: np.ndarray, sigma2: float, eps: float, log_density_bg: float):
+    def __call__(self, y: np.ndarray, sigma2: float, eps: float, log_density_bg: float,
+                 positions: bool = True):
         k = y.shape[1]
         b = np.empty((k, 4))
         b[:, :3] = y.T / sigma2
@@ -505,11 +662,32 @@ class _EStep:
         self._inv2s2 = 0.5 / sigma2
         c_gauss = np.log1p(-eps) - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2)
         log_bg = None if eps <= 0 else np.log(eps) + log_density_bg
+        idx = np.arange(k, dtype=float)
+        lat = np.vstack([idx, idx * idx]) if positions else None
+        b32 = b.astype(np.float32)
+        # Reuse of the bands: every argument a_dn = b_d . [z_n, 1] moves by at
+        # most |b_d - b_d'| |[z_n, 1]| since the last detection (Cauchy-Schwarz),
+        # and so does every point's maximum, so a row that was below
+        # -(cut + slack + 2 drift) still is below -cut.  Re-detect once the
+        # drift reaches 1 (the band then grows by at most 2 of its ~30 units).
+        margin = None
+        if self.b_last is not None and self.b_last.shape == b.shape and self.rmax:
+            self.drift += float(np.sqrt(((b - self.b_last) ** 2).sum(axis=1)).max()) * self.znorm
+            if self.drift <= 1.0:
+                margin = self.slack + 2.0 * self.drift
+        if margin is None:
+            self.rmax = {}
+            self.drift = 0.0
+            self.slack = 1.0 + 1e-6 * float(np.abs(b).sum(axis=1).max()) * self.zmax
+        self.b_last = b
+        args = (b, b32, c_gauss, log_bg, lat, margin)
         if self.pool is None:
-            return self._run(self.parts[0], b, c_gauss, log_bg)
-        futs = [self.pool.submit(self._run, p, b, c_gauss, log_bg) for p in self.parts]
-        res = [f.result() for f in futs]
-        return (res[0][0] + res[1][0], res[0][1] + res[1][1], res[0][2] + res[1][2])
+            res = [self._run(self.parts[0], *args)]
+        else:
+            futs = [self.pool.submit(self._run, p, *args) for p in self.parts]
+            res = [f.result() for f in futs]
+        self.rows = sum(r[3] for r in res) / (k * self.n)
+        return (sum(r[0] for r in res), sum(r[1] for r in res), sum(r[2] for r in res))
 
 
 # --------------------------------------------------------------------------- the fit
@@ -564,7 +742,9 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
     init : {"auto", "pca", "graph"}
         Start of EM: the paper's PCA line (:func:`pca_init`), a geodesic
         ordering of the points (:func:`graph_init`), or both, keeping the run
-        with the higher final MAP objective (default ``"auto"``, module notes).
+        with the higher final MAP objective (default ``"auto"``, module notes;
+        above 4,000 points the two are compared on a ~2,000-point subsample
+        and only the winner runs on all points).
     rng : None, int or numpy.random.Generator
         Accepted for API symmetry with the other fits and ignored: the fit is
         deterministic (no random sampling anywhere).
@@ -631,19 +811,41 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
                                          "(graph initialisation failed); try init='pca'")
     if threads is None:
         threads = min(2, os.cpu_count() or 1)
-    estep = _EStep(z, threads)
+    eps0 = float(outlier_fraction)
+    starts = [(name, W0, s20, eps0) for name, W0, s20 in starts]
+    p_full = (0.0, 1.0)
     best = None
-    try:
-        with _blas_one_thread():
-            for i, (name, W0, s20) in enumerate(starts):
-                sub = None if progress is None else progress.sub(i / len(starts), (i + 1) / len(starts))
-                run = _run_em(estep, z, phi, pen, W0, s20, float(outlier_fraction), max_iter, tol, sub)
+    with _blas_one_thread():
+        if len(starts) > 1 and n > 2 * _CHOOSE_POINTS:
+            # Choose the start on a deterministic subsample, then run EM on all
+            # points once, from the chosen start (module notes).  The
+            # ridge scales with the number of points, so it is scaled too and
+            # both runs climb the same objective per point.
+            zs = z[::-(-n // _CHOOSE_POINTS)]
+            pen_s = pen * (len(zs) / n)
+            es = _EStep(zs, 1)
+            for i, (name, W0, s20, e0) in enumerate(starts):
+                sub = None if progress is None else progress.sub(0.1 * i, 0.1 * (i + 1))
+                run = _run_em(es, zs, phi, pen_s, W0, s20, e0, max_iter, tol, sub)
+                run["init"] = name
+                if best is None or run["objective"][-1] > best["objective"][-1]:
+                    best = run
+            starts = [st for st in starts if st[0] == best["init"]]
+            best = None
+            p_full = (0.2, 1.0)
+        estep = _EStep(z, threads)
+        try:
+            for i, (name, W0, s20, e0) in enumerate(starts):
+                f0 = p_full[0] + (p_full[1] - p_full[0]) * i / len(starts)
+                f1 = p_full[0] + (p_full[1] - p_full[0]) * (i + 1) / len(starts)
+                sub = None if progress is None else progress.sub(f0, f1)
+                run = _run_em(estep, z, phi, pen, W0, s20, e0, max_iter, tol, sub)
                 run["init"] = name
                 # Every start climbs the same MAP objective: keep the highest.
                 if best is None or run["objective"][-1] > best["objective"][-1]:
                     best = run
-    finally:
-        estep.close()
+        finally:
+            estep.close()
 
     W, sigma2, g = best["W"], best["sigma2"], best["g"]
     log_jac = 3.0 * n * np.log(scale)                         # densities per world unit^3
@@ -676,7 +878,12 @@ def _run_em(estep: "_EStep", z: np.ndarray, phi: np.ndarray, pen: np.ndarray, W:
     it = 0
     while True:
         y = W @ phi                                               # (3, K)
-        s, ll, bg = estep(y, sigma2, eps, log_density_bg)
+        # Keep the points sorted along the curve for narrow bands (see _EStep);
+        # the order settles within a few iterations.
+        resort = it < 4 or it % 8 == 0
+        s, ll, bg = estep(y, sigma2, eps, log_density_bg, positions=resort)
+        if resort:
+            estep.resort()
         obj = ll - 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
         ll_hist.append(ll)
         obj_hist.append(obj)
