@@ -241,3 +241,79 @@ def test_bad_groups_and_parameters():
         fit_curve_surface("cylinder", pa, pa)
     res = fit_curve_surface("interpolate", pa, pa, normals_a=np.zeros((2, 3)))
     assert not res and "normals" in res.reason
+
+
+# --------------------------------------------------------------------------- stray strands (issue 7)
+
+
+def test_a_parallel_strand_behind_the_edge_does_not_fold_the_curve():
+    # The canopy failure (statistics of the scene's path selection): a tube selection
+    # around a front edge also takes a strand of points on the wall behind it (0.9 away,
+    # 0.19 higher, 30 % of the points, reaching past the edge's end).  The MAP curve of
+    # the plain GTM folds to run along both; the robust fit keeps the edge.
+    from sketchfit.fitting.gtm import distances_to_polyline, fit_gtm, polyline_length
+    from sketchfit.fitting.surfaces import robust_curve_fit
+
+    rng = np.random.default_rng(11)
+    ne, nw = 1850, 750
+    edge = np.stack([rng.uniform(-0.85, 0.8, ne), np.full(ne, -0.9), np.zeros(ne)], 1)
+    wall = np.stack([rng.uniform(-0.5, 1.1, nw), np.zeros(nw), np.full(nw, 0.19)], 1)
+    pts = to_world(np.vstack([edge + rng.normal(scale=0.02, size=edge.shape),
+                              wall + rng.normal(scale=0.015, size=wall.shape),
+                              rng.uniform([-0.85, -1.9, -0.3], [1.1, 0.05, 0.25], (20, 3))]))
+    true = to_world(line([-0.85, -0.9, 0], [0.8, -0.9, 0], 200))
+    plain = fit_gtm(pts)
+    assert np.sqrt(np.mean(distances_to_polyline(plain.curve, true) ** 2)) > 0.3   # the failure is real
+    fit, keep = robust_curve_fit(pts)
+    assert fit and keep.shape == (len(pts),)
+    d = distances_to_polyline(fit.curve, true)
+    assert np.sqrt(np.mean(d ** 2)) < 0.01 and d.max() < 0.04
+    assert polyline_length(fit.curve) == pytest.approx(1.65, rel=0.05)
+    assert keep[:ne].mean() > 0.98 and keep[ne:ne + nw].mean() < 0.02
+
+
+def test_robust_fit_keeps_the_pieces_of_an_edge_split_by_an_occluder():
+    # An occluder hides the middle of the edge: two strands, one continuing the other.
+    from sketchfit.fitting.gtm import distances_to_polyline, polyline_length
+    from sketchfit.fitting.surfaces import robust_curve_fit
+
+    rng = np.random.default_rng(12)
+    fn = lambda u: np.stack([np.cos(2 * u), np.sin(2 * u), 0.3 * u], 1)  # noqa: E731
+    u = np.concatenate([rng.uniform(0, 0.45, 700), rng.uniform(0.6, 1.0, 500)])
+    pts = to_world(fn(u) + rng.normal(scale=0.01, size=(len(u), 3)))
+    fit, keep = robust_curve_fit(pts)
+    assert fit and keep.mean() > 0.98
+    true = to_world(fn(np.linspace(0, 1, 400)))
+    assert np.sqrt(np.mean(distances_to_polyline(fit.curve, true) ** 2)) < 0.02
+    assert polyline_length(fit.curve) > 0.97 * polyline_length(true)
+
+
+def test_extrude_with_a_stray_strand_in_the_path_group_lies_on_the_true_sweep():
+    # The canopy scene in small: a quarter-round profile swept along a straight front edge,
+    # the path group polluted by a wall strand behind the edge.
+    from sketchfit.fitting.gtm import distances_to_polyline
+
+    rng = np.random.default_rng(13)
+
+    def profile_fn(u):
+        t = u * np.pi / 2
+        return np.stack([0 * t, -0.9 * np.sin(t), 0.4 * np.cos(t)], 1)
+
+    def path_fn(u):
+        return np.stack([1.7 * u, 0 * u - 0.9, 0 * u], 1)
+
+    pa = noisy(profile_fn, 400, 0.008, 0.03, rng)
+    edge = to_world(path_fn(rng.uniform(0, 1, 1700)) + rng.normal(scale=0.02, size=(1700, 3)))
+    wall = to_world(np.stack([rng.uniform(0.35, 1.95, 700), np.zeros(700), np.full(700, 0.19)], 1)
+                    + rng.normal(scale=0.015, size=(700, 3)))
+    res = fit_curve_surface("extrude", pa, np.vstack([edge, wall]))
+    assert res, res.reason
+    assert res.extra["n_dropped_b"] >= 0.95 * len(wall)
+    path = res.params["curves"][1]
+    assert np.sqrt(np.mean(distances_to_polyline(path, to_world(path_fn(np.linspace(0, 1, 200)))) ** 2)) < 0.02
+    loc = to_local(res.mesh.vertices)
+    # On the true sweep: x in [0, 1.7] and (y, z) on the quarter ellipse (y/0.9)^2 + (z/0.4)^2 = 1.
+    r = np.hypot(loc[:, 1] / 0.9, loc[:, 2] / 0.4)
+    assert np.sqrt(np.mean((r - 1) ** 2)) < 0.03
+    assert loc[:, 0].min() > -0.05 and loc[:, 0].max() < 1.75 and np.ptp(loc[:, 0]) > 1.6
+    assert res.rms < 0.03

@@ -28,6 +28,19 @@ Decisions where the paper is loose:
   path (``j``).  Interpolation needs only two columns geometrically; by
   default it uses about as many columns as keep the cells square, so the
   later closure step sees an even mesh.
+* **Stray strands (issue 7).**  A tube selection around an edge stroke also
+  takes what lies behind the edge in each view (the wall behind a canopy's
+  front edge): a second, parallel strand of points.  The GTM's uniform
+  background cannot explain a dense strand, so the MAP curve folds to run
+  along both (measured on the canopy scene: 4.3 m of curve for a 1.7 m
+  edge, RMS 0.6 m off it).  :func:`robust_curve_fit` therefore splits the
+  points into strands (connected components at 3 x the median 8th-neighbour
+  distance, a data-derived scale a few times the noise), fits the largest,
+  keeps the other large strands only if they continue it (most of their
+  points lie beyond its ends or on it), and refits on the points within
+  ``_REFIT_SIGMAS`` noise radii of that curve.  The curve is never
+  extrapolated past the points: a stretch of edge with no selected points
+  stays uncovered.
 * **Degenerate pairs.**  Two groups that are the same curve give a
   zero-area interpolated surface (and a meaningless sweep): detected when the
   curves lie within the points' noise of each other (twice the RMS distance
@@ -62,6 +75,16 @@ KINDS = ("interpolate", "extrude")
 _SWEEP_MIN_SIN = 0.05
 # Curves closer than this many noise radii are "the same curve".
 _SAME_CURVE_NOISE = 2.0
+
+# Robust re-fit (module notes, "Stray strands"): strands are connected components
+# at this many median 8th-neighbour distances ...
+_STRAND_RADIUS = 3.0
+# ... a strand other than the largest is "large" (tested for being a
+# continuation, else dropped) from this share of the points ...
+_STRAND_MIN_SHARE = 0.05
+# ... and the final fit uses the points within this many noise radii
+# sqrt(2 sigma^2) of the first curve (a 2-D Gaussian keeps 99.97 % within 4).
+_REFIT_SIGMAS = 4.0
 
 
 def _as_curve(c, name: str) -> np.ndarray:
@@ -270,6 +293,110 @@ def curve_separation(q, p) -> float:
     return 0.5 * float(distances_to_polyline(q, p).mean() + distances_to_polyline(p, q).mean())
 
 
+def point_strands(points, radius: float | None = None) -> np.ndarray:
+    """Label the connected strands of a point set.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        World frame.
+    radius : float, optional
+        Linking distance, scene units.  Default ``_STRAND_RADIUS`` x the
+        median distance of a point to its 8th nearest neighbour.
+
+    Returns
+    -------
+    (n,) int
+        Strand label per point, ``0`` the largest strand, then by decreasing size.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, float)
+    n = len(pts)
+    if n < 2:
+        return np.zeros(n, int)
+    tree = cKDTree(pts)
+    if radius is None:
+        k = min(8, n - 1)
+        d, _ = tree.query(pts, k + 1)
+        radius = _STRAND_RADIUS * float(np.median(d[:, k]))
+    pairs = tree.query_pairs(max(float(radius), 0.0), output_type="ndarray")
+    adj = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = connected_components(adj, directed=False)
+    order = np.argsort(-np.bincount(lab), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[lab]
+
+
+def _continues(points: np.ndarray, curve: np.ndarray, noise: float) -> bool:
+    """Whether a strand continues ``curve`` (lies beyond its ends or on it), not alongside it."""
+    from scipy.spatial import cKDTree
+
+    dense = resample_polyline(curve, 400)
+    d, idx = cKDTree(dense).query(points)
+    beyond = (idx <= 1) | (idx >= len(dense) - 2)
+    on = d <= _REFIT_SIGMAS * noise
+    return bool(np.mean(beyond | on) > 0.5)
+
+
+def robust_curve_fit(points, *, progress: Progress | None = None, **gparams):
+    """A GTM curve through one edge group's points, robust to stray strands.
+
+    Module notes, "Stray strands": fit the largest strand (plus the large
+    strands that continue it), then refit on every point within
+    ``_REFIT_SIGMAS`` noise radii of that curve.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        The group's selected points, world frame, scene units.
+    progress : Progress, optional
+    **gparams
+        :func:`sketchfit.fitting.gtm.fit_gtm` keywords.
+
+    Returns
+    -------
+    fit : CurveFit
+        The final fit (of the kept points; falsy with a reason on failure).
+    keep : (n,) bool
+        The points the final fit used (all finite points when nothing was dropped).
+    """
+    pts = np.asarray(points, float)
+    finite = np.isfinite(pts).all(axis=1)
+    keep = finite.copy()
+    degree = int(gparams.get("degree", 7))
+    sub = (lambda a, b: None) if progress is None else progress.sub
+    if finite.sum() <= degree + 1:
+        return fit_gtm(pts, progress=progress, **gparams), keep
+    idx = np.flatnonzero(finite)
+    lab = point_strands(pts[idx])
+    sizes = np.bincount(lab)
+    large = np.flatnonzero(sizes >= max(degree + 1, _STRAND_MIN_SHARE * len(idx)))
+    main = lab == 0
+    if sizes[0] < degree + 1 or main.sum() < 0.3 * len(idx):
+        # No dominant strand (scattered points): the plain GTM with its background is all we can do.
+        first = fit_gtm(pts[idx], progress=sub(0.0, 0.5), **gparams)
+    else:
+        first = fit_gtm(pts[idx[main]], progress=sub(0.0, 0.3), **gparams)
+        if first and len(large) > 1:
+            noise = float(np.sqrt(2.0 * first.sigma2))
+            extra = [c for c in large[1:] if _continues(pts[idx[lab == c]], first.curve, noise)]
+            if extra:
+                first = fit_gtm(pts[idx[np.isin(lab, [0, *extra])]], progress=sub(0.3, 0.5), **gparams)
+    if not first:
+        return first, keep
+    noise = float(np.sqrt(2.0 * first.sigma2))
+    near = distances_to_polyline(pts[idx], first.curve) <= _REFIT_SIGMAS * noise
+    if near.sum() <= degree + 1:
+        return first, keep
+    keep[:] = False
+    keep[idx[near]] = True
+    return fit_gtm(pts[keep], progress=sub(0.5, 1.0), **gparams), keep
+
+
 def _split_params(kind: str, params: dict) -> tuple[dict, dict, Progress | None]:
     params = dict(params)
     progress = params.pop("progress", None)
@@ -297,7 +424,7 @@ def _group_points(points, normals, name: str):
 
 
 def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=None, **params) -> FitResult:
-    """Fit a curve to each of two stroke groups and build the surface between them.
+    """Fit a curve to each of two stroke groups (:func:`robust_curve_fit`) and build the surface between them.
 
     Parameters
     ----------
@@ -325,6 +452,8 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         to their curves, ``mesh`` the triangulated grid.  ``extra`` holds
         ``rms_a``/``rms_b``, ``sigma2_a``/``_b``, ``log_likelihood_a``/``_b``,
         ``n_iter_a``/``_b``, ``converged_a``/``_b``, ``outlier_fraction_a``/``_b``,
+        ``n_dropped_a``/``_b`` (points left out by :func:`robust_curve_fit`; ``rms_a``/``_b``
+        are over the kept points, ``rms`` weights them by the groups' sizes),
         ``grid`` and, by kind, ``reversed`` or ``anchor``.  Falsy with a
         ``reason`` when a curve cannot be fitted or the surface is degenerate.
     """
@@ -343,14 +472,18 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
     n_total = len(pa) + len(pb)
 
     roles = ("profile", "path") if kind == "extrude" else ("first edge", "second edge")
-    fits = []
+    fits, kept = [], []
     for i, pts in enumerate((pa, pb)):
         sub = None if progress is None else progress.sub(0.45 * i, 0.45 * (i + 1))
-        fit = fit_gtm(pts, progress=sub, **gparams)
+        fit, keep = robust_curve_fit(pts, progress=sub, **gparams)
         if not fit:
             return FitResult.failure(kind, f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}", n_total)
         fits.append(fit)
+        kept.append(keep)
     fa, fb = fits
+    # Each group's RMS is over the points its curve was fitted to (a dropped strand behind
+    # the edge would otherwise dominate it); the total weights the groups by their size.
+    rms_ab = [fa.rms, fb.rms]
     qa, qb = fa.curve, fb.curve
     report(progress, 0.9, "building the surface")
 
@@ -384,15 +517,18 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
                                            f"the path are (nearly) parallel, so the sweep folds onto itself",
                                      n_total)
 
-    hint_pts = [x for x, nn in ((pa, na), (pb, nb)) if nn is not None]
-    hint_nrm = [nn for nn in (na, nb) if nn is not None]
+    # Only the points the curves were fitted to vote (a stray strand's normals say nothing of this surface).
+    hint_pts = [x[k] for x, nn, k in ((pa, na, kept[0]), (pb, nb, kept[1])) if nn is not None]
+    hint_nrm = [nn[k] for nn, k in ((na, kept[0]), (nb, kept[1])) if nn is not None]
     if hint_nrm:
         mesh = grid_mesh(grid, np.concatenate(hint_nrm), np.concatenate(hint_pts))
     else:
         mesh = grid_mesh(grid)
-    rms = float(np.sqrt((fa.n_points * fa.rms ** 2 + fb.n_points * fb.rms ** 2)
-                        / max(fa.n_points + fb.n_points, 1)))
-    extra.update({"rms_a": fa.rms, "rms_b": fb.rms, "sigma2_a": fa.sigma2, "sigma2_b": fb.sigma2,
+    n_a, n_b = int(np.isfinite(pa).all(axis=1).sum()), int(np.isfinite(pb).all(axis=1).sum())
+    rms = float(np.sqrt((n_a * rms_ab[0] ** 2 + n_b * rms_ab[1] ** 2) / max(n_a + n_b, 1)))
+    extra.update({"rms_a": rms_ab[0], "rms_b": rms_ab[1],
+                  "n_dropped_a": int(n_a - kept[0].sum()), "n_dropped_b": int(n_b - kept[1].sum()),
+                  "sigma2_a": fa.sigma2, "sigma2_b": fb.sigma2,
                   "log_likelihood_a": fa.log_likelihood, "log_likelihood_b": fb.log_likelihood,
                   "n_iter_a": fa.n_iter, "n_iter_b": fb.n_iter,
                   "converged_a": fa.converged, "converged_b": fb.converged,
