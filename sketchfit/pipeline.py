@@ -103,6 +103,13 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
         if kind in WHOLE_SURFACE_KINDS:
             s = sels[0]
             result = fit_surface(kind, scene.points[s.indices], s.normals, **params)
+            if kind == "ellipsoid" and params.get("trim", True):
+                # Beyond the paper's min/max trim: keep what no camera could see (an unseen dome top
+                # is the hole to fill), cut what the cameras saw empty or what lies buried in other
+                # geometry.  See sketchfit.fitting.evidence.
+                from sketchfit.fitting.evidence import evidence_trim_result
+
+                result = evidence_trim_result(result, scene, scene.points[s.indices])
         else:
             a, b = sels
             result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,

@@ -23,11 +23,12 @@ from sketchfit.fitting.meshing import (check_points, clean_mesh, reject_unknown,
 from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
 from sketchfit.fitting.result import FitResult
 
-_KNOWN = ("sigma", "prior_precision", "resolution", "trim")
+_KNOWN = ("sigma", "prior_precision", "resolution", "trim", "refine")
 
 
-def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -> np.ndarray:
-    """Signed orthogonal distance of points to an axis-aligned ellipse/ellipsoid.
+def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 80
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point on an axis-aligned ellipse/ellipsoid, and the signed distance to it.
 
     The closest point ``x_i = r_i^2 y_i / (t + r_i^2)`` is found by bisection
     on the Lagrange parameter ``t`` (Eberly, "Distance from a point to an
@@ -47,8 +48,10 @@ def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -
 
     Returns
     -------
+    x : (n, k) float
+        Closest points on the surface, principal frame.
     d : (n,) float
-        Distance, negative inside.
+        Signed distance ``|y - x|``, negative inside.
     """
     y = np.asarray(y, dtype=float)
     r = np.asarray(radii, dtype=float)
@@ -71,7 +74,233 @@ def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -
     x = r2 * ya / np.maximum(t[:, None] + r2, tiny)
     d = np.linalg.norm(ya - x, axis=1)
     inside = np.sum((ya / r) ** 2, axis=1) < 1.0
-    return np.where(inside, -d, d) * scale
+    return np.copysign(x, y) * scale, np.where(inside, -d, d) * scale
+
+
+def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -> np.ndarray:
+    """Signed orthogonal distance of points to an axis-aligned ellipse/ellipsoid.
+
+    See :func:`ellipsoid_closest_point` (this returns its ``d`` only).
+
+    Parameters
+    ----------
+    y : (n, k) float
+        Points in the ellipsoid's principal frame (centre at the origin), k = 2 or 3.
+    radii : (k,) float
+        Positive semi-axes.
+    iterations : int
+        Bisection steps (80 reach double precision).
+
+    Returns
+    -------
+    d : (n,) float
+        Distance, negative inside.
+    """
+    return ellipsoid_closest_point(y, radii, iterations)[1]
+
+
+#: Default number of points the geometric refinement uses (a seeded random subsample).
+REFINE_MAX_POINTS = 3000
+
+#: Width (standard deviation, in log radius) of the refinement's weak sphere prior:
+#: a spread of the log radii of this much costs as much as one point at one noise
+#: scale.  See :func:`refine_ellipsoid` for the experiment behind it.
+REFINE_PRIOR_WIDTH = 0.1
+
+
+def _blas_one_thread():
+    """Limit BLAS to one thread for the refinement, if threadpoolctl is installed.
+
+    least_squares takes the SVD of the (n, 9) Jacobian every iteration; with
+    OpenBLAS's threads that thin product measured ~60x slower here (0.1 s
+    against 1.5 ms for 3000 x 9).  The limit is process-wide for its duration.
+    """
+    import contextlib
+
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it the refinement is only slower
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _rotation(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrix of a rotation vector and its left Jacobian ``J_l``.
+
+    ``exp([w + dw]x) = exp([J_l dw]x) exp([w]x)`` to first order.
+    """
+    th = float(np.linalg.norm(w))
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-8:
+        return np.eye(3) + W, np.eye(3) + 0.5 * W
+    a, b = np.sin(th) / th, (1 - np.cos(th)) / th ** 2
+    R = np.eye(3) + a * W + b * (W @ W)
+    J = np.eye(3) + b * W + ((th - np.sin(th)) / th ** 3) * (W @ W)
+    return R, J
+
+
+def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MAX_POINTS,
+                     prior_width: float = REFINE_PRIOR_WIDTH, rng=0, max_nfev: int = 60):
+    """Refine an ellipsoid by minimising robust true orthogonal distances.
+
+    The MAP quadric minimises an *algebraic* residual plus a sphere prior; both
+    bias the shape (the algebraic residual weighs points by the local gradient,
+    the prior pulls towards a sphere), badly so for a cap seen over a small
+    part of the surface (14 % radius error on the booth scene's dome).  This
+    starts from that fit and minimises, over the centre, a rotation vector of
+    the axes and the log radii ``l_k``,
+
+        sum_i f^2 rho(d_i^2 / f^2) + f^2 sum_k ((l_k - mean(l)) / w)^2
+
+    where ``d_i`` is the exact signed orthogonal distance
+    (:func:`ellipsoid_closest_point`, analytic Jacobian), ``rho`` the soft-L1
+    loss, ``f`` its scale (1.4826 x the MAD of the distances) and ``w`` =
+    ``prior_width``.  Two rounds: the second re-estimates ``f`` from the
+    first's residuals (the start's bias inflates the first estimate).
+
+    How the sphere prior's role is kept:
+
+    - log radii keep the surface an ellipsoid (never a hyperboloid or an open
+      quadric) whatever the data;
+    - the second term is a weak Bayesian sphere prior on the radii's ratios
+      (the geometric analogue of the paper's prior ``A ~ I``): three extra
+      residuals, each worth one point at the noise scale per ``w`` of log
+      spread.  With thousands of points it does not move a well-covered fit,
+      but it fixes the directions the data do not determine (on a small, nearly
+      flat cap a family of ellipsoids with the same curvature fits equally well).
+
+    Decision (measured, 5 seeds each; max radius error): a prior towards the
+    *MAP* radii (the brief's suggestion) was worse, because on caps the MAP
+    radii are the biased thing being corrected: a dome band (elevation 0-50
+    degrees, 1 % noise, 5 % outliers) 2.2-2.7 %, a 45 degree sphere cap
+    5-11 % at w = 0.1; the sphere prior gives 1.9-2.5 % and 1.2-3.8 %.  A prior
+    scaled with the number of points (a fixed fraction of the data cost) biased
+    quarter surfaces of 3:1:1 ellipsoids by 5 % at w = 1; this one keeps them
+    within 1.3 %.  Caps of ~10 degrees remain ill-posed (the radius is not
+    determined by the data at 0.5 % noise); the refinement then stays near
+    the MAP start and only lowers the distances.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        World coordinates.
+    center : (3,) float
+    axes : (3, 3) float
+        Unit principal axes as rows (right-handed).
+    radii : (3,) float
+        The start (the MAP ellipsoid).
+    max_points : int
+        A seeded random subsample of at most this many points is used (speed:
+        about 1 s for 3000 points on this machine's class of CPU).
+    prior_width : float
+        ``w`` above; ``np.inf`` switches the prior off.
+    rng : int or numpy.random.Generator
+        Seed of the subsample.
+    max_nfev : int
+        Function evaluations per round.
+
+    Returns
+    -------
+    (center (3,), axes (3, 3), radii (3,), info dict) or str
+        Axes sorted by decreasing radius, right-handed.  ``info``:
+        ``f_scale`` (scene units), ``n_used``, ``nfev``, ``status``,
+        ``rms_start`` / ``rms`` over the subsample (a robust fit may raise the
+        plain RMS a little when there are outliers), ``prior_width``.  A str
+        says why the refinement failed (diverged, not finite).
+    """
+    from scipy.optimize import least_squares
+
+    P = np.asarray(points, dtype=float)
+    gen = np.random.default_rng(rng)
+    if len(P) > max_points:
+        P = P[np.sort(gen.choice(len(P), max_points, replace=False))]
+    n = len(P)
+    # Normalise: origin at the data's mean, unit RMS radius.
+    m = P.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1)))) or 1.0
+    Z = (P - m) / s
+    M0 = np.asarray(axes, dtype=float).T                 # columns: axes (world from local)
+    l0 = np.log(np.asarray(radii, dtype=float) / s)
+    x0 = np.concatenate([(np.asarray(center, dtype=float) - m) / s, np.zeros(3), l0])
+    w_prior = 0.0 if not np.isfinite(prior_width) else 1.0 / float(prior_width)
+
+    def geometry(theta):
+        R, J = _rotation(theta[3:6])
+        M = R @ M0
+        r = np.exp(theta[6:9])
+        y = (Z - theta[:3]) @ M
+        # 48 bisection steps: 2^-48 of the radius, far below any noise, at 60 % of the cost of 80.
+        x, d = ellipsoid_closest_point(y, r, iterations=48)
+        return M, J, r, x, d
+
+    def distances(theta):
+        return geometry(theta)[4]
+
+    def run(x_start, f_scale):
+        k = f_scale * w_prior          # the prior's residuals, in the units of a distance
+
+        def fun(theta):
+            ell = theta[6:9]
+            return np.concatenate([distances(theta), k * (ell - ell.mean())])
+
+        def jac(theta):
+            M, J, r, x, d = geometry(theta)
+            nl = x / (r * r)
+            nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-300)
+            nw, xw = nl @ M.T, x @ M.T
+            out = np.zeros((n + 3, 9))
+            out[:n, :3] = -nw
+            out[:n, 3:6] = -np.cross(xw, nw) @ J
+            out[:n, 6:9] = -nl * x
+            out[n:, 6:9] = k * (np.eye(3) - 1.0 / 3.0)
+            return out
+
+        def loss(z):
+            # soft-L1 on the distances, plain squares on the prior's three residuals
+            rho = np.empty((3, len(z)))
+            t = 1.0 + z[:n]
+            rho[0, :n], rho[1, :n], rho[2, :n] = 2.0 * (np.sqrt(t) - 1.0), t ** -0.5, -0.5 * t ** -1.5
+            rho[0, n:], rho[1, n:], rho[2, n:] = z[n:], 1.0, 0.0
+            return rho
+
+        return least_squares(fun, x_start, jac=jac, loss=loss, f_scale=f_scale, method="trf",
+                             x_scale="jac", max_nfev=max_nfev,
+                             ftol=1e-6, xtol=1e-6)
+
+    def mad_scale(d):
+        return max(1.4826 * float(np.median(np.abs(d - np.median(d)))), 1e-6)
+
+    d_start = distances(x0)
+    if not np.all(np.isfinite(d_start)):
+        return "the start ellipsoid gives non-finite distances"
+    theta, nfev, status = x0, 0, 0
+    f_scale = mad_scale(d_start)
+    try:
+        for _ in range(2):
+            # errstate: a diverging trial step may overflow exp(log r); the result is checked below.
+            with _blas_one_thread(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                sol = run(theta, f_scale)
+            theta, nfev, status = sol.x, nfev + sol.nfev, sol.status
+            if not np.all(np.isfinite(theta)):
+                return "the geometric refinement diverged (non-finite parameters)"
+            f_scale = mad_scale(distances(theta))
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as err:
+        return f"the geometric refinement failed: {err}"
+    M, _, r, _, d = geometry(theta)
+    c = theta[:3]
+    # Divergence: a radius or a centre far beyond anything the data (in unit RMS radius) support.
+    r_start = np.exp(l0)
+    if r.max() > 1e3 or r.max() > 50.0 * r_start.max() or np.linalg.norm(c) > 1e3 or r.min() < 1e-6:
+        return (f"the geometric refinement diverged (radii {np.array2string(r * s, precision=3)} from "
+                f"{np.array2string(r_start * s, precision=3)})")
+    order = np.argsort(-r)
+    axes_out = M.T[order]
+    if np.linalg.det(axes_out) < 0:
+        axes_out[2] = -axes_out[2]
+    info = {"f_scale": f_scale * s, "n_used": n, "nfev": int(nfev), "status": int(status),
+            "rms_start": float(np.sqrt(np.mean(d_start ** 2))) * s, "rms": float(np.sqrt(np.mean(d ** 2))) * s,
+            "prior_width": float(prior_width)}
+    return m + s * c, axes_out, r[order] * s, info
 
 
 def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim: bool = True,
@@ -134,8 +363,12 @@ def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim:
 
 
 def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, resolution: int = 48,
-                  trim: bool = True, **unknown) -> FitResult:
-    """Fit an ellipsoid with the paper's MAP quadric and return its trimmed mesh.
+                  trim: bool = True, refine: bool = True, **unknown) -> FitResult:
+    """Fit an ellipsoid with the paper's MAP quadric, refine it geometrically, return its trimmed mesh.
+
+    The MAP quadric (the paper) is the start; :func:`refine_ellipsoid` then
+    minimises robust orthogonal distances (beyond the paper: the MAP fit's
+    algebraic and prior bias is 14 % in radius on a dome seen from below).
 
     Parameters
     ----------
@@ -157,7 +390,11 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
         Session key ``resolution``: mesh segments per full turn (default 48).
     trim : bool
         Session key ``trim``: cut the surface at the data's extents along the
-        principal axes (default True); False gives the closed ellipsoid.
+        principal axes (default True); False gives the closed ellipsoid (for
+        :func:`sketchfit.fitting.evidence.trim_by_evidence`).
+    refine : bool
+        Session key ``refine``: the geometric refinement (default True); False
+        gives the paper's MAP ellipsoid.
 
     Returns
     -------
@@ -166,11 +403,13 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
         unit rows, by decreasing radius, ``radii`` (3,).  ``rms``: RMS of the
         true orthogonal distance of the points to the ellipsoid (computed by
         :func:`ellipsoid_distance`, not an algebraic proxy).  ``extra``:
-        ``quadric`` (:class:`~sketchfit.fitting.quadric.Quadric`, world),
-        ``sigma``, ``distances`` (n,) signed, ``trim_box`` (3, 2) relative to
-        the centre along ``axes``, ``seen_from_inside``.  A falsy result with
-        ``reason`` for fewer than 10 points, identical or coplanar points, or
-        a quadric that is not an ellipsoid.
+        ``quadric`` (:class:`~sketchfit.fitting.quadric.Quadric`, world, the
+        MAP fit), ``map`` (its ``center``, ``axes``, ``radii``), ``refine``
+        (:func:`refine_ellipsoid`'s info, or None), ``sigma``, ``distances``
+        (n,) signed, ``trim_box`` (3, 2) relative to the centre along
+        ``axes``, ``seen_from_inside``.  A falsy result with ``reason`` for
+        fewer than 10 points, identical or coplanar points, a quadric that is
+        not an ellipsoid, or a refinement that diverged.
 
     Raises
     ------
@@ -179,7 +418,7 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
     """
     reject_unknown("ellipsoid", unknown, _KNOWN)
     sigma = DEFAULT_SIGMA if sigma is None else sigma
-    _check_params(sigma=sigma, resolution=resolution)
+    _check_params(sigma=sigma, resolution=resolution, refine=refine)
     P, N, reason = check_points("ellipsoid", points, normals, min_points=10)
     if reason:
         return FitResult.failure("ellipsoid", reason, 0 if P is None else len(P))
@@ -204,6 +443,14 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
     if radii.max() > 1e6 * extent:
         return FitResult.failure("ellipsoid", f"ellipsoid: radius {radii.max():.3g} is over 1e6 times the "
                                  f"data's size {extent:.3g}: the points are (nearly) flat", n)
+    map_fit = {"center": center, "axes": axes, "radii": radii}
+    info = None
+    if refine:
+        out = refine_ellipsoid(P, center, axes, radii)
+        if isinstance(out, str):
+            return FitResult.failure("ellipsoid", f"ellipsoid: {out}; set refine to false for the MAP "
+                                     "ellipsoid, or a smaller sigma", n)
+        center, axes, radii, info = out
     d = ellipsoid_distance((P - center) @ axes.T, radii)
     outward = (((P - center) @ axes.T) / radii ** 2) @ axes
     inward = seen_from_inside(N, outward)
@@ -213,14 +460,18 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
     return FitResult(kind="ellipsoid", ok=True,
                      params={"center": center, "axes": axes, "radii": radii},
                      n_points=n, rms=float(np.sqrt(np.mean(d ** 2))), mesh=mesh,
-                     extra={"quadric": q, "sigma": float(sigma), "distances": d, "trim_box": box,
-                            "seen_from_inside": inward})
+                     extra={"quadric": q, "map": map_fit, "refine": info, "sigma": float(sigma), "resolution": int(resolution),
+                            "distances": d, "trim_box": box, "seen_from_inside": inward})
 
 
 def _check_params(**values) -> None:
     from sketchfit.errors import InputError
 
     for key, v in values.items():
+        if key == "refine":
+            if not isinstance(v, (bool, np.bool_)):
+                raise InputError(None, f"refine must be true or false, not {v!r}", field="primitives[].params.refine")
+            continue
         ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v) and v > 0
         if key == "resolution":
             ok = ok and int(v) == v and v >= 8
