@@ -167,15 +167,16 @@ def speed_scene(n_points, seed=0):
         R, t = look_at(c, (0, 0, 0.7))
         views.append(View(f"{k:03d}.jpg", Camera("PINHOLE", 1600, 1200, [1400, 1400, 800, 600]), R, t))
     scene = Scene(Path("."), views, pts, np.full((len(pts), 3), 128, np.uint8))
-    # Strokes: zig-zags over the cylinder in each view, 2,000 samples in all (sigma = 8 px).
-    strokes = []
-    for v in views:
-        tt = np.linspace(0, 1, 400)
-        p3 = np.c_[0.25 * np.sin(12 * np.pi * tt) * np.cos(0), -0.45 * np.ones_like(tt), 0.2 + 1.1 * tt]
-        R, tv = v.R, v.t
-        p3 = p3 @ np.array([[np.cos(0), 0, 0], [0, 1, 0], [0, 0, 1]])
-        pr = v.project(p3)
-        strokes.append(_S(v.name, 0, 8.0, pr.pixels))
+    # Strokes: zig-zags over the cylinder in each view, ~2,000 samples in all (sigma = 8 px): the
+    # zig-zag's frequency is the smallest (in quarter periods) that reaches 2,000 samples.
+    for f in np.arange(12.0, 40.0, 0.5):
+        strokes = []
+        for v in views:
+            tt = np.linspace(0, 1, 800)
+            p3 = np.c_[0.25 * np.sin(f * np.pi * tt), -0.45 * np.ones_like(tt), 0.2 + 1.1 * tt]
+            strokes.append(_S(v.name, 0, 8.0, v.project(p3).pixels))
+        if sum(len(stroke_gaussians([s])[0]) for s in strokes) >= 2000:
+            break
     return scene, strokes
 
 
@@ -192,17 +193,23 @@ def speed(args):
         ctx.view_data(s.image, True)
     t_cold = time.perf_counter() - t
     gauss = {s.image: stroke_gaussians([s]) for s in strokes}
-    reps = []
+    reps, cpus, reps1 = [], [], []
     for _ in range(3 if args.quick else 7):
-        ctx._mix.clear()  # a new stroke: every view's mixture is recomputed
-        t = time.perf_counter()
+        ctx._mix.clear()  # a new stroke on every view: every view's mixture is recomputed
+        t, c = time.perf_counter(), time.process_time()
         r = select_group(ctx, strokes, estimate_normals=False)
         reps.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+        # The GUI's case: a new stroke on one view (the others' mixtures are cached).
+        strokes[0].points = strokes[0].points + 0.25
+        t = time.perf_counter()
+        select_group(ctx, strokes, estimate_normals=False)
+        reps1.append(time.perf_counter() - t)
     fast = float(np.median(reps))
     # The direct formula on a subsample, scaled linearly.
     # (Timed on the points each view sees, as select_group's direct method evaluates them.)
     m = 20_000
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     n_eval = 0
     for s in strokes:
         vd = ctx.view_data(s.image, True)
@@ -211,11 +218,18 @@ def speed(args):
         log_mixture_direct(vd.seen_pix[sub].astype(np.float64), mu, sig)
         n_eval += len(vd.seen_idx) / len(sub)
     direct = (time.perf_counter() - t) * (n_eval / len(strokes))
+    direct_cpu = (time.process_time() - c) * (n_eval / len(strokes))
+    fast_cpu = float(np.median(cpus))
     print(f"projection + depth buffers (once per view, cached): {t_cold * 1e3:8.1f} ms")
-    print(f"select_group fast, warm context (median of {len(reps)}): {fast * 1e3:8.1f} ms "
-          f"({r.n_selected} selected, {r.timings})")
-    print(f"direct formula (timed on {m} points, scaled to {n}): {direct * 1e3:8.0f} ms")
-    print(f"ratio direct / fast: {direct / fast:8.0f}x   (target >= 100x, fast <= 100 ms)")
+    print(f"select_group fast, warm context, all 3 views' mixtures new (median of {len(reps)}): "
+          f"{fast * 1e3:8.1f} ms wall, {fast_cpu * 1e3:8.1f} ms CPU ({r.n_selected} selected, "
+          f"{ {k: round(v * 1e3, 1) for k, v in r.timings.items()} } ms)")
+    print(f"select_group fast, warm context, one view's mixture new (the GUI, median): "
+          f"{float(np.median(reps1)) * 1e3:8.1f} ms wall")
+    print(f"direct formula (timed on {m} points, scaled to {n}): {direct * 1e3:8.0f} ms wall, "
+          f"{direct_cpu * 1e3:8.0f} ms CPU")
+    print(f"ratio direct / fast: {direct / fast:8.0f}x wall, {direct_cpu / fast_cpu:8.0f}x CPU   "
+          f"(target >= 100x, fast <= 100 ms)")
     # Exactness of this run.
     rd = select_group(ctx, strokes, method="direct", estimate_normals=False) if args.quick else None
     if rd is not None:

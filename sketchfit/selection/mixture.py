@@ -35,10 +35,16 @@ Three evaluators, one answer
     One grid and blur per distinct sigma in the view (pressure is rounded to
     eight levels for this reason, see :mod:`sketchfit.selection.strokes`).
 
+:func:`log_mixture_tiled`
+    The near sum's value (at least every sample within reach, so between
+    the near and the direct value) computed tile by tile as dense float32
+    blocks; the exact evaluator of the selection's fast path (3-10x faster
+    than :func:`log_mixture_near`, which stays as the public reference).
+
 :func:`grid_density` (the grid pass alone) is what :func:`select_group
-<sketchfit.selection.select.select_group>` uses first; it then refines only the
-points whose score can reach the selection threshold, which is how the whole
-selection stays exact and fast.
+<sketchfit.selection.select.select_group>` uses first; it then refines
+(:func:`log_mixture_tiled`) only the points whose score can reach the
+selection threshold, which is how the whole selection stays exact and fast.
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ REACH = 6.0
 #: Grid cell as a fraction of sigma in the fast path's grid pass.
 CELL_FACTOR = 0.25
 _LOG_2PI = float(np.log(2 * np.pi))
+#: log_mixture_tiled's tile side as a fraction of reach * max(sigma).
+TILE_FRACTION = 0.75
 
 
 def _check(pixels, mu, sigma):
@@ -174,6 +182,77 @@ def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     return out
 
 
+def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, reach: float = REACH,
+                      chunk_pairs: int = 2_000_000) -> np.ndarray:
+    """The mixture summed over every Gaussian within reach of the pixel's tile: the fast exact evaluator.
+
+    Same parameters and result as :func:`log_mixture_direct`, except that a
+    pixel ignores the Gaussians farther than ``R = reach * max(sigma)`` from the
+    square tile (side ``TILE_FRACTION * R``) it falls in, so the sum holds
+    at least every Gaussian :func:`log_mixture_near` sums (it is between the
+    near and the direct value: same error bound, see the module docstring).
+    Pixels whose tile has no Gaussian within reach get -inf.
+
+    Why not :func:`log_mixture_near`: its pair expansion (repeat, gather,
+    bincount) costs ~50 ns per pair; here each tile is one dense
+    (pixels x Gaussians) block evaluated as a single float32 matrix product
+    (the exponent is affine in [|y|^2, y_x, y_y, 1]) plus one ``exp`` and a
+    row sum (OpenCV's gemm / exp / reduce), ~2-5 ns per pair.  Coordinates
+    are relative to the tile's centre, so the float32 expansion loses < 1e-4
+    relative (measured 2e-5 to 5e-5, like the near sum's float32 pairs); sums
+    are accumulated in float64, far below the 1e-3 the callers need.
+    """
+    import cv2
+
+    px, mu, sigma = _check(pixels, mu, sigma)
+    n, K = len(px), len(mu)
+    out = np.full(n, -np.inf)
+    finite = np.flatnonzero(np.isfinite(px).all(axis=1))
+    if len(finite) == 0:
+        return out
+    R = reach * float(sigma.max())
+    # Smaller tiles sum over smaller (T + 2R)^2 boxes but cost more Python steps: 0.75 R measured best.
+    T = TILE_FRACTION * R
+    q = px[finite]
+    origin = q.min(axis=0)
+    tij = np.floor((q - origin) / T).astype(np.int64)
+    ntx = int(tij[:, 0].max()) + 1
+    key = tij[:, 1] * ntx + tij[:, 0]
+    order = np.argsort(key, kind="stable")
+    key_s = key[order]
+    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
+    ends = np.r_[starts[1:], len(key_s)]
+    logw = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
+    inv = 0.5 / sigma ** 2
+    res = np.empty(len(q))
+    for a, b in zip(starts, ends):
+        rows = order[a:b]
+        kx, ky = int(tij[rows[0], 0]), int(tij[rows[0], 1])
+        c = origin + (np.array([kx, ky]) + 0.5) * T
+        half = 0.5 * T + R
+        sel = np.flatnonzero((np.abs(mu[:, 0] - c[0]) <= half) & (np.abs(mu[:, 1] - c[1]) <= half))
+        if len(sel) == 0:
+            res[rows] = -np.inf
+            continue
+        m = mu[sel] - c
+        iv = inv[sel]
+        # exponent_ij = logw_j - iv_j |y_i - m_j|^2 = [|y|^2, y_x, y_y, 1]_i . B_j
+        B = np.stack([-iv, 2 * iv * m[:, 0], 2 * iv * m[:, 1],
+                      logw[sel] - iv * (m[:, 0] ** 2 + m[:, 1] ** 2)]).astype(np.float32)
+        y = q[rows] - c
+        A = np.column_stack([y[:, 0] ** 2 + y[:, 1] ** 2, y[:, 0], y[:, 1], np.ones(len(y))]).astype(np.float32)
+        step = max(64, chunk_pairs // len(sel))
+        for r0 in range(0, len(rows), step):
+            # OpenCV's gemm, exp and row reduction are SIMD and 3-4x faster than numpy's here.
+            e = cv2.gemm(A[r0:r0 + step], B, 1.0, None, 0.0)
+            cv2.exp(e, e)
+            tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
+            with np.errstate(divide="ignore"):
+                res[rows[r0:r0 + step]] = np.log(tot)
+    out[finite] = res
+    return out
+
+
 def _remap_gather(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
     """Bilinear gather of ``grid`` at float coordinates (cell units) with cv2.remap."""
     import cv2
@@ -224,11 +303,17 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     """
     import cv2
 
-    px, mu, sigma = _check(pixels, mu, sigma)
+    px32 = np.asarray(pixels)
+    px32 = px32 if px32.dtype == np.float32 else None
+    px, mu, sigma = _check(pixels[:0] if px32 is not None else pixels, mu, sigma)
+    if px32 is not None:
+        # float32 pixels stay float32: cv2.remap resolves 1/32 of a cell anyway, and a float64
+        # copy of a large pixel array costs more than the whole grid pass.
+        px = px32.reshape(-1, 2)
     n, K = len(px), len(mu)
     dens = np.zeros(n, dtype=np.float32)
     peak = 0.0
-    finite = np.isfinite(px).all(axis=1)
+    finite = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])   # (all(axis=1) is slow on (n, 2))
     for s in np.unique(sigma):
         m = mu[sigma == s]
         h = s * cell_factor
@@ -265,8 +350,9 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
         # The discrete kernel sums to 1: divide by the cell area to get a density per pixel^2.
         grid *= np.float32(1.0 / (h * h))
         peak = max(peak, float(grid.max()))
-        gx = (px[:, 0] - lo[0]) / h
-        gy = (px[:, 1] - lo[1]) / h
+        ft = px.dtype.type
+        gx = (px[:, 0] - ft(lo[0])) * ft(1.0 / h)
+        gy = (px[:, 1] - ft(lo[1])) * ft(1.0 / h)
         inside = finite & (gx >= 0) & (gx <= W - 1) & (gy >= 0) & (gy <= H - 1)
         idx = np.flatnonzero(inside)
         if len(idx):

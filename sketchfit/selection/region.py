@@ -131,7 +131,8 @@ def grow_region(ctx, tube_mask: np.ndarray, gauss: dict, states: dict, strokes_b
     from sketchfit.selection.normals import pca_normals
 
     n = ctx.n
-    pts = ctx.points
+    if not grow:
+        return _region_base(ctx, tube_mask, strokes_by_img, visibility)
     veto = np.zeros(n, bool)
     in_fill = np.zeros(n, bool)
     seen_any = np.zeros(n, bool)
@@ -148,6 +149,55 @@ def grow_region(ctx, tube_mask: np.ndarray, gauss: dict, states: dict, strokes_b
     if not grow or not base.any():
         return base
     return _grow_unseen(ctx, base, veto | seen_any, tube_mask & ~veto, k=k)
+
+
+def _mask_box(mask, cell):
+    """Pixel box (lo, hi) of a cell mask's nonzero cells, or None when it is empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return (cols[0] * cell, rows[0] * cell), ((cols[-1] + 1) * cell, (rows[-1] + 1) * cell)
+
+
+def _seen_in(vd, mask, cell):
+    """Point indices a view sees inside a cell mask, touching only the tiles of the mask's box."""
+    box = _mask_box(mask, cell)
+    if box is None:
+        return np.zeros(0, np.int64)
+    idx, pix, seen = vd.in_box(*box)
+    idx, pix = idx[seen], pix[seen]
+    return idx[_lookup(mask, cell, pix)]
+
+
+def _region_base(ctx, tube_mask, strokes_by_img, visibility):
+    """The default region (no growth): (tube | in some filled outline) minus the vetoed points.
+
+    Equal to ``(tube_mask & ~veto) | (in_fill & ~veto)`` of :func:`grow_region`'s
+    growth path, but the veto is only decided for the points that could be
+    selected, so the cost is O(points near the strokes), not O(cloud).
+    """
+    n = ctx.n
+    in_fill = np.zeros(n, bool)
+    dil_of = {}
+    for name, sts in strokes_by_img.items():
+        fill, dil, cell = fill_mask(ctx.scene.view(name), sts)
+        vd = ctx.view_data(name, visibility)
+        in_fill[_seen_in(vd, fill, cell)] = True
+        dil_of[name] = (vd, dil, cell)
+    in_fill |= tube_mask
+    P = np.flatnonzero(in_fill)
+    del in_fill
+    veto = np.zeros(len(P), bool)
+    mark = np.zeros(n, bool)
+    for vd, dil, cell in dil_of.values():
+        ok = _seen_in(vd, dil, cell)
+        mark[ok] = True
+        veto |= (vd.state[P] == SEEN) & ~mark[P]
+        mark[ok] = False
+    out = np.zeros(n, bool)
+    out[P[~veto]] = True
+    return out
 
 
 def _grow_unseen(ctx, base, blocked, seeds, k=10):

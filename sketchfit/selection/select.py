@@ -51,13 +51,22 @@ threshold's probability (exp(threshold) / C, the mean 1 / N) if they scored
 lower, and points it removes get 0, so ``probability >= that value`` still
 reads "selected" (the sum is then no longer exactly 1).
 
-``method="fast"`` first evaluates every point with the grid pass
-(:func:`~sketchfit.selection.mixture.grid_density`, a few percent off), takes
-the threshold, then recomputes exactly (:func:`log_mixture_near`) every point
-whose score could be within a safety margin of it (log 1.5 per marked view,
-far above the grid's measured error), recomputes the threshold and repeats if
-the margin did not hold.  So masks equal the direct formula's, and
-probabilities above the threshold match it to < 1e-3 relative (tested).
+``method="fast"`` first evaluates with the grid pass
+(:func:`~sketchfit.selection.mixture.grid_density`, a few percent off: measured
+< 0.07 nats per view under the tube, < 0.17 nats 12 nats below it) the points
+that can score at all: per view only the points in the image tiles within
+reach of its strokes (each view's points are stored in tile order, so this
+is O(points near the strokes), not O(cloud)), then only those within reach in
+every marked view and, with agreement, seen under the tube within the margin
+by ``agree`` views.  It takes the threshold, then recomputes exactly
+(:func:`~sketchfit.selection.mixture.log_mixture_tiled`) every point whose
+score could be within a safety margin of it (log 1.5 per marked view, 2.4x
+the grid's worst measured error) and that could pass the agreement test
+within that margin, recomputes the threshold and repeats if the margin did
+not hold.  So masks equal the direct formula's, and probabilities above the
+threshold match it to < 1e-3 relative (tested).  Each view's grid pass is
+cached in the context by the view's Gaussians: after a new stroke on one
+view only that view's grid is recomputed.
 """
 
 from __future__ import annotations
@@ -69,7 +78,7 @@ import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.progress import report
-from sketchfit.selection.mixture import grid_density, log_mixture_direct, log_mixture_near
+from sketchfit.selection.mixture import grid_density, log_mixture_direct, log_mixture_near, log_mixture_tiled
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
 from sketchfit.selection.visibility import cloud_spacing, depth_buffer, project_points
 
@@ -144,18 +153,65 @@ class SelectionResult:
         return int(len(self.indices))
 
 
+#: Side of the tiles (pixels) that order each view's points (SelectionContext.view_data).
+TILE = 32.0
+
+
 @dataclass
 class _ViewData:
     state: np.ndarray        # (n,) uint8: OUTSIDE, HIDDEN or SEEN
-    seen_idx: np.ndarray     # (m,) int64, sorted: the points the view sees
+    seen_idx: np.ndarray     # (m,) int64: the points the view sees, in tile order (see below)
     seen_pix: np.ndarray     # (m, 2) float32 their pixels
     outside_idx: np.ndarray  # (o,) int64: behind the camera or outside the image
     buffer: object = None
-    hidden_idx: np.ndarray = None   # (h,) int64, sorted: in the image but behind the depth buffer
+    hidden_idx: np.ndarray = None   # (h,) int64, tile order: in the image but behind the depth buffer
     hidden_pix: np.ndarray = None   # (h, 2) float32 their pixels
+    # Tile order: sorted by the row-major tile (TILE pixels, ``tw`` tiles per row) of the pixel,
+    # then by point index; tile k's points are [seen_off[k], seen_off[k + 1]) (hidden_off likewise).
+    # So the points near a stroke are a few contiguous slices: O(points there), not O(cloud).
+    tw: int = 1
+    seen_off: np.ndarray = None
+    hidden_off: np.ndarray = None
 
     def points_of(self, which: str):
         return (self.seen_idx, self.seen_pix) if which == "seen" else (self.hidden_idx, self.hidden_pix)
+
+    def in_box(self, lo, hi):
+        """The points (seen and hidden) in the tiles that meet the pixel box [lo, hi].
+
+        Returns ``(idx, pix, seen)``: (m,) int64 point indices (no order), (m, 2) float32
+        pixels, (m,) bool seen (else hidden).
+        """
+        tw = self.tw
+        th = (len(self.seen_off) - 1) // tw
+        x0, y0 = max(0, int(np.floor(lo[0] / TILE))), max(0, int(np.floor(lo[1] / TILE)))
+        x1, y1 = min(tw - 1, int(np.floor(hi[0] / TILE))), min(th - 1, int(np.floor(hi[1] / TILE)))
+        parts_i, parts_p, parts_s = [], [], []
+        for flag, idx, pix, off in ((True, self.seen_idx, self.seen_pix, self.seen_off),
+                                    (False, self.hidden_idx, self.hidden_pix, self.hidden_off)):
+            for ty in range(y0, y1 + 1):
+                a, b = off[ty * tw + x0], off[ty * tw + x1 + 1]
+                if b > a:
+                    parts_i.append(idx[a:b])
+                    parts_p.append(pix[a:b])
+                    parts_s.append(np.full(b - a, flag))
+        if x1 < x0 or y1 < y0 or not parts_i:
+            return np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, bool)
+        return np.concatenate(parts_i), np.concatenate(parts_p), np.concatenate(parts_s)
+
+
+def _tile_order(pix: np.ndarray, width: int, height: int):
+    """Stable tile order of in-image pixels: (order (m,) int64, offsets (tiles + 1,) int64, tw)."""
+    tile = TILE
+    tw, th = int(np.ceil(width / tile)), int(np.ceil(height / tile))
+    dt = np.uint16 if tw * th < 65536 else np.int32   # a 16-bit key sorts by radix: O(m)
+    tx = np.minimum((pix[:, 0] * np.float32(1 / tile)).astype(np.int32), tw - 1)
+    ty = np.minimum((pix[:, 1] * np.float32(1 / tile)).astype(np.int32), th - 1)
+    key = (ty * tw + tx).astype(dt)
+    del tx, ty
+    order = np.argsort(key, kind="stable")
+    counts = np.bincount(key, minlength=tw * th)
+    return order, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), tw
 
 
 class SelectionContext:
@@ -164,7 +220,9 @@ class SelectionContext:
     The GUI keeps one while the user draws: re-selecting after a stroke on one
     view recomputes only that view's mixture; projections and depth buffers
     are computed once per view (and per ``visibility`` setting).  Memory per
-    used view: 1 byte per point plus 16 bytes per point the view sees.
+    used view: 1 byte per point plus 16 bytes per point in its image (index
+    and pixel, stored in tile order), plus one shared 4-byte-per-point scratch
+    map (:meth:`slots`).
 
     Parameters
     ----------
@@ -177,6 +235,7 @@ class SelectionContext:
         self.n = len(self.points)
         self._views: dict[tuple, _ViewData] = {}
         self._mix: dict[tuple, tuple] = {}
+        self._slot: np.ndarray | None = None
         self._spacing: float | None = None
         self._pca: tuple | None = None
 
@@ -203,9 +262,15 @@ class SelectionContext:
         state = np.zeros(self.n, np.uint8)
         state[inimg] = HIDDEN
         state[seen] = SEEN
+        W, H = view.camera.width, view.camera.height
         idx = np.flatnonzero(seen)
+        o, s_off, tw = _tile_order(pix[idx], W, H)
+        idx = idx[o]
         hid = np.flatnonzero(inimg & ~seen)
-        vd = _ViewData(state, idx, pix[idx], np.flatnonzero(~inimg), buf, hid, pix[hid])
+        o, h_off, _ = _tile_order(pix[hid], W, H)
+        hid = hid[o]
+        del o
+        vd = _ViewData(state, idx, pix[idx], np.flatnonzero(~inimg), buf, hid, pix[hid], tw, s_off, h_off)
         self._views[key] = vd
         return vd
 
@@ -215,37 +280,52 @@ class SelectionContext:
 
     def pixels_of(self, name: str, idx: np.ndarray, visibility: bool = True, which: str = "seen") -> np.ndarray:
         """(len(idx), 2) float64 pixels of points the view sees (``which="seen"``) or
-        hides (``"hidden"``); ``idx`` sorted or not, all of that state."""
+        hides (``"hidden"``); ``idx`` in any order, all of that state."""
         vd = self.view_data(name, visibility)
         ref_idx, ref_pix = vd.points_of(which)
-        pos = np.searchsorted(ref_idx, idx)
+        slot = self.slots()
+        slot[ref_idx] = np.arange(len(ref_idx), dtype=np.int32)
+        pos = slot[np.asarray(idx)]
+        slot[ref_idx] = -1
         return ref_pix[pos].astype(np.float64)
 
-    def grid_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True,
-                     which: str = "seen"):
-        """Cached grid pass of one view's mixture over the points it sees (or hides: ``which="hidden"``).
+    def slots(self) -> np.ndarray:
+        """A scratch (n,) int32 array of -1 (point -> position maps); callers restore the -1s."""
+        if self._slot is None:
+            self._slot = np.full(self.n, -1, np.int32)
+        return self._slot
 
-        Returns (idx (m,) sorted point indices with density > 0, density (m,) float32, peak).
+    def view_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True):
+        """Cached grid pass of one view's mixture over the points in its image (seen and hidden).
+
+        Keyed by the view and its strokes' Gaussians, so re-selecting after a
+        stroke on one view recomputes only that view.  Only the points in the
+        tiles within reach of the strokes are touched (:meth:`_ViewData.in_box`).
+
+        Returns
+        -------
+        idx : (m,) int64 point indices with grid density > 0 (tile order, no duplicates)
+        pix : (m, 2) float32 their pixels
+        log_dens : (m,) float32 log of the grid density (per pixel^2)
+        seen : (m,) bool seen by the view (else hidden behind its depth buffer)
         """
-        key = (name, bool(visibility), which, mu.tobytes(), sigma.tobytes())
+        key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
         hit = self._mix.get(key)
         if hit is not None:
             return hit
-        vd = self.view_data(name, visibility)
         view = self.scene.view(name)
-        # Only points within reach of the strokes can have a density: cut to the box first.
         from sketchfit.selection.mixture import REACH
 
         r = REACH * float(sigma.max())
         lo, hi = mu.min(axis=0) - r, mu.max(axis=0) + r
-        ref_idx, sp = vd.points_of(which)
-        box = np.flatnonzero((sp[:, 0] >= lo[0]) & (sp[:, 0] <= hi[0]) & (sp[:, 1] >= lo[1]) & (sp[:, 1] <= hi[1]))
-        if len(box) == 0:
-            hit = (np.zeros(0, np.int64), np.zeros(0, np.float32), 0.0)
+        idx, pix, seen = self.view_data(name, visibility).in_box(lo, hi)
+        if len(idx) == 0:
+            hit = (np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool))
         else:
-            dens, peak = grid_density(sp[box], mu, sigma, (view.camera.width, view.camera.height))
-            keep = dens > 0
-            hit = (ref_idx[box[keep]], dens[keep], peak)
+            # Points of the tiles beyond the grid get 0 and are dropped with the rest of the zeros.
+            dens, _ = grid_density(pix, mu, sigma, (view.camera.width, view.camera.height))
+            keep = np.flatnonzero(dens > 0)
+            hit = (idx[keep], pix[keep], np.log(dens[keep]), seen[keep])
         # Keep a few recent mixtures (the live re-select touches one view at a time).
         if len(self._mix) > 32:
             self._mix.pop(next(iter(self._mix)))
@@ -386,76 +466,100 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
             score[n_under < agree] = -np.inf
         return score, _logsumexp(score) - np.log(n), {"states": states, "n_refined": 0, "reference": ref}
 
-    # Fast: only points within reach of the strokes in some view that sees them can score.
-    grids = {}
+    # Fast.  A point's score is finite only if every marked view contributes a finite term, so the
+    # candidates are the intersection over the views of the points within reach of that view's
+    # strokes (the grid pass's support; hidden points too with hidden="density"), found per view
+    # in O(points near its strokes) from the view's tiles (SelectionContext.view_density).  With
+    # agreement, they must also be seen under the tube, within the grid's error (REFINE_MARGIN),
+    # by ``agree`` views: the others are -inf whatever the exact values.  One byte per point
+    # counts both (low bits: views with a term; high bits: views that may agree).
+    margin = REFINE_MARGIN
+    dens_of = {}
     for vi, name in enumerate(names):
         report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
-        mu, sig = gauss[name]
-        grids[name] = ctx.grid_density(name, mu, sig, visibility)
-    any_reach = np.zeros(n, bool)
-    for g in grids.values():
-        any_reach[g[0]] = True
-    cand = np.flatnonzero(any_reach)
-    del any_reach
-    sc = np.zeros(len(cand))
-    n_under = np.zeros(len(cand), np.uint8)
+        dens_of[name] = ctx.view_density(name, *gauss[name], visibility)
+    nv = len(names)
+    big = nv >= 15
+    count = np.zeros(n, np.uint16 if big else np.uint8)
+    shift = 8 if big else 4
     for name in names:
-        idx, dens, _ = grids[name]
-        st = states[name][cand]
-        if not outside_neutral:
-            sc[st == OUTSIDE] = -np.inf
-        if hidden == "density":
-            hidx, hdens, _ = ctx.grid_density(name, *gauss[name], visibility, which="hidden")
-            hmask = st == HIDDEN
-            hc = cand[hmask]
-            hp = np.minimum(np.searchsorted(hidx, hc), max(len(hidx) - 1, 0))
-            hh = (hidx[hp] == hc) if len(hidx) else np.zeros(len(hc), bool)
-            add = np.full(len(hc), -np.inf)
-            add[hh] = np.log(hdens[hp[hh]].astype(np.float64))
-            sc[hmask] += add
-        elif hid[name] != 0.0:
-            sc[st == HIDDEN] += hid[name]
-        pos = np.searchsorted(idx, cand)
-        pos_c = np.minimum(pos, max(len(idx) - 1, 0))
-        hit = (len(idx) > 0) & (idx[pos_c] == cand) if len(idx) else np.zeros(len(cand), bool)
-        seen = st == SEEN
-        sc[seen & ~hit] = -np.inf          # seen but beyond reach of every sample
-        lv = np.log(dens[pos_c[hit]].astype(np.float64))
-        sc[hit] += lv
-        n_under[np.flatnonzero(hit)[lv >= under_min[name]]] += 1
-    # The agreement test is decided again on the exact values: the refinement below starts from
-    # the scores without it, so a point the grid's error rejected or kept is decided exactly
-    # whenever its score could reach the threshold.
-    approx = sc.copy()
+        idx, _, lg, seen = dens_of[name]
+        vd = ctx.view_data(name, visibility)
+        term = np.ones(len(idx), count.dtype) if hidden == "density" else seen.astype(count.dtype)
+        if agree > 0:
+            term += (seen & (lg >= np.float32(under_min[name] - margin))).astype(count.dtype) << shift
+        count[idx] += term
+        if hidden != "density" and len(vd.hidden_idx):
+            count[vd.hidden_idx] += 1
+        if outside_neutral and len(vd.outside_idx):
+            count[vd.outside_idx] += 1
+    low = (1 << shift) - 1
+    if agree > 0:
+        cand = np.flatnonzero(count >= (agree << shift))
+        cand = cand[(count[cand] & low) == nv]
+    else:
+        cand = np.flatnonzero(count == nv)
+    del count
+    m = len(cand)
+    approx = np.zeros(m)
+    n_seen = np.zeros(m, np.uint8)
+    n_under = np.zeros(m, np.uint8)      # views seeing the point under the tube, on the grid values
+    n_under_hi = np.zeros(m, np.uint8)   # ... that could see it so within the grid's error
+    where = {}
+    slot = ctx.slots()
+    for name in names:
+        idx, _, lg, seen = dens_of[name]
+        # Position of each candidate in the view's arrays (-1: not there), via a point -> slot map.
+        slot[idx] = np.arange(len(idx), dtype=np.int32)
+        pos = slot[cand]
+        slot[idx] = -1
+        hit = pos >= 0
+        where[name] = pos
+        s_v = np.zeros(m, bool)
+        s_v[hit] = seen[pos[hit]]
+        use = hit if hidden == "density" else s_v
+        approx[use] += lg[pos[use]]
+        if hidden != "density" and hid[name] != 0.0:
+            approx[~hit] += hid[name]    # hidden (the count above admits nothing else here)
+        lv_s = lg[pos[s_v]]
+        k = np.flatnonzero(s_v)
+        n_seen[k] += 1
+        n_under[k[lv_s >= under_min[name]]] += 1
+        n_under_hi[k[lv_s >= under_min[name] - margin]] += 1
+    approx[n_seen == 0] = -np.inf
+    sc = approx.copy()
     if agree > 0:
         sc[n_under < agree] = -np.inf
-    # Refine exactly every point whose score may reach the threshold (see the module docstring).
+    # Refine exactly (log_mixture_tiled) every point whose score may reach the threshold within the
+    # grid's error (REFINE_MARGIN per view, far above its measured error) and that may pass the
+    # agreement test within that error; repeat if the exact values moved the threshold past the band.
+    could = np.isfinite(approx)
+    if agree > 0:
+        could &= n_under_hi >= agree
     n_refined = 0
-    margin = REFINE_MARGIN * len(names)
-    refined = np.zeros(len(cand), bool)
+    refined = np.zeros(m, bool)
+    band = margin * len(names)
     for _ in range(4):
         t = _logsumexp(sc) - np.log(n)
-        todo = np.flatnonzero(np.isfinite(approx) & (approx >= t - margin) & ~refined)
+        todo = np.flatnonzero(could & (approx >= t - band) & ~refined)
         if len(todo) == 0:
             break
         new = np.zeros(len(todo))
         und = np.zeros(len(todo), np.uint8)
-        pts = cand[todo]
         for name in names:
+            idx, pix, _, seen = dens_of[name]
             mu, sig = gauss[name]
-            st = states[name][pts]
-            sel = st == SEEN
-            if sel.any():
-                lv = log_mixture_near(ctx.pixels_of(name, pts[sel], visibility), mu, sig)
-                new[sel] += lv
-                und[np.flatnonzero(sel)[lv >= under_min[name]]] += 1
-            hsel = st == HIDDEN
-            if hidden == "density" and hsel.any():
-                new[hsel] += log_mixture_near(ctx.pixels_of(name, pts[hsel], visibility, "hidden"), mu, sig)
-            elif hid[name] != 0.0:
-                new[hsel] += hid[name]
-            if not outside_neutral:
-                new[st == OUTSIDE] = -np.inf
+            pos = where[name][todo]
+            hit = pos >= 0
+            s_v = np.zeros(len(todo), bool)
+            s_v[hit] = seen[pos[hit]]
+            use = hit if hidden == "density" else s_v
+            lv = log_mixture_tiled(pix[pos[use]].astype(np.float64), mu, sig)
+            new[use] += lv
+            if hidden != "density" and hid[name] != 0.0:
+                new[~hit] += hid[name]
+            su = s_v[use]
+            und[np.flatnonzero(use)[su][lv[su] >= under_min[name]]] += 1
         if agree > 0:
             new[und < agree] = -np.inf
         sc[todo] = new
@@ -464,7 +568,8 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     score = np.full(n, -np.inf)
     score[cand] = sc
     threshold = _logsumexp(sc) - np.log(n)
-    return score, threshold, {"states": states, "n_refined": n_refined, "reference": ref}
+    return score, threshold, {"states": states, "n_refined": n_refined, "reference": ref,
+                              "n_candidates": m}
 
 
 def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True, method: str = "fast",
