@@ -22,6 +22,13 @@ from pathlib import Path
 import numpy as np
 
 
+def _cpu() -> float:
+    """CPU seconds of this process (all threads) and of its finished children (a spawned Poisson)."""
+    import resource
+
+    return time.process_time() + resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="small scenes, fewer samples")
@@ -79,16 +86,17 @@ def main(argv=None) -> int:
     scene = load_scene(d)
     ns = 100_000 if args.quick else 300_000
     dsp = 8 if args.quick else 9
-    t = time.perf_counter()
+    # The machine may be shared: CPU time (this process and any Poisson subprocess) beside wall time.
+    t, c = time.perf_counter(), _cpu()
     res = close_primitives(truth.meshes, depth=dsp, n_samples=ns, edge_factor=ef)
-    tc = time.perf_counter() - t
-    t = time.perf_counter()
+    tc, cc = time.perf_counter() - t, _cpu() - c
+    t, c = time.perf_counter(), _cpu()
     base = run_baseline(scene, depth=dsp, edge_factor=ef, colour=False)
-    tb = time.perf_counter() - t
-    print(f"\nspeed ({name}): closure of {res.stats.get('primitive_samples')} samples at depth {dsp}: {tc:.1f} s "
-          f"(Poisson {res.stats.get('poisson_s')} s, {res.stats.get('poisson_faces')} faces); "
-          f"baseline on the {len(scene.points)}-point cloud at depth {dsp}: {tb:.1f} s; ratio closure/baseline "
-          f"{tc / tb:.2f}")
+    tb, cb = time.perf_counter() - t, _cpu() - c
+    print(f"\nspeed ({name}): closure of {res.stats.get('primitive_samples')} samples at depth {dsp}: {tc:.1f} s wall, "
+          f"{cc:.1f} s CPU (Poisson {res.stats.get('poisson_s')} s wall, {res.stats.get('poisson_faces')} faces); "
+          f"baseline on the {len(scene.points)}-point cloud at depth {dsp}: {tb:.1f} s wall, {cb:.1f} s CPU; "
+          f"ratio closure/baseline {tc / tb:.2f} wall, {cc / cb:.2f} CPU")
     return 0
 
 

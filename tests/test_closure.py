@@ -210,3 +210,78 @@ def test_cancellable_poisson_subprocess_is_killed():
     with pytest.raises(Cancelled):
         poisson_reconstruct(p, n, depth=10, cancellable=True, progress=prog)
     assert not mp.active_children()
+
+
+# -- openings the primitives enclose are closed; sheets are not ------------------------------
+def test_winding_number_of_samples_inside_outside_and_beside_a_sheet():
+    from sketchfit.closure.poisson import winding_number
+
+    prims = [tube(), cap(), disc()]
+    p, n, _ = sample_primitives(prims, 20000, rng=0)
+    area = sum(m.area for m in prims)
+    w = winding_number(p, n, np.full(len(p), area / len(p)), np.array([[0, 0, 1.0], [0, 0, 4.0], [3, 0, 1]]))
+    assert w[0] == pytest.approx(1.0, abs=0.03)
+    assert np.abs(w[1:]).max() < 0.05
+    sheet = trimesh.Trimesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2], [0, 2, 3]])
+    p, n, _ = sample_primitives([sheet], 20000, rng=0)
+    w = winding_number(p, n, np.full(len(p), 4.0 / len(p)), np.array([[0, 0, -0.3], [0, 0, 0.3]]))
+    assert np.all(np.abs(w) < 0.5) and w[0] > 0.3 and w[1] < -0.3
+
+
+def test_open_tube_with_cap_is_closed_at_its_open_end():
+    # No bottom disc: Poisson runs the tube out to its octree box; the closure cuts it back
+    # to the tube's end and closes the opening (the primitives enclose the volume).
+    prims = [tube(), cap()]
+    res = close_primitives(prims, depth=6, n_samples=20000)
+    assert res, res.reason
+    m = res.mesh.copy()
+    m.merge_vertices()
+    assert m.is_watertight and len(m.split(only_watertight=False)) == 1
+    assert res.stats["holes_filled"] >= 1
+    assert m.bounds[0, 2] > -0.05  # closed at the tube's end (z = 0), not below it
+    q, _ = trimesh.sample.sample_surface(trimesh.util.concatenate(prims), 3000, seed=2)
+    assert np.percentile(_dist(q, m), 99) < 0.02 * 2.6  # the primitives are all reproduced
+
+
+def test_open_half_tube_is_not_closed():
+    # Half a tube (a canopy-like curved sheet): no volume is enclosed, nothing may close it.
+    th = np.linspace(0, np.pi, 48)
+    z = np.linspace(0, 2, 24)
+    P = np.stack([np.repeat(np.cos(th)[:, None], 24, 1), np.repeat(np.sin(th)[:, None], 24, 1),
+                  np.repeat(z[None], 48, 0)], -1)
+    idx = np.arange(48 * 24).reshape(48, 24)
+    f = [np.stack([idx[:-1, j], idx[1:, j], idx[1:, j + 1]], 1) for j in range(23)]
+    f += [np.stack([idx[:-1, j], idx[1:, j + 1], idx[:-1, j + 1]], 1) for j in range(23)]
+    half = _outward(trimesh.Trimesh(P.reshape(-1, 3), np.vstack(f), process=False), np.array([0, 0, 1.0]))
+    res = close_primitives([half], depth=6, n_samples=20000)
+    assert res, res.reason
+    assert not res.mesh.is_watertight
+    d = _dist(trimesh.sample.sample_surface(res.mesh, 3000, seed=1)[0], half)
+    assert np.percentile(d, 99) < 0.05  # no pillow under the sheet
+
+
+@pytest.mark.slow
+def test_postbox_example_closed_mesh_is_watertight_on_the_truth():
+    from pathlib import Path
+
+    from sketchfit.pipeline import load_inputs, run_session
+    from sketchfit.synth import load_truth
+    from sketchfit.synth.metrics import SurfaceDistance
+
+    root = Path(__file__).resolve().parents[1] / "examples" / "postbox"
+    scene, session = load_inputs(root, root / "session.json")
+    run = run_session(scene, session, close=True, depth=7)
+    assert run.closed, run.closed.reason
+    m = run.closed.mesh.copy()
+    m.merge_vertices()
+    assert m.is_watertight
+    assert len(m.split(only_watertight=False)) == 1
+    truth = load_truth(root)
+    tau = 0.01 * truth.diagonal
+    p, _ = trimesh.sample.sample_surface(m, 20000, seed=0)
+    d = SurfaceDistance(truth.meshes)(p, max_distance=20 * tau)
+    d = np.minimum(d, np.abs(p[:, 2]))  # the ground plane z = 0 closes the bottom
+    # Measured at depth 7: 95 % within tau; the rest is Poisson's membrane over the
+    # cap's unseen top, a few tau off the true dome.
+    assert np.mean(d < tau) > 0.9
+    assert d.max() < 8 * tau

@@ -8,13 +8,22 @@
 pymeshlab is imported only inside the functions that run Poisson.
 """
 
+import os
+
+# Spinning OpenMP workers (the default wait policy) took a second core from the rest of the
+# process on this 2-core box: set the passive policy before pymeshlab's runtime can load.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from sketchfit.closure.baseline import estimate_oriented_normals, run_baseline, run_baseline_cli
 from sketchfit.closure.colour import bilinear, colour_mesh
 from sketchfit.closure.poisson import (DEFAULT_DEPTH, DEFAULT_EDGE_FACTOR, DEFAULT_N_SAMPLES, DEFAULT_POINT_WEIGHT,
                                        DEFAULT_SAMPLES_PER_NODE, ClosureResult, PoissonOutput, close_primitives,
-                                       poisson_reconstruct, sample_primitives, trim_by_density, trim_long_edges)
+                                       drop_interior_components, fill_enclosed_holes, poisson_reconstruct,
+                                       sample_primitives, trim_by_density, trim_long_edges, trim_unsupported,
+                                       winding_number)
 
 __all__ = ["close_primitives", "poisson_reconstruct", "trim_long_edges", "trim_by_density", "sample_primitives",
+           "trim_unsupported", "fill_enclosed_holes", "drop_interior_components", "winding_number",
            "colour_mesh", "bilinear", "run_baseline", "run_baseline_cli", "estimate_oriented_normals",
            "ClosureResult", "PoissonOutput", "DEFAULT_DEPTH", "DEFAULT_POINT_WEIGHT", "DEFAULT_SAMPLES_PER_NODE",
            "DEFAULT_EDGE_FACTOR", "DEFAULT_N_SAMPLES"]

@@ -30,8 +30,31 @@ Decisions (the paper gives no numbers):
   the diagonal) of samples of two different primitives, i.e. unless they close
   a gap between primitives, which is the closure's job.  A closed union keeps
   all its faces (tested, with and without a gap).
-- Defaults ``depth=8`` (9 cost ~10x the time on the postbox scene, 136 s against 14 s, for no measurable gain at the 1 %
-  F-score: MeshLab's solver takes ~80 us of CPU per output vertex here),
+- Second round (issue 6: "watertight where the primitives enclose a volume").
+  Removing every unsupported face also removed Poisson's closure of the
+  openings (the unseen top of a post box's cap).  The unsupported faces are now
+  judged per connected region (:func:`unsupported_masks`): a region that reaches
+  MeshLab's octree box continues an open sheet and goes (cut back to one median
+  edge from the samples, so open ends stop at the primitives' edges); a bounded
+  region goes unless the primitives enclose what lies behind it, measured by
+  the generalised winding number of the primitive samples probed inward from
+  the region (>= ``enclose`` = 0.75; ~1 inside a closed-ish group, <= ~0.5
+  behind a sheet; measured: post box cap 0.88-0.90, pillows under the canopy
+  0.02-0.06, booth <= 0.44, portico column ends 0.55-0.75 and above, a mix).  Kept regions
+  are exempt from the long-edge rule (their large triangles are the wanted
+  prediction).  Openings Poisson ran out to the box (the body's open bottom)
+  are closed by :func:`fill_enclosed_holes` under the same winding test, and
+  components inside the closed surface or slivers are dropped
+  (:func:`drop_interior_components`).  Not in the paper, whose closure has
+  nothing to say about open primitive sets.
+- Defaults ``depth=8`` (9 costs ~3.5x the CPU on the postbox scene with 300,000
+  samples: 31 s against 8.7 s of CPU, 711k against 178k faces, for no measurable
+  gain at the 1 % F-score).  Measured (second round, fresh processes): the solver
+  is all of it (mesh transfer in and out < 0.2 s); ``threads=2`` costs more CPU
+  than 1 (33 s against 31 s) and without ``OMP_WAIT_POLICY=PASSIVE`` 80 s;
+  ``preclean``, ``samplespernode`` 3, ``iters`` 4, ``cgdepth`` 4 and
+  ``pointweight`` 1 or 10 change nothing; ``samplespernode`` 5 takes 13 s but
+  is a coarser surface (256k faces); ``fulldepth`` 7 doubles the time.
   ``point_weight=4`` (screening as in Kazhdan & Hoppe 2013),
   ``samples_per_node=1.5`` (samples of primitives are noise free).
 - MeshLab's octree box is the samples' cube x 1.1 (``scale``); a surface that
@@ -52,6 +75,10 @@ from typing import NamedTuple
 import numpy as np
 
 from sketchfit.errors import Cancelled
+
+# OpenMP reads its wait policy once, when its runtime loads (with pymeshlab): set before any
+# import of pymeshlab in this process, and inherited by the spawned Poisson subprocess.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from sketchfit.progress import Progress, report
 
 DEFAULT_DEPTH = 8
@@ -61,6 +88,7 @@ DEFAULT_EDGE_FACTOR = 8.0
 DEFAULT_N_SAMPLES = 200_000
 DEFAULT_NEAR_FACTOR = 3.0
 DEFAULT_MAX_GAP = 0.05
+DEFAULT_ENCLOSE = 0.75
 
 
 def _import_pymeshlab():
@@ -276,42 +304,408 @@ def trim_long_edges(mesh, factor: float = DEFAULT_EDGE_FACTOR):
     return _keep_faces(mesh, ~(e > limit).any(axis=1))
 
 
-def trim_unsupported(mesh, samples: np.ndarray, owner: np.ndarray, near: float, bridge: float):
-    """Remove the faces Poisson invented away from the primitives, except where they bridge two primitives.
+def winding_number(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, queries: np.ndarray,
+                   chunk: int = 4_000_000) -> np.ndarray:
+    """Generalised winding number of an oriented, area-weighted point sampling (Barill et al. 2018).
 
-    A face is kept when its centroid lies within ``near`` of some sample, or within
-    ``bridge`` of samples of at least two different primitives (the face closes a gap
-    between them, which is what the closure is for).  Everything else is surface
-    Poisson predicted from nothing: the continuation of an open sheet (a wall) out
-    to the octree's bounding box, the pillow behind it.  The paper's long-edge rule
-    alone cannot remove those: they lie only one or two octree levels above the
-    finest, so their edges are barely longer than the median.
+    ``w(q) = sum_i a_i n_i . (p_i - q) / (4 pi |p_i - q|^3)``: the solid angle the sampled
+    surface subtends at ``q`` over 4 pi.  ~1 inside a closed outward surface, ~0 outside,
+    ``1 - (solid angle of the holes) / 4 pi`` inside a surface with holes, at most ~0.5
+    beside a lone sheet.  The sum is the far-field (dipole) form, accurate at distances of a
+    few sample spacings from the surface and beyond, which is where it is used here.
+
+    Parameters
+    ----------
+    points : (s, 3) float
+        Samples of the surface.
+    normals : (s, 3) float
+        Their unit outward normals.
+    weights : (s,) float
+        The surface area each sample stands for (scene units^2).
+    queries : (q, 3) float
+        Same frame as ``points``.
+    chunk : int
+        Sample-query pairs per vectorised block.
+
+    Returns
+    -------
+    (q,) float
+    """
+    p = np.asarray(points, np.float64)
+    an = np.asarray(normals, np.float64) * np.asarray(weights, np.float64)[:, None]
+    q = np.asarray(queries, np.float64)
+    out = np.zeros(len(q))
+    step = max(1, int(chunk) // max(len(p), 1))
+    for s in range(0, len(q), step):
+        d = p[None, :, :] - q[s:s + step, None, :]  # (b, s, 3)
+        r3 = np.maximum(np.einsum("bsk,bsk->bs", d, d), 1e-300) ** 1.5
+        out[s:s + step] = (np.einsum("bsk,sk->bs", d, an) / r3).sum(axis=1)
+    return out / (4.0 * np.pi)
+
+
+def _face_components(n_faces: int, adjacency: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Labels of the edge-connected components of the faces in ``mask`` (-1 elsewhere)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    both = mask[adjacency[:, 0]] & mask[adjacency[:, 1]]
+    a = adjacency[both]
+    graph = sp.coo_matrix((np.ones(len(a)), (a[:, 0], a[:, 1])), shape=(n_faces, n_faces))
+    _, lab = connected_components(graph, directed=False)
+    out = np.full(n_faces, -1, np.int64)
+    out[mask] = lab[mask]
+    return out
+
+
+def _boundary_faces(faces: np.ndarray) -> np.ndarray:
+    """(m,) bool: faces with an edge no other face shares (where MeshLab's octree box cut the surface)."""
+    e = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    key = e[:, 0] * (int(faces.max()) + 1) + e[:, 1]
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    out = np.zeros(len(faces), bool)
+    out[np.flatnonzero(cnt[inv.reshape(-1)] == 1) // 3] = True
+    return out
+
+
+# Probe depths behind a patch: multiples of its own reach (how far it spans from the
+# samples), and fractions of the scene's diagonal, so that a small hole in a large closed
+# surface is probed deep enough (right behind any opening the winding number is ~0.5).
+_REACH_DEPTHS = np.array([0.25, 0.5, 1.0, 1.5, 2.0])
+_SCENE_DEPTHS = np.array([0.02, 0.05, 0.1])
+
+
+def _enclosure(dipoles: tuple, centres: np.ndarray, inward: np.ndarray, depths: np.ndarray) -> float:
+    """How much the primitives enclose the space behind a patch: the median over the patch's
+    points of the largest winding number met going ``depths`` inward from them."""
+    q = (centres[:, None, :] + inward[:, None, :] * depths[None, :, None]).reshape(-1, 3)
+    w = winding_number(*dipoles, q).reshape(len(centres), len(depths))
+    return float(np.median(w.max(axis=1)))
+
+
+def trim_unsupported(mesh, samples: np.ndarray, owner: np.ndarray, near: float, bridge: float, *,
+                     sample_normals: np.ndarray | None = None, area: float | None = None,
+                     enclose: float = DEFAULT_ENCLOSE, open_near: float | None = None, probe_faces: int = 24,
+                     winding_samples: int = 20_000, scale: float | None = None, stats: dict | None = None):
+    """Remove the faces Poisson invented away from the primitives, except where they close the primitives.
+
+    A face is *supported* when its centroid lies within ``near`` of some sample, or within
+    ``bridge`` of samples of at least two different primitives (it closes a gap between
+    them, which is what the closure is for).  The other faces form connected regions:
+
+    - a region that reaches MeshLab's octree box (a face with an edge of the untrimmed
+      surface's open border) continues an open sheet out to the box: removed;
+    - a bounded region spans an opening of the primitives (the unseen top of a cap, the
+      open end of a column) or is a pillow behind an open sheet (a wall, a canopy).  The
+      two differ in what lies behind the patch: going inward from it (against Poisson's
+      outward normal), the primitives' generalised winding number climbs towards 1 behind
+      an opening of an enclosed volume, and stays near 0.5 or below behind a sheet
+      (a lone sheet encloses nothing).  Kept when the median over up to ``probe_faces`` of
+      its faces of the largest winding number met at depths (0.25 ... 2) x the region's
+      reach (its largest distance from the samples) and (2, 5, 10) % of ``scale`` is at
+      least ``enclose``.
+
+    The winding number is that of the primitive samples (``owner >= 0``), a random
+    ``winding_samples`` of them, each standing for ``area / winding_samples``
+    (:func:`winding_number`).  Without ``sample_normals`` and ``area`` every unsupported
+    face goes (the first-round rule).
 
     Parameters
     ----------
     mesh : trimesh.Trimesh
+        The untrimmed Poisson surface.
     samples : (s, 3) float
         The Poisson input points.
     owner : (s,) int
         The primitive of each sample (-1 for cloud points, which never bridge).
     near, bridge : float
         Distances, scene units.
+    sample_normals : (s, 3) float, optional
+        The samples' unit outward normals.
+    area : float, optional
+        The primitives' total area, scene units^2 (the samples are area-uniform over it).
+    enclose : float
+        Winding-number threshold of a kept region (1 = fully enclosed, 0.5 = a sheet).
+    open_near : float, optional
+        A region that reaches the box also takes the faces beyond this distance from the
+        samples connected to it (default ``near`` / 3, about one median edge), so open
+        ends stop at the primitives' edges.
+    probe_faces : int
+        Faces of a region where the winding number is probed.
+    scale : float, optional
+        The scene's size for the probe depths (default: the samples' bounding-box diagonal).
+    stats : dict, optional
+        Filled with ``regions_removed``, ``regions_kept`` and each region's enclosure.
     """
+    keep, _ = unsupported_masks(mesh, samples, owner, near, bridge, sample_normals=sample_normals, area=area,
+                                enclose=enclose, open_near=open_near, probe_faces=probe_faces,
+                                winding_samples=winding_samples, scale=scale, stats=stats)
+    return _keep_faces(mesh, keep) if len(mesh.faces) else mesh
+
+
+def unsupported_masks(mesh, samples: np.ndarray, owner: np.ndarray, near: float, bridge: float, *,
+                      sample_normals: np.ndarray | None = None, area: float | None = None,
+                      enclose: float = DEFAULT_ENCLOSE, open_near: float | None = None, probe_faces: int = 24,
+                      winding_samples: int = 20_000, scale: float | None = None, stats: dict | None = None):
+    """The face masks of :func:`trim_unsupported`: ``(keep, closing)``, both (m,) bool.
+
+    ``closing`` marks the kept faces of unsupported regions that close an opening (a
+    subset of ``keep``): Poisson's prediction there is wanted, so the long-edge rule must
+    not reopen it.
+    """
+
     from scipy.spatial import cKDTree
 
-    if len(mesh.faces) == 0:
-        return mesh
+    faces = np.asarray(mesh.faces, np.int64)
+    closing = np.zeros(len(faces), bool)
+    if len(faces) == 0:
+        return closing.copy(), closing
     c = np.asarray(mesh.triangles_center, np.float64)
-    d_all, _ = cKDTree(samples).query(c, k=1, distance_upper_bound=max(near, bridge) * 1.001)
+    tree = cKDTree(samples)
+    d_all, nb = tree.query(c, k=1)
     keep = d_all <= near
-    cand = np.flatnonzero(~keep & np.isfinite(d_all))
+    bridges = np.zeros(len(faces), bool)
+    cand = np.flatnonzero(d_all <= bridge)
     if len(cand):
         hits = np.zeros(len(cand), np.int64)
         for o in np.unique(owner[owner >= 0]):
             d, _ = cKDTree(samples[owner == o]).query(c[cand], k=1, distance_upper_bound=bridge)
             hits += np.isfinite(d)
-        keep[cand[hits >= 2]] = True
-    return _keep_faces(mesh, keep)
+        bridges[cand[hits >= 2]] = True
+    keep |= bridges
+    if sample_normals is not None and area is not None and (~keep).any():
+        open_near = near / 3.0 if open_near is None else open_near
+        scale = float(np.linalg.norm(np.ptp(samples, axis=0))) if scale is None else float(scale)
+        fn = np.asarray(mesh.face_normals, np.float64)
+        # MeshLab's winding is outward in practice; the samples' normals say so for sure.
+        sign = 1.0 if np.mean(np.einsum("ij,ij->i", fn[keep], sample_normals[nb[keep]])) >= 0 else -1.0
+        rng = np.random.default_rng(0)
+        prim = np.flatnonzero(owner >= 0)
+        sub = prim if len(prim) <= winding_samples else rng.choice(prim, winding_samples, replace=False)
+        dipoles = (samples[sub], sample_normals[sub], np.full(len(sub), float(area) / max(len(sub), 1)))
+        adjacency = np.asarray(mesh.face_adjacency)
+        at_box = _boundary_faces(faces)
+        # What continues to the box is cut back to ``open_near`` of the samples, not ``near``:
+        # an open end is then closed (by fill_enclosed_holes) at the primitive's edge.
+        if open_near is not None and open_near < near:
+            lab_open = _face_components(len(faces), adjacency, (d_all > open_near) & ~bridges)
+            hit = np.unique(lab_open[at_box & (lab_open >= 0)])
+            keep[np.isin(lab_open, hit) & (lab_open >= 0)] = False
+        lab = _face_components(len(faces), adjacency, ~keep)
+        kept, removed, scores = 0, 0, []
+        for k in np.unique(lab[lab >= 0]):
+            f = np.flatnonzero(lab == k)
+            if at_box[f].any():
+                removed += 1
+                continue
+            reach = float(d_all[f].max())
+            probe = f if len(f) <= probe_faces else rng.choice(f, probe_faces, replace=False)
+            depths = np.concatenate([reach * _REACH_DEPTHS, scale * _SCENE_DEPTHS])
+            score = _enclosure(dipoles, c[probe], -sign * fn[probe], depths)
+            scores.append(round(score, 3))
+            if score >= enclose:
+                keep[f] = True
+                closing[f] = True
+                kept += 1
+            else:
+                removed += 1
+        if stats is not None:
+            stats.update(regions_kept=kept, regions_removed=removed, region_enclosure=scores)
+    return keep, closing
+
+
+def _boundary_loops(faces: np.ndarray) -> list:
+    """Closed loops of directed boundary edges, each a list of vertex indices in the faces' order.
+
+    A boundary edge (a -> b) is traversed as in its face; a loop through a vertex shared by
+    two loops (a pinch) is split there into simple loops.
+    """
+    e = faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
+    es = np.sort(e, axis=1)
+    key = es[:, 0] * (int(faces.max()) + 1) + es[:, 1]
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    b = e[cnt[inv] == 1]
+    nxt: dict = {}
+    for a, c in b.tolist():
+        nxt.setdefault(a, []).append(c)
+    loops = []
+    for start in list(nxt):
+        while nxt.get(start):
+            loop, v = [start], nxt[start].pop()
+            while v != start and nxt.get(v):
+                loop.append(v)
+                v = nxt[v].pop()
+            if v == start and len(loop) >= 3:
+                loops += _simple_loops(loop)
+    return loops
+
+
+def _simple_loops(loop: list) -> list:
+    """Split a closed vertex loop that passes a vertex twice (a pinch) into simple loops."""
+    out, stack, where = [], [], {}
+    for v in loop:
+        if v in where:  # cut the sub-loop that closed at v
+            i = where[v]
+            sub = stack[i:]
+            if len(sub) >= 3:
+                out.append(sub)
+            for u in sub[1:]:
+                where.pop(u, None)
+            del stack[i + 1:]
+        else:
+            where[v] = len(stack)
+            stack.append(v)
+    if len(stack) >= 3:
+        out.append(stack)
+    return out
+
+
+def _ring_fill(ring: np.ndarray, n_rings: int):
+    """Triangulate a star-shaped loop by concentric rings shrunk towards its centroid.
+
+    Returns (vertices (k, 3), faces (f, 3) into [ring, vertices]) with the ring's winding
+    reversed, so the fill continues the surface the loop bounds.
+    """
+    c = ring.mean(axis=0)
+    m = len(ring)
+    verts, faces = [], []
+    base = np.arange(m)  # ring 0: the loop itself, indices into `ring`
+    off = m
+    for j in range(1, n_rings):
+        t = 1.0 - j / n_rings
+        verts.append(c + (ring - c) * t)
+        inner = off + np.arange(m)
+        off += m
+        nb, ni = np.roll(base, -1), np.roll(inner, -1)
+        faces += [np.stack([nb, base, inner], 1), np.stack([nb, inner, ni], 1)]
+        base = inner
+    verts.append(c[None])
+    faces.append(np.stack([np.roll(base, -1), base, np.full(m, off)], 1))
+    return np.vstack(verts), np.vstack(faces)
+
+
+def fill_enclosed_holes(mesh, dipoles: tuple, spacing: float, *, enclose: float = DEFAULT_ENCLOSE,
+                        scale: float | None = None, stats: dict | None = None):
+    """Close the openings of the trimmed surface that the primitives enclose.
+
+    Used for what Poisson itself cannot close: an opening of the primitives that it
+    continued out to its octree box (the open bottom of a post box's body, which the
+    box cut) and small holes the trimming opened.  Each boundary loop that is
+    star-shaped about its centroid in its best-fit plane is tested with the winding
+    number as in :func:`trim_unsupported` (probes at 0.25 ... 2 x the loop's mean radius
+    behind its fill); a loop that passes is filled with concentric rings of about
+    ``spacing``.  Loops round an open sheet fail (a sheet encloses nothing) and stay
+    open.  Pinholes (mean radius below ``spacing``) are closed without a test.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Consistently wound (as Poisson's output is).
+    dipoles : (points (s, 3), normals (s, 3), weights (s,))
+        The primitives' oriented samples for :func:`winding_number`.
+    spacing : float
+        Target ring spacing and pinhole radius, scene units (the closure passes 2 median edges).
+    scale : float, optional
+        The scene's size for the probe depths (default: the samples' bounding-box diagonal).
+    """
+    import trimesh
+
+    faces = np.asarray(mesh.faces, np.int64)
+    if len(faces) == 0:
+        return mesh
+    v = np.asarray(mesh.vertices, np.float64)
+    fn = np.asarray(mesh.face_normals, np.float64)
+    scale = float(np.linalg.norm(np.ptp(dipoles[0], axis=0))) if scale is None else float(scale)
+    # Orientation of Poisson's faces against the samples (outward for MeshLab in practice).
+    from scipy.spatial import cKDTree
+
+    _, nb = cKDTree(dipoles[0]).query(np.asarray(mesh.triangles_center), k=1)
+    sign = 1.0 if np.mean(np.einsum("ij,ij->i", fn, dipoles[1][nb])) >= 0 else -1.0
+    new_v, new_f, filled, scores = [v], [faces], 0, []
+    n_v = len(v)
+    for loop in _boundary_loops(faces):
+        ring = v[loop]
+        c = ring.mean(axis=0)
+        _, _, vt = np.linalg.svd(ring - c, full_matrices=False)
+        u2 = (ring - c) @ vt[:2].T
+        a = np.arctan2(u2[:, 1], u2[:, 0])
+        step = np.angle(np.exp(1j * (np.roll(a, -1) - a)))  # wrapped to (-pi, pi]
+        turn = float(step.sum())
+        back = float(np.abs(step[np.sign(step) != np.sign(turn)]).sum())
+        # Marching-cubes borders zigzag: a few small backward steps only fold the outer ring
+        # locally; a loop that does not wind once round its centroid is no disc's border.
+        if abs(abs(turn) - 2 * np.pi) > 0.1 or back > 0.1 * 2 * np.pi:
+            continue
+        radius = float(np.linalg.norm(ring - c, axis=1).mean())
+        fv, ff = _ring_fill(ring, max(1, int(np.ceil(radius / max(spacing, 1e-12)))))
+        all_v = np.vstack([ring, fv])
+        tri = all_v[ff]
+        tn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal = tn.sum(axis=0)
+        if not np.linalg.norm(normal) > 0:
+            continue
+        normal /= np.linalg.norm(normal)
+        if radius > spacing:
+            probe = np.vstack([c, c + 0.5 * (ring[::max(1, len(ring) // 8)] - c)])
+            depths = np.concatenate([radius * _REACH_DEPTHS, scale * _SCENE_DEPTHS])
+            score = _enclosure(dipoles, probe, np.repeat(-sign * normal[None], len(probe), 0), depths)
+            scores.append(round(score, 3))
+            if score < enclose:
+                continue
+        # else: a pinhole a triangle or two across (where trimming met at a vertex) is no
+        # sheet's border; its orientation is too noisy to probe, and it is always closed.
+        idx = np.concatenate([np.asarray(loop), n_v + np.arange(len(fv))])
+        new_v.append(fv)
+        new_f.append(idx[ff])
+        n_v += len(fv)
+        filled += 1
+    if stats is not None:
+        stats.update(holes_filled=filled, hole_enclosure=scores)
+    if not filled:
+        return mesh
+    return trimesh.Trimesh(np.vstack(new_v), np.vstack(new_f), process=False)
+
+
+def drop_interior_components(mesh, stats: dict | None = None):
+    """Remove connected components that lie inside another one (invisible Poisson bubbles).
+
+    A component goes when the winding number of a larger component at its vertices'
+    centroid exceeds 0.5 (a component with small holes still encloses its inside), or when
+    its area is below 0.1 % of the largest one's (slivers where trimming met at a vertex).
+    """
+    import trimesh
+
+    if len(mesh.faces) == 0:
+        return mesh
+    comps = mesh.split(only_watertight=False)
+    if len(comps) < 2:
+        return mesh
+    comps = sorted(comps, key=lambda m: -len(m.faces))
+    keep = []
+    big_area = max(float(m.area) for m in comps)
+    for i, m in enumerate(comps):
+        if i and float(m.area) < 1e-3 * big_area:
+            continue  # a sliver left where trimming met at a vertex
+        inside = False
+        centre = np.asarray(m.vertices).mean(axis=0)[None]
+        for big in comps[:i]:
+            if abs(_triangle_winding(np.asarray(big.triangles), centre)[0]) > 0.5:
+                inside = True
+                break
+        if not inside:
+            keep.append(m)
+    if stats is not None:
+        stats["interior_components_removed"] = len(comps) - len(keep)
+    return trimesh.util.concatenate(keep) if len(keep) > 1 else keep[0]
+
+
+def _triangle_winding(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Exact winding number of a triangle soup (t, 3, 3) at a few points (q, 3) (Van Oosterom-Strackee)."""
+    a, b, c = (tri[None, :, k, :] - q[:, None, :] for k in range(3))
+    la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+    num = np.einsum("qtk,qtk->qt", a, np.cross(b, c))
+    den = (la * lb * lc + np.einsum("qtk,qtk->qt", a, b) * lc + np.einsum("qtk,qtk->qt", b, c) * la
+           + np.einsum("qtk,qtk->qt", c, a) * lb)
+    return 2.0 * np.arctan2(num, den).sum(axis=1) / (4.0 * np.pi)
 
 
 def trim_by_density(mesh, density: np.ndarray, quantile: float):
@@ -355,7 +749,7 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
                      density_trim: float | None = None, cloud_points: np.ndarray | None = None,
                      cloud_normals: np.ndarray | None = None, cloud_radius: float | None = None,
                      near_factor: float | None = DEFAULT_NEAR_FACTOR, max_gap: float | None = DEFAULT_MAX_GAP,
-                     threads: int = 1, cancellable: bool = False, seed: int = 0,
+                     enclose: float | None = DEFAULT_ENCLOSE, threads: int = 1, cancellable: bool = False, seed: int = 0,
                      progress: Progress | None = None) -> ClosureResult:
     """Close the primitive meshes into one surface (screened Poisson, then long-edge trimming).
 
@@ -386,6 +780,12 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
     max_gap : float or None
         Bridging distance as a fraction of the primitives' bounding-box diagonal: a face
         within it of two primitives closes a gap and stays (default 5 %).
+    enclose : float or None
+        Winding-number threshold above which an unsupported region (or a boundary loop)
+        closes an opening of a volume the primitives enclose: the region is kept, the loop
+        filled (:func:`trim_unsupported`, :func:`fill_enclosed_holes`); then components
+        inside the closed surface are dropped.  None: the first-round rule (every
+        unsupported face goes, no filling).
     seed : int
         Seed of the surface sampling.
     progress : Progress, optional
@@ -422,6 +822,7 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
     if n_samples < 100:
         return ClosureResult.failure(f"too few samples ({n_samples}); raise n_samples or density")
     pts, nrm, owner = sample_primitives(meshes, n_samples, rng=seed)
+    pts_prim, nrm_prim = pts, nrm
     stats["primitive_samples"] = int(len(pts))
     lo, hi = pts.min(0), pts.max(0)
     diag = float(np.linalg.norm(hi - lo))
@@ -467,14 +868,30 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
         mesh = trim_by_density(mesh, dens, density_trim)
     e = _edge_lengths(mesh) if len(mesh.faces) else np.zeros((0, 3))
     stats["median_edge"] = med = float(np.median(e)) if len(e) else 0.0
+    keep = np.ones(len(mesh.faces), bool)
+    closing = np.zeros(len(mesh.faces), bool)
     if near_factor is not None and len(mesh.faces):
         gap = (DEFAULT_MAX_GAP if max_gap is None else float(max_gap)) * diag
-        mesh = trim_unsupported(mesh, pts, owner, near_factor * med, gap)
-        stats["unsupported_faces_removed"] = stats["poisson_faces"] - int(len(mesh.faces))
+        keep, closing = unsupported_masks(mesh, pts, owner, near_factor * med, gap, sample_normals=nrm,
+                                          area=total_area if enclose is not None else None,
+                                          enclose=DEFAULT_ENCLOSE if enclose is None else enclose, scale=diag,
+                                          stats=stats)
+        stats["unsupported_faces_removed"] = int((~keep).sum())
     if edge_factor is not None and len(mesh.faces):
-        mesh = trim_long_edges(mesh, edge_factor)
+        # The paper's rule, except on the patches that close an opening: there the large
+        # triangles are the prediction the closure is for.
+        long = (e > float(edge_factor) * med).any(axis=1)
+        stats["long_edge_faces_removed"] = int((keep & long & ~closing).sum())
+        keep &= ~long | closing
+    if len(mesh.faces):
+        mesh = _keep_faces(mesh, keep)
     if len(mesh.faces) == 0:
         return ClosureResult.failure("trimming removed the whole surface", **stats)
+    if enclose is not None:
+        pick = np.random.default_rng(seed).choice(len(pts_prim), min(len(pts_prim), 20_000), replace=False)
+        dip = (pts_prim[pick], nrm_prim[pick], np.full(len(pick), total_area / len(pick)))
+        mesh = fill_enclosed_holes(mesh, dip, 2.0 * med, enclose=enclose, scale=diag, stats=stats)
+        mesh = drop_interior_components(mesh, stats=stats)
     # Merge MeshLab's duplicated vertices (none in practice) and fix winding for outward normals.
     mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     if mesh.is_watertight and mesh.volume < 0:
