@@ -175,3 +175,32 @@ def export(out_dir, session: Session, results, closed=None, scene=None, progress
                for p, r in zip(session.primitives, results)]
     export_results(out_dir, session, results, closed, scene=scene)
     return out_dir
+
+
+def reconstruct(photos_dir, out_dir, progress=None):
+    """Structure from motion from ``photos_dir`` into the scene folder ``out_dir`` (a ReconstructResult).
+
+    Raises InputError (bad folder, too few photos, nothing registered) or
+    Cancelled; ``out_dir`` is written atomically, so neither leaves it half-written.
+    """
+    from sketchfit.mvs import reconstruct_scene
+
+    return reconstruct_scene(Path(photos_dir), Path(out_dir), progress=progress)
+
+
+def densify(scene_dir, resolution=None, neighbours=None, progress=None):
+    """Dense stereo for ``scene_dir``, then the scene loaded again: ``(DensifyResult, scene)``.
+
+    The reload happens here, in the worker, so the GUI thread only swaps the
+    scene in: ``SCENE/dense/fused.ply`` is the loader's first choice of cloud
+    (FORMATS.md), so the loaded scene shows the new dense cloud.  Raises
+    InputError or Cancelled (``densify_scene`` writes nothing then).
+    """
+    from sketchfit.mvs import densify_scene
+
+    result = densify_scene(Path(scene_dir), resolution=resolution, neighbours=neighbours,
+                           progress=progress)
+    # No progress check from here on: the cloud is written, so a late Cancel
+    # must not report "cancelled" for work that landed on disk.
+    scene, _, _ = load(Path(scene_dir))
+    return result, scene

@@ -125,6 +125,15 @@ class Prompts:
     def export_dir(self, suggestion: str) -> str | None:
         return QFileDialog.getExistingDirectory(self.window, "Export to a folder", suggestion) or None
 
+    def photos_dir(self) -> str | None:
+        """The folder of photos to reconstruct from."""
+        return QFileDialog.getExistingDirectory(self.window, "Reconstruct from a folder of photos") or None
+
+    def reconstruct_out_dir(self, suggestion: str) -> str | None:
+        """The scene folder the reconstruction writes (``images/``, ``sparse/0/``)."""
+        return QFileDialog.getExistingDirectory(self.window, "Write the new scene to a folder",
+                                                suggestion) or None
+
 
 def scene_root_for(path: Path) -> Path:
     """The scene folder for a file the user picked inside a COLMAP model (cameras.txt, ...)."""
@@ -155,7 +164,8 @@ class MainWindow(QMainWindow):
     Signals
     -------
     scene_loaded(), load_failed(str), selection_shown(float latency_s),
-    fit_done(int index or -1, FitResult), closure_done(object), export_done(str)
+    fit_done(int index or -1, FitResult), closure_done(object), export_done(str),
+    reconstruct_done(str scene folder or ""), densify_done(object DensifyResult or None)
     """
 
     scene_loaded = Signal()
@@ -164,6 +174,8 @@ class MainWindow(QMainWindow):
     fit_done = Signal(int, object)
     closure_done = Signal(object)
     export_done = Signal(str)
+    reconstruct_done = Signal(str)
+    densify_done = Signal(object)
     busy_changed = Signal()
 
     def __init__(self, settings: QSettings | None = None, confirm_close: bool = True,
@@ -182,6 +194,9 @@ class MainWindow(QMainWindow):
         self.context = None
         self.closed_result = None
         self.closure_depth = int(self.settings.value("closure/depth", 8))
+        #: Dense stereo settings for File > Densify Scene (None: densify_scene's defaults).
+        self.densify_resolution: int | None = None
+        self.densify_neighbours: int | None = None
         self._sel_cache: OrderedDict = OrderedDict()
         self._sel_key = None
         self._lift_t: float | None = None
@@ -298,6 +313,10 @@ class MainWindow(QMainWindow):
         self.act_save_as = A("Save &As…", self.save_as, "Ctrl+Shift+S", "Save the session to a new file")
         self.act_export = A("&Export…", self.export_dialog, "Ctrl+E",
                             "Write the meshes and report.json to a folder")
+        self.act_reconstruct = A("&Reconstruct from Photos…", self.reconstruct_dialog, None,
+                                 "Structure from motion: a new scene from a folder of photos")
+        self.act_densify = A("&Densify Scene", self.densify, None,
+                             "Dense stereo on the current scene's photos (writes dense/fused.ply)")
         self.act_quit = A("&Quit", self.close, QKeySequence.StandardKey.Quit)
         self.act_undo = A("&Undo", lambda: self.session.undo(), "Ctrl+Z", "Undo")
         self.act_redo = A("&Redo", lambda: self.session.redo(), ["Ctrl+Shift+Z", "Ctrl+Y"], "Redo")
@@ -341,8 +360,8 @@ class MainWindow(QMainWindow):
 
         mb = self.menuBar()
         m = mb.addMenu("&File")
-        for a in (self.act_open, self.act_open_folder, None, self.act_save, self.act_save_as, None,
-                  self.act_export, None, self.act_quit):
+        for a in (self.act_open, self.act_open_folder, None, self.act_reconstruct, self.act_densify, None,
+                  self.act_save, self.act_save_as, None, self.act_export, None, self.act_quit):
             m.addSeparator() if a is None else m.addAction(a)
         m = mb.addMenu("&Edit")
         for a in (self.act_undo, self.act_redo, None, self.act_pen, self.act_eraser, self.act_thinner,
@@ -401,7 +420,7 @@ class MainWindow(QMainWindow):
         self.progress_bar.setMaximumWidth(160)
         self.progress_bar.setTextVisible(False)
         self.cancel_btn = QPushButton("Cancel", self)
-        self.cancel_btn.setToolTip("Stop the running closure or fit")
+        self.cancel_btn.setToolTip("Stop the running closure, reconstruction or densification")
         self.cancel_btn.clicked.connect(self.cancel_work)
         for w in (self.progress_bar, self.cancel_btn):
             w.hide()
@@ -458,6 +477,8 @@ class MainWindow(QMainWindow):
             a.setEnabled(has_scene)
         self.act_close_mesh.setEnabled(has_scene and "close" not in self._tasks
                                        and any(p.result is not None and p.result.ok for p in s.primitives))
+        self.act_reconstruct.setEnabled("reconstruct" not in self._tasks)
+        self.act_densify.setEnabled(has_scene and "densify" not in self._tasks)
 
     # ================================================================== opening
 
@@ -513,7 +534,9 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"Could not open {path}", 8000)
         self.load_failed.emit(msg)
 
-    def _on_loaded(self, scene_path: Path, session_path: Path | None, scene, session, error) -> None:
+    def _on_loaded(self, scene_path: Path, session_path: Path | None, scene, session, error,
+                   keep_session: bool = False) -> None:
+        """Show a loaded scene; ``keep_session`` swaps only the scene (same photos, new cloud)."""
         t0 = time.perf_counter()
         self.selector.clear()
         self.scene, self.scene_path = scene, scene_path
@@ -524,6 +547,24 @@ class MainWindow(QMainWindow):
         self.view3d.set_scene(scene)
         self.view3d.set_show_all_cameras(self.act_cams.isChecked())
         names = scene.image_names
+        if keep_session:
+            # The photos and the session did not change: keep the frame, the
+            # strokes and the undo history; the meshes are drawn again on the
+            # new view and the primitives are refitted on the new cloud.
+            self._mesh_keys.clear()
+            self._mesh_dirty = True
+            self._selection_dirty = True
+            self._refresh_timer.start()
+            self.set_frame(max(self.frame_index, 0))
+            self._update_title()
+            self._update_actions()
+            self.statusBar().showMessage(
+                f"Reloaded {self._scene_name()}: {len(scene.points):,} "
+                f"{'dense' if getattr(scene, 'dense', False) else 'sparse'} points", 8000)
+            self.load_s = time.perf_counter() - t0
+            self.fit_all()
+            self.scene_loaded.emit()
+            return
         self.strip.set_frames(names)
         for name in names:
             t = self.runner.submit("thumb", scene.thumbnail, name, 160)
@@ -1075,6 +1116,91 @@ class MainWindow(QMainWindow):
         task.done.connect(lambda: self._set_running("export", None))
         return task
 
+    # ================================================================== photos to a scene
+
+    def _start_long(self, key: str, label: str, fn, *args, on_result=None):
+        """Run ``fn(*args, progress=...)`` in a worker with the progress bar and Cancel (as Close)."""
+        task = self.runner.submit(key, fn, *args, with_progress=True, heavy=True)
+        self._tasks[key] = task
+        self._set_running(key, f"{label}…", progress=True)
+        task.progress_changed.connect(lambda f, m: self._on_progress(f, m, label))
+        task.finished.connect(on_result)
+        task.failed.connect(lambda e, tb: on_result(e))
+        task.done.connect(lambda: (self._tasks.pop(key, None), self._set_running(key, None),
+                                   self._update_actions()))
+        self._update_actions()
+        return task
+
+    def _long_failed(self, what: str, e: BaseException) -> str:
+        """Show why ``what`` stopped: the status bar, and a non-modal message unless cancelled."""
+        if isinstance(e, Cancelled):
+            self.statusBar().showMessage(f"{what} cancelled", 5000)
+            return "cancelled"
+        reason = str(e) if isinstance(e, (InputError, OSError)) else f"{type(e).__name__}: {e}"
+        self.statusBar().showMessage(f"{what} failed: {reason}", 10000)
+        self.prompts.error(f"{what} failed", reason)
+        return reason
+
+    def reconstruct_dialog(self) -> None:
+        """File > Reconstruct from Photos: pick the photos and the output folder, then run."""
+        photos = self.prompts.photos_dir()
+        if not photos:
+            return
+        out = self.prompts.reconstruct_out_dir(str(Path(photos).parent / f"{Path(photos).name}_scene"))
+        if out:
+            self.reconstruct(photos, out)
+
+    def reconstruct(self, photos_dir, out_dir):
+        """Structure from motion in a worker (progress, Cancel); the new scene opens on success."""
+        if "reconstruct" in self._tasks:
+            return None
+        photos_dir, out_dir = Path(photos_dir), Path(out_dir)
+        return self._start_long("reconstruct", "Reconstructing", jobs.reconstruct, photos_dir, out_dir,
+                                on_result=lambda r: self._on_reconstructed(out_dir, r))
+
+    def _on_reconstructed(self, out_dir: Path, res) -> None:
+        if isinstance(res, BaseException):
+            self._long_failed("Reconstruction", res)
+            self.reconstruct_done.emit("")
+            return
+        left = len(getattr(res, "left_out", {}) or {})
+        self.statusBar().showMessage(
+            f"Reconstructed {out_dir}: {len(res.registered)} photos registered"
+            + (f", {left} left out" if left else "") + f", {res.n_points:,} points", 8000)
+        self.reconstruct_done.emit(str(res.scene))
+        self.open_scene(res.scene)
+
+    def densify(self):
+        """File > Densify Scene: dense stereo on the current scene's folder in a worker.
+
+        On success the scene is loaded again (the dense cloud is the loader's
+        first choice) keeping the session; on failure or Cancel the current
+        scene stays as it was.
+        """
+        if self.scene is None or "densify" in self._tasks:
+            return None
+        scene_dir = self.scene_path if self.scene_path is not None and self.scene_path.is_dir() \
+            else Path(self.scene.root)
+        return self._start_long("densify", "Densifying", jobs.densify, scene_dir, self.densify_resolution,
+                                self.densify_neighbours,
+                                on_result=lambda r: self._on_densified(scene_dir, r))
+
+    def _on_densified(self, scene_dir: Path, res) -> None:
+        if isinstance(res, BaseException):
+            self._long_failed("Densification", res)
+            self.densify_done.emit(None)
+            return
+        result, scene = res
+        current = self.scene_path if self.scene_path is not None and self.scene_path.is_dir() \
+            else (Path(self.scene.root) if self.scene is not None else None)
+        if current is None or Path(current).resolve() != Path(scene_dir).resolve():
+            # Another scene was opened meanwhile: the dense cloud is on disk for next time.
+            self.statusBar().showMessage(f"Wrote {result.path} ({result.n_points:,} points)", 8000)
+        else:
+            self._on_loaded(self.scene_path, None, scene, None, None, keep_session=True)
+            self.statusBar().showMessage(f"Dense cloud: {result.n_points:,} points ({result.path})", 8000)
+        self.densify_done.emit(result)
+
     # ================================================================== running work
 
     def _set_running(self, key: str, text: str | None, progress: bool = False) -> None:
@@ -1098,10 +1224,10 @@ class MainWindow(QMainWindow):
             texts.append("Selecting…")
         return "   ".join(texts)
 
-    def _on_progress(self, fraction: float, message: str) -> None:
+    def _on_progress(self, fraction: float, message: str, label: str = "Closing") -> None:
         self.progress_bar.setValue(int(fraction * 1000))
         if message:
-            self.run_label.setText(f"Closing: {message}")
+            self.run_label.setText(f"{label}: {message}")
 
     @property
     def busy(self) -> bool:
