@@ -112,6 +112,8 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
                 result = evidence_trim_result(result, scene, scene.points[s.indices])
         else:
             a, b = sels
+            if params.pop("trace", True):
+                params["curve_hook"] = _stroke_tracer(scene, session, prim.groups)
             result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,
                                 **params)
     except Exception as e:  # a fitter bug must not take the session down: report it as a failed fit
@@ -120,6 +122,24 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
         result.reason = f"{where}: {result.reason}"
     result.extra["selections"] = [s.indices for s in sels]
     return result
+
+
+def _stroke_tracer(scene, session, groups):
+    """The curve hook that trims each fitted edge curve to its strokes and extends it along them.
+
+    Beyond the paper: the points a tube selects stop short of the traced edge
+    wherever the cloud has a hole or sees the edge at a grazing angle; the
+    strokes in two or more views still say where it runs
+    (:mod:`sketchfit.selection.trace`).  ``params.trace = false`` in a session
+    turns it off.
+    """
+    from sketchfit.selection.trace import trace_curve_on_strokes
+
+    def hook(i, curve):
+        r = trace_curve_on_strokes(curve, session.strokes_of_group(groups[i]), scene.view)
+        return r.curve, {"trimmed": list(r.trimmed), "extended": list(r.extended), **r.info}
+
+    return hook
 
 
 def close_results(scene, results: list[FitResult], *, depth: int | None = None, colour: bool = True,

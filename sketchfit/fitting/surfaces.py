@@ -400,6 +400,7 @@ def robust_curve_fit(points, *, progress: Progress | None = None, **gparams):
 def _split_params(kind: str, params: dict) -> tuple[dict, dict, Progress | None]:
     params = dict(params)
     progress = params.pop("progress", None)
+    params.pop("curve_hook", None)
     unknown = sorted(set(params) - set(SURFACE_PARAMS))
     if unknown:
         raise InputError(None, f"unknown parameter {unknown[0]!r} for a {kind} primitive; "
@@ -442,7 +443,10 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         ``trim_threshold``, ``n_samples``, ``outlier_fraction``, ``rng`` go to
         :func:`sketchfit.fitting.gtm.fit_gtm` for both curves; ``n_across`` to
         :func:`interpolate_surface`.  ``progress`` (a :class:`Progress`) is
-        also accepted.  An unknown key raises :class:`InputError`.
+        also accepted, and ``curve_hook``: a callable ``(i, curve (m, 3)) ->
+        (new curve (m', 3), info dict)`` called on each fitted curve (i = 0, 1)
+        before the surface is built (the pipeline's stroke tracing,
+        :mod:`sketchfit.selection.trace`).  An unknown key raises :class:`InputError`.
 
     Returns
     -------
@@ -454,6 +458,7 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         ``n_iter_a``/``_b``, ``converged_a``/``_b``, ``outlier_fraction_a``/``_b``,
         ``n_dropped_a``/``_b`` (points left out by :func:`robust_curve_fit`; ``rms_a``/``_b``
         are over the kept points, ``rms`` weights them by the groups' sizes),
+        ``curve_hook_a``/``_b`` (what ``curve_hook`` reported),
         ``grid`` and, by kind, ``reversed`` or ``anchor``.  Falsy with a
         ``reason`` when a curve cannot be fitted or the surface is degenerate.
     """
@@ -461,6 +466,7 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         raise InputError(None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(KINDS)}",
                          field="kind")
     gparams, sparams, progress = _split_params(kind, params)
+    hook = params.get("curve_hook")
     if kind == "extrude" and "n_across" in sparams:
         raise InputError(None, "n_across applies to interpolate primitives only", field="params.n_across")
     pa, na, err = _group_points(points_a, normals_a, "first group")
@@ -481,6 +487,15 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         fits.append(fit)
         kept.append(keep)
     fa, fb = fits
+    curve_info = [{}, {}]
+    if hook is not None:
+        # The caller's second look at each fitted curve (the pipeline trims and extends it along the
+        # strokes, sketchfit.selection.trace): the surface is built on what it returns.
+        for i, f in enumerate(fits):
+            new, info = hook(i, f.curve)
+            if new is not None and len(new) >= 2 and np.isfinite(new).all():
+                f.curve = np.asarray(new, float)
+                curve_info[i] = dict(info or {})
     # Each group's RMS is over the points its curve was fitted to (a dropped strand behind
     # the edge would otherwise dominate it); the total weights the groups by their size.
     rms_ab = [fa.rms, fb.rms]
@@ -533,7 +548,7 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
                   "n_iter_a": fa.n_iter, "n_iter_b": fb.n_iter,
                   "converged_a": fa.converged, "converged_b": fb.converged,
                   "outlier_fraction_a": fa.outlier_fraction, "outlier_fraction_b": fb.outlier_fraction,
-                  "grid": grid, "area": area})
+                  "grid": grid, "area": area, "curve_hook_a": curve_info[0], "curve_hook_b": curve_info[1]})
     report(progress, 1.0, "done")
     return FitResult(kind=kind, ok=True, params={"curves": curves}, n_points=n_total, rms=rms,
                      mesh=mesh, extra=extra)
