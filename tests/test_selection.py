@@ -275,3 +275,20 @@ def test_cli_select(tmp_path, capsys):
     assert info["n_selected"] == len(ply.points) > 0 and ply.normals is not None and ply.colors is not None
     with pytest.raises(InputError, match="group 5 has no strokes"):
         run_select(SimpleNamespace(**{**vars(args), "group": 5}))
+
+
+
+def test_select_fast_equals_direct_pressure():
+    scene, labels = two_planes(9)
+    ctx = SelectionContext(scene)
+    strokes = []
+    for v in scene.views:
+        st = scribble(v, (0.0, 0.0, 1.0), 0.3, width=7.0)
+        st.pressure = 0.5 + 0.45 * np.sin(np.linspace(0, 7, len(st.points)))
+        strokes.append(st)
+    rf = select_group(ctx, strokes, method="fast", estimate_normals=False)
+    rd = select_group(ctx, strokes, method="direct", estimate_normals=False)
+    assert rf and rd
+    assert (rf.mask == rd.mask).mean() >= 0.999
+    sel = rd.mask
+    np.testing.assert_allclose(rf.probability[sel], rd.probability[sel], rtol=1e-3)

@@ -160,11 +160,11 @@ TILE = 32.0
 @dataclass
 class _ViewData:
     state: np.ndarray        # (n,) uint8: OUTSIDE, HIDDEN or SEEN
-    seen_idx: np.ndarray     # (m,) int64: the points the view sees, in tile order (see below)
+    seen_idx: np.ndarray     # (m,) int32: the points the view sees, in tile order (see below)
     seen_pix: np.ndarray     # (m, 2) float32 their pixels
-    outside_idx: np.ndarray  # (o,) int64: behind the camera or outside the image
+    outside_idx: np.ndarray  # (o,) int32: behind the camera or outside the image
     buffer: object = None
-    hidden_idx: np.ndarray = None   # (h,) int64, tile order: in the image but behind the depth buffer
+    hidden_idx: np.ndarray = None   # (h,) int32, tile order: in the image but behind the depth buffer
     hidden_pix: np.ndarray = None   # (h, 2) float32 their pixels
     # Tile order: sorted by the row-major tile (TILE pixels, ``tw`` tiles per row) of the pixel,
     # then by point index; tile k's points are [seen_off[k], seen_off[k + 1]) (hidden_off likewise).
@@ -179,7 +179,7 @@ class _ViewData:
     def in_box(self, lo, hi):
         """The points (seen and hidden) in the tiles that meet the pixel box [lo, hi].
 
-        Returns ``(idx, pix, seen)``: (m,) int64 point indices (no order), (m, 2) float32
+        Returns ``(idx, pix, seen)``: (m,) int32 point indices (no order), (m, 2) float32
         pixels, (m,) bool seen (else hidden).
         """
         tw = self.tw
@@ -196,7 +196,7 @@ class _ViewData:
                     parts_p.append(pix[a:b])
                     parts_s.append(np.full(b - a, flag))
         if x1 < x0 or y1 < y0 or not parts_i:
-            return np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, bool)
+            return np.zeros(0, np.int32), np.zeros((0, 2), np.float32), np.zeros(0, bool)
         return np.concatenate(parts_i), np.concatenate(parts_p), np.concatenate(parts_s)
 
 
@@ -220,7 +220,7 @@ class SelectionContext:
     The GUI keeps one while the user draws: re-selecting after a stroke on one
     view recomputes only that view's mixture; projections and depth buffers
     are computed once per view (and per ``visibility`` setting).  Memory per
-    used view: 1 byte per point plus 16 bytes per point in its image (index
+    used view: 1 byte per point plus 12 bytes per point in its image (int32 index
     and pixel, stored in tile order), plus one shared 4-byte-per-point scratch
     map (:meth:`slots`).
 
@@ -262,15 +262,20 @@ class SelectionContext:
         state = np.zeros(self.n, np.uint8)
         state[inimg] = HIDDEN
         state[seen] = SEEN
+        del inimg, seen
         W, H = view.camera.width, view.camera.height
-        idx = np.flatnonzero(seen)
+        # int32 indices (n < 2^31) and float32 pixels: 12 bytes per point in the image.
+        idx = np.flatnonzero(state == SEEN).astype(np.int32)
         o, s_off, tw = _tile_order(pix[idx], W, H)
         idx = idx[o]
-        hid = np.flatnonzero(inimg & ~seen)
+        hid = np.flatnonzero(state == HIDDEN).astype(np.int32)
         o, h_off, _ = _tile_order(pix[hid], W, H)
         hid = hid[o]
         del o
-        vd = _ViewData(state, idx, pix[idx], np.flatnonzero(~inimg), buf, hid, pix[hid], tw, s_off, h_off)
+        seen_pix, hid_pix = pix[idx], pix[hid]
+        del pix
+        out = np.flatnonzero(state == OUTSIDE).astype(np.int32)
+        vd = _ViewData(state, idx, seen_pix, out, buf, hid, hid_pix, tw, s_off, h_off)
         self._views[key] = vd
         return vd
 
@@ -304,7 +309,7 @@ class SelectionContext:
 
         Returns
         -------
-        idx : (m,) int64 point indices with grid density > 0 (tile order, no duplicates)
+        idx : (m,) int32 point indices with grid density > 0 (tile order, no duplicates)
         pix : (m, 2) float32 their pixels
         log_dens : (m,) float32 log of the grid density (per pixel^2)
         seen : (m,) bool seen by the view (else hidden behind its depth buffer)
@@ -320,7 +325,7 @@ class SelectionContext:
         lo, hi = mu.min(axis=0) - r, mu.max(axis=0) + r
         idx, pix, seen = self.view_data(name, visibility).in_box(lo, hi)
         if len(idx) == 0:
-            hit = (np.zeros(0, np.int64), np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool))
+            hit = (np.zeros(0, np.int32), np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool))
         else:
             # Points of the tiles beyond the grid get 0 and are dropped with the rest of the zeros.
             dens, _ = grid_density(pix, mu, sigma, (view.camera.width, view.camera.height))
@@ -398,7 +403,8 @@ def view_reference(mu: np.ndarray, sigma: np.ndarray) -> float:
     the value a point hidden in the view takes (see :func:`tube_scores`).
     """
     step = max(1, len(mu) // 256)   # the median of a few hundred samples is plenty
-    return float(np.median(log_mixture_near(mu[::step], mu, sigma)))
+    # The direct formula (the reference itself): 256 x K pairs cost less than the near sum's hashing.
+    return float(np.median(log_mixture_direct(mu[::step], mu, sigma)))
 
 
 def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="fast",

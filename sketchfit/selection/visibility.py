@@ -18,6 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Points per chunk in the depth buffer's passes (bounds their temporaries).
+_CHUNK = 1 << 20
+
 
 def project_points(view, points: np.ndarray, chunk: int = 1_000_000):
     """Project world points into a view, memory-light, with the lens distortion.
@@ -111,13 +114,17 @@ class DepthBuffer:
         """(n,) bool: in image and not behind the buffer's surface."""
         h, w = self.zmin.shape
         out = np.zeros(len(depth), dtype=bool)
-        idx = np.flatnonzero(in_image)
-        if len(idx) == 0:
-            return out
-        j = np.minimum((pixels[idx, 0] / self.cell).astype(np.int64), w - 1)
-        i = np.minimum((pixels[idx, 1] / self.cell).astype(np.int64), h - 1)
-        z = depth[idx]
-        out[idx] = z <= self.zmin[i, j] + self.tol_abs + self.tol_slope * z
+        zflat = self.zmin.reshape(-1)
+        inv = np.float32(1.0 / self.cell)
+        # In chunks of points, int32 cells: the temporaries stay small whatever the cloud's size.
+        for a in range(0, len(depth), _CHUNK):
+            idx = np.flatnonzero(in_image[a:a + _CHUNK]) + a
+            if len(idx) == 0:
+                continue
+            j = np.minimum((pixels[idx, 0] * inv).astype(np.int32), w - 1)
+            i = np.minimum((pixels[idx, 1] * inv).astype(np.int32), h - 1)
+            z = depth[idx]
+            out[idx] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
         return out
 
 
@@ -150,7 +157,7 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     pix, depth, in_image = projection
     if spacing is None:
         spacing = cloud_spacing(points)
-    idx = np.flatnonzero(in_image)
+    idx = np.flatnonzero(in_image).astype(np.int32 if len(in_image) < 2 ** 31 else np.int64)
     f = float(np.mean(view.camera.focal))
     W, H = view.camera.width, view.camera.height
     if cell is None:
@@ -161,10 +168,12 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
             cell = 8.0
     w, h = int(np.ceil(W / cell)), int(np.ceil(H / cell))
     zbuf = np.full(h * w, np.inf, dtype=np.float32)
-    if len(idx):
-        j = np.minimum((pix[idx, 0] / cell).astype(np.int64), w - 1)
-        i = np.minimum((pix[idx, 1] / cell).astype(np.int64), h - 1)
-        np.minimum.at(zbuf, i * w + j, depth[idx])
+    inv = np.float32(1.0 / cell)
+    for a in range(0, len(idx), _CHUNK):
+        q = idx[a:a + _CHUNK]
+        j = np.minimum((pix[q, 0] * inv).astype(np.int32), w - 1)
+        i = np.minimum((pix[q, 1] * inv).astype(np.int32), h - 1)
+        np.minimum.at(zbuf, i * w + j, depth[q])
     zbuf = zbuf.reshape(h, w)
     big = np.float32(3e38)
     zb = np.where(np.isfinite(zbuf), zbuf, big).astype(np.float32)
