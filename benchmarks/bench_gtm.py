@@ -129,28 +129,45 @@ def main(argv=None):
 
     print(f"\n{n_big} points, D = 50, 100 EM iterations (arc 270, 5 % outliers); target (issue 5): < 1 s")
     pts, true, length = make("arc 270", n_big, 0, 0.05)
-    _, _, t_u = ugtm_fit(pts)
-    ref_wall, ref_cpu = _reference_exp(n_big)
-    print(f"  reference: one float64 exp of a (51, {n_big}) array: {1e3 * ref_wall:.1f} ms wall, "
-          f"{1e3 * ref_cpu:.1f} ms CPU (median of 5)")
+    # ugtm's (multi-threaded) BLAS calls leave OpenBLAS threads spinning for a
+    # while, which process_time() would charge to the next fit: pause first.
+    time.sleep(1.0)
     rows = []
+    n_runs = 1 if args.quick else 3
     for label, kw in [("ours, 1 start, 2 threads", {"init": "pca"}),
                       ("ours, 1 start, 1 thread", {"init": "pca", "threads": 1}),
                       ("ours, default (2 starts)", {})]:
-        w0, c0 = time.perf_counter(), time.process_time()
-        fit = fit_gtm(pts, tol=0, max_iter=100, **kw)
-        rows.append((label, time.perf_counter() - w0, time.process_time() - c0, fit.n_iter))
+        best = None
+        for _ in range(n_runs):                                  # best of 3: the machine is shared
+            w0, c0 = time.perf_counter(), time.process_time()
+            fit = fit_gtm(pts, tol=0, max_iter=100, **kw)
+            run = (time.perf_counter() - w0, time.process_time() - c0)
+            best = run if best is None or run[0] < best[0] else best
+        rows.append((label, best[0], best[1], fit.n_iter))
+    _, _, t_u = ugtm_fit(pts)
+    # The reference's CPU time is this thread's alone (the exp is single-threaded).
+    ref_wall, ref_cpu = _reference_exp(n_big)
+    print(f"  reference: one float64 exp of a (51, {n_big}) array: {1e3 * ref_wall:.1f} ms wall, "
+          f"{1e3 * ref_cpu:.1f} ms CPU (median of 5)")
     print(f"  ugtm (ugtm_core EM)          {t_u:7.3f} s")
-    print(f"  {'':28s} {'wall':>7s}   {'CPU':>7s}  {'CPU/ref':>7s}  {'before CPU/ref':>14s}  {'speed-up':>8s}")
+    print(f"  {'':28s} {'wall':>7s}   {'CPU':>7s}  {'CPU/ref':>7s}  {'dense CPU/ref':>13s}  {'banded CPU/ref':>14s}"
+          f"  {'vs banded':>9s}")
     for label, t, c, it in rows:
-        before = BEFORE_CPU_IN_REF.get(label) if n_big == 50_000 else None
         now = c / ref_cpu
-        extra = f"{before:14.0f}  {before / now:7.1f}x" if before else f"{'-':>14s}  {'-':>8s}"
-        print(f"  {label:28s} {t:6.3f}s   {c:6.3f}s  {now:7.0f}  {extra}   ugtm / ours (wall) = {t_u / t:5.1f}x  "
+        extra = ""
+        for table in (BEFORE_CPU_IN_REF, BANDED_CPU_IN_REF):
+            before = table.get(label) if n_big == 50_000 else None
+            extra += f"  {before:13.0f}" if before else f"  {'-':>13s}"
+        banded = BANDED_CPU_IN_REF.get(label) if n_big == 50_000 else None
+        extra += f"  {banded / now:8.1f}x" if banded else f"  {'-':>9s}"
+        print(f"  {label:28s} {t:6.3f}s   {c:6.3f}s  {now:7.0f}{extra}   ugtm / ours (wall) = {t_u / t:5.1f}x  "
               f"({it} iterations)")
-    print("  'before' = the E-step of commit 06e45cc (dense float64 exp), CPU time in units of the reference exp, "
-          "measured on this machine;\n  CPU time is the process total (both threads), so with 2 threads it "
-          "exceeds the wall time when both cores are free.")
+    print("  'dense' = the E-step of commit 06e45cc (dense float64 exp); 'banded' = the banded E-step before the\n"
+          "  speed work of issue 5 (numpy exp, float32 far rows, fixed thread split); both as CPU time in units of\n"
+          "  the reference exp, measured on this machine.  CPU time is the process total (both threads), so with\n"
+          "  2 threads it exceeds the wall time when both cores are free.  Our rows: best wall of "
+          f"{n_runs} run(s).\n"
+          "  Target (issue 5): 1 start, 2 threads under 1 s wall on an idle machine.")
 
 
 #: CPU time of the 50,000-point rows before the banded E-step (commit 06e45cc),
@@ -160,14 +177,23 @@ BEFORE_CPU_IN_REF = {"ours, 1 start, 2 threads": 204.0, "ours, 1 start, 1 thread
                      "ours, default (2 starts)": 423.0}
 
 
+#: The same rows for the banded E-step before the issue-5 speed work, measured
+#: in an A/B run against the current code on the idle machine (1.559 s wall /
+#: 2.505 s CPU, 2.281 s / 2.280 s with one thread, 1.837 s / 2.772 s default,
+#: against a 16.6 ms reference exp; the current code took 0.717 s / 1.216 s,
+#: 1.109 s / 1.108 s and 0.896 s / 1.389 s in that run).
+BANDED_CPU_IN_REF = {"ours, 1 start, 2 threads": 151.0, "ours, 1 start, 1 thread": 137.0,
+                     "ours, default (2 starts)": 167.0}
+
+
 def _reference_exp(n):
     a = np.random.default_rng(0).normal(size=(51, n)) * 3.0 - 10.0
     walls, cpus = [], []
     for _ in range(5):
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0 = time.perf_counter(), time.thread_time()
         np.exp(a)
         walls.append(time.perf_counter() - w0)
-        cpus.append(time.process_time() - c0)
+        cpus.append(time.thread_time() - c0)
     return float(np.median(walls)), float(np.median(cpus))
 
 

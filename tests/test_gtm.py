@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sketchfit.fitting.gtm import (CurveFit, _EStep, _segment_distances, basis, distances_to_polyline,
-                                   fit_gtm, latent_points, log_likelihood, pca_init, polyline_length,
-                                   resample_polyline, trim_components)
+from sketchfit.fitting.gtm import (CurveFit, _EStep, _inplace_exp, _log, _segment_distances, basis,
+                                   distances_to_polyline, fit_gtm, latent_points, log_likelihood, pca_init,
+                                   polyline_length, resample_polyline, trim_components)
 
 
 def _rotation(seed):
@@ -232,6 +232,63 @@ def test_banded_estep_matches_dense(n, threads):
             assert ll == pytest.approx(ref[1], rel=1e-12)
     finally:
         est.close()
+
+
+def test_banded_estep_without_background_matches_dense():
+    # The pure GTM (eps = 0): no background term, the normaliser is the Gaussian sum alone.
+    pts, _, _ = noisy_curve(helix, 8, n=5000, outliers=0.0)
+    z = (pts - pts.mean(axis=0)) / np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1).mean())
+    fit = fit_gtm(z, init="pca", outlier_fraction=0.0, max_iter=30)
+    y = fit.centres.T
+    d2 = ((z[None, :, :] - y.T[:, None, :]) ** 2).sum(axis=2)
+    lg = -0.5 * d2 / fit.sigma2 - np.log(y.shape[1]) - 1.5 * np.log(2 * np.pi * fit.sigma2)
+    top = lg.max(axis=0)
+    lp = top + np.log(np.exp(lg - top).sum(axis=0))
+    ref = np.exp(lg - lp) @ np.column_stack([z, np.ones(len(z)), (z * z).sum(axis=1)])
+    est = _EStep(z, 1)
+    for _ in range(2):
+        s, ll, bg = est(y, fit.sigma2, 0.0, -1.0)
+        np.testing.assert_allclose(s, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+        assert ll == pytest.approx(float(lp.sum()), rel=1e-12)
+        assert bg == 0.0
+        est.resort()
+
+
+def test_fast_exp_and_log_are_float64_exact():
+    # The E-step's exp and log (OpenCV's SIMD float64 routines where cv2 is
+    # installed) against numpy's, over the ranges the E-step feeds them:
+    # shifted arguments in [-300, 3], normalisers in [exp(-300), 60].
+    exp, log = _inplace_exp(), _log()
+    x = np.linspace(-300.0, 3.0, 400_000).reshape(20, 20_000)
+    e = x.copy()
+    exp(e[3:9])                                   # in place on a row slice, as in the E-step
+    np.testing.assert_array_equal(e[:3], x[:3])
+    rel = e[3:9] / np.exp(x[3:9]) - 1.0
+    assert np.abs(rel).max() <= 4 * np.finfo(float).eps
+    assert abs(rel.mean()) < 1e-16                # no bias that would accumulate over points
+    v = x[5].copy()
+    exp(v[100:2148])                              # and on a 1-D slice
+    np.testing.assert_allclose(v[100:2148], np.exp(x[5, 100:2148]), rtol=4 * np.finfo(float).eps, atol=0)
+    y = np.geomspace(np.exp(-300.0), 60.0, 100_000)
+    assert log(y).shape == y.shape
+    rel = (log(y) - np.log(y)) / np.maximum(1.0, np.abs(np.log(y)))
+    assert np.abs(rel).max() <= 4 * np.finfo(float).eps
+    assert abs(rel.mean()) < 1e-16
+    # Normalisers near 1, where the error is absolute: a bias of 2e-16 per point
+    # is 1e-11 on 50,000 points, far below the 1e-9 relative of the EM tests.
+    y = np.linspace(0.05, 60.0, 100_000)
+    assert abs((log(y) - np.log(y)).mean()) < 2e-16
+
+
+def test_one_and_two_threads_give_the_same_fit():
+    # Two threads take blocks from one queue, but every block's statistics are
+    # summed in block order and the final distances are per point: identical.
+    pts, _, _ = noisy_curve(arc, 9, n=20000)
+    one = fit_gtm(pts, init="pca", max_iter=15, tol=0, threads=1)
+    two = fit_gtm(pts, init="pca", max_iter=15, tol=0, threads=2)
+    np.testing.assert_array_equal(one.objective, two.objective)
+    np.testing.assert_array_equal(one.centres, two.centres)
+    assert one.rms == two.rms
 
 
 def test_distances_to_polyline_is_exact():

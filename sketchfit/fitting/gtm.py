@@ -110,9 +110,10 @@ DEFAULT_SAMPLES = 100
 # data's size.  Exact, noise-free points would otherwise drive sigma^2 to the
 # round-off of the closed-form update.
 _SIGMA2_MIN = 1e-10
-# Points per E-step block: a (D+1, block) float64 block of 51 x 2048 is 0.8 MB
-# and stays in cache across the passes made over it (measured: 2048 is 2-3x
-# faster per point than 4096 or more on this project's 2-core machine).
+# Points per E-step block: a band of ~21 x 2048 float64 is 0.35 MB and stays in
+# the core's cache across the passes made over it (measured on this project's
+# 2-core machine, 50,000 points: 2048 fastest of 1024-4096, by 3-15 %; smaller
+# blocks pay more per-call overhead, larger ones leave the cache).
 _BLOCK = 2048
 # Below this many points one thread is faster than two.
 _THREADED_MIN = 16384
@@ -220,7 +221,7 @@ def _segment_distances(points: np.ndarray, polyline: np.ndarray, chunk: int = 81
 
 
 def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int = 8192,
-                          k: int = 8) -> np.ndarray:
+                          k: int = 8, threads: int = 1) -> np.ndarray:
     """Euclidean distance of each point to a polyline.
 
     Parameters
@@ -232,6 +233,9 @@ def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int =
         Points per block of the brute-force pass (memory ``chunk * (m - 1)`` floats).
     k : int
         Nearest vertices whose adjacent segments are tried first.
+    threads : int
+        2 splits more than 16,384 points between two threads (the result is
+        the same: every point's distance is computed independently).
 
     Returns
     -------
@@ -253,6 +257,13 @@ def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int =
     """
     points = np.asarray(points, float)
     polyline = np.asarray(polyline, float)
+    if threads > 1 and len(points) >= _THREADED_MIN:
+        # numpy and cKDTree release the GIL: measured 1.8x on two idle cores.
+        half = len(points) // 2
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            fut = pool.submit(distances_to_polyline, points[half:], polyline, chunk, k)
+            first = distances_to_polyline(points[:half], polyline, chunk, k)
+            return np.concatenate([first, fut.result()])
     if len(polyline) == 1:
         return np.linalg.norm(points - polyline[0], axis=1)
     m = len(polyline)
@@ -262,14 +273,24 @@ def distances_to_polyline(points: np.ndarray, polyline: np.ndarray, chunk: int =
 
     half = 0.5 * float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).max())
     dist_k, idx = cKDTree(polyline).query(points, k)
-    # Segments next to each of the k vertices: (v - 1, v) and (v, v + 1), clipped.
-    seg = np.concatenate([np.clip(idx - 1, 0, m - 2), np.clip(idx, 0, m - 2)], axis=1)
-    a = polyline[seg]                                      # (n, 2k, 3)
-    d = polyline[seg + 1] - a
-    w = points[:, None, :] - a
-    t = np.clip(np.einsum("nsi,nsi->ns", w, d) / np.maximum(np.einsum("nsi,nsi->ns", d, d), 1e-300), 0.0, 1.0)
-    r = w - t[..., None] * d
-    out = np.sqrt(np.einsum("nsi,nsi->ns", r, r).min(axis=1))
+    a_all = polyline[:-1]
+    d_all = polyline[1:] - a_all
+    dd_all = np.maximum(np.einsum("si,si->s", d_all, d_all), 1e-300)
+    out = np.empty(len(points))
+    # In sub-blocks of 2048 points, so the (block, 2k, 3) temporaries stay in
+    # cache (measured 1.4x faster than all points at once on 50,000).
+    for s in range(0, len(points), 2048):
+        ii = idx[s:s + 2048]
+        # Segments next to each of the k vertices: (v - 1, v) and (v, v + 1), clipped.
+        seg = np.concatenate([np.clip(ii - 1, 0, m - 2), np.clip(ii, 0, m - 2)], axis=1)
+        d = d_all[seg]                                     # (nb, 2k, 3)
+        w = points[s:s + 2048, None, :] - a_all[seg]
+        t = np.einsum("nsi,nsi->ns", w, d)
+        t /= dd_all[seg]
+        np.clip(t, 0.0, 1.0, out=t)
+        w -= t[..., None] * d
+        out[s:s + 2048] = np.einsum("nsi,nsi->ns", w, w).min(axis=1)
+    np.sqrt(out, out=out)
     unsure = np.flatnonzero(dist_k[:, -1] <= out + half)
     if len(unsure):
         out[unsure] = _segment_distances(points[unsure], polyline, chunk)
@@ -478,6 +499,36 @@ def _blas_one_thread():
     return threadpool_limits(1, user_api="blas")
 
 
+def _inplace_exp():
+    """``f(a)``: ``a <- exp(a)`` in place for a C-contiguous float64 array.
+
+    OpenCV's float64 exp (SIMD, table and polynomial) where cv2 is installed:
+    measured 4x faster than ``np.exp`` on this AVX2 machine (1.6 against 6.5 ns
+    per element; numpy has no SIMD float64 exp below AVX-512) and as exact: at
+    most 2 ulp (4.4e-16) from ``np.exp`` on [-700, 3], mean 5e-17
+    (``test_fast_exp_and_log_are_float64_exact``).  Slow on arguments below
+    about -708 (denormal results), hence the clip in :class:`_EStep`.
+    """
+    try:
+        import cv2
+    except ImportError:  # optional: numpy is exact too, only slower
+        return lambda a: np.exp(a, out=a)
+    return lambda a: cv2.exp(a, a)
+
+
+def _log():
+    """``f(a)``: ``log(a)`` of a 1-D float64 array, with OpenCV where installed.
+
+    1.7x faster than ``np.log`` on 2048 values, at most 9e-16 from it on the
+    E-step's [1e-3, 60] (``test_fast_exp_and_log_are_float64_exact``).
+    """
+    try:
+        import cv2
+    except ImportError:
+        return np.log
+    return lambda a: cv2.log(a).reshape(a.shape)
+
+
 class _EStep:
     """Blocked, banded, optionally two-threaded E-step sufficient statistics.
 
@@ -490,8 +541,10 @@ class _EStep:
     term is constant across components, so one product gives the softmax
     argument directly.
 
-    Speed (issue 5: 50,000 points, 51 centres, 100 iterations).  The exp of
-    the (K, N) arguments dominated.  Two things cut it:
+    Speed (issue 5: 50,000 points, 51 centres, 100 iterations; measured on
+    the project's idle 2-core AVX2 machine: 0.72 s wall with two threads,
+    1.11 s with one, against 1.56 s / 2.28 s for the previous banded E-step
+    with numpy's exp).  The exp of the (K, N) arguments dominated.  What cut it:
 
     * **Band.**  A point's responsibilities are negligible except for the few
       centres near it.  Entries more than ``_CUT`` = 30 below the point's
@@ -500,26 +553,54 @@ class _EStep:
       maximum are exponentiated and multiplied back.  The points are kept
       sorted by their mean latent position (refreshed by :meth:`resort`), so a
       block's points share their centres and its band is narrow (measured
-      18-20 of 51 rows on the issue's arc).  Points whose responsibilities are
-      spread wide (background points near a centre of curvature) are sorted
-      into blocks of their own, so they do not widen everybody's band.  The
-      skipped mass changes the log-likelihood by at most ``K exp(-30)`` =
-      5e-12 per point.
-    * **float64 exp, not float32.**  float32 exp is 2x faster per element on
-      this machine, but its rounding biases ``log sum_d exp`` by ~1e-9 per
-      point (measured), and the recorded log-likelihood is a float64 quantity
-      the tests compare at 1e-9 relative.  The band gives more than float32
-      would, and keeps every statistic, the objective and EM's monotonicity
-      exact to float64 round-off.
+      20.5 of 51 rows on the issue's arc once converged, of which ~17 is the
+      +-7.7 sigma reach of a point at sigma ~ one centre spacing).  Points
+      whose responsibilities are spread wide (background points near a
+      centre of curvature, points that reach both ends of a nearly closed
+      curve) are sorted into blocks of their own, so they do not widen
+      everybody's band.  The skipped mass changes the log-likelihood by at
+      most ``K exp(-30)`` = 5e-12 per point.
+    * **The band is found in float32** (a (K, block) product and three
+      reductions, half the float64 cost) and reused while the centres move
+      little (a rigorous bound on the drift, see :meth:`__call__`).
+    * **float64 exp from OpenCV** (:func:`_inplace_exp`): SIMD, 4x faster
+      than numpy's scalar float64 exp here and as exact (2 ulp).  float32
+      exp was measured to bias ``log sum_d exp`` by ~1e-9 per point, which
+      the 1e-9 monotone-objective test does not tolerate; so every entry is
+      exponentiated in float64 (the earlier float32 path for the far rows is
+      gone: it was slower than OpenCV's float64 exp).
+    * **Few passes over each (band, block) array.**  The float32 pass's
+      column maxima are the shift of each point's arguments (any per-point
+      constant is exact, it only has to keep the exp in range: the shifted
+      maxima are within the detection's slack and drift, a few units, of
+      0), and the shift is a row of the point matrix, so one product gives
+      the shifted arguments.  Then exp in place, the column sums (the
+      per-point normaliser), and one product back (``R [|Z|^2, Z, 1]``).
+      The clip against exp's slow underflow path runs only on blocks whose
+      float32 minimum says some entry can be below ``-_CLIP``.
+    * **Few numpy calls per block.**  Each call costs microseconds of Python
+      and, with two threads, a hand-over of the GIL; measured ~90 us of such
+      overhead per 2048-point block before.  The bands of all blocks, the
+      per-point background terms and the log-likelihood are computed for all
+      points at once per call; a block does 8 calls.
+    * **Two threads on one queue of blocks** (the pool's thread and the
+      caller's), widest blocks first; each block's statistics are kept and
+      summed in block order, so one and two threads give identical results.
     """
 
     #: Skip entries this far below a point's maximum log-responsibility.
     _CUT = 30.0
-    #: Rows farther than this below every point's maximum are exponentiated in float32.
-    _NEAR = 12.0
-    #: Clip arguments here before exp: glibc's exp is ~3x slower on arguments
-    #: that underflow, and exp(-36) = 2e-16 cannot change a sum containing 1.
-    _CLIP = -36.0
+    #: A point's own band for sorting: entries above exp(-(_CUT + 3)) of the
+    #: shifted maximum (the band detection's slack and drift widen it by ~1-3).
+    _EXP_CUT = float(np.exp(-33.0))
+    #: Clip arguments here before exp where needed: OpenCV's exp is ~6x
+    #: slower on arguments that underflow into denormals (below about -708),
+    #: and exp(-300) cannot change a sum containing ~1.
+    _CLIP = 300.0
+    #: The background term exp(log_bg - base) is capped at exp(_CLIP): where
+    #: the background outweighs a point's Gaussian part by exp(300) the
+    #: Gaussian responsibilities (< exp(-298)) and log-likelihood change
+    #: (< 51 exp(-298)) are below float64 resolution.
 
     def __init__(self, z: np.ndarray, threads: int):
         n = len(z)
@@ -529,35 +610,58 @@ class _EStep:
         # Mean latent index and spread of each point's responsibilities (sorted order).
         self.pos = np.zeros(n)
         self.var = np.ones(n)
+        # First and last centre within _CUT of each point's maximum (sorted order).
+        self.first = np.zeros(n, dtype=np.int32)
+        self.last = np.zeros(n, dtype=np.int32)
+        self._exp = _inplace_exp()
+        self._log = _log()
+        # Bounds used by the band detection (invariant under the sorting).
+        self.zmax = float(max(np.abs(z).max(), 1.0))
+        self.znorm = float(np.sqrt((z * z).sum(axis=1).max() + 1.0))
+        self.zz_sum = float((z * z).sum())
         self._gather()
-        blocks = [(s, min(s + _BLOCK, n)) for s in range(0, n, _BLOCK)]
-        if threads > 1 and n >= _THREADED_MIN:
-            # Interleaved, not halves: the wide blocks sit at the end.
-            self.parts = [blocks[0::2], blocks[1::2]]
-            self.pool = ThreadPoolExecutor(max_workers=2)
-        else:
-            self.parts = [blocks]
-            self.pool = None
+        # Blocks in reverse order: the wide ones (outliers) sit at the end of
+        # the sorting, and with two threads taking blocks from one queue the
+        # long ones are best done first.
+        self.blocks = [(i, s, min(s + _BLOCK, n)) for i, s in enumerate(range(0, n, _BLOCK))][::-1]
+        # Each block's statistics (r0, r1, S[r0:r1]), summed in block order, so
+        # the result does not depend on which thread did which block.
+        self.sblk = [None] * len(self.blocks)
+        self.pool = ThreadPoolExecutor(max_workers=1) if threads > 1 and n >= _THREADED_MIN else None
         self.rows = 0        # band rows exponentiated in the last call (diagnostics)
+        # Per-point terms (sorted order), written block by block: u_n (capped),
+        # exp(u_n) and the responsibility scale w_n (see _run).
+        self.u = np.zeros(n)
+        self.q = np.zeros(n)
+        self.w = np.zeros(n)
 
-    def _gather(self) -> None:
-        z = self.z[self.order]
-        n = len(z)
-        zz = (z * z).sum(axis=1)
-        # [z, 1, |z|^2] transposed: rows 0-3 for the (K, block) product, all
-        # five for the back product (as (5, nb) @ (nb, band): 3x faster than
-        # (band, nb) @ (nb, 5) with the scaling, measured).
-        self.zaugt = np.ascontiguousarray(np.vstack([z.T, np.ones(n), zz]))
-        self.zt = self.zaugt[:4]
-        self.zt32 = self.zt.astype(np.float32)
-        self.zmax = float(np.abs(self.zt).max())
-        self.znorm = float(np.sqrt((self.zt * self.zt).sum(axis=0).max()))
-        # Cached band detection per block (keyed by the block's first index).
-        self.rmax = {}
+    def _gather(self, p: np.ndarray | None = None) -> None:
+        """Build (``p`` None) or permute (by ``p``) the per-point arrays, sorted order."""
+        if p is None:
+            z = self.z[self.order]
+            a = np.empty((6, len(z)))
+            a[0] = (z * z).sum(axis=1)
+            a[1:4] = z.T
+            a[4] = 1.0
+            a[5] = 0.0
+        else:
+            a = np.take(self.a, p, axis=1)
+        # One (6, n) array, rows [|z|^2, z, 1, -shift]; two views of it:
+        # [|z|^2, z, 1] for the back product (as (5, nb) @ (nb, band): 3x
+        # faster than (band, nb) @ (nb, 5) with the scaling, measured) and
+        # [z, 1, -shift] for the arguments (row 5, the shift, is set per block
+        # by the band detection).
+        self.a = a
+        self.zaugt = a[0:5]
+        self.zt = a[1:6]
+        self.zt32 = a[1:5].astype(np.float32)
+        self.zz = a[0]
+        # Cached band detection per block (see __call__), none yet.
+        self.rmax = None
+        self.rmin = None
         self.b_last = None
         self.drift = 0.0
         self.slack = 1.0
-        self.zz = zz
 
     def resort(self) -> None:
         """Re-sort the points by their mean latent position from the last call.
@@ -567,127 +671,166 @@ class _EStep:
         k = 1 << 12
         # A point's band is ~ 7.7 standard deviations of its responsibilities
         # wide; group points by that width relative to the typical point's
-        # (factors of sqrt(2) in variance), then by position.  Int keys sort by radix.
+        # (factors of sqrt(2) in variance), then by position.  The variance
+        # says which points stay wide while sigma shrinks (the outliers) even
+        # while every band is still the full 51 centres.  Converged, it misses
+        # points with a second, tiny mode: on the 270-degree arc, 55 points
+        # near one end also reach the other end within _CUT, with a small
+        # variance but a full-width band, and they made 3 of 26 blocks 51
+        # centres wide.  So the class is also at least the excess of the
+        # point's own band (first to last centre within _CUT) over the
+        # typical band, in steps of 4 centres.
         typical = max(float(np.median(self.var[::7])), 1e-12)
-        width = np.clip(2.0 * np.log2(np.maximum(self.var / typical, 1.0)), 0, 7).astype(np.int32)
-        key = np.clip(np.rint(self.pos * 16.0), 0, k - 1).astype(np.int32) + k * width
+        cls = np.clip(2.0 * np.log2(np.maximum(self.var / typical, 1.0)), 0, 7).astype(np.int32)
+        width = self.last - self.first
+        np.maximum(cls, np.clip((width - int(np.median(width[::7]))) // 4, 0, 7), out=cls)
+        # Int keys sort by radix.
+        key = np.clip(np.rint(self.pos * 16.0), 0, k - 1).astype(np.int32) + k * cls
         p = np.argsort(key, kind="stable")
         if np.all(p[1:] > p[:-1]):
             return
         self.order = self.order[p]
         self.pos = self.pos[p]
         self.var = self.var[p]
-        self._gather()
+        self.first = self.first[p]
+        self.last = self.last[p]
+        self._gather(p)
 
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown()
 
-    def _run(self, blocks, bt, bt32, c_gauss, log_bg, lat, margin):
-        k = bt.shape[0]
-        s = np.zeros((k, 5))
-        ll = 0.0
-        bg = 0.0
+    def _detect(self, blocks, bt32) -> None:
+        """Band detection in float32 for the blocks taken from the shared iterator ``blocks``."""
+        zt = self.zt
+        for i, lo, hi in blocks:          # next() on a list iterator is atomic under the GIL
+            a32 = bt32 @ self.zt32[:, lo:hi]                    # (K, nb)
+            m32 = a32.max(axis=0)
+            a32 -= m32
+            self.rmax[i] = a32.max(axis=1)
+            self.rmin[i] = a32.min(axis=1)
+            # The shift: each point's float32 maximum, exact as a float64 number.
+            zt[4, lo:hi] = -m32
+
+    def _run(self, blocks, bt, band, lat, background) -> int:
+        """Statistics of the blocks taken from the shared iterator ``blocks``."""
         rows = 0
-        for lo, hi in blocks:
-            # 1. Find the band in float32 (half the cost of the float64 product),
-            # or reuse the last one: ``margin`` bounds how far any argument and
-            # any point's maximum can have moved since (see __call__), plus
-            # the float32 round-off of that detection.
-            if margin is None or lo not in self.rmax:
-                a32 = bt32 @ self.zt32[:, lo:hi]                # (K, nb)
-                a32 -= a32.max(axis=0)
-                self.rmax[lo] = a32.max(axis=1)
-                slack = self.slack
-            else:
-                slack = margin
-            rmax = self.rmax[lo]
-            band = np.flatnonzero(rmax > -(self._CUT + slack))
-            r0, r1 = int(band[0]), int(band[-1]) + 1
+        exp, zt, clip = self._exp, self.zt, self._CLIP
+        for i, lo, hi in blocks:
+            r0, r1, needs_clip = band[i]
             rows += (r1 - r0) * (hi - lo)
-            # 2. The band's arguments in float64; every point's maximum is in it.
-            # (matmul with BLAS limited to one thread: einsum was 20 % slower
-            # and serialised the two E-step threads, measured.)
-            e = bt[r0:r1] @ self.zt[:, lo:hi]
-            m = e.max(axis=0)
-            e -= m
-            np.maximum(e, self._CLIP, out=e)
-            # 3. exp: float64 where some point of the block is within _NEAR of
-            # its maximum, float32 on the far rows (entries < exp(-12) = 6e-6
-            # of the maximum, float32's 2e-7 relative error makes < 1.2e-12).
-            near = np.flatnonzero(rmax[r0:r1] > -(self._NEAR + slack))
-            n0, n1 = (int(near[0]), int(near[-1]) + 1) if len(near) else (0, 0)
-            for f0, f1 in ((0, n0), (max(n1, n0), r1 - r0)):
-                if f1 > f0:
-                    part = e[f0:f1].astype(np.float32)
-                    np.exp(part, out=part)
-                    e[f0:f1] = part
-            np.exp(e[n0:n1], out=e[n0:n1])
+            # The band's arguments minus the shift, in float64 (bt's last
+            # column is 1); every point's maximum is in the band and within
+            # the slack of 0.  (matmul with BLAS limited to one thread: einsum
+            # was 20 % slower and serialised the two E-step threads, measured.)
+            e = bt[r0:r1] @ zt[:, lo:hi]
+            if needs_clip:
+                np.maximum(e, -clip, out=e)
+            exp(e)
             tot = e.sum(axis=0)
-            # base_n: log of the Gaussian part at the point's maximum, so that
-            # p(z_n) = exp(base_n) tot_n + exp(log_bg).  Factoring out
-            # c_n = max(base_n, log_bg) keeps both terms <= 1 (a point far
-            # from the curve has base_n << log_bg).
-            base = m - self.zz[lo:hi] * self._inv2s2 + c_gauss
-            if log_bg is None:
-                den = tot
-                w = 1.0 / tot
-                ll += float(base.sum() + np.log(tot).sum())
-            else:
-                c = np.maximum(base, log_bg)
-                gs = np.exp(base - c)
-                hb = np.exp(log_bg - c)
-                den = tot * gs + hb
-                bg += float((hb / den).sum())                   # background responsibilities
-                w = gs / den
-                ll += float(c.sum() + np.log(den).sum())
-            # R_dn = E_dn w_n: scaling the (5, nb) factor instead of E.
-            # np.dot, not @: here matmul kept the two threads from running
-            # concurrently (measured scaling 1.0 against 1.8).
-            s[r0:r1] += np.dot(self.zaugt[:, lo:hi] * w, e.T).T
             if lat is not None:
-                # Mean and spread of the latent index (for resort).
+                # Each point's mean and variance of the latent index and its band (for resort).
                 mom = lat[:, r0:r1] @ e                          # (2, nb)
                 mean = mom[0] / tot
                 self.pos[lo:hi] = mean
                 self.var[lo:hi] = mom[1] / tot - mean * mean
-        return s, ll, bg, rows
+                inside = e > self._EXP_CUT
+                self.first[lo:hi] = r0 + inside.argmax(axis=0)
+                self.last[lo:hi] = r1 - 1 - inside[::-1].argmax(axis=0)
+            # R_dn = E_dn w_n with w_n = 1 / (tot_n + exp(u_n)) (see __call__).
+            if background:
+                tot += self.q[lo:hi]
+            w = self.w[lo:hi]
+            np.divide(1.0, tot, out=w)
+            # R [|Z|^2, Z, 1] = E (w [|Z|^2, Z, 1]): scaling the (5, nb) factor
+            # instead of E.  np.dot, not @: here matmul kept the two threads
+            # from running concurrently (measured scaling 1.0 against 1.8).
+            self.sblk[i] = (r0, r1, np.dot(self.zaugt[:, lo:hi] * w, e.T))
+        return rows
+
+    def _each_block(self, fn, *args):
+        """Run ``fn(queue, *args)`` on this thread and, if threaded, the pool's; sum the results."""
+        queue = iter(self.blocks)
+        if self.pool is None:
+            return fn(queue, *args)
+        # Two threads on one queue of blocks (dynamic balancing).
+        fut = self.pool.submit(fn, queue, *args)
+        res = fn(queue, *args)
+        other = fut.result()
+        return None if res is None else res + other
 
     def __call__(self, y: np.ndarray, sigma2: float, eps: float, log_density_bg: float,
                  positions: bool = True):
         k = y.shape[1]
-        b = np.empty((k, 4))
+        n = self.n
+        b = np.empty((k, 5))
         b[:, :3] = y.T / sigma2
         b[:, 3] = -0.5 * (y * y).sum(axis=0) / sigma2
-        self._inv2s2 = 0.5 / sigma2
+        b[:, 4] = 1.0                                            # times -shift (row 4 of zt)
         c_gauss = np.log1p(-eps) - np.log(k) - 1.5 * np.log(2 * np.pi * sigma2)
-        log_bg = None if eps <= 0 else np.log(eps) + log_density_bg
         idx = np.arange(k, dtype=float)
         lat = np.vstack([idx, idx * idx]) if positions else None
-        b32 = b.astype(np.float32)
+        b4 = b[:, :4]
         # Reuse of the bands: every argument a_dn = b_d . [z_n, 1] moves by at
         # most |b_d - b_d'| |[z_n, 1]| since the last detection (Cauchy-Schwarz),
         # and so does every point's maximum, so a row that was below
         # -(cut + slack + 2 drift) still is below -cut.  Re-detect once the
         # drift reaches 1 (the band then grows by at most 2 of its ~30 units).
+        # The same bound keeps each point's shifted maximum within the margin
+        # of 0 and the shifted minima above -_CLIP where the clip is skipped.
         margin = None
-        if self.b_last is not None and self.b_last.shape == b.shape and self.rmax:
-            self.drift += float(np.sqrt(((b - self.b_last) ** 2).sum(axis=1)).max()) * self.znorm
+        if self.b_last is not None and self.b_last.shape == b4.shape and self.rmax is not None:
+            self.drift += float(np.sqrt(((b4 - self.b_last) ** 2).sum(axis=1)).max()) * self.znorm
             if self.drift <= 1.0:
                 margin = self.slack + 2.0 * self.drift
         if margin is None:
-            self.rmax = {}
+            # Detect: each block's row maxima and minima of the float32
+            # arguments minus each point's maximum, and the shifts.
+            self.rmax = np.empty((len(self.blocks), k), np.float32)
+            self.rmin = np.empty((len(self.blocks), k), np.float32)
             self.drift = 0.0
-            self.slack = 1.0 + 1e-6 * float(np.abs(b).sum(axis=1).max()) * self.zmax
-        self.b_last = b
-        args = (b, b32, c_gauss, log_bg, lat, margin)
-        if self.pool is None:
-            res = [self._run(self.parts[0], *args)]
-        else:
-            futs = [self.pool.submit(self._run, p, *args) for p in self.parts]
-            res = [f.result() for f in futs]
-        self.rows = sum(r[3] for r in res) / (k * self.n)
-        return (sum(r[0] for r in res), sum(r[1] for r in res), sum(r[2] for r in res))
+            self.slack = 1.0 + 1e-6 * float(np.abs(b4).sum(axis=1).max()) * self.zmax
+            self._each_block(self._detect, b4.astype(np.float32))
+            margin = self.slack
+        self.b_last = b4
+        # Every block's band (rows within _CUT + margin of some point's
+        # maximum) and whether its float32 minimum says some entry can be
+        # below -_CLIP, for all blocks at once.
+        inside = self.rmax > -(self._CUT + margin)
+        r0 = inside.argmax(axis=1)
+        r1 = k - inside[:, ::-1].argmax(axis=1)
+        clip = np.where(inside, self.rmin, np.inf).min(axis=1) < margin - self._CLIP
+        band = list(zip(r0.tolist(), r1.tolist(), clip.tolist()))
+        # Per point, with base_n = h_n + shift_n the log of the Gaussian part at
+        # the shift (h_n = c_gauss - |z_n|^2 / (2 sigma^2)):
+        # p(z_n) = exp(base_n) (tot_n + exp(u_n)), u_n = log_bg - base_n, and
+        # R_dn = E_dn w_n with w_n = 1 / (tot_n + exp(u_n)).  u is capped at
+        # _CLIP (class notes).
+        background = eps > 0
+        if background:
+            log_bg = np.log(eps) + log_density_bg
+            u, q = self.u, self.q
+            np.multiply(self.zz, 0.5 / sigma2, out=u)
+            u += self.zt[4]
+            u += log_bg - c_gauss
+            np.minimum(u, self._CLIP, out=u)
+            # Below -_CLIP exp(u) < exp(-300) cannot change tot >= exp(-slack)
+            # (clipped only to keep exp off its slow underflow path).
+            np.maximum(u, -self._CLIP, out=q)
+            self._exp(q)
+        rows = self._each_block(self._run, b, band, lat, background)
+        self.rows = rows / (k * n)
+        st = np.zeros((5, k))
+        for r0, r1, part in self.sblk:
+            st[:, r0:r1] += part
+        # The statistics' columns in [Z, 1, |Z|^2] order (zaugt is [|Z|^2, Z, 1]).
+        s = st.T[:, [1, 2, 3, 4, 0]]
+        # log p(z_n) = base_n + log(tot_n + exp(u_n)) = base_n - log(w_n), with
+        # base_n = max(h_n + shift_n, log_bg - _CLIP) = log_bg - u_n where u is capped.
+        logw = float(self._log(self.w).sum())
+        if not background:
+            return s, n * c_gauss - 0.5 * self.zz_sum / sigma2 - float(self.zt[4].sum()) - logw, 0.0
+        return s, log_bg * n - float(self.u.sum()) - logw, float(np.dot(self.q, self.w))
 
 
 # --------------------------------------------------------------------------- the fit
@@ -749,8 +892,9 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
         Accepted for API symmetry with the other fits and ignored: the fit is
         deterministic (no random sampling anywhere).
     threads : int, optional
-        Threads for the E-step (default: 2 if the machine has them); results
-        differ only by float round-off.
+        Threads for the E-step and the final distances (default: 2 if the
+        machine has them; used from 16,384 points); the result is the same
+        for any number.
     progress : Progress, optional
         Updated every few iterations; cancellation raises ``Cancelled``.
 
@@ -855,7 +999,7 @@ def fit_gtm(points, *, n_latent: int = 51, degree: int = DEFAULT_DEGREE, ridge: 
     dense = (W @ basis(dense_t, degree)).T * scale + centre
     curve = resample_polyline(dense, n_samples)
     centres = (W @ phi).T * scale + centre
-    rms = float(np.sqrt(np.mean(distances_to_polyline(points, curve) ** 2)))
+    rms = float(np.sqrt(np.mean(distances_to_polyline(points, curve, threads=threads) ** 2)))
     return CurveFit(ok=True, centres=centres, curve=curve, sigma2=sigma2 * scale * scale,
                     log_likelihood=[v - log_jac for v in best["log_likelihood"]],
                     objective=[v - log_jac for v in best["objective"]],
@@ -876,12 +1020,21 @@ def _run_em(estep: "_EStep", z: np.ndarray, phi: np.ndarray, pen: np.ndarray, W:
     obj_hist: list[float] = []
     converged = False
     it = 0
+    rows_sorted = np.inf
+    sorted_last = False
     while True:
         y = W @ phi                                               # (3, K)
-        # Keep the points sorted along the curve for narrow bands (see _EStep);
-        # the order settles within a few iterations.
-        resort = it < 4 or it % 8 == 0
+        # Keep the points sorted along the curve for narrow bands (see _EStep).
+        # The order settles within a few iterations; afterwards re-sort every
+        # 32 iterations, or sooner when the band has grown by 10 % since the
+        # last sort (the curve moved).  Every re-sort costs a band detection
+        # and ~9 ms on 50,000 points; re-sorting every 8 iterations instead was
+        # measured 0.2 s slower over 100 iterations for the same band width.
+        resort = it < 4 or it % 32 == 0 or estep.rows > 1.1 * rows_sorted
         s, ll, bg = estep(y, sigma2, eps, log_density_bg, positions=resort)
+        if sorted_last:
+            rows_sorted = estep.rows
+        sorted_last = resort
         if resort:
             estep.resort()
         obj = ll - 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
