@@ -196,6 +196,7 @@ def speed(args):
     reps, cpus, reps1 = [], [], []
     for _ in range(3 if args.quick else 7):
         ctx._mix.clear()  # a new stroke on every view: every view's mixture is recomputed
+        ctx._exact.clear()
         t, c = time.perf_counter(), time.process_time()
         r = select_group(ctx, strokes, estimate_normals=False)
         reps.append(time.perf_counter() - t)

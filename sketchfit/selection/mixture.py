@@ -197,12 +197,11 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     bincount) costs ~50 ns per pair; here each tile is one dense
     (pixels x Gaussians) block evaluated as a single float32 matrix product
     (the exponent is affine in [|y|^2, y_x, y_y, 1]) plus one ``exp`` and a
-    row sum (OpenCV's gemm / exp / reduce), ~2-5 ns per pair.  Coordinates
+    row sum (numpy's sgemm, OpenCV's exp and reduce), ~2-3 ns per pair.  Coordinates
     are relative to the tile's centre, so the float32 expansion loses < 1e-4
     relative (measured 2e-5 to 5e-5, like the near sum's float32 pairs); sums
     are accumulated in float64, far below the 1e-3 the callers need.
     """
-    import cv2
 
     px, mu, sigma = _check(pixels, mu, sigma)
     n, K = len(px), len(mu)
@@ -225,6 +224,27 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     logw = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
     inv = 0.5 / sigma ** 2
     res = np.empty(len(q))
+    with _one_blas_thread():
+        _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
+    out[finite] = res
+    return out
+
+
+def _one_blas_thread():
+    """OpenBLAS threads on these thin (rows x 4) products gain no time and spin the second core
+    (measured: same wall time, twice the CPU), which the GUI needs."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
+    import cv2
+
     for a, b in zip(starts, ends):
         rows = order[a:b]
         kx, ky = int(tij[rows[0], 0]), int(tij[rows[0], 1])
@@ -243,14 +263,15 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
         A = np.column_stack([y[:, 0] ** 2 + y[:, 1] ** 2, y[:, 0], y[:, 1], np.ones(len(y))]).astype(np.float32)
         step = max(64, chunk_pairs // len(sel))
         for r0 in range(0, len(rows), step):
-            # OpenCV's gemm, exp and row reduction are SIMD and 3-4x faster than numpy's here.
-            e = cv2.gemm(A[r0:r0 + step], B, 1.0, None, 0.0)
+            # numpy's float32 product (OpenBLAS sgemm: 1.5 ns per pair here, against 2.6 for
+            # cv2.gemm on these (rows x 4) x (4 x K) shapes), then OpenCV's SIMD exp (0.5 ns per
+            # element, numpy's 3.4) and row reduction.
+            a = A[r0:r0 + step]
+            e = np.dot(a, B)
             cv2.exp(e, e)
             tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
             with np.errstate(divide="ignore"):
                 res[rows[r0:r0 + step]] = np.log(tot)
-    out[finite] = res
-    return out
 
 
 def _remap_gather(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:

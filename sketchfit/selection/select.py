@@ -64,13 +64,16 @@ score could be within a safety margin of it (log 1.5 per marked view, 2.4x
 the grid's worst measured error) and that could pass the agreement test
 within that margin, recomputes the threshold and repeats if the margin did
 not hold.  So masks equal the direct formula's, and probabilities above the
-threshold match it to < 1e-3 relative (tested).  Each view's grid pass is
-cached in the context by the view's Gaussians: after a new stroke on one
-view only that view's grid is recomputed.
+threshold match it to < 1e-3 relative (tested).  Each view's grid pass, and
+each view's exact values at the points refined so far, are cached in the
+context by the view's Gaussians: after a new stroke on one view only that
+view is recomputed (measured at 1M points, 3 views, 2,024 samples: 101 ms
+against 179 ms with every view new, benchmarks/bench_selection.py).
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -235,6 +238,8 @@ class SelectionContext:
         self.n = len(self.points)
         self._views: dict[tuple, _ViewData] = {}
         self._mix: dict[tuple, tuple] = {}
+        self._exact: dict[tuple, tuple] = {}
+        self._lock = threading.Lock()
         self._slot: np.ndarray | None = None
         self._spacing: float | None = None
         self._pca: tuple | None = None
@@ -336,6 +341,40 @@ class SelectionContext:
             self._mix.pop(next(iter(self._mix)))
         self._mix[key] = hit
         return hit
+
+    def exact_values(self, name: str, visibility: bool, mu: np.ndarray, sigma: np.ndarray,
+                     idx: np.ndarray, pix: np.ndarray) -> np.ndarray:
+        """:func:`~sketchfit.selection.mixture.log_mixture_tiled` of one view's mixture at points
+        ``idx`` (their pixels ``pix``), cached by the view and its strokes' Gaussians.
+
+        The live re-select after a stroke on one view needs the exact values of
+        the other views' unchanged mixtures again, at nearly the same points:
+        those come from here, so only the changed view (and points new to the
+        refinement) are evaluated.  Exactly the values a fresh evaluation gives.
+        """
+        key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
+        idx = np.asarray(idx)
+        out = np.empty(len(idx))
+        hit = self._exact.get(key)
+        miss = np.ones(len(idx), bool)
+        if hit is not None and len(hit[0]):
+            known, vals = hit
+            j = np.minimum(np.searchsorted(known, idx), len(known) - 1)
+            found = known[j] == idx
+            out[found] = vals[j[found]]
+            miss = ~found
+        if miss.any():
+            fresh = log_mixture_tiled(np.asarray(pix)[miss].astype(np.float64), mu, sigma)
+            out[miss] = fresh
+            ki = idx[miss].astype(np.int64)
+            if hit is not None:
+                ki, fresh = np.concatenate([hit[0], ki]), np.concatenate([hit[1], fresh])
+            o = np.argsort(ki, kind="stable")
+            with self._lock:
+                while len(self._exact) > 32:
+                    self._exact.pop(next(iter(self._exact)))
+                self._exact[key] = (ki[o], fresh[o])
+        return out
 
     def normals_of(self, idx: np.ndarray) -> np.ndarray | None:
         """(len(idx), 3) float64 unit normals of cloud points (unoriented use only).
@@ -485,42 +524,84 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
         dens_of[name] = ctx.view_density(name, *gauss[name], visibility)
     nv = len(names)
-    big = nv >= 15
-    count = np.zeros(n, np.uint16 if big else np.uint8)
-    shift = 8 if big else 4
-    for name in names:
-        idx, _, lg, seen = dens_of[name]
-        vd = ctx.view_data(name, visibility)
-        term = np.ones(len(idx), count.dtype) if hidden == "density" else seen.astype(count.dtype)
+    slot = ctx.slots()
+    where = {}
+    if hidden == "density" and not outside_neutral:
+        # Candidates: the points within reach of every view's strokes.  Intersected through the view
+        # with the fewest such points: its positions go into the point -> slot map once, every other
+        # view gathers from it and records its own positions against the first's (arrays of that
+        # view's size, not the cloud's), so per view this is one gather over its points instead of a
+        # count over the cloud and two scatters (measured 2-3x less time at 1M points, 4 views).
+        # The agreement test then runs on the candidates (n_under_hi below).
+        first = min(names, key=lambda nm: len(dens_of[nm][0]))
+        idx0 = dens_of[first][0]
+        slot[idx0] = np.arange(len(idx0), dtype=np.int32)
+        hits = np.zeros(len(idx0), np.uint16)
+        # Views that may see the point under the tube within the grid's error (as n_under_hi below):
+        # a point that cannot reach ``agree`` of them is -inf whatever the exact values.
+        agr = np.zeros(len(idx0), np.uint16)
+
+        def may_agree(name):
+            _, _, lg, seen = dens_of[name]
+            return seen & (lg >= np.float32(under_min[name] - margin))
+
         if agree > 0:
-            term += (seen & (lg >= np.float32(under_min[name] - margin))).astype(count.dtype) << shift
-        count[idx] += term
-        if hidden != "density" and len(vd.hidden_idx):
-            count[vd.hidden_idx] += 1
-        if outside_neutral and len(vd.outside_idx):
-            count[vd.outside_idx] += 1
-    low = (1 << shift) - 1
-    if agree > 0:
-        cand = np.flatnonzero(count >= (agree << shift))
-        cand = cand[(count[cand] & low) == nv]
+            agr += may_agree(first)
+        pos_of = {}
+        for name in names:
+            if name == first:
+                continue
+            p0 = slot[dens_of[name][0]]
+            k = np.flatnonzero(p0 >= 0)
+            pv = np.full(len(idx0), -1, np.int32)
+            pv[p0[k]] = k
+            pos_of[name] = pv
+            hits[p0[k]] += 1
+            if agree > 0:
+                agr[p0[k]] += may_agree(name)[k]
+        slot[idx0] = -1
+        sel0 = np.flatnonzero((hits == nv - 1) & (agr >= agree))
+        cand = idx0[sel0].astype(np.int64)
+        where[first] = sel0.astype(np.int32)
+        for name, pv in pos_of.items():
+            where[name] = pv[sel0]
     else:
-        cand = np.flatnonzero(count == nv)
-    del count
+        big = nv >= 15
+        count = np.zeros(n, np.uint16 if big else np.uint8)
+        shift = 8 if big else 4
+        for name in names:
+            idx, _, lg, seen = dens_of[name]
+            vd = ctx.view_data(name, visibility)
+            term = np.ones(len(idx), count.dtype) if hidden == "density" else seen.astype(count.dtype)
+            if agree > 0:
+                term += (seen & (lg >= np.float32(under_min[name] - margin))).astype(count.dtype) << shift
+            count[idx] += term
+            if hidden != "density" and len(vd.hidden_idx):
+                count[vd.hidden_idx] += 1
+            if outside_neutral and len(vd.outside_idx):
+                count[vd.outside_idx] += 1
+        low = (1 << shift) - 1
+        if agree > 0:
+            cand = np.flatnonzero(count >= (agree << shift))
+            cand = cand[(count[cand] & low) == nv]
+        else:
+            cand = np.flatnonzero(count == nv)
+        del count
+        for name in names:
+            idx = dens_of[name][0]
+            # Position of each candidate in the view's arrays (-1: not there), via a point -> slot map.
+            slot[idx] = np.arange(len(idx), dtype=np.int32)
+            where[name] = slot[cand]
+            slot[idx] = -1
     m = len(cand)
     approx = np.zeros(m)
     n_seen = np.zeros(m, np.uint8)
     n_under = np.zeros(m, np.uint8)      # views seeing the point under the tube, on the grid values
     n_under_hi = np.zeros(m, np.uint8)   # ... that could see it so within the grid's error
-    where = {}
-    slot = ctx.slots()
     for name in names:
         idx, _, lg, seen = dens_of[name]
-        # Position of each candidate in the view's arrays (-1: not there), via a point -> slot map.
-        slot[idx] = np.arange(len(idx), dtype=np.int32)
-        pos = slot[cand]
-        slot[idx] = -1
+        pos = where[name]
         hit = pos >= 0
-        where[name] = pos
         s_v = np.zeros(m, bool)
         s_v[hit] = seen[pos[hit]]
         use = hit if hidden == "density" else s_v
@@ -560,7 +641,7 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
             s_v = np.zeros(len(todo), bool)
             s_v[hit] = seen[pos[hit]]
             use = hit if hidden == "density" else s_v
-            lv = log_mixture_tiled(pix[pos[use]].astype(np.float64), mu, sig)
+            lv = ctx.exact_values(name, visibility, mu, sig, idx[pos[use]], pix[pos[use]])
             new[use] += lv
             if hidden != "density" and hid[name] != 0.0:
                 new[~hit] += hid[name]
