@@ -180,6 +180,10 @@ def main() -> int:
         w.selection_shown.disconnect()
         latencies.append(shown[0])
         select_s.append(getattr(w, "last_selection_s", float("nan")))
+        if os.environ.get("SKETCHFIT_BENCH_VERBOSE"):
+            res = w._sel_cache.get(w._sel_key, (None, None, None))[2]
+            print("  selection timings (ms):", {k: round(v * 1e3) for k, v in getattr(res, "timings", {}).items()},
+                  f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms", flush=True)
         wait(app, lambda: not w.busy)
 
     ft = np.array(frame_times)

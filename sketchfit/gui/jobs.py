@@ -76,6 +76,20 @@ def make_context(scene):
 CONTEXT_LOCK = threading.Lock()
 
 
+def warm_view(context, name: str) -> str:
+    """Project the cloud into one view and build its depth buffer, ahead of the first stroke there.
+
+    The first stroke on a view costs its projection and depth buffer (measured
+    0.2-0.7 s on a 1M-point cloud, most of the pen-lift-to-highlight time);
+    the window runs this when the user turns to a frame, while they start
+    drawing, so the selection at the pen lift finds them cached.
+    """
+    if context is not None:
+        with CONTEXT_LOCK:
+            context.view_data(name, True)
+    return name
+
+
 def selection_mode(session: Session, group: int) -> str:
     """``"tube"`` for a group a curve-kind primitive uses, else ``"region"`` (a surface scribble)."""
     for p in session.primitives:

@@ -216,6 +216,8 @@ class MainWindow(QMainWindow):
         self.selector.result.connect(self._on_selection)
         self.selector.error.connect(self._on_selection_error)
         self.selector.idle.connect(lambda: self.run_label.setText(self._running_text()))
+        # Projection and depth buffer of the frame the user turns to, before the first stroke on it.
+        self.warmer = LatestOnly(self.runner, "warm-view", self)
 
         self._refresh_timer = QTimer(self)
         self._refresh_timer.setSingleShot(True)
@@ -539,6 +541,7 @@ class MainWindow(QMainWindow):
         """Show a loaded scene; ``keep_session`` swaps only the scene (same photos, new cloud)."""
         t0 = time.perf_counter()
         self.selector.clear()
+        self.warmer.clear()
         self.scene, self.scene_path = scene, scene_path
         self.context = jobs.make_context(scene)
         self._sel_cache.clear()
@@ -638,6 +641,7 @@ class MainWindow(QMainWindow):
 
     def _install_session(self, session: Session) -> None:
         self.selector.clear()
+        self.warmer.clear()
         self._sel_cache.clear()
         self.closed_result = None
         self.view3d.set_closed_mesh(None)
@@ -719,6 +723,8 @@ class MainWindow(QMainWindow):
         self.view3d.set_current_view(view)
         self._refresh_canvas()
         self._update_frame_label()
+        if self.context is not None:
+            self.warmer.request(view.name, jobs.warm_view, self.context, view.name)
 
     @property
     def current_image(self) -> str | None:
@@ -929,8 +935,7 @@ class MainWindow(QMainWindow):
 
     def _show_selection(self, key, prob, count, res) -> None:
         g = self.session.groups.get(key[0])
-        self.view3d.set_highlight(prob, g.color if g else "#ffffff")
-        self.view3d.show_highlight_now()
+        self.view3d.show_highlight_now(prob, g.color if g else "#ffffff")
         self.last_selection_count = count
         ok = getattr(res, "ok", True)
         reason = getattr(res, "reason", "")
@@ -1292,6 +1297,7 @@ class MainWindow(QMainWindow):
         self.save_settings()
         self.runner.cancel_all()
         self.selector.clear()
+        self.warmer.clear()
         self.photo_loader.clear()
         self.runner.wait(15000)
         if not self.session.dirty:

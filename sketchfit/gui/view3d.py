@@ -177,12 +177,6 @@ class View3D(QWidget):
             style.AddObserver("StartInteractionEvent", lambda *a: self._set_interacting(True))
             style.AddObserver("EndInteractionEvent", lambda *a: self._set_interacting(False))
 
-    def _show_lod(self, on: bool) -> None:
-        if self._lod_actor is None or not self._cloud_visible:
-            return
-        self._full_actor.SetVisibility(not on)
-        self._lod_actor.SetVisibility(on)
-
     def _set_interacting(self, on: bool) -> None:
         self._interacting = on
         if self._lod_actor is None:
@@ -259,7 +253,18 @@ class View3D(QWidget):
             return
         self.highlight_color = color
         self._last_highlight = (probability, color)
-        for poly, idx in ((self._full, self._full_idx), (self._lod, self._lod_idx)):
+        self._full_stale = False
+        polys = [(self._full, self._full_idx), (self._lod, self._lod_idx)]
+        if self._lod is not None and self.showing_lod:
+            # The artist sees the level-of-detail cloud now (show_highlight_now): tint it at once and
+            # the full cloud (20x the points: ~50 ms of numpy per million) only when it is shown.
+            polys = polys[1:]
+            self._full_stale = True
+        self._tint(polys, probability, color)
+        self.request_render()
+
+    def _tint(self, polys, probability, color) -> None:
+        for poly, idx in polys:
             if poly is None:
                 continue
             base = self._base_rgb[idx] if idx is not None else self._base_rgb
@@ -275,7 +280,15 @@ class View3D(QWidget):
             # In-place write: tell VTK the array changed, no new upload of the geometry.
             poly.GetPointData().GetArray("rgb").Modified()
             poly.Modified()
-        self.request_render()
+
+    def _show_lod(self, on: bool) -> None:
+        if self._lod_actor is None or not self._cloud_visible:
+            return
+        if not on and getattr(self, "_full_stale", False):
+            self._full_stale = False
+            self._tint([(self._full, self._full_idx)], *self._last_highlight)
+        self._full_actor.SetVisibility(not on)
+        self._lod_actor.SetVisibility(on)
 
     def set_explained(self, groups: list[tuple[np.ndarray, str]]) -> None:
         """Tint the points each fitted primitive explains with its colour.
@@ -296,12 +309,19 @@ class View3D(QWidget):
         self._base_rgb = base
         self.set_highlight(*self._last_highlight)
 
-    def show_highlight_now(self) -> None:
+    def show_highlight_now(self, probability=None, color=None) -> None:
         """Render the highlight at once: on the level-of-detail cloud when there is one
-        (a fraction of the full render), then the full cloud when the artist pauses."""
+        (a fraction of the full render), then the full cloud when the artist pauses.
+
+        With ``probability`` and ``color``, set that highlight first: the LOD cloud
+        is switched on before, so only its points are tinted now (the pen-lift
+        path; the full cloud is tinted when it is shown again).
+        """
         if self._lod_actor is not None and self._cloud_visible:
             self._show_lod(True)
             self._refine_timer.start(700)
+        if probability is not None or color is not None:
+            self.set_highlight(probability, color)
         self._render_timer.stop()
         self.render_now()
 
@@ -450,6 +470,9 @@ class View3D(QWidget):
     def set_cloud_visible(self, visible: bool) -> None:
         self._cloud_visible = bool(visible)
         if self._full_actor is not None:
+            if visible and getattr(self, "_full_stale", False):
+                self._full_stale = False
+                self._tint([(self._full, self._full_idx)], *self._last_highlight)
             self._full_actor.SetVisibility(bool(visible))
             if self._lod_actor is not None:
                 self._lod_actor.SetVisibility(False)
