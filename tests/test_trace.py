@@ -53,7 +53,7 @@ def test_extends_to_the_stroke_ends_and_stays_on_the_edge(scene_views):
     rng = np.random.default_rng(0)
     sts = strokes_for(vs, [(0.0, 1.0)] * 3, rng)
     fitted = arc(np.linspace(0.3, 0.7, 41)) + rng.normal(0, 0.003, (41, 3))   # the points' curve: the middle
-    r = trace_curve_on_strokes(fitted, sts, view_of)
+    r = trace_curve_on_strokes(fitted, sts, view_of, snap=True)
     true = arc(np.linspace(0, 1, 2001))
     radius = r.info["radius"]
     assert 0.005 < radius < 0.05                       # 6 px at ~4 m and f = 1000: ~2.6 cm

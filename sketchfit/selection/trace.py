@@ -17,7 +17,7 @@ views' sheets meet along the 3D edge, a third confirms it.  So:
    first curve point that lies *under the tube* (log density at least the
    view's reference minus ``TUBE_K^2 / 2``, :func:`sketchfit.selection.select.view_reference`)
    in ``agree`` marked views: a GTM end that drifted off the strokes goes.
-2. **Snap** (``snap=True``).  Move each curve point across the curve to the
+2. **Snap** (``snap=True``; off by default, see below).  Move each curve point across the curve to the
    best score within one tube radius (the tube radius in 3D is sigma x depth
    / focal in the marked views), less 0.5 nats per squared radius moved, so
    where the views do not decide (a common line of sight) the point stays on
@@ -28,7 +28,11 @@ views' sheets meet along the 3D edge, a third confirms it.  So:
    strip of the surface beside it, and on a surface seen at a grazing angle
    that strip is wide in depth, so the points' curve runs inside the edge
    (measured on the ramp's outer edge: 51 % of the fitted curve within 1 % of
-   the scene diagonal of the true edge, 98 % after snapping).
+   the scene diagonal of the true edge, 98 % after snapping).  But the stroke
+   ridge is only as sharp as the tube radius, which grows as the photos get
+   smaller: on the closed meshes (benchmarks/quality.py, full size) snapping
+   changed F by -0.005 / -0.001 (ramp / canopy), and at half the image size it
+   cut the ramp surface's precision from 0.917 to 0.827.  So it is off by default.
 3. **Track** from each end (predictor-corrector along the ridge of the
    score): step ``h`` (half the tube radius) along the current direction
    (the chord over the last few points), then move the predicted point
@@ -57,8 +61,8 @@ not added.  Where a view's stroke has a gap (an occluder in front of the
 edge) only the other views can carry the track across it.
 
 Measured (``benchmarks/quality.py``, full-size scenes, seed 0, closed mesh
-at tau = 1 % of the diagonal): ramp F 0.787 -> 0.975 and hole recall 0.000
--> 0.968; canopy F 0.960 -> 0.980 and hole recall 0.324 -> 0.880.
+at tau = 1 % of the diagonal, defaults): ramp F 0.787 -> 0.980 and hole
+recall 0.000 -> 1.000; canopy F 0.960 -> 0.981 and hole recall 0.324 -> 0.961.
 """
 
 from __future__ import annotations
@@ -306,7 +310,7 @@ def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight
 
 def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None, max_extend: float = 2.0,
                            max_trim: float = 0.25, patience: int = 2, step: float | None = None,
-                           n_samples: int | None = None, snap: bool = True) -> TraceResult:
+                           n_samples: int | None = None, snap: bool = False) -> TraceResult:
     """Trim a fitted edge curve to its strokes and extend it along them (module notes).
 
     Parameters
@@ -330,8 +334,8 @@ def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None,
     n_samples : int, optional
         Samples of the result; default keeps the fitted curve's sample spacing.
     snap : bool
-        Also move each fitted curve point across the curve to the best score within one tube radius
-        (see :func:`_snap`).
+        Also move each curve point across the curve to the best score within one tube radius
+        (see :func:`_snap` and the module notes: off by default, measured).
 
     Returns
     -------
