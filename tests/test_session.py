@@ -174,6 +174,8 @@ def _commands():
         ("remove_group", lambda s: (s.delete_primitive(0), s.remove_group(0)), None),
         ("add_primitive new groups", lambda s: s.add_primitive("interpolate", [7, 8], name="skirt"),
          ["group_added", "group_added", "primitive_added"]),
+        ("add_primitive with its fit (one step)", lambda s: s.add_primitive("cylinder", [0], result=result),
+         ["primitive_added"]),
         ("set_primitive_result", lambda s: s.set_primitive_result(0, result), ["primitive_changed"]),
         ("update_primitive", lambda s: s.update_primitive(1, name="spout", params={"samples": 80}),
          ["primitive_changed"]),

@@ -1022,7 +1022,9 @@ class MainWindow(QMainWindow):
             self.fit_done.emit(-1, result)
             return
         if existing is None:
-            i = self.session.add_primitive(kind, groups)
+            # One undo step for the whole fit: the primitive arrives with its result.
+            self._fit_strokes[id(result)] = strokes_key
+            i = self.session.add_primitive(kind, groups, result=result)
         else:
             prims = self.session.primitives
             i = index if index < len(prims) and prims[index] is existing else None
@@ -1031,8 +1033,8 @@ class MainWindow(QMainWindow):
             if i is None:
                 self.statusBar().showMessage("The primitive was deleted while it was being fitted", 5000)
                 return
-        self._fit_strokes[id(result)] = strokes_key
-        self.session.set_primitive_result(i, result)
+            self._fit_strokes[id(result)] = strokes_key
+            self.session.set_primitive_result(i, result)
         text, _ = describe_result(self.session.primitives[i])
         self.statusBar().showMessage(f"{KIND_LABELS.get(kind, kind).split(' (')[0]}: {text}", 8000)
         self.prims_panel.refresh(self.session, self._stale(), self._fitting)

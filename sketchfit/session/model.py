@@ -859,8 +859,12 @@ class Session:
     # ------------------------------------------------------------------ primitive commands
 
     def add_primitive(self, kind: str, groups: Iterable[int], params: Mapping | None = None,
-                      name: str = "") -> int:
+                      name: str = "", result: Any = None) -> int:
         """Add a primitive to fit; returns its index.
+
+        With ``result`` (a fit already made, e.g. by the GUI's Fit), the primitive
+        is added with it in one undoable step ("Fit cylinder"): one Undo takes
+        the whole fit back.
 
         Raises
         ------
@@ -871,6 +875,8 @@ class Session:
         self._check_busy()
         groups = list(groups) if not isinstance(groups, (list, tuple)) else groups
         p = Primitive(kind=kind, groups=groups, params=dict(params or {}), name=name)
+        if result is not None:
+            p = dataclasses.replace(p, result=result)
         i = len(self._primitives)
         created: list[int] = []
         made: dict[int, Group] = {}
@@ -883,7 +889,7 @@ class Session:
             self._remove_primitive(i)
             self._drop_groups(created)
 
-        self._execute(_Command(f"Add {kind}", apply, revert))
+        self._execute(_Command(f"{'Fit' if result is not None else 'Add'} {kind}", apply, revert))
         return i
 
     def set_primitive_result(self, index: int, result: Any) -> Primitive:

@@ -82,17 +82,17 @@ def test_full_workflow(qtbot, window, scene_dir, truth, tmp_path):
     assert len(w.view3d.mesh_keys) == 2
     shoot(w, "05_ellipsoid")
 
-    # --- undo / redo: the ellipsoid's fit, then the primitive itself, then back
+    # --- undo / redo: the ellipsoid's fit (one step: the primitive with its result), then back
     n_strokes = len(w.session.strokes)
-    w.act_undo.trigger()      # the fit result
-    w.act_undo.trigger()      # the primitive
+    assert w.session.undo_text == "Fit ellipsoid"
+    w.act_undo.trigger()      # the whole fit
     qtbot.wait(50)
     assert len(w.session.primitives) == 1
     assert len(w.view3d.mesh_keys) == 1
     w.act_undo.trigger()      # the last cap stroke
     qtbot.wait(50)
     assert len(w.session.strokes) == n_strokes - 1
-    for _ in range(3):
+    for _ in range(2):
         w.act_redo.trigger()
     qtbot.wait(50)
     assert len(w.session.strokes) == n_strokes and len(w.session.primitives) == 2
