@@ -245,6 +245,9 @@ def _one_blas_thread():
 def _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
     import cv2
 
+    # One scratch block for every product: a fresh (rows x K) array per tile costs page faults
+    # on every call (tens of MB per selection).
+    scratch = np.empty(chunk_pairs + 64 * len(mu), np.float32)
     for a, b in zip(starts, ends):
         rows = order[a:b]
         kx, ky = int(tij[rows[0], 0]), int(tij[rows[0], 1])
@@ -267,7 +270,8 @@ def _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res,
             # cv2.gemm on these (rows x 4) x (4 x K) shapes), then OpenCV's SIMD exp (0.5 ns per
             # element, numpy's 3.4) and row reduction.
             a = A[r0:r0 + step]
-            e = np.dot(a, B)
+            e = scratch[:len(a) * B.shape[1]].reshape(len(a), B.shape[1])
+            np.dot(a, B, out=e)
             cv2.exp(e, e)
             tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
             with np.errstate(divide="ignore"):

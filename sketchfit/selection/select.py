@@ -526,7 +526,7 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     nv = len(names)
     slot = ctx.slots()
     where = {}
-    if hidden == "density" and not outside_neutral:
+    if hidden == "density" and not outside_neutral and nv < 255:   # (byte counters below)
         # Candidates: the points within reach of every view's strokes.  Intersected through the view
         # with the fewest such points: its positions go into the point -> slot map once, every other
         # view gathers from it and records its own positions against the first's (arrays of that
@@ -553,14 +553,19 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
                 continue
             p0 = slot[dens_of[name][0]]
             k = np.flatnonzero(p0 >= 0)
+            at = p0[k].astype(np.intp)   # converted once: numpy converts int32 indices on every use
             pv = np.full(len(idx0), -1, np.int32)
-            pv[p0[k]] = k
+            pv[at] = k
             pos_of[name] = pv
-            hits[p0[k]] += 1
+            # One scatter-add for both counts: views with a term in the low byte, views that may
+            # agree in the high byte (p0[k] has no repeats: a point is once in a view's arrays).
+            term = np.ones(len(k), np.uint16)
             if agree > 0:
-                agr[p0[k]] += may_agree(name)[k]
+                term += may_agree(name)[k].astype(np.uint16) << 8
+            hits[at] += term
         slot[idx0] = -1
-        sel0 = np.flatnonzero((hits == nv - 1) & (agr >= agree))
+        agr += hits >> 8
+        sel0 = np.flatnonzero(((hits & 0xFF) == nv - 1) & (agr >= agree))
         cand = idx0[sel0].astype(np.int64)
         where[first] = sel0.astype(np.int32)
         for name, pv in pos_of.items():
