@@ -1,6 +1,7 @@
 """Benchmark of structure from motion (pycolmap, CPU) and the CPU multi-view stereo.
 
     python3 benchmarks/bench_mvs.py [--quick] [--out DIR] [--skip-synth] [--skip-herzjesu]
+                                    [--only-detail] [--detail-scenes NAME ...]
 
 Prints, for each part, absolute times on this machine and their ratio to a
 reference measured in the same run: one ``cv2.StereoSGBM`` pass over a
@@ -16,7 +17,16 @@ Parts
    same similarity) and of the true-camera scene: distance to the true
    surfaces in % of the diagonal.
 2. ``sketchfit.synth`` scenes (true cameras): ``densify`` accuracy the same way,
-   and whether ``reconstruct`` registers their photos.
+   and whether ``reconstruct`` registers their photos (it does not: their
+   smooth sine albedo gives SIFT too few distinctive features).
+2b. The same scenes made with ``make_scene(..., detail=True)`` (fine seeded
+   value-noise albedo; postbox, portico, ramp; postbox at scale 0.5 with
+   ``--quick``): ``reconstruct`` from the images folder only (registered views,
+   mean reprojection error, camera centres after a similarity (Umeyama)
+   alignment of the centres, % of the diagonal), then ``densify`` of the
+   reconstructed scene (cloud mapped by that similarity) and of the
+   true-camera scene: points, median distance to the true surfaces and share
+   beyond 2 % of the diagonal, wall and CPU times.
 3. Herz-Jesu-P8 (../shared/data, real photos, 1536 x 1024): ``densify`` time,
    points, share of dense points within 2 cm of the sparse points' local
    plane, and a picture (``DIR/herzjesu_cloud.png``).
@@ -142,6 +152,54 @@ def part_synth(tmp: Path, quick: bool, ref: float) -> None:
             except Exception as e:  # InputError when nothing registers
                 msg = f"failed: {e}"
             row(f"reconstruct {name}", time.perf_counter() - t, ref, msg)
+
+
+def part_synth_detail(tmp: Path, quick: bool, ref: float, names=None) -> None:
+    """``sketchfit.synth`` scenes with the fine albedo detail: ``reconstruct`` from the photos, then ``densify``."""
+    from sketchfit.io.ply import read_ply
+    from sketchfit.mvs.densify import densify_scene
+    from sketchfit.mvs.reconstruct import reconstruct_scene
+    from sketchfit.scene import load_scene
+    from sketchfit.synth import load_truth, make_scene
+
+    names = names or (["postbox"] if quick else ["postbox", "portico", "ramp"])
+    scale = 0.5 if quick else 1.0
+    print(f"\n[2b] sketchfit.synth scenes with detail=True, scale {scale}: reconstruct from the photos "
+          f"only, then densify the reconstructed scene (cloud mapped to the truth by the cameras' similarity)")
+    for name in names:
+        root = make_scene(name, tmp / f"detail_{name}", seed=0, scale=scale, detail=True)
+        truth = load_truth(root)
+        size = truth.diagonal
+        n_views = truth.data["sizes"]["views"]
+        true_c = {v.name: v.center for v in load_scene(root).views}
+        sfm = tmp / f"detail_{name}_sfm"
+        t, c = time.perf_counter(), time.process_time()
+        try:
+            rr = reconstruct_scene(root / "images", sfm)
+        except Exception as e:  # InputError when nothing registers
+            row(f"reconstruct {name} (detail)", time.perf_counter() - t, ref, f"failed: {e}")
+            continue
+        el, cpu = time.perf_counter() - t, time.process_time() - c
+        scene = load_scene(sfm)
+        A = np.array([v.center for v in scene.views])
+        B = np.array([true_c[v.name] for v in scene.views])
+        sim = umeyama(A, B)
+        cerr = np.linalg.norm(sim[0] * A @ sim[1].T + sim[2] - B, axis=1)
+        row(f"reconstruct {name} (detail)", el, ref,
+            f"{len(rr.registered)}/{n_views} registered, {rr.n_points} points, reprojection "
+            f"{rr.mean_reprojection_error:.3f} px, camera centres max {100 * cerr.max() / size:.3f} % / "
+            f"mean {100 * cerr.mean() / size:.3f} % diag; CPU {cpu:.1f} s")
+        meshes = list(truth.meshes) + [truth.ground_mesh] + list(truth.occluder_meshes)
+        for label, sroot, s_ in ((f"densify {name} (detail, SfM cams)", sfm, sim),
+                                 (f"densify {name} (detail, true cams)", root, None)):
+            t, c = time.perf_counter(), time.process_time()
+            r = densify_scene(sroot)
+            el, cpu = time.perf_counter() - t, time.process_time() - c
+            pts = read_ply(r.path).points
+            if s_ is not None:
+                pts = s_[0] * pts @ s_[1].T + s_[2]
+            d = surface_distance(meshes, pts)
+            row(label, el, ref, f"{r.n_points} points, {cloud_stats(d, truth.diagonal)}; CPU {cpu:.1f} s")
 
 
 def sparse_agreement(dense: np.ndarray, sparse: np.ndarray, k: int = 10, tol: float = 0.02,
@@ -271,14 +329,21 @@ def main() -> int:
                     help="where the picture goes")
     ap.add_argument("--skip-synth", action="store_true")
     ap.add_argument("--skip-herzjesu", action="store_true")
+    ap.add_argument("--only-detail", action="store_true", help="run only part 2b (scenes with detail=True)")
+    ap.add_argument("--detail-scenes", nargs="*", default=None, help="part 2b scene names (default: "
+                    "postbox portico ramp; postbox with --quick)")
     args = ap.parse_args()
     ref = reference_sgbm()
     print(f"reference: one StereoSGBM pass 1024x768, 128 disparities = {ref:.3f} s (ref)")
     with tempfile.TemporaryDirectory(prefix="sketchfit-bench-mvs-") as tmp:
         tmp = Path(tmp)
+        if args.only_detail:
+            part_synth_detail(tmp, args.quick, ref, args.detail_scenes)
+            return 0
         if not args.skip_synth:
             part_textured(tmp, args.quick, ref)
             part_synth(tmp, args.quick, ref)
+            part_synth_detail(tmp, args.quick, ref, args.detail_scenes)
         if not args.skip_herzjesu:
             part_herzjesu(tmp, args.quick, ref, Path(args.out))
     return 0

@@ -47,7 +47,7 @@ def _cmd_synth(args) -> int:
         return EXIT_OK
     if args.name not in SCENES:
         raise InputError(None, f"unknown synthetic scene {args.name!r} (known: {', '.join(SCENES)})", "NAME")
-    make_scene(args.name, Path(args.out), seed=args.seed)
+    make_scene(args.name, Path(args.out), seed=args.seed, detail=args.detail)
     print(f"wrote {args.out}", file=sys.stderr)
     return EXIT_OK
 
@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name")
     s.add_argument("out", nargs="?", default=".")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--detail", action="store_true",
+                   help="fine seeded texture detail, so that 'sketchfit reconstruct' can match the photos")
     s.set_defaults(func=_cmd_synth)
 
     s = sub.add_parser("reconstruct", help="structure from motion on the CPU (pycolmap)")

@@ -22,6 +22,26 @@ image colour is ``albedo * (ambient + diffuse * max(0, n . sun))`` with the
 normal facing the viewer, plus Gaussian pixel noise, no cast shadows (so the
 colour of a point is a known function of its position and normal), the sky
 behind.  :func:`albedo` and :func:`shaded` compute both.
+
+Optional fine detail (``make_scene(..., detail=True)``; ``texture["detail"]``)
+------------------------------------------------------------------------------
+The sines above vary over 0.12-0.4 m: too smooth for SIFT to find distinctive
+features, so structure from motion cannot register the photos.  With the
+detail option the albedo is modulated by seeded, multi-octave *value noise* in
+world coordinates (cells of a few cm down to ~1 cm), defined exactly by an
+integer hash so that :func:`albedo` reproduces the rendered texture::
+
+    h(i, j, k, s) = fmix32((i * 73856093) ^ (j * 19349663) ^ (k * 83492791) ^ (s * 2654435761))
+                    uint32 arithmetic (i, j, k taken modulo 2^32), fmix32 = MurmurHash3's finaliser
+    v(q, s)   = trilinear interpolation of h(lattice corners of q, s) / 2^32 with the smoothstep
+                weights f(t) = t^2 (3 - 2 t) of the fractional part of q (q in cell units)
+    d(x)      = sum_o a_o * (2 v(x / cell_o, seed + o) - 1)          o = 0 .. len(cells) - 1
+    albedo(x) = clip(albedo_smooth(x) * (1 + d(x)), 0, 1)
+
+except inside glass regions (kept plain: they stand for specular patches).
+``texture["detail"]`` holds ``seed``, ``cells`` (metres), ``amplitudes`` and
+the formula as text (:data:`DETAIL_FORMULA`).  It is absent by default, and
+then nothing changes (same bytes as before the option existed).
 """
 
 from __future__ import annotations
@@ -39,6 +59,95 @@ TEXTURE_FORMULA = ("w = 0.5 + (sin(2 pi x / L) + sin(2 pi y / L) + sin(2 pi z / 
                    "(surfaces[str(label)]) unless the point lies in a region box [min, max] of its label "
                    "(first matching region wins); image = albedo * (ambient + diffuse * max(0, n . sun)) "
                    "with n facing the camera, plus N(0, image_noise_sigma / 255) noise, no cast shadows")
+DETAIL_FORMULA = ("if present: albedo = clip(albedo * (1 + d), 0, 1) outside glass regions, "
+                  "d = sum_o amplitudes[o] * (2 v(x / cells[o], seed + o) - 1), x world metres; "
+                  "v(q, s) = trilinear interpolation, weights f(t) = t^2 (3 - 2 t) of frac(q), of "
+                  "h(i, j, k, s) / 2^32 at the corners floor(q) + {0, 1}^3; "
+                  "h = fmix32((i * 73856093) ^ (j * 19349663) ^ (k * 83492791) ^ (s * 2654435761)) in uint32 "
+                  "(i, j, k modulo 2^32); fmix32(h): h ^= h >> 16; h *= 0x85ebca6b; h ^= h >> 13; "
+                  "h *= 0xc2b2ae35; h ^= h >> 16")
+# Octaves of the detail: cell sizes (metres) not powers of 2 of each other, so the lattices
+# do not line up; the amplitudes give the albedo a ~+-25 % modulation (SIFT needs contrast).
+DETAIL_CELLS = (0.08, 0.043, 0.023, 0.012)
+DETAIL_AMPLITUDES = (0.30, 0.30, 0.25, 0.20)
+
+
+def detail_spec(seed: int, cells=DETAIL_CELLS, amplitudes=DETAIL_AMPLITUDES) -> dict:
+    """The ``texture["detail"]`` entry of the fine albedo detail (see the module docstring).
+
+    Parameters
+    ----------
+    seed : int
+        Hash seed (the scene's seed: the detail changes with it, the geometry does not).
+    cells : sequence of float
+        Lattice cell size of each octave, metres.
+    amplitudes : sequence of float
+        Weight of each octave.
+    """
+    if len(cells) != len(amplitudes) or not all(c > 0 for c in cells):
+        raise ValueError("detail: one positive cell size per amplitude")
+    return {"formula": DETAIL_FORMULA, "seed": int(seed), "cells": [float(c) for c in cells],
+            "amplitudes": [float(a) for a in amplitudes]}
+
+
+def _fmix32(h: np.ndarray) -> np.ndarray:
+    """MurmurHash3's 32-bit finaliser, elementwise on uint32 (numpy array arithmetic wraps mod 2^32)."""
+    h = h ^ (h >> np.uint32(16))
+    h = h * np.uint32(0x85EBCA6B)
+    h = h ^ (h >> np.uint32(13))
+    h = h * np.uint32(0xC2B2AE35)
+    return h ^ (h >> np.uint32(16))
+
+
+def _axis_hash(i: np.ndarray, prime: int) -> np.ndarray:
+    """uint32 ``(i mod 2^32) * prime`` (wrapping) of int64 lattice coordinates ``i``."""
+    return (np.asarray(i, np.int64) % (1 << 32)).astype(np.uint32) * np.uint32(prime)
+
+
+_PRIMES = (73856093, 19349663, 83492791)
+_SEED_PRIME = 2654435761
+
+
+def lattice_hash(ijk: np.ndarray, seed: int) -> np.ndarray:
+    """(n,) float in [0, 1): the hash ``h(i, j, k, seed) / 2^32`` of integer lattice points ``ijk`` (n, 3)."""
+    ijk = np.asarray(ijk, np.int64)
+    s = np.uint32((int(seed) * _SEED_PRIME) % (1 << 32))
+    h = _axis_hash(ijk[:, 0], _PRIMES[0]) ^ _axis_hash(ijk[:, 1], _PRIMES[1]) ^ _axis_hash(ijk[:, 2], _PRIMES[2]) ^ s
+    return _fmix32(h).astype(np.float64) / 4294967296.0
+
+
+def value_noise(q: np.ndarray, seed: int) -> np.ndarray:
+    """(n,) value noise in [0, 1] at points ``q`` (n, 3) in lattice-cell units (C1: smoothstep weights).
+
+    Equal to the trilinear (smoothstep-weighted) interpolation of :func:`lattice_hash` at the
+    8 corners of each point's cell; computed axis by axis (the hash is a xor of per-axis terms).
+    """
+    q = np.asarray(q, np.float64)
+    base = np.floor(q)
+    t = q - base
+    f = t * t * (3.0 - 2.0 * t)
+    base = base.astype(np.int64)
+    s = np.uint32((int(seed) * _SEED_PRIME) % (1 << 32))
+    # per-axis hash terms and weights of the lower (0) and upper (1) corner
+    terms = [(_axis_hash(base[:, a], _PRIMES[a]), _axis_hash(base[:, a] + 1, _PRIMES[a])) for a in range(3)]
+    weights = [(1.0 - f[:, a], f[:, a]) for a in range(3)]
+    out = np.zeros(len(q))
+    for cx in (0, 1):
+        for cy in (0, 1):
+            hxy = terms[0][cx] ^ terms[1][cy] ^ s
+            wxy = weights[0][cx] * weights[1][cy]
+            for cz in (0, 1):
+                out += (wxy * weights[2][cz]) * (_fmix32(hxy ^ terms[2][cz]).astype(np.float64) / 4294967296.0)
+    return out
+
+
+def detail_modulation(points: np.ndarray, detail: dict) -> np.ndarray:
+    """(n,) ``d(x)`` of the fine detail (zero mean; the albedo is multiplied by ``1 + d``)."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    d = np.zeros(len(p))
+    for o, (cell, amp) in enumerate(zip(detail["cells"], detail["amplitudes"])):
+        d += amp * (2.0 * value_noise(p / cell, detail["seed"] + o) - 1.0)
+    return d
 
 
 def albedo(points: np.ndarray, labels: np.ndarray, texture: dict) -> np.ndarray:
@@ -62,6 +171,7 @@ def albedo(points: np.ndarray, labels: np.ndarray, texture: dict) -> np.ndarray:
     lab = np.asarray(labels).reshape(-1)
     out = np.full((len(p), 3), 0.5)
     done = np.zeros(len(p), bool)
+    plain = np.zeros(len(p), bool)  # in a glass region (its winning region): no fine detail
 
     def wave(x, period):
         k = 2 * np.pi / period
@@ -74,11 +184,18 @@ def albedo(points: np.ndarray, labels: np.ndarray, texture: dict) -> np.ndarray:
             c0, c1 = np.asarray(reg["c0"]), np.asarray(reg["c1"])
             out[m] = c0 + (c1 - c0) * wave(p[m], reg["period"])[:, None]
             done |= m
+            if reg.get("glass"):
+                plain |= m
     for key, s in texture["surfaces"].items():
         m = ~done & (lab == int(key))
         if m.any():
             c0, c1 = np.asarray(s["c0"]), np.asarray(s["c1"])
             out[m] = c0 + (c1 - c0) * wave(p[m], s["period"])[:, None]
+    det = texture.get("detail")
+    if det:
+        m = ~plain
+        if m.any():
+            out[m] = np.clip(out[m] * (1.0 + detail_modulation(p[m], det))[:, None], 0.0, 1.0)
     return out
 
 

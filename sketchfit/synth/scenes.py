@@ -221,7 +221,7 @@ def _write_json(path: Path, obj, stroke_lines: bool = False) -> None:
 
 def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float = 1.0,
                n_views: int | None = None, n_points: int | None = None, n_sparse: int | None = None,
-               progress: Progress | None = None) -> Path:
+               detail: bool = False, progress: Progress | None = None) -> Path:
     """Write the synthetic scene ``name`` with its ground truth to ``out``.
 
     Parameters
@@ -242,6 +242,12 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
         bundled example stays a few MB); outliers add 3 %.
     n_sparse : int, optional
         Sparse model points (default 3000, fewer at small scale).
+    detail : bool
+        Modulate the albedo with seeded multi-octave value noise (cells of 8
+        down to 1.2 cm, ``texture["detail"]`` in truth.json, formula in
+        :mod:`sketchfit.synth.render`), so that SIFT finds enough distinctive
+        features for structure from motion (``sketchfit reconstruct``).  Off by
+        default: the default scenes (and the bundled example) keep their bytes.
 
     Returns
     -------
@@ -272,6 +278,10 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
     n_points = int(round(base_points * scale * scale)) if n_points is None else int(n_points)
     n_sparse = int(min(BASE_SPARSE, max(200, BASE_SPARSE * scale))) if n_sparse is None else int(n_sparse)
     texture = _texture(spec)
+    if detail:
+        from sketchfit.synth.render import detail_spec
+
+        texture["detail"] = detail_spec(seed)  # hashed from the seed: draws nothing from rng
     prims = spec["prims"]
     surfaces = [p["surface"] for p in prims] + spec["occluders"] + [spec["ground"]]
 
