@@ -153,7 +153,7 @@ def main() -> int:
                         Qt.KeyboardModifier.NoModifier)
         QApplication.sendEvent(canvas, e)
 
-    latencies, frame_times, select_s = [], [], []
+    latencies, frame_times, select_s, preview_lat = [], [], [], []
     view_ids = np.linspace(0, len(big.views) - 1, reps).round().astype(int)
     for k in view_ids:
         w.set_frame(int(k))
@@ -173,17 +173,21 @@ def main() -> int:
             send(QEvent.Type.MouseMove, p, Qt.MouseButton.NoButton, left)
             app.processEvents()  # the repaint the move scheduled
             frame_times.append(time.perf_counter() - t0)
-        shown = []
+        shown, previews = [], []
         w.selection_shown.connect(lambda lat: shown.append(lat))
+        w.preview_shown.connect(lambda lat: previews.append(lat))
         send(QEvent.Type.MouseButtonRelease, pts[-1], left, Qt.MouseButton.NoButton)
         wait(app, lambda: shown)
         w.selection_shown.disconnect()
+        w.preview_shown.disconnect()
         latencies.append(shown[0])
+        preview_lat.append(previews[0] if previews else float("nan"))
         select_s.append(getattr(w, "last_selection_s", float("nan")))
         if os.environ.get("SKETCHFIT_BENCH_VERBOSE"):
             res = w._sel_cache.get(w._sel_key, (None, None, None))[2]
             print("  selection timings (ms):", {k: round(v * 1e3) for k, v in getattr(res, "timings", {}).items()},
-                  f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms", flush=True)
+                  f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms, "
+                  f"preview {preview_lat[-1] * 1e3:.0f} ms", flush=True)
         wait(app, lambda: not w.busy)
 
     ft = np.array(frame_times)
@@ -191,9 +195,10 @@ def main() -> int:
         ("open the example window", t_open, "load_scene alone", t_load),
         (f"full 3D render, {w.view3d.n_displayed:,} pts", t_render, "(reference)", t_render),
         ("3D render while moving (LOD)", t_lod, "full render", t_render),
-        ("pen lift -> highlight (first)", latencies[0], "full render", t_render),
-        ("pen lift -> highlight (median)", float(np.median(latencies)), "full render", t_render),
-        ("  of which selection (worker, median)", float(np.median(select_s)), "full render", t_render),
+        ("pen lift -> LOD preview shown (median)", float(np.nanmedian(preview_lat)), "full render", t_render),
+        ("pen lift -> full selection (first)", latencies[0], "full render", t_render),
+        ("pen lift -> full selection (median)", float(np.median(latencies)), "full render", t_render),
+        ("  of which full selection (worker, median)", float(np.median(select_s)), "full render", t_render),
         (f"pen move frame, median of {len(ft)}", float(np.median(ft)), "full render", t_render),
         ("pen move frame, 95th percentile", float(np.percentile(ft, 95)), "full render", t_render),
     ]

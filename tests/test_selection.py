@@ -292,3 +292,25 @@ def test_select_fast_equals_direct_pressure():
     assert (rf.mask == rd.mask).mean() >= 0.999
     sel = rd.mask
     np.testing.assert_allclose(rf.probability[sel], rd.probability[sel], rtol=1e-3)
+
+
+@pytest.mark.parametrize("mode", ["tube", "region"])
+def test_subsample_borrowing_depth_buffers_matches_the_full_selection(mode):
+    """A context on a subsample (the GUI's level-of-detail preview) with the full cloud's depth
+    buffers selects what the full selection selects on those points.  (Its own, coarser buffers
+    leaked on the GUI benchmark's 1M-point post box cloud, 3x too many points selected, measured
+    with a script; on these two clean planes they happen not to leak.)"""
+    scene, labels = two_planes(5, n=160_000)
+    st = [scribble(scene.views[0], (0.0, 0.0, 1.0), 0.35), scribble(scene.views[1], (0.0, 0.0, 1.0), 0.35)]
+    st[1].image = scene.views[1].name
+    full_ctx = SelectionContext(scene)
+    full = select_group(full_ctx, st, mode=mode, estimate_normals=False)
+    idx = np.sort(np.random.default_rng(0).choice(len(scene.points), 10_000, replace=False))
+    sub = scene.with_cloud(scene.points[idx], scene.colors[idx])
+    borrowed = select_group(SelectionContext(sub, visibility_from=full_ctx), st, mode=mode, estimate_normals=False)
+    assert full.n_selected > 1000 and borrowed.n_selected > 500
+    assert (borrowed.mask == full.mask[idx]).mean() >= 0.995
+    assert (labels[idx][borrowed.mask] == 0).mean() >= 0.95
+    # Really borrowed: the subsample's context holds the full context's buffer objects.
+    assert all(SelectionContext(sub, visibility_from=full_ctx).view_data(v.name).buffer
+               is full_ctx.view_data(v.name).buffer for v in scene.views)

@@ -59,13 +59,19 @@ def load_session_for(scene, path):
     return session
 
 
-def make_context(scene):
-    """A selection cache for ``scene`` when the selection module offers one, else None."""
+def make_context(scene, visibility_from=None):
+    """A selection cache for ``scene`` when the selection module offers one, else None.
+
+    ``visibility_from``: the full cloud's context, for the level-of-detail cloud's (it borrows
+    the full cloud's depth buffers, see :class:`sketchfit.selection.SelectionContext`).
+    """
     try:
         from sketchfit.selection import SelectionContext
     except ImportError:
         return None
     try:
+        if visibility_from is not None:
+            return SelectionContext(scene, visibility_from=visibility_from)
         return SelectionContext(scene)
     except Exception:  # noqa: BLE001 - the cache is an optimisation
         return None
@@ -76,7 +82,37 @@ def make_context(scene):
 CONTEXT_LOCK = threading.Lock()
 
 
-def warm_view(context, name: str) -> str:
+#: The preview context (the level-of-detail cloud's) has its own lock: a preview never waits
+#: for a full selection or a fit.
+PREVIEW_LOCK = threading.Lock()
+
+
+def select_preview(lod_scene, session: Session, group: int, context=None):
+    """The live selection of ``group`` on the level-of-detail cloud (the points the 3D view shows
+    at the pen lift): :func:`select` on that subset, under its own lock.
+
+    The paper's formula on a uniform random subset of the cloud, with the full
+    cloud's depth buffers (the context borrows them): measured on a 60k
+    subset of a 1M-point cloud, the preview's mask equals the full
+    selection's on those points at 99.99 % (tube) and 100 % (region); with the
+    subset's own, coarser buffers it selected 3x too many.  Returns None (no
+    preview: the full selection follows at once) while a marked view's full
+    depth buffer is not built yet.
+    """
+    from sketchfit.selection import select_group
+
+    strokes = session.strokes_of_group(group)
+    mode = selection_mode(session, group)
+    full = getattr(context, "visibility_from", None)
+    if full is not None and any((s.image, True) not in full._views for s in strokes):
+        return None
+    with PREVIEW_LOCK:
+        res = select_group(context if context is not None else lod_scene, strokes, mode=mode,
+                           estimate_normals=False)
+    return display_weights(res, len(lod_scene.points)) + (res,)
+
+
+def warm_view(context, name: str, lod_context=None) -> str:
     """Project the cloud into one view and build its depth buffer, ahead of the first stroke there.
 
     The first stroke on a view costs its projection and depth buffer (measured
@@ -87,6 +123,9 @@ def warm_view(context, name: str) -> str:
     if context is not None:
         with CONTEXT_LOCK:
             context.view_data(name, True)
+    if lod_context is not None:   # after the full one: it borrows its depth buffer
+        with PREVIEW_LOCK:
+            lod_context.view_data(name, True)
     return name
 
 

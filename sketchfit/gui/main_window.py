@@ -171,6 +171,7 @@ class MainWindow(QMainWindow):
     scene_loaded = Signal()
     load_failed = Signal(str)
     selection_shown = Signal(float)
+    preview_shown = Signal(float)
     fit_done = Signal(int, object)
     closure_done = Signal(object)
     export_done = Signal(str)
@@ -218,6 +219,15 @@ class MainWindow(QMainWindow):
         self.selector.idle.connect(lambda: self.run_label.setText(self._running_text()))
         # Projection and depth buffer of the frame the user turns to, before the first stroke on it.
         self.warmer = LatestOnly(self.runner, "warm-view", self)
+        # On a big cloud the pen lift first selects on the level-of-detail points (the ones the 3D
+        # view shows at once), then on the whole cloud.
+        self.previewer = LatestOnly(self.runner, "preview", self)
+        self.previewer.result.connect(self._on_preview)
+        self.previewer.error.connect(lambda key, e: self._start_full_selection(key))
+        self.lod_scene = self.lod_context = None
+        self._full_wanted = None
+        self.last_preview_latency = None
+        self.last_preview = None
 
         self._refresh_timer = QTimer(self)
         self._refresh_timer.setSingleShot(True)
@@ -542,12 +552,22 @@ class MainWindow(QMainWindow):
         t0 = time.perf_counter()
         self.selector.clear()
         self.warmer.clear()
+        self.previewer.clear()
+        self._full_wanted = None
         self.scene, self.scene_path = scene, scene_path
         self.context = jobs.make_context(scene)
         self._sel_cache.clear()
         self._sel_key = None
         self.closed_result = None
         self.view3d.set_scene(scene)
+        lod = self.view3d.lod_indices
+        self._full_wanted = None
+        if lod is not None:
+            nrm = scene.normals[lod] if scene.normals is not None else None
+            self.lod_scene = scene.with_cloud(scene.points[lod], scene.colors[lod], nrm)
+            self.lod_context = jobs.make_context(self.lod_scene, visibility_from=self.context)
+        else:
+            self.lod_scene = self.lod_context = None
         self.view3d.set_show_all_cameras(self.act_cams.isChecked())
         names = scene.image_names
         if keep_session:
@@ -642,6 +662,8 @@ class MainWindow(QMainWindow):
     def _install_session(self, session: Session) -> None:
         self.selector.clear()
         self.warmer.clear()
+        self.previewer.clear()
+        self._full_wanted = None
         self._sel_cache.clear()
         self.closed_result = None
         self.view3d.set_closed_mesh(None)
@@ -724,7 +746,7 @@ class MainWindow(QMainWindow):
         self._refresh_canvas()
         self._update_frame_label()
         if self.context is not None:
-            self.warmer.request(view.name, jobs.warm_view, self.context, view.name)
+            self.warmer.request(view.name, jobs.warm_view, self.context, view.name, self.lod_context)
 
     @property
     def current_image(self) -> str | None:
@@ -922,7 +944,35 @@ class MainWindow(QMainWindow):
             self._show_selection(key, *self._sel_cache[key])
             return
         self.run_label.setText("Selecting…")
-        self.selector.request(key, jobs.select, self.scene, jobs.snapshot(self.session), g, self.context)
+        snap = jobs.snapshot(self.session)
+        if self.lod_context is not None:
+            # The preview first (tens of ms); it starts the full selection when it is done.
+            self._full_wanted = (key, snap, g)
+            self.previewer.request(key, jobs.select_preview, self.lod_scene, snap, g, self.lod_context)
+        else:
+            self.selector.request(key, jobs.select, self.scene, snap, g, self.context)
+
+    def _on_preview(self, key, value, seconds: float) -> None:
+        if value is None:   # the marked views' depth buffers are not built yet: no preview
+            self._start_full_selection(key)
+            return
+        prob, count, res = value
+        self.last_preview = (key, res)
+        if key == self._sel_key and key not in self._sel_cache:
+            g = self.session.groups.get(key[0])
+            if self.view3d.show_preview(prob, g.color if g else "#ffffff"):
+                latency = time.perf_counter() - self._lift_t if self._lift_t is not None else 0.0
+                self.last_preview_latency = latency
+                self.preview_shown.emit(latency)
+        self._start_full_selection(key)
+
+    def _start_full_selection(self, key) -> None:
+        want = self._full_wanted
+        if want is None or want[0] != key:
+            return   # superseded: the newer preview starts its own full selection
+        self._full_wanted = None
+        _, snap, g = want
+        self.selector.request(key, jobs.select, self.scene, snap, g, self.context)
 
     def _on_selection(self, key, value, seconds: float) -> None:
         prob, count, res = value
@@ -1227,7 +1277,7 @@ class MainWindow(QMainWindow):
 
     def _running_text(self) -> str:
         texts = [t for t, _ in getattr(self, "_running", {}).values()]
-        if self.selector.busy:
+        if self.selector.busy or self.previewer.busy:
             texts.append("Selecting…")
         return "   ".join(texts)
 
@@ -1238,7 +1288,9 @@ class MainWindow(QMainWindow):
 
     @property
     def busy(self) -> bool:
-        return bool(getattr(self, "_running", {})) or self.selector.busy
+        prev = getattr(self, "previewer", None)
+        return (bool(getattr(self, "_running", {})) or self.selector.busy or (prev is not None and prev.busy)
+                or getattr(self, "_full_wanted", None) is not None)
 
     def cancel_work(self) -> None:
         for t in list(self._tasks.values()):
@@ -1300,6 +1352,8 @@ class MainWindow(QMainWindow):
         self.runner.cancel_all()
         self.selector.clear()
         self.warmer.clear()
+        self.previewer.clear()
+        self._full_wanted = None
         self.photo_loader.clear()
         self.runner.wait(15000)
         if not self.session.dirty:

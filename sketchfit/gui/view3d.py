@@ -5,8 +5,10 @@ Built on pyvistaqt's :class:`QtInteractor`.  Software OpenGL (llvmpipe) takes
 
 - render on demand only (no auto-update timer), coalesced by a 15 ms
   single-shot timer: many changes in one event-loop turn cost one render;
-- level of detail: while the camera moves, a subsample of at most
-  :data:`LOD_POINTS` points is drawn instead of the full cloud;
+- level of detail: while the camera moves, and right after a pen lift, a
+  subsample of at most :data:`LOD_POINTS` points is drawn instead of the full
+  cloud; the window previews the selection on exactly those points
+  (:meth:`show_preview`) before the whole cloud's is ready;
 - a highlight change writes the colour array of the existing actors in place
   (``Modified()``) and renders once; the cloud is never re-uploaded for it.
 """
@@ -23,8 +25,10 @@ from PySide6.QtGui import QColor
 from PySide6.QtWidgets import QFrame, QVBoxLayout, QWidget
 from pyvistaqt import QtInteractor
 
-#: Most points drawn while the camera moves.
-LOD_POINTS = 60_000
+#: Most points drawn while the camera moves (and selected for the pen-lift preview).  40k, not
+#: 60k: on llvmpipe the LOD render took 24 ms against 41, and the preview 91 ms against 111 ms
+#: from the pen lift (benchmarks/bench_gui.py, 1M points).
+LOD_POINTS = 40_000
 #: Most points drawn at rest (bigger clouds are subsampled once, evenly).
 MAX_POINTS = 2_000_000
 
@@ -238,6 +242,31 @@ class View3D(QWidget):
         self._cam_scale = 0.08 * max(scene.diagonal, 1e-9) if n else 1.0
         self._update_cameras()
         self.reset_camera(scene.views[0] if scene.views else None)
+
+    @property
+    def lod_indices(self) -> np.ndarray | None:
+        """Indices (into the scene's cloud) of the level-of-detail points, or None (small cloud)."""
+        return self._lod_idx
+
+    def show_preview(self, weights: np.ndarray, color: str) -> bool:
+        """Show a preview highlight on the level-of-detail cloud at once (weights per LOD point).
+
+        The full cloud keeps its previous tint until :meth:`show_highlight_now`
+        brings the full selection.  Returns False when there is no LOD cloud.
+        """
+        if self._lod is None or self._full is None or not self._cloud_visible:
+            return False
+        self._show_lod(True)
+        self._refine_timer.start(700)
+        base = self._base_rgb[self._lod_idx]
+        a = (0.9 * np.clip(np.asarray(weights, np.float32), 0, 1))[:, None]
+        out = base.astype(np.float32) * (0.45 + 0.15 * a) * (1 - a) + hex_rgb(color) * a
+        self._lod.point_data["rgb"][:] = np.clip(out, 0, 255).astype(np.uint8)
+        self._lod.GetPointData().GetArray("rgb").Modified()
+        self._lod.Modified()
+        self._render_timer.stop()
+        self.render_now()
+        return True
 
     @property
     def n_displayed(self) -> int:

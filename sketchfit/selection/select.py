@@ -230,10 +230,18 @@ class SelectionContext:
     Parameters
     ----------
     scene : Scene (or any object with ``views``, ``points``, ``normals``, ``view(name)``)
+    visibility_from : SelectionContext, optional
+        A context on the same scene's full cloud (this one being a subsample of
+        it, e.g. the GUI's level-of-detail preview): its depth buffers, where it
+        has built them, decide this cloud's visibility too.
     """
 
-    def __init__(self, scene):
+    def __init__(self, scene, visibility_from: "SelectionContext | None" = None):
         self.scene = scene
+        #: A context on a denser cloud of the same scene whose depth buffers this one borrows (a
+        #: subsample's own buffer is coarser and leaks: measured on a 60k-point subsample of a 1M
+        #: cloud, 3x as many points selected as the full cloud's selection has there).
+        self.visibility_from = visibility_from
         self.points = np.asarray(scene.points)
         self.n = len(self.points)
         self._views: dict[tuple, _ViewData] = {}
@@ -259,7 +267,10 @@ class SelectionContext:
         pix, depth, inimg = project_points(view, self.points)
         buf = None
         if visibility:
-            buf = depth_buffer(view, projection=(pix, depth, inimg), spacing=self.spacing)
+            other = self.visibility_from._views.get(key) if self.visibility_from is not None else None
+            buf = other.buffer if other is not None and other.buffer is not None else None
+            if buf is None:
+                buf = depth_buffer(view, projection=(pix, depth, inimg), spacing=self.spacing)
             seen = buf.visible(pix, depth, inimg)
         else:
             seen = inimg

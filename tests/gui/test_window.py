@@ -315,3 +315,28 @@ def test_example_location():
     from pathlib import Path
 
     assert example_dir() == Path(sketchfit.__file__).resolve().parents[1] / "examples" / "postbox"
+
+
+def test_pen_lift_previews_on_the_lod_cloud_then_selects_all(qtbot, window, scene_dir):
+    """On a cloud bigger than the 3D view's level of detail, the pen lift first selects on the LOD
+    points (shown at once), then on the whole cloud; the preview is the full selection there."""
+    w = window
+    open_and_wait(qtbot, w, scene_dir)
+    session = json.loads((scene_dir / "session.json").read_text())
+    lod = w.view3d.lod_indices
+    assert lod is not None and len(lod) < len(w.scene.points)
+    names = [v.name for v in w.scene.views]
+    strokes = [s for s in session["strokes"] if s["group"] == session["strokes"][0]["group"]][:2]
+    for st in strokes:
+        w.set_frame(names.index(st["image"]))
+        qtbot.waitUntil(lambda: not w.warmer.busy, timeout=60_000)   # the frame's depth buffers
+        w.last_preview_latency = None
+        with qtbot.waitSignal(w.preview_shown, timeout=60_000):
+            with qtbot.waitSignal(w.selection_shown, timeout=120_000):
+                draw_mouse(w.canvas, np.asarray(st["points"], float))
+        wait_idle(qtbot, w)
+        assert w.last_preview_latency is not None
+        key, preview = w.last_preview
+        full = w._sel_cache[key][2]
+        assert full.n_selected > 100 and preview.n_selected > 10
+        assert (preview.mask == full.mask[lod]).mean() >= 0.99
