@@ -327,6 +327,8 @@ def test_pen_lift_previews_on_the_lod_cloud_then_selects_all(qtbot, window, scen
     assert lod is not None and len(lod) < len(w.scene.points)
     names = [v.name for v in w.scene.views]
     strokes = [s for s in session["strokes"] if s["group"] == session["strokes"][0]["group"]][:2]
+    shots = []
+    w.preview_shown.connect(lambda lat: shots.append(shoot(w, f"13_lod_preview_{len(shots) + 1}")))
     for st in strokes:
         w.set_frame(names.index(st["image"]))
         qtbot.waitUntil(lambda: not w.warmer.busy, timeout=60_000)   # the frame's depth buffers
@@ -340,3 +342,4 @@ def test_pen_lift_previews_on_the_lod_cloud_then_selects_all(qtbot, window, scen
         full = w._sel_cache[key][2]
         assert full.n_selected > 100 and preview.n_selected > 10
         assert (preview.mask == full.mask[lod]).mean() >= 0.99
+    assert len(shots) == len(strokes)
