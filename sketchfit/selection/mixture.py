@@ -206,14 +206,18 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     px, mu, sigma = _check(pixels, mu, sigma)
     n, K = len(px), len(mu)
     out = np.full(n, -np.inf)
-    finite = np.flatnonzero(np.isfinite(px).all(axis=1))
-    if len(finite) == 0:
-        return out
+    ok = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])   # (column-wise: (n, 2) reductions are slow)
+    if ok.all():
+        finite, q = slice(None), px
+    else:
+        finite = np.flatnonzero(ok)
+        if len(finite) == 0:
+            return out
+        q = px.take(finite, axis=0)
     R = reach * float(sigma.max())
     # Smaller tiles sum over smaller (T + 2R)^2 boxes but cost more Python steps: 0.75 R measured best.
     T = TILE_FRACTION * R
-    q = px[finite]
-    origin = q.min(axis=0)
+    origin = np.array([q[:, 0].min(), q[:, 1].min()])
     tij = np.floor((q - origin) / T).astype(np.int64)
     ntx = int(tij[:, 0].max()) + 1
     key = tij[:, 1] * ntx + tij[:, 0]
@@ -224,25 +228,39 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     logw = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
     inv = 0.5 / sigma ** 2
     res = np.empty(len(q))
+    # Each point's row [|y|^2, y_x, y_y, 1] with y relative to its own tile's centre (so float32
+    # keeps the exponent to < 1e-4 relative), for all points at once instead of tile by tile.
+    y = q - (origin + (tij + 0.5) * T)
+    A_all = np.empty((len(q), 4), np.float32)
+    A_all[:, 0] = y[:, 0] ** 2 + y[:, 1] ** 2
+    A_all[:, 1:3] = y
+    A_all[:, 3] = 1.0
     with _one_blas_thread():
-        _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
+        _tiled_blocks(A_all, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
     out[finite] = res
     return out
 
 
+_CONTROLLER = None
+
+
 def _one_blas_thread():
     """OpenBLAS threads on these thin (rows x 4) products gain no time and spin the second core
-    (measured: same wall time, twice the CPU), which the GUI needs."""
+    (measured: same wall time, twice the CPU), which the GUI needs.  One ThreadpoolController is
+    kept: finding the BLAS libraries costs ~3 ms a call, setting the limit microseconds."""
+    global _CONTROLLER
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import ThreadpoolController
     except ImportError:  # pragma: no cover - threadpoolctl is a dependency
         import contextlib
 
         return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
-def _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
+def _tiled_blocks(A_all, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
     import cv2
 
     # One scratch block for every product: a fresh (rows x K) array per tile costs page faults
@@ -262,8 +280,7 @@ def _tiled_blocks(q, tij, order, starts, ends, origin, T, R, mu, logw, inv, res,
         # exponent_ij = logw_j - iv_j |y_i - m_j|^2 = [|y|^2, y_x, y_y, 1]_i . B_j
         B = np.stack([-iv, 2 * iv * m[:, 0], 2 * iv * m[:, 1],
                       logw[sel] - iv * (m[:, 0] ** 2 + m[:, 1] ** 2)]).astype(np.float32)
-        y = q[rows] - c
-        A = np.column_stack([y[:, 0] ** 2 + y[:, 1] ** 2, y[:, 0], y[:, 1], np.ones(len(y))]).astype(np.float32)
+        A = A_all.take(rows, axis=0)
         step = max(64, chunk_pairs // len(sel))
         for r0 in range(0, len(rows), step):
             # numpy's float32 product (OpenBLAS sgemm: 1.5 ns per pair here, against 2.6 for
@@ -379,9 +396,15 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
         gx = (px[:, 0] - ft(lo[0])) * ft(1.0 / h)
         gy = (px[:, 1] - ft(lo[1])) * ft(1.0 / h)
         inside = finite & (gx >= 0) & (gx <= W - 1) & (gy >= 0) & (gy <= H - 1)
-        idx = np.flatnonzero(inside)
-        if len(idx):
-            dens[idx] += np.maximum(_remap_gather(grid, gx[idx], gy[idx]), 0)
+        if not inside.all():
+            # Outside the grid the density is 0: a coordinate of -2 gathers only the zero border
+            # (one pass, instead of gathering the inside points and scattering them back).
+            gx[~inside] = -2.0
+            gy[~inside] = -2.0
+        if inside.any():
+            vals = _remap_gather(grid, gx, gy)
+            np.maximum(vals, 0, out=vals)
+            dens += vals
     return dens, peak
 
 

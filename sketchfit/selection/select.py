@@ -345,8 +345,14 @@ class SelectionContext:
         else:
             # Points of the tiles beyond the grid get 0 and are dropped with the rest of the zeros.
             dens, _ = grid_density(pix, mu, sigma, (view.camera.width, view.camera.height))
-            keep = np.flatnonzero(dens > 0)
-            hit = (idx[keep], pix[keep], np.log(dens[keep]), seen[keep])
+            pos = dens > 0
+            # (in_box's arrays are fresh: no copies when every point is in reach; the float32 log
+            # in OpenCV, a third of numpy's time)
+            if not pos.all():
+                # take(), not boolean indexing: 8x faster on these unpredictable masks (measured)
+                k = np.flatnonzero(pos)
+                idx, pix, dens, seen = idx.take(k), pix.take(k, axis=0), dens.take(k), seen.take(k)
+            hit = (idx, pix, _log32(dens), seen)
         # Keep a few recent mixtures (the live re-select touches one view at a time).
         if len(self._mix) > 32:
             self._mix.pop(next(iter(self._mix)))
@@ -365,10 +371,19 @@ class SelectionContext:
         """
         key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
         idx = np.asarray(idx)
-        out = np.empty(len(idx))
         hit = self._exact.get(key)
+        if hit is None:   # (the common case after a new stroke: no lookups, no masks)
+            out = log_mixture_tiled(np.asarray(pix, np.float64), mu, sigma)
+            ki = idx.astype(np.int64)
+            o = np.argsort(ki)
+            with self._lock:
+                while len(self._exact) > 32:
+                    self._exact.pop(next(iter(self._exact)))
+                self._exact[key] = (ki[o], out[o])
+            return out
+        out = np.empty(len(idx))
         miss = np.ones(len(idx), bool)
-        if hit is not None and len(hit[0]):
+        if len(hit[0]):
             known, vals = hit
             j = np.minimum(np.searchsorted(known, idx), len(known) - 1)
             found = known[j] == idx
@@ -407,6 +422,17 @@ class SelectionContext:
 
             self._pca = pca_normals(self.points)
         return self._pca
+
+
+def _log32(x: np.ndarray) -> np.ndarray:
+    """Natural log of a positive float32 array (OpenCV's SIMD log where available)."""
+    x = np.ascontiguousarray(x, np.float32)
+    try:
+        import cv2
+
+        return cv2.log(x.reshape(-1, 1)).reshape(-1) if len(x) else x.copy()
+    except ImportError:  # pragma: no cover - OpenCV is a dependency
+        return np.log(x)
 
 
 def _as_context(scene) -> SelectionContext:
@@ -617,15 +643,22 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     for name in names:
         idx, _, lg, seen = dens_of[name]
         pos = where[name]
-        hit = pos >= 0
-        s_v = np.zeros(m, bool)
-        s_v[hit] = seen[pos[hit]]
-        use = hit if hidden == "density" else s_v
-        approx[use] += lg[pos[use]]
-        if hidden != "density" and hid[name] != 0.0:
-            approx[~hit] += hid[name]    # hidden (the count above admits nothing else here)
-        lv_s = lg[pos[s_v]]
-        k = np.flatnonzero(s_v)
+        # Index arrays and take() throughout: boolean-mask indexing is several times slower on
+        # these unpredictable masks (measured 8x on 700k elements).
+        kh = np.flatnonzero(pos >= 0)                  # candidates in this view's arrays
+        ph = pos.take(kh)
+        sh = seen.take(ph)
+        lgh = lg.take(ph)
+        if hidden == "density":
+            approx[kh] += lgh
+        else:
+            approx[kh[sh]] += lgh[sh]
+            if hid[name] != 0.0:
+                miss = np.ones(m, bool)
+                miss[kh] = False
+                approx[miss] += hid[name]    # hidden (the count above admits nothing else here)
+        k = kh[sh]
+        lv_s = lgh[sh]
         n_seen[k] += 1
         n_under[k[lv_s >= under_min[name]]] += 1
         n_under_hi[k[lv_s >= under_min[name] - margin]] += 1
@@ -652,17 +685,19 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         for name in names:
             idx, pix, _, seen = dens_of[name]
             mu, sig = gauss[name]
-            pos = where[name][todo]
-            hit = pos >= 0
-            s_v = np.zeros(len(todo), bool)
-            s_v[hit] = seen[pos[hit]]
-            use = hit if hidden == "density" else s_v
-            lv = ctx.exact_values(name, visibility, mu, sig, idx[pos[use]], pix[pos[use]])
-            new[use] += lv
+            pos = where[name].take(todo)
+            kh = np.flatnonzero(pos >= 0)
+            ph = pos.take(kh)
+            sh = seen.take(ph)
+            ku, pu = (kh, ph) if hidden == "density" else (kh[sh], ph[sh])
+            lv = ctx.exact_values(name, visibility, mu, sig, idx.take(pu), pix.take(pu, axis=0))
+            new[ku] += lv
             if hidden != "density" and hid[name] != 0.0:
-                new[~hit] += hid[name]
-            su = s_v[use]
-            und[np.flatnonzero(use)[su][lv[su] >= under_min[name]]] += 1
+                miss = np.ones(len(todo), bool)
+                miss[kh] = False
+                new[miss] += hid[name]
+            su = sh if hidden == "density" else np.ones(len(ku), bool)
+            und[ku[su][lv[su] >= under_min[name]]] += 1
         if agree > 0:
             new[und < agree] = -np.inf
         sc[todo] = new
