@@ -136,7 +136,10 @@ def _stroke_tracer(scene, session, groups):
     from sketchfit.selection.trace import trace_curve_on_strokes
 
     def hook(i, curve):
-        r = trace_curve_on_strokes(curve, session.strokes_of_group(groups[i]), scene.view)
+        try:
+            r = trace_curve_on_strokes(curve, session.strokes_of_group(groups[i]), scene.view)
+        except Exception as e:  # noqa: BLE001 - the tracing only improves a curve: never lose the fit to it
+            return curve, {"error": f"{type(e).__name__}: {e}"}
         return r.curve, {"trimmed": list(r.trimmed), "extended": list(r.extended), **r.info}
 
     return hook

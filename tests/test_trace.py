@@ -117,3 +117,25 @@ def test_curve_off_every_stroke_is_left_unchanged(scene_views):
     r = trace_curve_on_strokes(fitted, sts, view_of)
     assert np.array_equal(r.curve, fitted)
     assert "nowhere under" in r.info["reason"]
+
+
+def test_pipeline_keeps_the_fit_when_tracing_fails(tmp_path, monkeypatch):
+    """The tracing only improves a fitted curve: if it raises, the primitive keeps its GTM curves."""
+    import sketchfit.selection.trace as trace
+    from sketchfit.pipeline import fit_primitive, load_inputs
+    from sketchfit.synth import make_scene
+
+    d = make_scene("ramp", tmp_path / "ramp", seed=0, scale=0.4)
+    scene, session = load_inputs(d, d / "session.json")
+    traced = fit_primitive(scene, session, 0)
+    assert traced, traced.reason
+    assert "extended" in traced.extra["curve_hook_a"]
+
+    def broken(*a, **k):
+        raise RuntimeError("tracer bug")
+
+    monkeypatch.setattr(trace, "trace_curve_on_strokes", broken)
+    plain = fit_primitive(scene, session, 0)
+    assert plain, plain.reason
+    assert "tracer bug" in plain.extra["curve_hook_a"]["error"]
+    assert "tracer bug" in plain.extra["curve_hook_b"]["error"]
