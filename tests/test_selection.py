@@ -314,3 +314,86 @@ def test_subsample_borrowing_depth_buffers_matches_the_full_selection(mode):
     # Really borrowed: the subsample's context holds the full context's buffer objects.
     assert all(SelectionContext(sub, visibility_from=full_ctx).view_data(v.name).buffer
                is full_ctx.view_data(v.name).buffer for v in scene.views)
+
+
+# ---------------------------------------------------------------- the fast path's storage and evaluator
+
+
+def test_view_arrays_hold_every_projection_to_a_quarter_millipixel():
+    """The view's uint16 tile offsets decode to the projection within 1 / (2 SUB_SCALE) px, by
+    every accessor (all seen / hidden, a box, arbitrary entries), and the states partition the cloud."""
+    from sketchfit.selection.select import OUTSIDE, SUB_SCALE, TILE
+
+    scene, _ = two_planes(3)
+    ctx = SelectionContext(scene)
+    view = scene.views[0]
+    vd = ctx.view_data(view.name, True)
+    pix, _, inimg = project_points(view, scene.points)
+    tol = 0.5 / SUB_SCALE + 6e-5   # (+ float32 rounding of the decoded pixel at 640 px: 3e-5)
+    assert len(vd.seen_idx) + len(vd.hidden_idx) == inimg.sum() > 20000
+    assert len(vd.hidden_idx) > 1000   # the front square hides part of the back wall
+    assert np.array_equal(np.sort(vd.outside_idx), np.flatnonzero(~inimg))
+    assert np.all(vd.state[vd.outside_idx] == OUTSIDE)
+    for idx, got in ((vd.seen_idx, vd.seen_pix), (vd.hidden_idx, vd.hidden_pix)):
+        assert np.abs(got - pix[idx]).max() <= tol
+        true = pix[idx]
+        tiles = (true[:, 1] // TILE) * vd.tw + true[:, 0] // TILE
+        assert np.all(np.diff(tiles) >= 0)   # tile order
+    pos, bpix = vd.box_positions((100.0, 50.0), (300.0, 200.0))
+    assert np.abs(bpix - pix[vd.idx[pos]]).max() <= tol
+    inside = inimg & (pix[:, 0] >= 128) & (pix[:, 0] < 288) & (pix[:, 1] >= 64) & (pix[:, 1] < 192)
+    assert set(np.flatnonzero(inside)) <= set(vd.idx[pos].tolist())   # whole tiles around the box
+    rng = np.random.default_rng(0)
+    k = rng.choice(len(vd.idx), 5000, replace=False)
+    assert np.abs(vd.pixels_at(k) - pix[vd.idx[k]]).max() <= tol
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tiled_evaluator_matches_the_direct_formula(seed):
+    """log_mixture_tiled (the fast path's exact pass) against the paper's formula, including
+    points far from the strokes, out-of-order input and NaN pixels."""
+    from sketchfit.selection.mixture import log_mixture_tiled
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, 40)
+    strokes = [S("a", 0, w, np.c_[80 + 450 * t, 240 + 120 * np.sin(4 * t + seed)] + rng.normal(0, 1, (40, 2)))
+               for w in (5.0, 8.0)]
+    mu, sig = stroke_gaussians(strokes)
+    px = rng.uniform([0, 0], [640, 480], (30000, 2))
+    px[::997] = np.nan
+    d = log_mixture_direct(px, mu, sig)
+    f = log_mixture_tiled(px, mu, sig)
+    ok = np.isfinite(px[:, 0])
+    assert np.all(np.isneginf(f[~ok]))
+    # The documented bound: < 1e-3 relative wherever the density is above 1e-5 of its peak.
+    near = ok & (d > d[ok].max() - np.log(1e5))
+    assert near.sum() > 3000
+    assert np.max(np.abs(np.expm1(f[near] - d[near]))) < 1e-3
+    # Truncation only removes mass: never above the direct value beyond the float32 exponent's
+    # rounding (documented < 1e-4 relative; e^-30 below the peak and further it loses more).
+    fin = ok & np.isfinite(f) & (d > d[ok].max() - 30)
+    assert np.all(f[fin] <= d[fin] + 1e-4 * np.abs(d[fin]))
+
+
+@pytest.mark.slow
+def test_selection_peak_memory_is_under_twice_the_cloud():
+    """A cold selection (projection, depth buffers, mixtures, threshold) on 3M points in 3 views
+    allocates at its peak less than twice the cloud's own size (issue 3: 1.88x measured here,
+    1.72x at 10M; at 1M fixed-size buffers, the grids and the product's scratch block, make it 2.2x)."""
+    import sys
+    import tracemalloc
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_selection import speed_scene
+
+    scene, strokes = speed_scene(3_000_000, seed=2)
+    cloud = scene.points.nbytes + scene.colors.nbytes
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        r = select_group(scene, strokes, estimate_normals=False)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert r.n_selected > 1000
+    assert peak < 2.0 * cloud, f"peak {peak / 2**20:.0f} MiB, cloud {cloud / 2**20:.0f} MiB"

@@ -49,6 +49,8 @@ selection threshold, which is how the whole selection stays exact and fast.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 #: Samples farther than REACH * sigma_max from a pixel are ignored by the near and grid evaluators.
@@ -218,30 +220,71 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     # Smaller tiles sum over smaller (T + 2R)^2 boxes but cost more Python steps: 0.75 R measured best.
     T = TILE_FRACTION * R
     origin = np.array([q[:, 0].min(), q[:, 1].min()])
-    tij = np.floor((q - origin) / T).astype(np.int64)
+    tij = np.floor((q - origin) / T).astype(np.int32)
     ntx = int(tij[:, 0].max()) + 1
-    key = tij[:, 1] * ntx + tij[:, 0]
+    key = tij[:, 1].astype(np.int64) * ntx + tij[:, 0]
+    if int(key.max()) < 65536:
+        key = key.astype(np.uint16)   # a 16-bit key sorts by radix: O(n), the same stable order
     order = np.argsort(key, kind="stable")
-    key_s = key[order]
-    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
-    ends = np.r_[starts[1:], len(key_s)]
+    key = key.take(order)
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], len(key)]
+    del key
     logw = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
     inv = 0.5 / sigma ** 2
-    res = np.empty(len(q))
-    # Each point's row [|y|^2, y_x, y_y, 1] with y relative to its own tile's centre (so float32
-    # keeps the exponent to < 1e-4 relative), for all points at once instead of tile by tile.
-    y = q - (origin + (tij + 0.5) * T)
+    # Everything in tile order from here: each tile's rows are one contiguous slice (no gather and
+    # scatter per tile), and the per-point temporaries are ~60 bytes (the 10M-point selection's
+    # peak memory is in this refinement).  Each point's row [|y|^2, y_x, y_y, 1] with y relative to
+    # its own tile's centre (so float32 keeps the exponent to < 1e-4 relative).
+    tij = tij.take(order, axis=0)
+    y = q.take(order, axis=0)
+    y -= origin + (tij + 0.5) * T
     A_all = np.empty((len(q), 4), np.float32)
     A_all[:, 0] = y[:, 0] ** 2 + y[:, 1] ** 2
     A_all[:, 1:3] = y
     A_all[:, 3] = 1.0
+    del y
+    res = np.empty(len(q))
     with _one_blas_thread():
-        _tiled_blocks(A_all, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
-    out[finite] = res
+        threads = min(EXACT_THREADS, len(starts) // 8)
+        if threads <= 1:
+            _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
+        else:
+            # Two halves of the tiles (equal rows) at once: the product, exp and row sums release
+            # the GIL, the per-tile Python steps interleave.  Same values: each row is written once.
+            cum = np.cumsum(ends - starts)
+            cuts = np.searchsorted(cum, cum[-1] * np.arange(1, threads) / threads) + 1
+            parts = np.split(np.arange(len(starts)), cuts)
+            pool = _pool(threads)
+            futs = [pool.submit(_tiled_blocks, A_all, tij, starts[k], ends[k], origin, T, R, mu, logw, inv,
+                                res, chunk_pairs) for k in parts[1:] if len(k)]
+            _tiled_blocks(A_all, tij, starts[parts[0]], ends[parts[0]], origin, T, R, mu, logw, inv, res,
+                          chunk_pairs)
+            for f in futs:
+                f.result()
+    del A_all
+    if isinstance(finite, slice):
+        out[order] = res
+    else:
+        out[finite.take(order)] = res
     return out
 
 
 _CONTROLLER = None
+_POOL = None
+#: Threads of log_mixture_tiled's exact pass (the selection's largest cost): measured on this
+#: 2-core machine, 1M points, 3 views' strokes new: 145 ms with one, 125 ms with two.  The GUI
+#: runs selections in a worker, so the second core is busy for tens of milliseconds at most.
+EXACT_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def _pool(threads: int):
+    global _POOL
+    if _POOL is None or _POOL._max_workers < threads - 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(max(1, threads - 1), thread_name_prefix="sketchfit-mixture")
+    return _POOL
 
 
 def _one_blas_thread():
@@ -260,62 +303,60 @@ def _one_blas_thread():
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
-def _tiled_blocks(A_all, tij, order, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
+def _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):
+    # Rows in tile order: tile k is rows [starts[k], ends[k]) of A_all, tij and res.
     import cv2
 
     # One scratch block for every product: a fresh (rows x K) array per tile costs page faults
     # on every call (tens of MB per selection).
     scratch = np.empty(chunk_pairs + 64 * len(mu), np.float32)
     for a, b in zip(starts, ends):
-        rows = order[a:b]
-        kx, ky = int(tij[rows[0], 0]), int(tij[rows[0], 1])
+        kx, ky = int(tij[a, 0]), int(tij[a, 1])
         c = origin + (np.array([kx, ky]) + 0.5) * T
         half = 0.5 * T + R
         sel = np.flatnonzero((np.abs(mu[:, 0] - c[0]) <= half) & (np.abs(mu[:, 1] - c[1]) <= half))
         if len(sel) == 0:
-            res[rows] = -np.inf
+            res[a:b] = -np.inf
             continue
         m = mu[sel] - c
         iv = inv[sel]
         # exponent_ij = logw_j - iv_j |y_i - m_j|^2 = [|y|^2, y_x, y_y, 1]_i . B_j
         B = np.stack([-iv, 2 * iv * m[:, 0], 2 * iv * m[:, 1],
                       logw[sel] - iv * (m[:, 0] ** 2 + m[:, 1] ** 2)]).astype(np.float32)
-        A = A_all.take(rows, axis=0)
+        A = A_all[a:b]
         step = max(64, chunk_pairs // len(sel))
-        for r0 in range(0, len(rows), step):
+        for r0 in range(0, b - a, step):
             # numpy's float32 product (OpenBLAS sgemm: 1.5 ns per pair here, against 2.6 for
             # cv2.gemm on these (rows x 4) x (4 x K) shapes), then OpenCV's SIMD exp (0.5 ns per
             # element, numpy's 3.4) and row reduction.
-            a = A[r0:r0 + step]
-            e = scratch[:len(a) * B.shape[1]].reshape(len(a), B.shape[1])
-            np.dot(a, B, out=e)
+            blk = A[r0:r0 + step]
+            e = scratch[:len(blk) * B.shape[1]].reshape(len(blk), B.shape[1])
+            np.dot(blk, B, out=e)
+            # Exponents below ~-87 (pairs 12+ sigma apart, in the boxes' corners) underflow exp
+            # into its slow path, 10-20x slower per element (measured): clamped at -80 (e^-80 =
+            # 2e-35, a normal float32) they add < 1e-30 per pair to sums that matter above e^-40.
+            cv2.max(e, -80.0, dst=e)
             cv2.exp(e, e)
             tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
             with np.errstate(divide="ignore"):
-                res[rows[r0:r0 + step]] = np.log(tot)
+                res[a + r0:a + r0 + len(tot)] = np.log(tot)
 
 
-def _remap_gather(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-    """Bilinear gather of ``grid`` at float coordinates (cell units) with cv2.remap."""
+def _remap_gather(grid: np.ndarray, mx: np.ndarray, my: np.ndarray, n: int, width: int = 1024) -> np.ndarray:
+    """Bilinear gather of ``grid`` at the first ``n`` float coordinates (cell units) of the padded
+    maps ``mx``, ``my`` (:func:`_remap_maps`) with cv2.remap; 0 outside the grid."""
     import cv2
 
-    n = len(gx)
-    width = 1024
-    rows = -(-n // width)
-    mx = np.full(rows * width, -2.0, dtype=np.float32)
-    my = np.full(rows * width, -2.0, dtype=np.float32)
-    mx[:n], my[:n] = gx, gy
-    out = np.empty(n, dtype=np.float32)
+    rows = len(mx) // width
+    out = np.empty(rows * width, dtype=np.float32)
     # cv2.remap wants fewer than 32767 rows per call.
     rmax = 32000
     for r0 in range(0, rows, rmax):
         r1 = min(rows, r0 + rmax)
-        res = cv2.remap(grid, mx[r0 * width:r1 * width].reshape(-1, width),
-                        my[r0 * width:r1 * width].reshape(-1, width), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).reshape(-1)
-        a, b = r0 * width, min(n, r1 * width)
-        out[a:b] = res[:b - a]
-    return out
+        cv2.remap(grid, mx[r0 * width:r1 * width].reshape(-1, width), my[r0 * width:r1 * width].reshape(-1, width),
+                  cv2.INTER_LINEAR, dst=out[r0 * width:r1 * width].reshape(-1, width),
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return out[:n]
 
 
 def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
@@ -356,6 +397,7 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     dens = np.zeros(n, dtype=np.float32)
     peak = 0.0
     finite = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])   # (all(axis=1) is slow on (n, 2))
+    finite_all = bool(finite.all())
     for s in np.unique(sigma):
         m = mu[sigma == s]
         h = s * cell_factor
@@ -392,20 +434,33 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
         # The discrete kernel sums to 1: divide by the cell area to get a density per pixel^2.
         grid *= np.float32(1.0 / (h * h))
         peak = max(peak, float(grid.max()))
-        ft = px.dtype.type
-        gx = (px[:, 0] - ft(lo[0])) * ft(1.0 / h)
-        gy = (px[:, 1] - ft(lo[1])) * ft(1.0 / h)
-        inside = finite & (gx >= 0) & (gx <= W - 1) & (gy >= 0) & (gy <= H - 1)
-        if not inside.all():
-            # Outside the grid the density is 0: a coordinate of -2 gathers only the zero border
-            # (one pass, instead of gathering the inside points and scattering them back).
-            gx[~inside] = -2.0
-            gy[~inside] = -2.0
-        if inside.any():
-            vals = _remap_gather(grid, gx, gy)
-            np.maximum(vals, 0, out=vals)
-            dens += vals
+        # Grid coordinates written straight into cv2.remap's padded maps.  Outside the grid the
+        # density is 0: remap's constant zero border gives exactly 0 a cell or more outside,
+        # and within the last cell it blends the edge values (e^-18 of the peak: the grid
+        # reaches ``reach`` sigma past every sample) with 0; non-finite pixels go to -2.
+        mx, my = _remap_maps(n)
+        gx, gy = mx[:n], my[:n]
+        np.subtract(px[:, 0], lo[0], out=gx, casting="unsafe")
+        gx *= np.float32(1.0 / h)
+        np.subtract(px[:, 1], lo[1], out=gy, casting="unsafe")
+        gy *= np.float32(1.0 / h)
+        if not finite_all:
+            gx[~finite] = -2.0
+            gy[~finite] = -2.0
+        vals = _remap_gather(grid, mx, my, n)
+        np.maximum(vals, 0, out=vals)
+        dens += vals
     return dens, peak
+
+
+def _remap_maps(n: int, width: int = 1024):
+    """Two float32 coordinate maps for :func:`_remap_gather` of ``n`` points, padded with -2."""
+    rows = -(-n // width)
+    mx = np.empty(rows * width, np.float32)
+    my = np.empty(rows * width, np.float32)
+    mx[n:] = -2.0
+    my[n:] = -2.0
+    return mx, my
 
 
 def log_mixture_fast(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,

@@ -81,9 +81,10 @@ import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.progress import report
-from sketchfit.selection.mixture import grid_density, log_mixture_direct, log_mixture_near, log_mixture_tiled
+from sketchfit.selection.mixture import (_one_blas_thread, grid_density, log_mixture_direct, log_mixture_near,
+                                        log_mixture_tiled)
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
-from sketchfit.selection.visibility import cloud_spacing, depth_buffer, project_points
+from sketchfit.selection.visibility import cloud_spacing, depth_buffer, flatnonzero32, project_points
 
 #: Fast path: per marked view, the score margin (natural log) inside which points are refined exactly.
 REFINE_MARGIN = float(np.log(1.5))
@@ -115,8 +116,10 @@ class SelectionResult:
     probability : (n,) float32
         The paper's p(z_k | Pi), normalised over the cloud (sums to 1), zero
         where a point is rejected outright (outside a marked image, no view sees it).
-    log_score : (n,) float64
+    log_score : (n,) float32
         Unnormalised log of the product of the per-view mixtures (-inf where rejected).
+        float32 (4 bytes per point of the result at 10M points): within 1e-6 relative of the
+        float64 sums the threshold is computed from.
     threshold : float
         The log_score threshold (log of the mean unnormalised probability).
     normals : (k, 3) float32
@@ -158,26 +161,146 @@ class SelectionResult:
 
 #: Side of the tiles (pixels) that order each view's points (SelectionContext.view_data).
 TILE = 32.0
+#: Pixels are stored as uint16 fixed-point offsets within their tile, in steps of
+#: TILE / 65535 px (SUB_SCALE steps per pixel, the whole uint16 range over a tile): the stored pixel
+#: is within TILE / 131070 = 2.4e-4 px of the projection, plus float32's rounding of the decoded
+#: value (3e-5 px at 500 px; float32 itself is within 6e-5 px at 1,600 px).  On a sigma = 8 px stroke
+#: that moves a log density by at most 2.7e-4 px * 4 sigma / sigma^2 = 1.4e-4 nats at the tube's
+#: reach: far inside the 1e-3 the fast path is held to.  4 bytes per point instead of float32's 8
+#: (the view arrays are most of the selection's memory).
+SUB_SCALE = 65535.0 / TILE
+_SUB_MAX = 65535
+
+
+def _encode_sub(pix: np.ndarray, tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
+    """(m, 2) uint16 offsets of pixels (m, 2) float within their tiles (tx, ty) (m,) int."""
+    sub = np.empty((len(pix), 2), np.uint16)
+    for c, t in ((0, tx), (1, ty)):
+        v = (pix[:, c] - t.astype(np.float32) * np.float32(TILE)) * np.float32(SUB_SCALE)
+        np.rint(v, out=v)
+        np.clip(v, 0, _SUB_MAX, out=v)
+        sub[:, c] = v
+    return sub
+
+
+def _decode_sub(sub: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(m, 2) float32 pixels from uint16 tile offsets (m, 2) and their tiles' origins (m, 2) float32."""
+    pix = np.multiply(sub, np.float32(1 / SUB_SCALE), dtype=np.float32)
+    pix += origin   # (whole (m, 2) arrays: column-wise passes are strided and 2x slower)
+    return pix
+
+
+def _tile_origins(tw: int, tiles: np.ndarray) -> np.ndarray:
+    """(k, 2) float32 pixel origins of tiles (k,) int (row-major, ``tw`` a row)."""
+    o = np.empty((len(tiles), 2), np.float32)
+    o[:, 0] = (tiles % tw) * TILE
+    o[:, 1] = (tiles // tw) * TILE
+    return o
 
 
 @dataclass
 class _ViewData:
     state: np.ndarray        # (n,) uint8: OUTSIDE, HIDDEN or SEEN
-    seen_idx: np.ndarray     # (m,) int32: the points the view sees, in tile order (see below)
-    seen_pix: np.ndarray     # (m, 2) float32 their pixels
-    outside_idx: np.ndarray  # (o,) int32: behind the camera or outside the image
+    idx: np.ndarray          # (m + h,) int32: the points the view sees, then those it hides, each in tile order
+    sub: np.ndarray          # (m + h, 2) uint16 their pixels, as offsets in their tiles (SUB_SCALE)
+    ns: int                  # m: the first ns entries are the seen points
     buffer: object = None
-    hidden_idx: np.ndarray = None   # (h,) int32, tile order: in the image but behind the depth buffer
-    hidden_pix: np.ndarray = None   # (h, 2) float32 their pixels
     # Tile order: sorted by the row-major tile (TILE pixels, ``tw`` tiles per row) of the pixel,
-    # then by point index; tile k's points are [seen_off[k], seen_off[k + 1]) (hidden_off likewise).
-    # So the points near a stroke are a few contiguous slices: O(points there), not O(cloud).
+    # then by point index; seen tile k's points are [seen_off[k], seen_off[k + 1]) and hidden tile
+    # k's are ns + [hidden_off[k], hidden_off[k + 1]).  So the points near a stroke are a few
+    # contiguous slices: O(points there), not O(cloud).
+    # 9 bytes per point in the image (index, pixel, state), 1 per point outside it.
     tw: int = 1
     seen_off: np.ndarray = None
     hidden_off: np.ndarray = None
 
+    @property
+    def seen_idx(self) -> np.ndarray:
+        """(m,) int32: the points the view sees, in tile order (a view of ``idx``)."""
+        return self.idx[:self.ns]
+
+    @property
+    def hidden_idx(self) -> np.ndarray:
+        """(h,) int32: the points in the image but behind the depth buffer, in tile order."""
+        return self.idx[self.ns:]
+
+    @property
+    def outside_idx(self) -> np.ndarray:
+        """(o,) int64: the points behind the camera or outside the image (derived, not stored)."""
+        return np.flatnonzero(self.state == OUTSIDE)
+
+    def _decode_all(self, sub, off):
+        counts = np.diff(off)
+        return _decode_sub(sub, np.repeat(_tile_origins(self.tw, np.arange(len(counts))), counts, axis=0))
+
+    @property
+    def seen_pix(self) -> np.ndarray:
+        """(m, 2) float32 pixels of ``seen_idx`` (decoded on each call: 8 bytes per point, transient)."""
+        return self._decode_all(self.sub[:self.ns], self.seen_off)
+
+    @property
+    def hidden_pix(self) -> np.ndarray:
+        """(h, 2) float32 pixels of ``hidden_idx`` (decoded on each call)."""
+        return self._decode_all(self.sub[self.ns:], self.hidden_off)
+
+    def pixels_at(self, pos: np.ndarray, tile: np.ndarray | None = None) -> np.ndarray:
+        """(k, 2) float32 pixels of the entries ``pos`` (k,) int of ``idx`` (any order), in
+        their tiles ``tile`` (k,) int when known."""
+        pos = np.asarray(pos)
+        if tile is None:
+            tile = np.empty(len(pos), np.int32)
+            s = pos < self.ns
+            ks, kh = np.flatnonzero(s), np.flatnonzero(~s)
+            # The tile of an entry: a binary search over ~2,000 tile offsets (int32: twice as fast).
+            tile[ks] = np.searchsorted(self.seen_off, pos.take(ks), side="right") - 1
+            tile[kh] = np.searchsorted(self.hidden_off, pos.take(kh) - self.ns, side="right") - 1
+        # (the two uint16 offsets as one uint32: a 1-D take is 2x faster than take(axis=0))
+        sub = self.sub.view(np.uint32).reshape(-1).take(pos).view(np.uint16).reshape(-1, 2)
+        return _decode_sub(sub, _tile_origins(self.tw, tile))
+
     def points_of(self, which: str):
         return (self.seen_idx, self.seen_pix) if which == "seen" else (self.hidden_idx, self.hidden_pix)
+
+    def box_positions(self, lo, hi, tiles: bool = False):
+        """The entries of ``idx`` (seen, then hidden) in the tiles that meet the pixel box [lo, hi].
+
+        Returns ``(pos, pix)``: (k,) int32 entries, ascending within the seen and within the
+        hidden ones; (k, 2) float32 their pixels; with ``tiles``, also (k,) uint16 (int32 for
+        more than 65,535 tiles) their tiles.
+        """
+        tw = self.tw
+        th = (len(self.seen_off) - 1) // tw
+        x0, y0 = max(0, int(np.floor(lo[0] / TILE))), max(0, int(np.floor(lo[1] / TILE)))
+        x1, y1 = min(tw - 1, int(np.floor(hi[0] / TILE))), min(th - 1, int(np.floor(hi[1] / TILE)))
+        empty = (np.zeros(0, np.int32), np.zeros((0, 2), np.float32)) + ((np.zeros(0, np.int32),) if tiles else ())
+        if x1 < x0 or y1 < y0:
+            return empty
+        # Vectorised over the box's tile rows: in each part (seen, hidden) row ty's tiles x0..x1 are
+        # one run [off[ty tw + x0], off[ty tw + x1 + 1]) of entries, in tile order.
+        flat = np.arange(y0, y1 + 1)[:, None] * tw + np.arange(x0, x1 + 2)[None, :]   # (ny, nx + 1)
+        origins = _tile_origins(tw, flat[:, :-1].ravel())
+        parts_p, parts_c, parts_s = [], [], []
+        for base, off in ((0, self.seen_off), (self.ns, self.hidden_off)):
+            o = off[flat]
+            parts_c.append(np.diff(o, axis=1).ravel())
+            lens = o[:, -1] - o[:, 0]
+            shift = o[:, 0] - (np.cumsum(lens) - lens)   # run start minus its place in the output
+            run = np.repeat((shift + base).astype(np.int32), lens)
+            run += np.arange(len(run), dtype=np.int32)
+            parts_p.append(run)
+            # The runs' pixels as slices (copies of contiguous memory, not a gather).
+            parts_s += [self.sub[base + a:base + b] for a, b in zip(o[:, 0].tolist(), o[:, -1].tolist()) if b > a]
+        pos = np.concatenate(parts_p)
+        if len(pos) == 0:
+            return empty
+        counts = np.concatenate(parts_c)
+        org = np.repeat(np.concatenate([origins, origins]), counts, axis=0)
+        pix = _decode_sub(np.concatenate(parts_s), org)
+        if not tiles:
+            return pos, pix
+        ids = flat[:, :-1].ravel()
+        ids = ids.astype(np.uint16 if len(self.seen_off) <= 65536 else np.int32)
+        return pos, pix, np.repeat(np.concatenate([ids, ids]), counts)
 
     def in_box(self, lo, hi):
         """The points (seen and hidden) in the tiles that meet the pixel box [lo, hi].
@@ -185,36 +308,66 @@ class _ViewData:
         Returns ``(idx, pix, seen)``: (m,) int32 point indices (no order), (m, 2) float32
         pixels, (m,) bool seen (else hidden).
         """
-        tw = self.tw
-        th = (len(self.seen_off) - 1) // tw
-        x0, y0 = max(0, int(np.floor(lo[0] / TILE))), max(0, int(np.floor(lo[1] / TILE)))
-        x1, y1 = min(tw - 1, int(np.floor(hi[0] / TILE))), min(th - 1, int(np.floor(hi[1] / TILE)))
-        parts_i, parts_p, parts_s = [], [], []
-        for flag, idx, pix, off in ((True, self.seen_idx, self.seen_pix, self.seen_off),
-                                    (False, self.hidden_idx, self.hidden_pix, self.hidden_off)):
-            for ty in range(y0, y1 + 1):
-                a, b = off[ty * tw + x0], off[ty * tw + x1 + 1]
-                if b > a:
-                    parts_i.append(idx[a:b])
-                    parts_p.append(pix[a:b])
-                    parts_s.append(np.full(b - a, flag))
-        if x1 < x0 or y1 < y0 or not parts_i:
-            return np.zeros(0, np.int32), np.zeros((0, 2), np.float32), np.zeros(0, bool)
-        return np.concatenate(parts_i), np.concatenate(parts_p), np.concatenate(parts_s)
+        pos, pix = self.box_positions(lo, hi)
+        return self.idx.take(pos), pix, pos < self.ns
 
 
-def _tile_order(pix: np.ndarray, width: int, height: int):
-    """Stable tile order of in-image pixels: (order (m,) int64, offsets (tiles + 1,) int64, tw)."""
+class _InReach:
+    """A view's points within reach of its strokes, with the grid pass's log density.
+
+    Positions into the view's arrays (:class:`_ViewData`) and tiles, not copies of indices and
+    pixels: 10 bytes a point instead of 17 (at 10M points these sets are ~8M entries over 3
+    views).  The tile (2 bytes) spares a binary search per pixel decoded (0.9 ms a view at 1M).
+    """
+
+    __slots__ = ("vd", "pos", "log", "tile")
+
+    def __init__(self, vd: _ViewData, pos: np.ndarray, log: np.ndarray, tile: np.ndarray):
+        self.vd, self.pos, self.log, self.tile = vd, pos, log, tile
+
+    def __len__(self) -> int:
+        return len(self.pos)
+
+    def idx(self, k=None) -> np.ndarray:
+        """(m,) int32 point indices (of the entries ``k`` of this set, or all)."""
+        return self.vd.idx.take(self.pos if k is None else self.pos.take(k))
+
+    def seen(self, k=None) -> np.ndarray:
+        """(m,) bool seen by the view (else hidden behind its depth buffer)."""
+        return (self.pos if k is None else self.pos.take(k)) < self.vd.ns
+
+    def pixels(self, k) -> np.ndarray:
+        """(len(k), 2) float32 pixels of the entries ``k``."""
+        return self.vd.pixels_at(self.pos.take(k), self.tile.take(k))
+
+
+def _tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk: int = 1 << 16):
+    """The points ``idx`` (m,) int32 of a view, in stable tile order, with their pixels encoded.
+
+    ``pix`` (n, 2) float32 are the pixels of all the cloud's points.  Returns ``(idx (m,) int32
+    sorted, sub (m, 2) uint16 their tile offsets (SUB_SCALE), offsets (tiles + 1,) int32, tw)``.
+    Keys and offsets are made in chunks: 6 bytes per point beside the sort's own 8.
+    """
     tile = TILE
     tw, th = int(np.ceil(width / tile)), int(np.ceil(height / tile))
     dt = np.uint16 if tw * th < 65536 else np.int32   # a 16-bit key sorts by radix: O(m)
-    tx = np.minimum((pix[:, 0] * np.float32(1 / tile)).astype(np.int32), tw - 1)
-    ty = np.minimum((pix[:, 1] * np.float32(1 / tile)).astype(np.int32), th - 1)
-    key = (ty * tw + tx).astype(dt)
-    del tx, ty
+    m = len(idx)
+    key = np.empty(m, dt)
+    sub = np.empty((m, 2), np.uint16)
+    inv = np.float32(1 / tile)
+    for a in range(0, m, chunk):
+        p = pix.take(idx[a:a + chunk], axis=0)
+        tx = np.minimum((p[:, 0] * inv).astype(np.int32), tw - 1)
+        ty = np.minimum((p[:, 1] * inv).astype(np.int32), th - 1)
+        key[a:a + chunk] = ty * tw + tx
+        sub[a:a + chunk] = _encode_sub(p, tx, ty)
     order = np.argsort(key, kind="stable")
     counts = np.bincount(key, minlength=tw * th)
-    return order, np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), tw
+    del key
+    idx = idx.take(order)
+    sub = sub.take(order, axis=0)
+    # int32 offsets (the entries < 2^31): pixels_at's binary search on them is twice as fast.
+    return idx, sub, np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), tw
 
 
 class SelectionContext:
@@ -223,9 +376,9 @@ class SelectionContext:
     The GUI keeps one while the user draws: re-selecting after a stroke on one
     view recomputes only that view's mixture; projections and depth buffers
     are computed once per view (and per ``visibility`` setting).  Memory per
-    used view: 1 byte per point plus 12 bytes per point in its image (int32 index
-    and pixel, stored in tile order), plus one shared 4-byte-per-point scratch
-    map (:meth:`slots`).
+    used view: 1 byte per point plus 8 bytes per point in its image (int32 index
+    and uint16 pixel offsets within its tile, stored in tile order), plus one
+    shared 4-byte-per-point scratch map (:meth:`slots`).
 
     Parameters
     ----------
@@ -280,18 +433,14 @@ class SelectionContext:
         state[seen] = SEEN
         del inimg, seen
         W, H = view.camera.width, view.camera.height
-        # int32 indices (n < 2^31) and float32 pixels: 12 bytes per point in the image.
-        idx = np.flatnonzero(state == SEEN).astype(np.int32)
-        o, s_off, tw = _tile_order(pix[idx], W, H)
-        idx = idx[o]
-        hid = np.flatnonzero(state == HIDDEN).astype(np.int32)
-        o, h_off, _ = _tile_order(pix[hid], W, H)
-        hid = hid[o]
-        del o
-        seen_pix, hid_pix = pix[idx], pix[hid]
+        # int32 indices (n < 2^31) and uint16 tile offsets: 8 bytes per point in the image.
+        idx, s_sub, s_off, tw = _tile_sorted(pix, flatnonzero32(state == SEEN), W, H)
+        hid, h_sub, h_off, _ = _tile_sorted(pix, flatnonzero32(state == HIDDEN), W, H)
         del pix
-        out = np.flatnonzero(state == OUTSIDE).astype(np.int32)
-        vd = _ViewData(state, idx, seen_pix, out, buf, hid, hid_pix, tw, s_off, h_off)
+        ns = len(idx)
+        idx, sub = np.concatenate([idx, hid]), np.concatenate([s_sub, h_sub])
+        del hid, s_sub, h_sub
+        vd = _ViewData(state, idx, sub, ns, buf, tw, s_off, h_off)
         self._views[key] = vd
         return vd
 
@@ -325,10 +474,9 @@ class SelectionContext:
 
         Returns
         -------
-        idx : (m,) int32 point indices with grid density > 0 (tile order, no duplicates)
-        pix : (m, 2) float32 their pixels
-        log_dens : (m,) float32 log of the grid density (per pixel^2)
-        seen : (m,) bool seen by the view (else hidden behind its depth buffer)
+        _InReach
+            The points with grid density > 0 (seen ones first, each part in tile order; no
+            duplicates) and their float32 log grid density (per pixel^2).
         """
         key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
         hit = self._mix.get(key)
@@ -339,20 +487,21 @@ class SelectionContext:
 
         r = REACH * float(sigma.max())
         lo, hi = mu.min(axis=0) - r, mu.max(axis=0) + r
-        idx, pix, seen = self.view_data(name, visibility).in_box(lo, hi)
-        if len(idx) == 0:
-            hit = (np.zeros(0, np.int32), np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, bool))
+        vd = self.view_data(name, visibility)
+        pos, pix, tile = vd.box_positions(lo, hi, tiles=True)
+        if len(pos) == 0:
+            hit = _InReach(vd, pos, np.zeros(0, np.float32), tile)
         else:
             # Points of the tiles beyond the grid get 0 and are dropped with the rest of the zeros.
             dens, _ = grid_density(pix, mu, sigma, (view.camera.width, view.camera.height))
-            pos = dens > 0
-            # (in_box's arrays are fresh: no copies when every point is in reach; the float32 log
-            # in OpenCV, a third of numpy's time)
-            if not pos.all():
+            del pix
+            keep = dens > 0
+            # (the float32 log in OpenCV, a third of numpy's time)
+            if not keep.all():
                 # take(), not boolean indexing: 8x faster on these unpredictable masks (measured)
-                k = np.flatnonzero(pos)
-                idx, pix, dens, seen = idx.take(k), pix.take(k, axis=0), dens.take(k), seen.take(k)
-            hit = (idx, pix, _log32(dens), seen)
+                k = np.flatnonzero(keep)
+                pos, dens, tile = pos.take(k), dens.take(k), tile.take(k)
+            hit = _InReach(vd, pos, _log32(dens), tile)
         # Keep a few recent mixtures (the live re-select touches one view at a time).
         if len(self._mix) > 32:
             self._mix.pop(next(iter(self._mix)))
@@ -360,9 +509,12 @@ class SelectionContext:
         return hit
 
     def exact_values(self, name: str, visibility: bool, mu: np.ndarray, sigma: np.ndarray,
-                     idx: np.ndarray, pix: np.ndarray) -> np.ndarray:
+                     idx: np.ndarray, pix) -> np.ndarray:
         """:func:`~sketchfit.selection.mixture.log_mixture_tiled` of one view's mixture at points
         ``idx`` (their pixels ``pix``), cached by the view and its strokes' Gaussians.
+
+        ``pix`` is (m, 2) float, or a callable ``pix(sel)`` giving the pixels of ``idx[sel]``
+        (``sel`` an index array, or None for all): then only the points the cache lacks are decoded.
 
         The live re-select after a stroke on one view needs the exact values of
         the other views' unchanged mixtures again, at nearly the same points:
@@ -372,34 +524,40 @@ class SelectionContext:
         key = (name, bool(visibility), mu.tobytes(), sigma.tobytes())
         idx = np.asarray(idx)
         hit = self._exact.get(key)
+        if not callable(pix):
+            arr = np.asarray(pix)
+            pix = (lambda sel: arr if sel is None else arr.take(sel, axis=0))
         if hit is None:   # (the common case after a new stroke: no lookups, no masks)
-            out = log_mixture_tiled(np.asarray(pix, np.float64), mu, sigma)
-            ki = idx.astype(np.int64)
-            o = np.argsort(ki)
+            out = log_mixture_tiled(pix(None), mu, sigma)
+            # Kept unsorted: sorted by index on the first lookup (the next stroke on another view),
+            # so a selection whose every view is new pays no sort.
             with self._lock:
                 while len(self._exact) > 32:
                     self._exact.pop(next(iter(self._exact)))
-                self._exact[key] = (ki[o], out[o])
+                self._exact[key] = (idx.astype(np.int32), out, False)   # (n < 2^31; 4 bytes a key)
             return out
+        known, vals, is_sorted = hit
+        if not is_sorted:
+            o = np.argsort(known, kind="stable")
+            known, vals = known.take(o), vals.take(o)
         out = np.empty(len(idx))
         miss = np.ones(len(idx), bool)
-        if len(hit[0]):
-            known, vals = hit
+        if len(known):
             j = np.minimum(np.searchsorted(known, idx), len(known) - 1)
             found = known[j] == idx
             out[found] = vals[j[found]]
             miss = ~found
         if miss.any():
-            fresh = log_mixture_tiled(np.asarray(pix)[miss].astype(np.float64), mu, sigma)
+            fresh = log_mixture_tiled(pix(np.flatnonzero(miss)), mu, sigma)
             out[miss] = fresh
-            ki = idx[miss].astype(np.int64)
-            if hit is not None:
-                ki, fresh = np.concatenate([hit[0], ki]), np.concatenate([hit[1], fresh])
+            ki = np.concatenate([known, idx[miss].astype(np.int32)])
+            fresh = np.concatenate([vals, fresh])
             o = np.argsort(ki, kind="stable")
-            with self._lock:
-                while len(self._exact) > 32:
-                    self._exact.pop(next(iter(self._exact)))
-                self._exact[key] = (ki[o], fresh[o])
+            known, vals = ki.take(o), fresh.take(o)
+        with self._lock:
+            while len(self._exact) > 32:
+                self._exact.pop(next(iter(self._exact)))
+            self._exact[key] = (known, vals, True)
         return out
 
     def normals_of(self, idx: np.ndarray) -> np.ndarray | None:
@@ -462,12 +620,12 @@ def _logsumexp(x: np.ndarray) -> float:
     if len(fin) == 0:
         return -np.inf
     m = float(fin.max())
-    return m + float(np.log(np.exp(fin - m).sum()))
+    return m + float(np.log(np.exp(fin.astype(np.float64, copy=False) - m).sum()))
 
 
 def _empty(n, views, mode, reason, timings) -> SelectionResult:
     return SelectionResult(np.zeros(n, bool), np.zeros(0, np.int64), np.zeros(n, np.float32),
-                           np.full(n, -np.inf), float("inf"), np.zeros((0, 3), np.float32),
+                           np.full(n, -np.inf, np.float32), float("inf"), np.zeros((0, 3), np.float32),
                            views, mode, False, reason, timings)
 
 
@@ -478,9 +636,35 @@ def view_reference(mu: np.ndarray, sigma: np.ndarray) -> float:
     straight stroke scores about this; 2.5 sigma off it, 3.1 nats less), and
     the value a point hidden in the view takes (see :func:`tube_scores`).
     """
+    import cv2
+
     step = max(1, len(mu) // 256)   # the median of a few hundred samples is plenty
-    # The direct formula (the reference itself): 256 x K pairs cost less than the near sum's hashing.
-    return float(np.median(log_mixture_direct(mu[::step], mu, sigma)))
+    q = np.asarray(mu[::step], np.float64)
+    mu = np.asarray(mu, np.float64)
+    sigma = np.broadcast_to(np.asarray(sigma, np.float64), (len(mu),))
+    # The paper's formula, untruncated, as one dense block: the exponent is affine in
+    # [|y|^2, y_x, y_y, 1] (as in log_mixture_tiled), one float32 product on coordinates centred
+    # on the strokes, then OpenCV's exp and row sums.  With |y| up to ~500 px the float32
+    # exponent is within ~2e-4 nats; the median is a scale, not a probability.  Every sample
+    # is one of the Gaussians' centres, so each row has a term near exp(logw) (no underflow).
+    # (log_mixture_direct's float64 loop took 8.5 ms a view here, this 1.)
+    c = mu.mean(axis=0)
+    q, m = q - c, mu - c
+    inv = 0.5 / sigma ** 2
+    logw = -np.log(len(mu)) - np.log(2 * np.pi) - 2 * np.log(sigma)
+    A = np.empty((len(q), 4), np.float32)
+    A[:, 0] = (q * q).sum(axis=1)
+    A[:, 1:3] = q
+    A[:, 3] = 1.0
+    B = np.stack([-inv, 2 * inv * m[:, 0], 2 * inv * m[:, 1], logw - inv * (m * m).sum(axis=1)]).astype(np.float32)
+    with _one_blas_thread():
+        e = A @ B
+    # Far pairs' exponents (thousands of nats down) underflow exp into its slow path (measured 10x
+    # slower): clamped at -80 (e^-80 = 2e-35, a normal float32) they add < 1e-28 of the sum.
+    np.maximum(e, np.float32(-80.0), out=e)
+    cv2.exp(e, e)
+    tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
+    return float(np.median(np.log(tot)))
 
 
 def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="fast",
@@ -511,7 +695,7 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
 
     Returns
     -------
-    log_score : (n,) float64
+    log_score : (n,) float32
     threshold : float
         log(C / N): the log of the mean unnormalised probability.
     info : dict
@@ -546,7 +730,10 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         score[n_seen == 0] = -np.inf
         if agree > 0:
             score[n_under < agree] = -np.inf
-        return score, _logsumexp(score) - np.log(n), {"states": states, "n_refined": 0, "reference": ref}
+        lse = _logsumexp(score)
+        return (score.astype(np.float32), lse - np.log(n),
+                {"states": states, "n_refined": 0, "reference": ref, "lse": lse,
+                 "finite": np.flatnonzero(np.isfinite(score))})
 
     # Fast.  A point's score is finite only if every marked view contributes a finite term, so the
     # candidates are the intersection over the views of the points within reach of that view's
@@ -561,7 +748,11 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
         dens_of[name] = ctx.view_density(name, *gauss[name], visibility)
     nv = len(names)
-    slot = ctx.slots()
+    # The cloud-sized result doubles as the point -> slot scratch map while the candidates are
+    # found (its int32 view; -1: no slot): one such array at the 10M-point peak instead of two.
+    score = np.empty(n, np.float32)
+    slot = score.view(np.int32)
+    slot.fill(-1)
     where = {}
     if hidden == "density" and not outside_neutral and nv < 255:   # (byte counters below)
         # Candidates: the points within reach of every view's strokes.  Intersected through the view
@@ -570,8 +761,8 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         # view's size, not the cloud's), so per view this is one gather over its points instead of a
         # count over the cloud and two scatters (measured 2-3x less time at 1M points, 4 views).
         # The agreement test then runs on the candidates (n_under_hi below).
-        first = min(names, key=lambda nm: len(dens_of[nm][0]))
-        idx0 = dens_of[first][0]
+        first = min(names, key=lambda nm: len(dens_of[nm]))
+        idx0 = dens_of[first].idx()
         slot[idx0] = np.arange(len(idx0), dtype=np.int32)
         hits = np.zeros(len(idx0), np.uint16)
         # Views that may see the point under the tube within the grid's error (as n_under_hi below):
@@ -579,8 +770,8 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         agr = np.zeros(len(idx0), np.uint16)
 
         def may_agree(name):
-            _, _, lg, seen = dens_of[name]
-            return seen & (lg >= np.float32(under_min[name] - margin))
+            d = dens_of[name]
+            return d.seen() & (d.log >= np.float32(under_min[name] - margin))
 
         if agree > 0:
             agr += may_agree(first)
@@ -588,7 +779,7 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         for name in names:
             if name == first:
                 continue
-            p0 = slot[dens_of[name][0]]
+            p0 = slot[dens_of[name].idx()]
             k = np.flatnonzero(p0 >= 0)
             at = p0[k].astype(np.intp)   # converted once: numpy converts int32 indices on every use
             pv = np.full(len(idx0), -1, np.int32)
@@ -600,19 +791,21 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
             if agree > 0:
                 term += may_agree(name)[k].astype(np.uint16) << 8
             hits[at] += term
-        slot[idx0] = -1
+            del p0, k, at, pv, term
         agr += hits >> 8
         sel0 = np.flatnonzero(((hits & 0xFF) == nv - 1) & (agr >= agree))
-        cand = idx0[sel0].astype(np.int64)
+        cand = idx0[sel0]
         where[first] = sel0.astype(np.int32)
         for name, pv in pos_of.items():
             where[name] = pv[sel0]
+        del hits, agr, pos_of, sel0, idx0   # (m0-sized: a third of the 10M-point peak)
     else:
         big = nv >= 15
         count = np.zeros(n, np.uint16 if big else np.uint8)
         shift = 8 if big else 4
         for name in names:
-            idx, _, lg, seen = dens_of[name]
+            d = dens_of[name]
+            idx, lg, seen = d.idx(), d.log, d.seen()
             vd = ctx.view_data(name, visibility)
             term = np.ones(len(idx), count.dtype) if hidden == "density" else seen.astype(count.dtype)
             if agree > 0:
@@ -630,25 +823,27 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
             cand = np.flatnonzero(count == nv)
         del count
         for name in names:
-            idx = dens_of[name][0]
+            idx = dens_of[name].idx()
             # Position of each candidate in the view's arrays (-1: not there), via a point -> slot map.
             slot[idx] = np.arange(len(idx), dtype=np.int32)
             where[name] = slot[cand]
             slot[idx] = -1
     m = len(cand)
-    approx = np.zeros(m)
+    # float32 like the grid values it sums (the exact refinement below is float64): the
+    # candidates' arrays are a good part of the 10M-point peak.
+    approx = np.zeros(m, np.float32)
     n_seen = np.zeros(m, np.uint8)
     n_under = np.zeros(m, np.uint8)      # views seeing the point under the tube, on the grid values
     n_under_hi = np.zeros(m, np.uint8)   # ... that could see it so within the grid's error
     for name in names:
-        idx, _, lg, seen = dens_of[name]
+        d = dens_of[name]
         pos = where[name]
         # Index arrays and take() throughout: boolean-mask indexing is several times slower on
         # these unpredictable masks (measured 8x on 700k elements).
         kh = np.flatnonzero(pos >= 0)                  # candidates in this view's arrays
         ph = pos.take(kh)
-        sh = seen.take(ph)
-        lgh = lg.take(ph)
+        sh = d.seen(ph)
+        lgh = d.log.take(ph)
         if hidden == "density":
             approx[kh] += lgh
         else:
@@ -662,8 +857,9 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         n_seen[k] += 1
         n_under[k[lv_s >= under_min[name]]] += 1
         n_under_hi[k[lv_s >= under_min[name] - margin]] += 1
+    del kh, ph, sh, lgh, k, lv_s
     approx[n_seen == 0] = -np.inf
-    sc = approx.copy()
+    sc = approx.astype(np.float64)
     if agree > 0:
         sc[n_under < agree] = -np.inf
     # Refine exactly (log_mixture_tiled) every point whose score may reach the threshold within the
@@ -672,6 +868,7 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     could = np.isfinite(approx)
     if agree > 0:
         could &= n_under_hi >= agree
+    del n_seen, n_under, n_under_hi
     n_refined = 0
     refined = np.zeros(m, bool)
     band = margin * len(names)
@@ -683,14 +880,16 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         new = np.zeros(len(todo))
         und = np.zeros(len(todo), np.uint8)
         for name in names:
-            idx, pix, _, seen = dens_of[name]
+            d = dens_of[name]
             mu, sig = gauss[name]
             pos = where[name].take(todo)
             kh = np.flatnonzero(pos >= 0)
             ph = pos.take(kh)
-            sh = seen.take(ph)
+            sh = d.seen(ph)
             ku, pu = (kh, ph) if hidden == "density" else (kh[sh], ph[sh])
-            lv = ctx.exact_values(name, visibility, mu, sig, idx.take(pu), pix.take(pu, axis=0))
+            # Pixels are decoded only for the points the exact cache does not hold.
+            lv = ctx.exact_values(name, visibility, mu, sig, d.idx(pu),
+                                  lambda sel, d=d, pu=pu: d.pixels(pu if sel is None else pu.take(sel)))
             new[ku] += lv
             if hidden != "density" and hid[name] != 0.0:
                 miss = np.ones(len(todo), bool)
@@ -703,11 +902,16 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
         sc[todo] = new
         refined[todo] = True
         n_refined += len(todo)
-    score = np.full(n, -np.inf)
+        del todo, new, und
+    lse = _logsumexp(sc)
+    threshold = lse - np.log(n)
+    # The candidates' working arrays go before the cloud-sized result is made (the peak of a
+    # 10M-point selection is here).
+    del approx, could, refined, where, dens_of
+    score.fill(-np.inf)
     score[cand] = sc
-    threshold = _logsumexp(sc) - np.log(n)
     return score, threshold, {"states": states, "n_refined": n_refined, "reference": ref,
-                              "n_candidates": m}
+                              "n_candidates": m, "lse": lse, "finite": cand[np.isfinite(sc)]}
 
 
 def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True, method: str = "fast",
@@ -800,7 +1004,7 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
                                          outside_neutral=False, agree=int(agree),
                                          hidden=hidden if visibility else "one", progress=progress)
     n = ctx.n
-    mask = np.isfinite(score) & (score > threshold)
+    mask = score > threshold   # (-inf never is)
     timings["score"] = time.perf_counter() - t1
     if mode == "region" and mask.any():
         from sketchfit.selection.region import grow_region
@@ -836,9 +1040,9 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         r = _empty(n, names, mode, reason, timings)
         r.log_score, r.threshold = score, threshold
         return r
-    lse = _logsumexp(score)
+    # Normalised over the cloud: the finite scores are the candidates' (tube_scores' "finite").
+    lse, fin = info["lse"], info["finite"]
     prob = np.zeros(n, np.float32)
-    fin = np.isfinite(score)
     prob[fin] = np.exp(score[fin] - lse)
     if mode == "region" or refinement.get("ok"):
         # Points the region or the refinement adds score below the threshold (or -inf, unseen):
