@@ -119,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--no-close", action="store_true", help="skip the closure (no closed.ply)")
     s.add_argument("--depth", type=int, default=None, help="Poisson depth (default: see closure)")
+    s.add_argument("--texture", choices=["obj", "glb"], default=None,
+                   help="also write the closed mesh with a texture baked from the photos: "
+                        "closed.obj + closed.mtl + closed.png, or closed.glb")
+    s.add_argument("--texture-size", type=int, default=None, help="texture side in pixels (default 2048)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_fit)
 

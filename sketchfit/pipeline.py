@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sketchfit.errors import InputError
+from sketchfit.errors import Cancelled, InputError
 from sketchfit.fitting import CURVE_KINDS, KIND_GROUPS, WHOLE_SURFACE_KINDS, FitResult, fit_curves, fit_surface
 from sketchfit.progress import Progress, report
 
@@ -189,8 +189,14 @@ def build_report(session, results: list[FitResult], closed=None, timings: dict |
 
 
 def export_results(out_dir, session, results: list[FitResult], closed=None, timings: dict | None = None,
-                   scene=None, colour_primitives: bool = True) -> dict:
+                   scene=None, colour_primitives: bool = True, texture: str | None = None,
+                   texture_size: int | None = None, progress: Progress | None = None) -> dict:
     """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then move).
+
+    ``texture`` ("obj" or "glb", an extension of FORMATS.md): also the closed mesh with a texture
+    baked from the photos, ``closed.obj`` (+ ``closed.mtl``, ``closed.png``) or ``closed.glb``
+    (:func:`sketchfit.closure.texture.export_textured`).  If that fails, everything else is still
+    written and ``report["closed"]["texture_error"]`` says why.
 
     Returns the report dict that was written.
     """
@@ -198,6 +204,8 @@ def export_results(out_dir, session, results: list[FitResult], closed=None, timi
     from sketchfit.io.ply import write_mesh_ply
 
     rep = build_report(session, results, closed, timings)
+    if texture not in (None, "obj", "glb"):
+        raise InputError(None, f"unknown texture format {texture!r} (obj or glb)", "texture")
     with atomic_dir(Path(out_dir)) as tmp:
         tmp = Path(tmp)
         (tmp / "primitives").mkdir(parents=True, exist_ok=True)
@@ -215,8 +223,28 @@ def export_results(out_dir, session, results: list[FitResult], closed=None, timi
             write_mesh_ply(tmp / "primitives" / primitive_file_name(i, p.kind), r.mesh, colors=cols)
         if closed is not None and closed:
             write_mesh_ply(tmp / "closed.ply", closed.mesh)
+            if texture and scene is not None:
+                _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress)
         (tmp / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     return rep
+
+
+def _export_texture(folder: Path, mesh, scene, fmt: str, size: int | None, rep: dict, progress) -> None:
+    """The textured closed mesh into ``folder``; records the files (or the error) and time in ``rep``."""
+    from sketchfit.closure.texture import DEFAULT_TEXTURE_SIZE, export_textured
+
+    t0 = time.perf_counter()
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    vc = np.asarray(vc)[:, :3] if vc is not None and len(vc) == len(mesh.vertices) else None
+    try:
+        files = export_textured(folder / f"closed.{fmt}", mesh, scene, texture_size=size or DEFAULT_TEXTURE_SIZE,
+                                vertex_colours=vc, progress=progress)
+        rep["closed"]["texture"] = [f.name for f in files]
+    except Cancelled:
+        raise
+    except Exception as e:  # the geometry and the report are still written
+        rep["closed"]["texture_error"] = f"{type(e).__name__}: {e}"
+    rep["timings_s"]["texture"] = round(time.perf_counter() - t0, 4)
 
 
 @dataclass
@@ -287,7 +315,13 @@ def run_fit(args) -> int:
     finally:
         prog.close()
     timings = {"load": t_load, **run.timings}
-    rep = export_results(args.out, session, run.results, run.closed, timings, scene=scene)
+    texture = getattr(args, "texture", None)
+    prog = TqdmProgress("texture", disable=True if getattr(args, "quiet", False) or not texture else None)
+    try:
+        rep = export_results(args.out, session, run.results, run.closed, timings, scene=scene, texture=texture,
+                             texture_size=getattr(args, "texture_size", None), progress=prog)
+    finally:
+        prog.close()
     failed = [(i, r) for i, r in enumerate(run.results) if not r]
     for i, r in enumerate(run.results):
         if r:
@@ -301,6 +335,10 @@ def run_fit(args) -> int:
         # FORMATS.md knows 0 and 2: a primitive that cannot be fitted from the strokes given is bad input.
         return 2
     if run.closed is not None and not run.closed:
+        return 2
+    if rep.get("closed", {}).get("texture_error"):
+        print(f"sketchfit: error: texture: {rep['closed']['texture_error']} (everything else was written)",
+              file=sys.stderr)
         return 2
     print(f"wrote {args.out} ({len(run.results)} primitives"
           f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",

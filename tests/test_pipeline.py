@@ -66,3 +66,51 @@ def test_fit_matches_ground_truth(fitted, truth):
     t_ell = next(p for p in truth["primitives"] if p["kind"] == "ellipsoid")["params"]
     ell = by_kind["ellipsoid"]["params"]
     assert np.linalg.norm(np.asarray(ell["center"]) - t_ell["center"]) < 0.1 * max(t_ell["radii"])
+
+
+@pytest.mark.slow
+def test_fit_texture_obj_agrees_with_the_vertex_colours(tmp_path):
+    """`fit --texture obj`: closed.obj/.mtl/.png beside closed.ply, listed in report.json; the
+    texture looked up at the mesh's vertices agrees with closed.ply's photo colours."""
+    import trimesh
+
+    from sketchfit.closure.texture import sample_texture
+
+    out = tmp_path / "out"
+    code = main(["fit", str(EXAMPLE), str(EXAMPLE / "session.json"), "--out", str(out), "--depth", "7",
+                 "--texture", "obj", "--texture-size", "512", "--quiet"])
+    assert code == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["closed"]["texture"] == ["closed.obj", "closed.mtl", "closed.png"]
+    assert "texture" in rep["timings_s"]
+    ply = read_ply(out / "closed.ply")
+    tm = trimesh.load(out / "closed.obj", process=False)
+    assert len(tm.faces) == len(ply.faces)
+    img = np.asarray(tm.visual.material.image.convert("RGB"))
+    assert img.shape == (512, 512, 3)
+    # Vertex by vertex: the OBJ's vertices are the PLY's, split at the atlas seams.
+    from scipy.spatial import cKDTree
+
+    d, nb = cKDTree(ply.points).query(np.asarray(tm.vertices))
+    assert d.max() < 1e-5
+    looked_up = sample_texture(img, np.asarray(tm.visual.uv))[:, :3]
+    err = np.abs(looked_up - ply.colors[nb, :3].astype(np.float32)).mean()
+    assert err < 10, err
+
+
+def test_fit_texture_failure_keeps_the_rest(tmp_path, monkeypatch, capsys):
+    """A failing texture bake leaves closed.ply and report.json written (with the error), exit 2."""
+    import sketchfit.closure.texture as tex
+
+    def boom(*a, **k):
+        raise RuntimeError("no atlas today")
+
+    monkeypatch.setattr(tex, "export_textured", boom)
+    out = tmp_path / "out"
+    code = main(["fit", str(EXAMPLE), str(EXAMPLE / "session.json"), "--out", str(out), "--depth", "6",
+                 "--texture", "glb", "--quiet"])
+    assert code == 2
+    assert "no atlas today" in capsys.readouterr().err
+    rep = json.loads((out / "report.json").read_text())
+    assert "no atlas today" in rep["closed"]["texture_error"]
+    assert (out / "closed.ply").is_file() and not (out / "closed.glb").exists()

@@ -120,7 +120,8 @@ def view_weights(view, points: np.ndarray, normals: np.ndarray | None, min_cos: 
 
 def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, mode: str = "blend",
                 max_views: int | None = None, min_cos: float = 0.1, outlier: float = 30.0,
-                occlusion: bool = True, progress: Progress | None = None) -> np.ndarray:
+                occlusion: bool = True, progress: Progress | None = None, points: np.ndarray | None = None,
+                return_seen: bool = False, fill_unseen: bool = True):
     """Per-vertex colours from the photos that see each vertex.
 
     Parameters
@@ -145,15 +146,30 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
     occlusion : bool
         Test occlusion (ray casts / z-buffer); False uses every facing, in-image view.
     progress : Progress, optional
+    points : (m, 3) float, optional
+        Colour these points instead of the mesh's vertices (texel centres of a texture atlas,
+        :mod:`sketchfit.closure.texture`); they must lie on the mesh, which stays the occluder.
+        ``normals`` is then required, (m, 3).
+    return_seen : bool
+        Also return which points a photo sees (the others took the nearest seen point's colour).
+    fill_unseen : bool
+        False leaves the points no photo sees black instead (for a caller with a better fall-back,
+        which then needs ``return_seen``; the nearest-neighbour search is skipped).
 
     Returns
     -------
-    (n, 3) uint8 RGB per vertex.
+    (n, 3) uint8 RGB per vertex (or per point of ``points``); with ``return_seen`` a tuple
+    ``(colours, seen)``, ``seen`` (n,) bool.
     """
     if mode not in ("blend", "frontal"):
         raise ValueError(f"mode must be 'blend' or 'frontal', got {mode!r}")
     is_mesh = hasattr(mesh_or_vertices, "faces")
-    if is_mesh:
+    if points is not None:
+        # Free points on the mesh's surface, the mesh as occluder: the texture baker's case.
+        if not is_mesh or normals is None:
+            raise ValueError("points= needs a mesh (the occluder) and their normals")
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+    elif is_mesh:
         pts = np.asarray(mesh_or_vertices.vertices, np.float64)
         if normals is None and len(mesh_or_vertices.faces):
             normals = np.asarray(mesh_or_vertices.vertex_normals, np.float64)
@@ -164,7 +180,7 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
         normals = np.asarray(normals, np.float64)
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     if n == 0:
-        return np.zeros((0, 3), np.uint8)
+        return (np.zeros((0, 3), np.uint8), np.zeros(0, bool)) if return_seen else np.zeros((0, 3), np.uint8)
     K = 1 if mode == "frontal" else int(max_views or 6)
     views = list(scene.views)
     V = len(views)
@@ -228,7 +244,7 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
         colours[seen] = np.where((tot > 0)[:, None], mean, med)
     out = np.clip(np.rint(colours), 0, 255).astype(np.uint8)
     unseen = ~seen
-    if unseen.any():
+    if unseen.any() and fill_unseen:
         from scipy.spatial import cKDTree
 
         if seen.any():
@@ -240,4 +256,4 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
         else:
             out[unseen] = 128
     report(progress, 1.0, f"colour: {int(seen.sum())} of {n} vertices seen")
-    return out
+    return (out, seen) if return_seen else out
