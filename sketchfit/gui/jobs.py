@@ -230,6 +230,18 @@ def export(out_dir, session: Session, results, closed=None, scene=None, progress
     return out_dir
 
 
+def export_textured(path, mesh, scene, texture_size=None, progress=None):
+    """The closed mesh with a texture baked from the photos, written to ``path`` (.glb / .obj,
+    atomically); returns the files written."""
+    from sketchfit.closure.texture import DEFAULT_TEXTURE_SIZE
+    from sketchfit.closure.texture import export_textured as _export
+
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    vc = np.asarray(vc)[:, :3] if vc is not None and len(vc) == len(mesh.vertices) else None
+    return _export(Path(path), mesh, scene, texture_size=int(texture_size or DEFAULT_TEXTURE_SIZE),
+                   vertex_colours=vc, progress=progress)
+
+
 def reconstruct(photos_dir, out_dir, progress=None):
     """Structure from motion from ``photos_dir`` into the scene folder ``out_dir`` (a ReconstructResult).
 

@@ -125,6 +125,14 @@ class Prompts:
     def export_dir(self, suggestion: str) -> str | None:
         return QFileDialog.getExistingDirectory(self.window, "Export to a folder", suggestion) or None
 
+    def textured_path(self, suggestion: str) -> str | None:
+        """Where to write the textured closed mesh (.glb, or .obj with .mtl and .png beside it)."""
+        path, flt = QFileDialog.getSaveFileName(self.window, "Export the textured mesh", suggestion,
+                                                "glTF binary (*.glb);;Wavefront OBJ (*.obj)")
+        if path and Path(path).suffix.lower() not in (".glb", ".obj"):
+            path += ".obj" if "obj" in flt else ".glb"
+        return path or None
+
     def photos_dir(self) -> str | None:
         """The folder of photos to reconstruct from."""
         return QFileDialog.getExistingDirectory(self.window, "Reconstruct from a folder of photos") or None
@@ -325,6 +333,8 @@ class MainWindow(QMainWindow):
         self.act_save_as = A("Save &As…", self.save_as, "Ctrl+Shift+S", "Save the session to a new file")
         self.act_export = A("&Export…", self.export_dialog, "Ctrl+E",
                             "Write the meshes and report.json to a folder")
+        self.act_export_textured = A("Export &Textured Mesh…", self.export_textured_dialog, "Ctrl+Shift+E",
+                                     "The closed mesh with a texture baked from the photos (.glb or .obj)")
         self.act_reconstruct = A("&Reconstruct from Photos…", self.reconstruct_dialog, None,
                                  "Structure from motion: a new scene from a folder of photos")
         self.act_densify = A("&Densify Scene", self.densify, None,
@@ -373,7 +383,8 @@ class MainWindow(QMainWindow):
         mb = self.menuBar()
         m = mb.addMenu("&File")
         for a in (self.act_open, self.act_open_folder, None, self.act_reconstruct, self.act_densify, None,
-                  self.act_save, self.act_save_as, None, self.act_export, None, self.act_quit):
+                  self.act_save, self.act_save_as, None, self.act_export, self.act_export_textured, None,
+                  self.act_quit):
             m.addSeparator() if a is None else m.addAction(a)
         m = mb.addMenu("&Edit")
         for a in (self.act_undo, self.act_redo, None, self.act_pen, self.act_eraser, self.act_thinner,
@@ -489,6 +500,8 @@ class MainWindow(QMainWindow):
             a.setEnabled(has_scene)
         self.act_close_mesh.setEnabled(has_scene and "close" not in self._tasks
                                        and any(p.result is not None and p.result.ok for p in s.primitives))
+        self.act_export_textured.setEnabled(has_scene and self.closed_result is not None
+                                            and "texture" not in self._tasks)
         self.act_reconstruct.setEnabled("reconstruct" not in self._tasks)
         self.act_densify.setEnabled(has_scene and "densify" not in self._tasks)
 
@@ -1172,6 +1185,34 @@ class MainWindow(QMainWindow):
                                            self.export_done.emit("")))
         task.done.connect(lambda: self._set_running("export", None))
         return task
+
+    def export_textured_dialog(self) -> None:
+        """File > Export Textured Mesh: pick a .glb or .obj, then bake and write in a worker."""
+        if self.closed_result is None:
+            self.statusBar().showMessage("Close the primitives first (Fit > Close Mesh)", 5000)
+            return
+        base = str(self.scene_path / "out" / "closed.glb") if self.scene_path else "closed.glb"
+        path = self.prompts.textured_path(base)
+        if path:
+            self.export_textured_to(path)
+
+    def export_textured_to(self, path):
+        """Bake the closed mesh's texture from the photos and write ``path`` (.glb / .obj), with the
+        progress bar and Cancel; the files appear only when all of them are complete."""
+        if self.scene is None or self.closed_result is None or "texture" in self._tasks:
+            return None
+        path = Path(path)
+
+        def done(res):
+            if isinstance(res, BaseException):
+                self._long_failed("Texture export", res)
+                self.export_done.emit("")
+                return
+            self.statusBar().showMessage(f"Exported {', '.join(p.name for p in res)} to {path.parent}", 8000)
+            self.export_done.emit(str(path))
+
+        return self._start_long("texture", "Baking the texture", jobs.export_textured, path,
+                                self.closed_result.mesh, self.scene, on_result=done)
 
     # ================================================================== photos to a scene
 

@@ -201,3 +201,19 @@ def test_close_cancel_and_export(qtbot, window, scene_dir, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert rep["closed"]["faces"] == len(closed.mesh.faces)
     assert (out / "closed.ply").is_file()
+    # File > Export Textured Mesh: a .glb baked from the photos, in a worker with the progress bar.
+    assert w.act_export_textured.isEnabled()
+    glb = tmp_path / "textured" / "closed.glb"
+    glb.parent.mkdir()
+    with qtbot.waitSignal(w.export_done, timeout=300_000) as sig:
+        w.export_textured_to(glb)
+        assert w.progress_bar.isVisibleTo(w)
+    assert sig.args[0] == str(glb), w.statusBar().currentMessage()
+    import trimesh
+
+    tm = trimesh.load(glb)
+    g = next(iter(tm.geometry.values()))
+    assert len(g.faces) == len(closed.mesh.faces) and g.visual.uv.shape[0] >= len(closed.mesh.vertices)
+    assert g.visual.material.baseColorTexture.size == (2048, 2048)
+    wait_idle(qtbot, w)
+    shoot(w, "07_textured_exported")
