@@ -50,6 +50,7 @@ selection threshold, which is how the whole selection stays exact and fast.
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
@@ -247,21 +248,13 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     res = np.empty(len(q))
     with _one_blas_thread():
         threads = min(EXACT_THREADS, len(starts) // 8)
-        if threads <= 1:
-            _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs)
-        else:
-            # Two halves of the tiles (equal rows) at once: the product, exp and row sums release
-            # the GIL, the per-tile Python steps interleave.  Same values: each row is written once.
-            cum = np.cumsum(ends - starts)
-            cuts = np.searchsorted(cum, cum[-1] * np.arange(1, threads) / threads) + 1
-            parts = np.split(np.arange(len(starts)), cuts)
-            pool = _pool(threads)
-            futs = [pool.submit(_tiled_blocks, A_all, tij, starts[k], ends[k], origin, T, R, mu, logw, inv,
-                                res, chunk_pairs) for k in parts[1:] if len(k)]
-            _tiled_blocks(A_all, tij, starts[parts[0]], ends[parts[0]], origin, T, R, mu, logw, inv, res,
-                          chunk_pairs)
-            for f in futs:
-                f.result()
+        # Halves of the tiles (equal rows) on two threads: the product, exp and row sums release
+        # the GIL, the per-tile Python steps interleave.  Same values: each row is written once.
+        cum = np.cumsum(ends - starts)
+        cuts = np.searchsorted(cum, cum[-1] * np.arange(1, max(threads, 1)) / max(threads, 1)) + 1
+        parts = [k for k in np.split(np.arange(len(starts)), cuts) if len(k)]
+        run_shared([lambda k=k: _tiled_blocks(A_all, tij, starts[k], ends[k], origin, T, R, mu, logw, inv, res,
+                                              chunk_pairs) for k in parts], threads)
     del A_all
     if isinstance(finite, slice):
         out[order] = res
@@ -272,10 +265,47 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
 
 _CONTROLLER = None
 _POOL = None
+_POOL_PREFIX = "sketchfit-mixture"
 #: Threads of log_mixture_tiled's exact pass (the selection's largest cost): measured on this
 #: 2-core machine, 1M points, 3 views' strokes new: 145 ms with one, 125 ms with two.  The GUI
 #: runs selections in a worker, so the second core is busy for tens of milliseconds at most.
 EXACT_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def run_shared(calls: list, threads: int = EXACT_THREADS) -> list:
+    """Run the zero-argument ``calls`` on up to ``threads`` threads (this one included), each
+    taking the next call when it finishes one; returns their results in order.  Exceptions
+    propagate (the first one, after every started call has ended)."""
+    import itertools
+
+    calls = list(calls)
+    # (serial inside a pool thread: a call there must not wait on work queued behind itself)
+    if threads <= 1 or len(calls) <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
+        return [c() for c in calls]
+    results: list = [None] * len(calls)
+    errors: list = []
+    counter = itertools.count()
+    lock = threading.Lock()
+
+    def worker():
+        while not errors:
+            with lock:
+                i = next(counter)
+            if i >= len(calls):
+                return
+            try:
+                results[i] = calls[i]()
+            except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+                errors.append(e)
+
+    futs = [_pool(threads).submit(worker) for _ in range(min(threads, len(calls)) - 1)]
+    worker()
+    for f in futs:
+        if not f.cancel():   # (one still queued behind other work has nothing left to do)
+            f.result()
+    if errors:
+        raise errors[0]
+    return results
 
 
 def _pool(threads: int):
@@ -283,7 +313,7 @@ def _pool(threads: int):
     if _POOL is None or _POOL._max_workers < threads - 1:
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL = ThreadPoolExecutor(max(1, threads - 1), thread_name_prefix="sketchfit-mixture")
+        _POOL = ThreadPoolExecutor(max(1, threads - 1), thread_name_prefix=_POOL_PREFIX)
     return _POOL
 
 

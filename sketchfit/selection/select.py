@@ -82,7 +82,7 @@ import numpy as np
 from sketchfit.errors import InputError
 from sketchfit.progress import report
 from sketchfit.selection.mixture import (_one_blas_thread, grid_density, log_mixture_direct, log_mixture_near,
-                                        log_mixture_tiled)
+                                        log_mixture_tiled, run_shared)
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
 from sketchfit.selection.visibility import cloud_spacing, depth_buffer, flatnonzero32, project_points
 
@@ -465,6 +465,10 @@ class SelectionContext:
             self._slot = np.full(self.n, -1, np.int32)
         return self._slot
 
+    def cached_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True):
+        """:meth:`view_density`'s cached result, or None."""
+        return self._mix.get((name, bool(visibility), mu.tobytes(), sigma.tobytes()))
+
     def view_density(self, name: str, mu: np.ndarray, sigma: np.ndarray, visibility: bool = True):
         """Cached grid pass of one view's mixture over the points in its image (seen and hidden).
 
@@ -503,9 +507,10 @@ class SelectionContext:
                 pos, dens, tile = pos.take(k), dens.take(k), tile.take(k)
             hit = _InReach(vd, pos, _log32(dens), tile)
         # Keep a few recent mixtures (the live re-select touches one view at a time).
-        if len(self._mix) > 32:
-            self._mix.pop(next(iter(self._mix)))
-        self._mix[key] = hit
+        with self._lock:
+            while len(self._mix) > 32:
+                self._mix.pop(next(iter(self._mix)))
+            self._mix[key] = hit
         return hit
 
     def exact_values(self, name: str, visibility: bool, mu: np.ndarray, sigma: np.ndarray,
@@ -744,6 +749,13 @@ def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility=True, method="
     # counts both (low bits: views with a term; high bits: views that may agree).
     margin = REFINE_MARGIN
     dens_of = {}
+    report(progress, 0.1, "grid pass")
+    for name in names:
+        ctx.view_data(name, visibility)   # (built here, not in the threads below)
+    todo_v = [name for name in names if ctx.cached_density(name, *gauss[name], visibility) is None]
+    # The new views' grid passes two at a time: OpenCV's blur and remap and numpy's large-array
+    # passes release the GIL (1M points, 3 views new: 95 -> 92 ms).
+    run_shared([lambda nm=name: ctx.view_density(nm, *gauss[nm], visibility) for name in todo_v])
     for vi, name in enumerate(names):
         report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
         dens_of[name] = ctx.view_density(name, *gauss[name], visibility)
