@@ -97,6 +97,15 @@ def main(argv=None) -> int:
           f"{cc:.1f} s CPU (Poisson {res.stats.get('poisson_s')} s wall, {res.stats.get('poisson_faces')} faces); "
           f"baseline on the {len(scene.points)}-point cloud at depth {dsp}: {tb:.1f} s wall, {cb:.1f} s CPU; "
           f"ratio closure/baseline {tc / tb:.2f} wall, {cc / cb:.2f} CPU")
+    # The command line's setting: the solver on every core (the GUI keeps one thread).
+    import os
+
+    nt = os.cpu_count() or 1
+    t, c = time.perf_counter(), _cpu()
+    res_t = close_primitives(truth.meshes, depth=dsp, n_samples=ns, edge_factor=ef, threads=nt)
+    tt, ct = time.perf_counter() - t, _cpu() - c
+    print(f"speed ({name}): the same closure with {nt} solver threads (sketchfit fit): {tt:.1f} s wall, {ct:.1f} s "
+          f"CPU (Poisson {res_t.stats.get('poisson_s')} s); ratio to one thread {tt / tc:.2f} wall")
     return 0
 
 

@@ -8,6 +8,7 @@ threads with a :class:`~sketchfit.progress.Progress` it can cancel.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -146,8 +147,11 @@ def _stroke_tracer(scene, session, groups):
 
 
 def close_results(scene, results: list[FitResult], *, depth: int | None = None, colour: bool = True,
-                  progress: Progress | None = None):
+                  progress: Progress | None = None, threads: int = 1):
     """Close the successful primitives' meshes into one mesh, coloured from the photos.
+
+    ``threads``: the Poisson solver's OpenMP threads (1 in the GUI, which needs the other core;
+    the command line uses every core: depth 9, 300k samples, 2 cores: 24.6 s against 30 s).
 
     Returns
     -------
@@ -157,7 +161,7 @@ def close_results(scene, results: list[FitResult], *, depth: int | None = None, 
 
     meshes = [r.mesh for r in results if r and r.mesh is not None]
     kw = {} if depth is None else {"depth": depth}
-    closed = close_primitives(meshes, progress=progress.sub(0.0, 0.8) if progress else None, **kw)
+    closed = close_primitives(meshes, progress=progress.sub(0.0, 0.8) if progress else None, threads=threads, **kw)
     if closed and colour:
         cols = colour_mesh(closed.mesh, scene, progress=progress.sub(0.8, 1.0) if progress else None)
         closed.mesh.visual.vertex_colors = np.column_stack([cols, np.full(len(cols), 255, np.uint8)])
@@ -273,7 +277,7 @@ def load_inputs(scene_path, session_path):
 
 
 def run_session(scene, session, *, close: bool = True, depth: int | None = None,
-                progress: Progress | None = None) -> FitRun:
+                progress: Progress | None = None, threads: int = 1) -> FitRun:
     """Select, fit and (optionally) close every primitive of a session."""
     timings = {"select": 0.0, "fit": 0.0}
     results: list[FitResult] = []
@@ -296,7 +300,7 @@ def run_session(scene, session, *, close: bool = True, depth: int | None = None,
         t0 = time.perf_counter()
         sub = progress.sub(fit_share, 1.0) if progress is not None else None
         if any(r and r.mesh is not None for r in results):
-            closed = close_results(scene, results, depth=depth, progress=sub)
+            closed = close_results(scene, results, depth=depth, progress=sub, threads=threads)
         timings["close"] = time.perf_counter() - t0
     return FitRun(results, closed, timings=timings)
 
@@ -311,7 +315,9 @@ def run_fit(args) -> int:
     t_load = time.perf_counter() - t0
     prog = TqdmProgress("fit", disable=True if getattr(args, "quiet", False) else None)
     try:
-        run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog)
+        # Headless: the solver may have every core.
+        run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog,
+                          threads=os.cpu_count() or 1)
     finally:
         prog.close()
     timings = {"load": t_load, **run.timings}

@@ -18,6 +18,7 @@ used: the baseline is what one gets from points alone.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -147,7 +148,7 @@ def run_baseline_cli(args) -> int:
         raise InputError(None, f"--depth must be in [1, 16], got {depth}", "--depth")
     progress = TqdmProgress("baseline", disable=True if getattr(args, "quiet", False) else None)
     try:
-        mesh = run_baseline(scene, depth=depth, progress=progress)
+        mesh = run_baseline(scene, depth=depth, progress=progress, threads=os.cpu_count() or 1)  # headless: every core
     finally:
         progress.close()
     out = Path(args.out)

@@ -365,7 +365,8 @@ def _tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chun
     counts = np.bincount(key, minlength=tw * th)
     del key
     idx = idx.take(order)
-    sub = sub.take(order, axis=0)
+    # (the two uint16 offsets as one uint32: a 1-D take is about twice as fast as take(axis=0))
+    sub = sub.view(np.uint32).reshape(-1).take(order).view(np.uint16).reshape(-1, 2)
     # int32 offsets (the entries < 2^31): pixels_at's binary search on them is twice as fast.
     return idx, sub, np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), tw
 
@@ -428,9 +429,10 @@ class SelectionContext:
         else:
             seen = inimg
         del depth
-        state = np.zeros(self.n, np.uint8)
-        state[inimg] = HIDDEN
-        state[seen] = SEEN
+        # OUTSIDE 0, HIDDEN 1, SEEN 2 (seen implies in the image): two byte-wise adds, not two
+        # masked assignments over the cloud.
+        state = inimg.view(np.uint8).copy()
+        state += seen.view(np.uint8)
         del inimg, seen
         W, H = view.camera.width, view.camera.height
         # int32 indices (n < 2^31) and uint16 tile offsets: 8 bytes per point in the image.
