@@ -397,3 +397,30 @@ def test_selection_peak_memory_is_under_twice_the_cloud():
         tracemalloc.stop()
     assert r.n_selected > 1000
     assert peak < 2.0 * cloud, f"peak {peak / 2**20:.0f} MiB, cloud {cloud / 2**20:.0f} MiB"
+
+
+def test_run_shared_keeps_order_propagates_errors_and_never_deadlocks():
+    """The exact pass's and grid passes' thread helper: results in call order whichever thread ran
+    them, the first exception re-raised, and a call made from a pool thread runs there serially
+    (it must not wait on work queued behind itself)."""
+    import threading
+
+    from sketchfit.selection.mixture import run_shared
+
+    names = []
+
+    def call(i):
+        names.append(threading.current_thread().name)
+        return i * i
+
+    assert run_shared([lambda i=i: call(i) for i in range(7)], 2) == [i * i for i in range(7)]
+    assert run_shared([lambda i=i: i for i in range(3)], 1) == [0, 1, 2]
+
+    def bad():
+        raise ValueError("no")
+
+    with pytest.raises(ValueError, match="no"):
+        run_shared([lambda: 1, bad, lambda: 3], 2)
+    # Nested: each outer call (possibly on the pool's thread) runs its own inner calls.
+    out = run_shared([lambda j=j: sum(run_shared([lambda i=i: i + j for i in range(4)], 2)) for j in range(3)], 2)
+    assert out == [sum(i + j for i in range(4)) for j in range(3)]
