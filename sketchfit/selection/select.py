@@ -341,34 +341,67 @@ class _InReach:
         return self.vd.pixels_at(self.pos.take(k), self.tile.take(k))
 
 
-def _tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk: int = 1 << 16):
+def _tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk: int = 1 << 16,
+                 out: tuple | None = None):
     """The points ``idx`` (m,) int32 of a view, in stable tile order, with their pixels encoded.
 
     ``pix`` (n, 2) float32 are the pixels of all the cloud's points.  Returns ``(idx (m,) int32
-    sorted, sub (m, 2) uint16 their tile offsets (SUB_SCALE), offsets (tiles + 1,) int32, tw)``.
-    Keys and offsets are made in chunks: 6 bytes per point beside the sort's own 8.
+    sorted, sub (m, 2) uint16 their tile offsets (SUB_SCALE), offsets (tiles + 1,) int32, tw)``;
+    with ``out`` = (idx (m,) int32, sub (m, 2) uint16) arrays to fill, only ``(offsets, tw)``.
+
+    A counting sort in chunks: pass 1 makes each chunk's tile keys, offsets and key counts;
+    pass 2 sorts each chunk by key (radix, in cache) and scatters it to its tiles' runs, after
+    the same tiles' points of the earlier chunks.  The same order as a global stable argsort,
+    without its int64 order array (8 bytes a point) or the two cloud-sized gathers after it:
+    at 10M points 0.75 s a view became ~0.2 s (both passes on two threads, run_shared).
     """
     tile = TILE
     tw, th = int(np.ceil(width / tile)), int(np.ceil(height / tile))
-    dt = np.uint16 if tw * th < 65536 else np.int32   # a 16-bit key sorts by radix: O(m)
+    nt = tw * th
+    dt = np.uint16 if nt < 65536 else np.int32   # a 16-bit key sorts by radix: O(m)
     m = len(idx)
     key = np.empty(m, dt)
     sub = np.empty((m, 2), np.uint16)
     inv = np.float32(1 / tile)
-    for a in range(0, m, chunk):
+    starts = list(range(0, m, chunk))
+    counts = np.zeros((len(starts), nt), np.int64)
+
+    def keys(c):
+        a = starts[c]
         p = pix.take(idx[a:a + chunk], axis=0)
         tx = np.minimum((p[:, 0] * inv).astype(np.int32), tw - 1)
         ty = np.minimum((p[:, 1] * inv).astype(np.int32), th - 1)
         key[a:a + chunk] = ty * tw + tx
         sub[a:a + chunk] = _encode_sub(p, tx, ty)
-    order = np.argsort(key, kind="stable")
-    counts = np.bincount(key, minlength=tw * th)
-    del key
-    idx = idx.take(order)
-    # (the two uint16 offsets as one uint32: a 1-D take is about twice as fast as take(axis=0))
-    sub = sub.view(np.uint32).reshape(-1).take(order).view(np.uint16).reshape(-1, 2)
+        counts[c] = np.bincount(key[a:a + chunk], minlength=nt)
+
+    run_shared([lambda c=c: keys(c) for c in range(len(starts))])
+    total = counts.sum(axis=0)
+    off = np.concatenate([[0], np.cumsum(total)])
+    # base[c, k]: where chunk c's first point of tile k goes.
+    base = off[:-1][None, :] + (np.cumsum(counts, axis=0) - counts)
+    if out is None:
+        out_idx, out_sub2 = np.empty(m, np.int32), np.empty((m, 2), np.uint16)
+    else:
+        out_idx, out_sub2 = out
+    out_sub = out_sub2.view(np.uint32).reshape(-1)
+    sub32 = sub.view(np.uint32).reshape(-1)
+
+    def scatter(c):
+        a = starts[c]
+        k = key[a:a + chunk]
+        o = np.argsort(k, kind="stable")
+        ks = k.take(o)
+        run0 = np.concatenate([[0], np.cumsum(counts[c])[:-1]])   # each key's first place in the chunk
+        dest = base[c].take(ks) + (np.arange(len(ks)) - run0.take(ks))
+        out_idx[dest] = idx[a:a + chunk].take(o)
+        out_sub[dest] = sub32[a:a + chunk].take(o)
+
+    run_shared([lambda c=c: scatter(c) for c in range(len(starts))])
     # int32 offsets (the entries < 2^31): pixels_at's binary search on them is twice as fast.
-    return idx, sub, np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), tw
+    if out is not None:
+        return off.astype(np.int32), tw
+    return out_idx, out_sub2, off.astype(np.int32), tw
 
 
 class SelectionContext:
@@ -419,29 +452,39 @@ class SelectionContext:
             return vd
         view = self.scene.view(name)
         pix, depth, inimg = project_points(view, self.points)
+        in_idx = flatnonzero32(inimg)
         buf = None
         if visibility:
             other = self.visibility_from._views.get(key) if self.visibility_from is not None else None
             buf = other.buffer if other is not None and other.buffer is not None else None
             if buf is None:
-                buf = depth_buffer(view, projection=(pix, depth, inimg), spacing=self.spacing)
-            seen = buf.visible(pix, depth, inimg)
+                buf = depth_buffer(view, projection=(pix, depth, inimg), spacing=self.spacing, in_idx=in_idx)
+            # The depth test on the points in the image only, and their split into seen and hidden
+            # from that (not two passes over the whole cloud).
+            seen_in = buf.visible_at(pix, depth, in_idx)
         else:
-            seen = inimg
+            seen_in = np.ones(len(in_idx), bool)
         del depth
-        # OUTSIDE 0, HIDDEN 1, SEEN 2 (seen implies in the image): two byte-wise adds, not two
-        # masked assignments over the cloud.
+        k = flatnonzero32(seen_in)
+        seen_idx = in_idx.take(k)
+        # OUTSIDE 0, HIDDEN 1, SEEN 2: the in-image mask as bytes, plus one at the seen points.
         state = inimg.view(np.uint8).copy()
-        state += seen.view(np.uint8)
-        del inimg, seen
+        del inimg
+        state[seen_idx] = SEEN
+        del k
+        np.logical_not(seen_in, out=seen_in)   # (now: hidden)
+        hid_idx = in_idx.take(flatnonzero32(seen_in))
+        del seen_in, in_idx
         W, H = view.camera.width, view.camera.height
-        # int32 indices (n < 2^31) and uint16 tile offsets: 8 bytes per point in the image.
-        idx, s_sub, s_off, tw = _tile_sorted(pix, flatnonzero32(state == SEEN), W, H)
-        hid, h_sub, h_off, _ = _tile_sorted(pix, flatnonzero32(state == HIDDEN), W, H)
-        del pix
-        ns = len(idx)
-        idx, sub = np.concatenate([idx, hid]), np.concatenate([s_sub, h_sub])
-        del hid, s_sub, h_sub
+        # int32 indices (n < 2^31) and uint16 tile offsets: 8 bytes per point in the image,
+        # sorted straight into one array (seen, then hidden).
+        ns, nh = len(seen_idx), len(hid_idx)
+        idx = np.empty(ns + nh, np.int32)
+        sub = np.empty((ns + nh, 2), np.uint16)
+        s_off, tw = _tile_sorted(pix, seen_idx, W, H, out=(idx[:ns], sub[:ns]))
+        del seen_idx
+        h_off, _ = _tile_sorted(pix, hid_idx, W, H, out=(idx[ns:], sub[ns:]))
+        del pix, hid_idx
         vd = _ViewData(state, idx, sub, ns, buf, tw, s_off, h_off)
         self._views[key] = vd
         return vd

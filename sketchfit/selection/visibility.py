@@ -14,6 +14,7 @@ depth is at most the buffer's minimum around its cell plus a tolerance
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,8 @@ def project_points(view, points: np.ndarray, chunk: int = 65536):
     pix = np.empty((n, 2), dtype=np.float32)
     depth = np.empty(n, dtype=np.float32)
     in_image = np.empty(n, dtype=bool)
-    for a in range(0, n, chunk):
+
+    def one(a):
         p = pts[a:a + chunk].astype(np.float64, copy=False)
         X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
         zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
@@ -66,26 +68,47 @@ def project_points(view, points: np.ndarray, chunk: int = 65536):
         pix[a:a + chunk, 1] = y
         depth[a:a + chunk] = zc
         in_image[a:a + chunk] = front & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+
+    _chunks(n, chunk, one)
     return pix, depth, in_image
 
 
-def flatnonzero32(mask: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
-    """``np.flatnonzero(mask)`` as int32 (int64 from 2^31 elements), in chunks.
+def _chunks(n: int, chunk: int, fn, per_call: int = 16) -> None:
+    """``fn(a)`` for every chunk start ``a`` in [0, n), on two threads (each call takes ``per_call``
+    chunks): numpy's passes over 64k-element chunks release the GIL.  The chunks write disjoint
+    slices of the outputs."""
+    from sketchfit.selection.mixture import run_shared
+
+    starts = list(range(0, n, chunk))
+    groups = [starts[k:k + per_call] for k in range(0, len(starts), per_call)]
+    run_shared([lambda g=g: [fn(a) for a in g] for g in groups])
+
+
+def flatnonzero32(mask: np.ndarray, chunk: int = 1 << 18) -> np.ndarray:
+    """``np.flatnonzero(mask)`` as int32 (int64 from 2^31 elements), in chunks on two threads.
 
     numpy's int64 result is 8 bytes per hit: at 10M points that transient alone
-    was 76 MiB of the selection's peak memory.
+    was 76 MiB of the selection's peak memory.  Counted per chunk first, so each
+    chunk writes its own slice of the result.
     """
+    from sketchfit.selection.mixture import run_shared
+
     mask = np.asarray(mask).reshape(-1)
     n = len(mask)
     if n >= 2 ** 31:
         return np.flatnonzero(mask)
-    out = np.empty(int(np.count_nonzero(mask)), np.int32)
-    k = 0
-    for a0 in range(0, n, chunk):
-        hit = np.flatnonzero(mask[a0:a0 + chunk])
-        out[k:k + len(hit)] = hit
-        out[k:k + len(hit)] += a0
-        k += len(hit)
+    starts = list(range(0, n, chunk))
+    counts = run_shared([lambda a=a: int(np.count_nonzero(mask[a:a + chunk])) for a in starts])
+    offs = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    out = np.empty(int(offs[-1]), np.int32)
+
+    def fill(c):
+        a, k0, k1 = starts[c], int(offs[c]), int(offs[c + 1])
+        if k1 > k0:
+            out[k0:k1] = np.flatnonzero(mask[a:a + chunk])
+            out[k0:k1] += a
+
+    run_shared([lambda c=c: fill(c) for c in range(len(starts))])
     return out
 
 
@@ -131,6 +154,24 @@ class DepthBuffer:
     tol_abs: float
     tol_slope: float
 
+    def visible_at(self, pixels: np.ndarray, depth: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(len(idx),) bool: which of the in-image points ``idx`` (ascending int) are not behind
+        the buffer's surface (``pixels``, ``depth`` of the whole cloud)."""
+        h, w = self.zmin.shape
+        out = np.empty(len(idx), dtype=bool)
+        zflat = self.zmin.reshape(-1)
+        inv = np.float32(1.0 / self.cell)
+
+        def one(a):
+            q = idx[a:a + _CHUNK]
+            j = np.minimum((pixels[q, 0] * inv).astype(np.int32), w - 1)
+            i = np.minimum((pixels[q, 1] * inv).astype(np.int32), h - 1)
+            z = depth[q]
+            out[a:a + _CHUNK] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
+
+        _chunks(len(idx), _CHUNK, one)
+        return out
+
     def visible(self, pixels: np.ndarray, depth: np.ndarray, in_image: np.ndarray) -> np.ndarray:
         """(n,) bool: in image and not behind the buffer's surface."""
         h, w = self.zmin.shape
@@ -138,19 +179,22 @@ class DepthBuffer:
         zflat = self.zmin.reshape(-1)
         inv = np.float32(1.0 / self.cell)
         # In chunks of points, int32 cells: the temporaries stay small whatever the cloud's size.
-        for a in range(0, len(depth), _CHUNK):
+        def one(a):
             idx = np.flatnonzero(in_image[a:a + _CHUNK]) + a
             if len(idx) == 0:
-                continue
+                return
             j = np.minimum((pixels[idx, 0] * inv).astype(np.int32), w - 1)
             i = np.minimum((pixels[idx, 1] * inv).astype(np.int32), h - 1)
             z = depth[idx]
             out[idx] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
+
+        _chunks(len(depth), _CHUNK, one)
         return out
 
 
 def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spacing: float | None = None,
-                 cell: float | None = None, splat: int = 1, robust: bool = True) -> DepthBuffer:
+                 cell: float | None = None, splat: int = 1, robust: bool = True,
+                 in_idx: np.ndarray | None = None) -> DepthBuffer:
     """Build the splatted depth buffer of a cloud in a view.
 
     Parameters
@@ -170,6 +214,8 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     robust : bool
         Median-filter the buffer (3 x 3) before the splat, so isolated outliers
         in front of a surface do not hide it.
+    in_idx : (m,) int, optional
+        ``flatnonzero(in_image)`` when the caller has it.
     """
     import cv2
 
@@ -178,7 +224,7 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     pix, depth, in_image = projection
     if spacing is None:
         spacing = cloud_spacing(points)
-    idx = flatnonzero32(in_image)
+    idx = flatnonzero32(in_image) if in_idx is None else in_idx
     f = float(np.mean(view.camera.focal))
     W, H = view.camera.width, view.camera.height
     if cell is None:
@@ -188,15 +234,26 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
         else:
             cell = 8.0
     w, h = int(np.ceil(W / cell)), int(np.ceil(H / cell))
-    zbuf = np.full(h * w, np.inf, dtype=np.float32)
     inv = np.float32(1.0 / cell)
-    for a in range(0, len(idx), _CHUNK):
+    # One buffer per thread (np.minimum.at into a shared one would race), merged by their minimum.
+    bufs: dict = {}
+
+    def one(a):
+        zbuf = bufs.get(threading.get_ident())
+        if zbuf is None:
+            zbuf = bufs[threading.get_ident()] = np.full(h * w, np.inf, dtype=np.float32)
         q = idx[a:a + _CHUNK]
         j = np.minimum((pix[q, 0] * inv).astype(np.int32), w - 1)
         i = np.minimum((pix[q, 1] * inv).astype(np.int32), h - 1)
         np.minimum.at(zbuf, i * w + j, depth[q])
-    zb = zbuf.reshape(h, w)
-    del zbuf
+
+    _chunks(len(idx), _CHUNK, one)
+    parts = list(bufs.values()) or [np.full(h * w, np.inf, dtype=np.float32)]
+    zb = parts[0]
+    for other in parts[1:]:
+        np.minimum(zb, other, out=zb)
+    del parts, bufs
+    zb = zb.reshape(h, w)
     # In place where OpenCV allows: the buffer is a few MB whatever the cloud's size, and each
     # copy of it counted (a 1M-point selection's peak memory was mostly these copies).
     big = np.float32(3e38)
