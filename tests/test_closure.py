@@ -285,3 +285,24 @@ def test_postbox_example_closed_mesh_is_watertight_on_the_truth():
     # cap's unseen top, a few tau off the true dome.
     assert np.mean(d < tau) > 0.9
     assert d.max() < 8 * tau
+
+
+def test_booth_open_front_is_not_closed():
+    """Three walls and a dome (the synthetic booth's true primitives): the open front stays open.
+    With the old enclosure threshold (0.75) it was filled (winding score 0.78), a door no photo shows."""
+    from sketchfit.synth import primitives as pm
+
+    h, s = 2.2, 0.45
+    walls = [pm.plane_mesh([0, -s, 0], [[1, 0, 0], [0, 0, 1]], [[-s, s], [0, h]]),
+             pm.plane_mesh([-s, 0, 0], [[0, -1, 0], [0, 0, 1]], [[-s, s], [0, h]]),
+             pm.plane_mesh([s, 0, 0], [[0, 1, 0], [0, 0, 1]], [[-s, s], [0, h]])]
+    dome = pm.ellipsoid_cap_mesh([0, 0, h], [s, s, 0.35], 0.0)
+    res = close_primitives(walls + [dome], depth=7, n_samples=60_000)
+    assert res, res.reason
+    v = np.asarray(res.mesh.vertices)
+    # Nothing in the open front's plane (y = +s), away from the walls' edges and the dome.
+    front = (np.abs(v[:, 1] - s) < 0.05) & (np.abs(v[:, 0]) < s - 0.1) & (v[:, 2] > 0.2) & (v[:, 2] < h - 0.2)
+    assert front.sum() == 0, int(front.sum())
+    # ... while the walls themselves are there.
+    back = (np.abs(v[:, 1] + s) < 0.02) & (np.abs(v[:, 0]) < s - 0.1) & (v[:, 2] > 0.2) & (v[:, 2] < h - 0.2)
+    assert back.sum() > 100

@@ -38,9 +38,10 @@ Decisions (the paper gives no numbers):
   edge from the samples, so open ends stop at the primitives' edges); a bounded
   region goes unless the primitives enclose what lies behind it, measured by
   the generalised winding number of the primitive samples probed inward from
-  the region (>= ``enclose`` = 0.75; ~1 inside a closed-ish group, <= ~0.5
-  behind a sheet; measured: post box cap 0.88-0.90, pillows under the canopy
-  0.02-0.06, booth <= 0.44, portico column ends 0.55-0.75 and above, a mix).  Kept regions
+  the region (>= ``enclose`` = 0.85; ~1 inside a closed-ish group, <= ~0.5
+  behind a sheet; measured: post box cap 0.88-0.97, pillows under the canopy
+  0.02-0.22, booth's open front 0.78, portico column ends 0.55-0.75, a mix;
+  see :data:`DEFAULT_ENCLOSE`).  Kept regions
   are exempt from the long-edge rule (their large triangles are the wanted
   prediction).  Openings Poisson ran out to the box (the body's open bottom)
   are closed by :func:`fill_enclosed_holes` under the same winding test, and
@@ -88,7 +89,12 @@ DEFAULT_EDGE_FACTOR = 8.0
 DEFAULT_N_SAMPLES = 200_000
 DEFAULT_NEAR_FACTOR = 3.0
 DEFAULT_MAX_GAP = 0.05
-DEFAULT_ENCLOSE = 0.75
+#: 0.85 (was 0.75): the booth's open front scored 0.778 on its true walls and was filled with a
+#: door no photo shows (F 0.777 against 0.992 unfilled); a portico column end at 0.751 likewise
+#: (F 0.997 -> 0.999 on the fitted primitives).  The openings that are closed score 0.94-0.97
+#: (the post box's bottom and cap, fitted and true).  Measured on the five synthetic scenes, fitted
+#: and true primitives, depth 8: no other score changes.
+DEFAULT_ENCLOSE = 0.85
 
 
 def _import_pymeshlab():
