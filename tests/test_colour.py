@@ -119,3 +119,25 @@ def test_bare_vertices_use_a_zbuffer(scene):
 def test_bad_mode(scene):
     with pytest.raises(ValueError, match="mode"):
         colour_mesh(np.zeros((3, 3)), scene[0], mode="median")
+
+
+def test_unseen_part_of_a_mesh_takes_the_colour_along_the_surface(scene):
+    """A strip out of every photo's view, attached to a vertex on the sphere's side: every vertex
+    of it takes that vertex's colour (the nearest seen vertex along the mesh's edges)."""
+    sc, sphere, _ = scene
+    top = int(np.argmax(sphere.vertices[:, 0]))   # (1, 0, 0), facing the camera on +x
+    p0 = sphere.vertices[top]
+    k = np.arange(1, 21)
+    # From 3 to 31.5 units above it: above every view (they see up to ~2.4 at the sphere).
+    a = p0 + np.c_[np.full(20, 0.02), np.zeros(20), 1.5 + 1.5 * k]
+    b = p0 + np.c_[np.full(20, -0.02), np.zeros(20), 1.5 + 1.5 * k]
+    nv = len(sphere.vertices)
+    ia, ib = nv + 2 * (k - 1), nv + 2 * (k - 1) + 1
+    faces = [[top, ia[0], ib[0]]]
+    for j in range(19):
+        faces += [[ia[j], ia[j + 1], ib[j]], [ib[j], ia[j + 1], ib[j + 1]]]
+    verts = np.vstack([sphere.vertices, np.stack([a, b], 1).reshape(-1, 3)])
+    mesh = trimesh.Trimesh(verts, np.vstack([sphere.faces, faces]), process=False)
+    col, seen = colour_mesh(mesh, sc, return_seen=True)
+    assert seen[top] and not seen[nv:].any()
+    assert np.all(col[nv:] == col[top])

@@ -244,6 +244,23 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
         colours[seen] = np.where((tot > 0)[:, None], mean, med)
     out = np.clip(np.rint(colours), 0, 255).astype(np.uint8)
     unseen = ~seen
+    if unseen.any() and fill_unseen and seen.any() and is_mesh and points is None and len(mesh_or_vertices.faces):
+        # The nearest seen vertex along the surface (multi-source Dijkstra over the mesh's edges):
+        # 0.3 s on a 400k-vertex closure, where the Euclidean k-d tree query took 9.4 s (its search
+        # balls are large for vertices far from any seen one, e.g. a box's unseen bottom), and
+        # colour does not leak across a thin gap.  Components no photo sees keep the k-d tree.
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        e = np.asarray(mesh_or_vertices.edges_unique)
+        length = np.linalg.norm(pts[e[:, 0]] - pts[e[:, 1]], axis=1)
+        graph = coo_matrix((np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                           shape=(n, n)).tocsr()
+        _, _, source = dijkstra(graph, directed=False, indices=np.flatnonzero(seen), min_only=True,
+                                return_predecessors=True)
+        reached = unseen & (source >= 0)
+        out[reached] = out[source[reached]]
+        unseen = unseen & ~reached
     if unseen.any() and fill_unseen:
         from scipy.spatial import cKDTree
 
