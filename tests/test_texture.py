@@ -187,3 +187,25 @@ def test_render_matches_the_photo(scene, baked):
     fg &= photo.sum(axis=2) < 3 * 254
     assert fg.mean() > 0.1
     assert np.abs(rendered[fg] - photo[fg]).mean() < 10.0
+
+
+@pytest.mark.parametrize("at", [0.02, 0.5])
+def test_cancel_stops_the_export_and_writes_nothing(tmp_path, scene, at):
+    """Cancelling (the GUI's Cancel button) during the atlas or the bake raises Cancelled at the
+    next checkpoint and leaves no file behind, new or partial."""
+    from sketchfit.errors import Cancelled
+    from sketchfit.progress import Progress
+
+    sc, sphere, _ = scene
+    seen = []
+
+    def on(fraction, message):
+        seen.append((fraction, message))
+        if fraction >= at:
+            prog.cancel()
+
+    prog = Progress(on)
+    with pytest.raises(Cancelled):
+        tx.export_textured(tmp_path / "m.glb", sphere, sc, texture_size=256, progress=prog)
+    assert list(tmp_path.iterdir()) == []
+    assert seen and max(f for f, _ in seen) < 1.0
