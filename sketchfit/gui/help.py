@@ -24,6 +24,7 @@ SHORTCUTS = [
     ("R", "Reset the 3D view"),
     ("Ctrl+Shift+C", "Close: one watertight mesh from the primitives and the cloud"),
     ("Ctrl+E", "Export the meshes and report.json to a folder"),
+    ("Ctrl+Shift+E", "Export the closed mesh with a texture baked from the photos (.glb or .obj)"),
     ("F1", "This help"),
 ]
 
