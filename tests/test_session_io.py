@@ -307,7 +307,7 @@ def test_unreadable_files(tmp_path):
 
 def test_valid_edge_cases(tmp_path):
     doc = _base()
-    doc["strokes"].append({"image": "x.jpg", "group": -2, "width": 1e-3, "points": [[5, 6]]})
+    doc["strokes"].append({"image": "x.jpg", "group": -2, "width": 0.25, "points": [[5, 6]]})
     doc["strokes"].append({"image": "x.jpg", "group": 2, "width": 1, "points": [[5, 6, 0], [7, 8, 1]]})
     del doc["primitives"]                               # an empty session part is allowed
     path = tmp_path / "s.json"

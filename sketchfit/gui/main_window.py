@@ -12,6 +12,7 @@ Questions and file choosers go through :attr:`MainWindow.prompts`
 
 from __future__ import annotations
 
+import re
 import time
 from collections import OrderedDict
 from pathlib import Path
@@ -26,15 +27,19 @@ from PySide6.QtWidgets import (QApplication, QColorDialog, QDockWidget, QDoubleS
 
 from sketchfit.errors import Cancelled, InputError
 from sketchfit.gui import jobs
-from sketchfit.gui.canvas import PhotoCanvas, strokes_hit
+from sketchfit.gui.canvas import PhotoCanvas
 from sketchfit.gui.help import HelpDialog
+from sketchfit.gui.notice import NoticeBar
 from sketchfit.gui.panels import KIND_LABELS, FrameStrip, GroupPanel, PrimitivePanel, describe_result
 from sketchfit.gui.view3d import View3D
 from sketchfit.gui.workers import LatestOnly, TaskRunner
+from sketchfit.session.erase import erase_from_strokes
 from sketchfit.session import (PRIMITIVE_KINDS, Primitive, Session, Stroke, discard_autosave,
                                find_autosave, load_autosave, save_autosave, save_session)
 
 AUTOSAVE_MS = 4000
+#: While changes keep coming, the autosave waits at most this many autosave delays after the first one.
+AUTOSAVE_MAX_WAIT = 3
 
 
 def apply_theme(app: QApplication) -> None:
@@ -122,8 +127,14 @@ class Prompts:
             path += ".json"
         return path or None
 
+    def export_dialog(self, suggestion: str) -> "ExportFolderDialog":
+        """The export folder chooser (not yet shown): opens in the nearest existing folder of
+        ``suggestion`` with its last part typed in, so a new folder is made by typing its name."""
+        return ExportFolderDialog(self.window, suggestion)
+
     def export_dir(self, suggestion: str) -> str | None:
-        return QFileDialog.getExistingDirectory(self.window, "Export to a folder", suggestion) or None
+        dlg = self.export_dialog(suggestion)
+        return dlg.chosen if dlg.exec() else None
 
     def textured_path(self, suggestion: str) -> str | None:
         """Where to write the textured closed mesh (.glb, or .obj with .mtl and .png beside it)."""
@@ -141,6 +152,50 @@ class Prompts:
         """The scene folder the reconstruction writes (``images/``, ``sparse/0/``)."""
         return QFileDialog.getExistingDirectory(self.window, "Write the new scene to a folder",
                                                 suggestion) or None
+
+
+class ExportFolderDialog(QFileDialog):
+    """Choose the export folder, existing or new: type a name (it is created) or pick a folder.
+
+    ``getExistingDirectory`` cannot make a folder by typing its name, and with a suggestion that
+    does not exist yet (``scene/out`` before the first export) its Choose button stays disabled.
+    This dialog opens in the nearest folder that exists, with the rest of the suggestion typed in;
+    Export accepts the typed name whether or not it exists (the export refuses, with a message,
+    a folder that holds something other than an earlier export).
+    """
+
+    def __init__(self, parent, suggestion: str):
+        super().__init__(parent, "Export to a folder")
+        self.setAcceptMode(QFileDialog.AcceptMode.AcceptSave)
+        self.setFileMode(QFileDialog.FileMode.AnyFile)
+        self.setOption(QFileDialog.Option.DontUseNativeDialog, True)
+        self.setOption(QFileDialog.Option.DontConfirmOverwrite, True)
+        self.setOption(QFileDialog.Option.ShowDirsOnly, True)
+        self.setLabelText(QFileDialog.DialogLabel.FileName, "Folder:")
+        self.setLabelText(QFileDialog.DialogLabel.Accept, "Export")
+        target = Path(suggestion or "out").expanduser()
+        target = target if target.is_absolute() else Path.cwd() / target
+        base = target.parent
+        while not base.is_dir() and base != base.parent:
+            base = base.parent
+        self.setDirectory(str(base))
+        rest = target.relative_to(base) if target.is_relative_to(base) else Path(target.name)
+        self.selectFile(str(rest))
+        self.start_dir = base
+        self.chosen: str | None = None
+
+    def accept(self) -> None:  # noqa: D102 - QFileDialog would step into an existing folder instead
+        from PySide6.QtWidgets import QDialog, QLineEdit
+
+        edit = self.findChild(QLineEdit, "fileNameEdit")
+        typed = edit.text().strip() if edit is not None else ""
+        here = Path(self.directory().absolutePath())
+        path = (here / typed) if typed else here
+        if path.exists() and not path.is_dir():
+            QMessageBox.warning(self, "Export", f"{path} is a file; choose or type a folder name.")
+            return
+        self.chosen = str(path)
+        QDialog.accept(self)
 
 
 def scene_root_for(path: Path) -> Path:
@@ -243,7 +298,11 @@ class MainWindow(QMainWindow):
         self._refresh_timer.timeout.connect(self._refresh_views)
         self._autosave_timer = QTimer(self)
         self._autosave_timer.setSingleShot(True)
-        self._autosave_timer.setInterval(int(autosave_ms))
+        self.autosave_ms = int(autosave_ms)
+        self._autosave_timer.setInterval(self.autosave_ms)
+        self._autosave_due: float | None = None
+        self.last_autosave: Path | None = None
+        self.last_autosave_time: float | None = None
         self._autosave_timer.timeout.connect(self.autosave)
         self.session.events.connect(self._on_session_event)
         self._restore_settings()
@@ -271,7 +330,15 @@ class MainWindow(QMainWindow):
         self.splitter.setStretchFactor(0, 3)
         self.splitter.setStretchFactor(1, 2)
         self.splitter.setChildrenCollapsible(False)
-        self.setCentralWidget(self.splitter)
+        central = QWidget(self)
+        cl = QVBoxLayout(central)
+        cl.setContentsMargins(0, 0, 0, 0)
+        cl.setSpacing(0)
+        # Failures, refusals and recoveries: a bar across the top that stays until dismissed.
+        self.notice = NoticeBar(central)
+        cl.addWidget(self.notice)
+        cl.addWidget(self.splitter, 1)
+        self.setCentralWidget(central)
 
         self.groups_panel = GroupPanel(self)
         self.prims_panel = PrimitivePanel(self)
@@ -379,6 +446,8 @@ class MainWindow(QMainWindow):
         self.act_show_closed = A("Show Closed &Mesh", self.view3d.set_closed_visible, None, "", True)
         self.act_show_closed.setChecked(True)
         self.act_help = A("&Help", self.show_help, QKeySequence(Qt.Key.Key_F1), "Shortcuts and the workflow")
+        self.act_dismiss = A("Dismiss Message", self.notice.dismiss, QKeySequence(Qt.Key.Key_Escape),
+                             "Hide the message bar")
 
         mb = self.menuBar()
         m = mb.addMenu("&File")
@@ -626,7 +695,7 @@ class MainWindow(QMainWindow):
             f"Opened {self._scene_name()}: {len(names)} photos, {len(scene.points):,} points"
             + (f", {len(self.session.strokes)} strokes" if self.session.strokes else ""), 6000)
         self.load_s = time.perf_counter() - t0
-        self.fit_all()
+        self.fit_unfitted()
         self.scene_loaded.emit()
 
     def install_scene(self, scene, scene_path=None, session: Session | None = None) -> None:
@@ -649,9 +718,21 @@ class MainWindow(QMainWindow):
         try:
             if self.prompts.offer_recovery(path):
                 rec = load_autosave(path, self.session.path)
+                # The fits come back as they were on screen (not re-fitted: the numbers stay);
+                # one whose strokes had changed since is marked stale again.
+                n_kept = 0
+                for p in rec.primitives:
+                    r = p.result
+                    if r is not None:
+                        n_kept += 1
+                        stale = r.extra.pop("stale_at_autosave", False)
+                        self._fit_strokes[id(r)] = frozenset({-1}) if stale else frozenset(
+                            id(st) for st in rec.strokes if st.group in p.groups)
                 self.session.replace(rec)
                 self.session.mark_modified()
-                self.statusBar().showMessage("Recovered the autosaved work (not saved yet)", 8000)
+                kept = f"; {n_kept} fit{'s' if n_kept != 1 else ''} as they were" if n_kept else ""
+                self.show_notice(f"Recovered the autosaved work (not saved yet){kept}. "
+                                 f"Save it with Ctrl+S.", kind="info")
             else:
                 self._discard_autosaves()
         except InputError as e:
@@ -687,7 +768,7 @@ class MainWindow(QMainWindow):
         self._update_title()
         self._update_actions()
         self.statusBar().showMessage(f"Opened {session.path.name if session.path else 'session'}", 5000)
-        self.fit_all()
+        self.fit_unfitted()
 
     # ================================================================== saving
 
@@ -710,6 +791,7 @@ class MainWindow(QMainWindow):
             self.prompts.error("Cannot save", f"{path}: {e}")
             return False
         self._autosave_timer.stop()
+        self._autosave_due = None
         for target in {old_path, self.session.path} - {None}:
             try:
                 discard_autosave(target, scene=self.scene_path)
@@ -727,16 +809,32 @@ class MainWindow(QMainWindow):
         except OSError:
             pass
 
+    def _schedule_autosave(self) -> None:
+        """Autosave a few seconds after the last change; while changes keep coming (a long drawing
+        session), at the latest a few delays after the first unsaved one."""
+        now = time.monotonic()
+        if self._autosave_due is None:
+            self._autosave_due = now + AUTOSAVE_MAX_WAIT * self.autosave_ms / 1000.0
+        remaining_ms = int(max(0.0, self._autosave_due - now) * 1000)
+        self._autosave_timer.start(min(self.autosave_ms, remaining_ms))
+
     def autosave(self) -> Path | None:
-        """Write the autosave now (the timer calls this a few seconds after a change)."""
+        """Write the autosave now (the timer calls this a few seconds after a change).
+
+        The primitives' fits are written beside it (meshes, parameters, residuals), so that a
+        recovery brings back exactly what was on screen.
+        """
+        self._autosave_due = None
         if not self.session.dirty or self.scene_path is None:
             return None
         try:
-            path = save_autosave(self.session, scene=self.scene_path)
-        except OSError as e:
-            self.statusBar().showMessage(f"Autosave failed: {e}", 6000)
+            path = save_autosave(self.session, scene=self.scene_path, stale=self._stale())
+        except (OSError, ValueError) as e:
+            self.show_notice(f"Autosave failed: {e}. Save the session (Ctrl+S) to keep your work.",
+                             kind="error")
             return None
         self.last_autosave = path
+        self.last_autosave_time = time.time()
         return path
 
     # ================================================================== frames, pens, tools
@@ -787,6 +885,7 @@ class MainWindow(QMainWindow):
         self._apply_pen()
         self.groups_panel.refresh(self.session, self.current_group)
         self.prims_panel.refresh_groups(self.session, self.current_group)
+        self._update_focus()
         self.request_selection()
 
     def _pick_group_number(self, k: int) -> None:
@@ -828,14 +927,17 @@ class MainWindow(QMainWindow):
 
     def _on_erase(self, points: np.ndarray, radius: float) -> None:
         image = self.canvas.image_name
-        shown = self._shown_strokes()
         # Against the session, not the canvas's copy: that is refreshed on the next event-loop turn.
-        hit = strokes_hit([(s.points, s.width) for _, s in shown], points, radius)
-        idx = [shown[k][0] for k in hit]
-        if idx:
+        # Only the ink the eraser passed over goes; the rest of each stroke stays (split where cut).
+        cuts = erase_from_strokes(self._shown_strokes(), points, radius)
+        if cuts:
             self._lift_t = time.perf_counter()
-            self.session.erase_strokes(idx)
-            self.statusBar().showMessage(f"Erased {len(idx)} stroke{'s' if len(idx) > 1 else ''} on {image}", 3000)
+            self.session.cut_strokes(cuts)
+            gone = sum(1 for v in cuts.values() if not v)
+            cut = len(cuts) - gone
+            what = ", ".join(t for t in (f"{gone} stroke{'s' if gone > 1 else ''} erased" if gone else "",
+                                         f"{cut} cut" if cut else "") if t)
+            self.statusBar().showMessage(f"Eraser on {image}: {what} (Ctrl+Z undoes)", 3000)
 
     def _shown_strokes(self) -> list[tuple[int, Stroke]]:
         name = self.canvas.image_name
@@ -855,11 +957,15 @@ class MainWindow(QMainWindow):
         if t == "dirty_changed":
             self.setWindowModified(bool(ev.value))
             if ev.value:
-                self._autosave_timer.start()
+                self._schedule_autosave()
             return
         if t == "undo_changed":
             self._update_actions()
             return
+        # Every change of an unsaved session is autosaved a few seconds after it (not only the first
+        # after a save): strokes, pens, primitives, and the fits (recovery shows what was on screen).
+        if self.session.dirty:
+            self._schedule_autosave()
         if t == "strokes_changed" or t == "reset":
             # A re-selection for the current pen if its strokes changed.
             self._selection_dirty = True
@@ -935,6 +1041,18 @@ class MainWindow(QMainWindow):
             if visible and sel:
                 explained.append((np.concatenate([np.asarray(x, np.int64).ravel() for x in sel]), color))
         self.view3d.set_explained(explained)
+        self._update_focus()
+
+    def _update_focus(self) -> None:
+        """While the current pen has strokes, the other pens' meshes are see-through, so that its
+        selection and its fit are never hidden under (or inside) what was fitted before."""
+        g = self.current_group
+        if not self.session.strokes_of_group(g):
+            self.view3d.set_focus(None)
+            return
+        mine = {key for key, r in self._mesh_keys.items()
+                if any(p.result is r and g in p.groups for p in self.session.primitives)}
+        self.view3d.set_focus(mine)
 
     # ================================================================== live selection
 
@@ -1053,8 +1171,13 @@ class MainWindow(QMainWindow):
         return self._start_fit(p.kind, list(p.groups), jobs.snapshot(self.session), index, p)
 
     def fit_all(self) -> list:
-        """Fit every primitive of the session in the background (also done on opening a session)."""
+        """Fit every primitive of the session in the background."""
         return [self.refit(i) for i in range(len(self.session.primitives))]
+
+    def fit_unfitted(self) -> list:
+        """Fit the primitives that have no result yet (on opening a session; a recovered
+        autosave brings its fits back as they were, and those are not re-fitted)."""
+        return [self.refit(i) for i, p in enumerate(self.session.primitives) if p.result is None]
 
     def _start_fit(self, kind, groups, snap, index, existing):
         label = KIND_LABELS.get(kind, kind).split(" (")[0]
@@ -1077,11 +1200,12 @@ class MainWindow(QMainWindow):
                 self.statusBar().showMessage("Fit cancelled", 4000)
                 return
             reason = str(result) if isinstance(result, InputError) else f"{type(result).__name__}: {result}"
-            self._fit_failed(kind, reason)
+            self._fit_failed(kind, reason, groups=groups)
             self.fit_done.emit(-1, None)
             return
         if not result.ok:
-            self._fit_failed(kind, result.reason or "the fit failed")
+            self._fit_failed(kind, result.reason or "the fit failed", groups=groups,
+                             advice=(result.extra or {}).get("advice", ""))
             self.fit_done.emit(-1, result)
             return
         if existing is None:
@@ -1104,9 +1228,41 @@ class MainWindow(QMainWindow):
         self.prims_panel.list.setCurrentRow(i)
         self.fit_done.emit(i, result)
 
-    def _fit_failed(self, kind: str, reason: str) -> None:
-        self.last_fit_error = reason
-        self.statusBar().showMessage(f"{kind} fit failed: {reason}", 10000)
+    def _pen_name(self, gid: int) -> str:
+        g = self.session.groups.get(int(gid))
+        return g.name if g is not None and g.name else f"pen {gid}"
+
+    def _fit_failed(self, kind: str, reason: str, groups=(), advice: str = "") -> None:
+        """Show why a fit failed, in the window's terms, in the notice bar (it stays until dismissed).
+
+        The pipeline's reasons name the session's fields (``primitives[2]: group 3: ...``), which is
+        right for a session file but not here: the panel shows pens by name, and a new fit has no
+        row yet.  The message names the kind and the pens instead.
+        """
+        text = re.sub(r"^primitives\[\d+\]:\s*", "", str(reason))
+        text = re.sub(r"\bgroup (-?\d+)\b", lambda m: self._pen_name(int(m.group(1))), text)
+        label = KIND_LABELS.get(kind, kind).split(" (")[0]
+        pens = " and ".join(self._pen_name(g) for g in groups)
+        head = f"{label} from {pens}" if pens else label
+        if not advice:
+            low = text.lower()
+            if "too few selected points" in low or "selects no point" in low:
+                advice = ("draw more strokes over the surface, or mark it on another photo "
+                          "(the frames strip shows which photos have strokes)")
+            elif "no strokes" in low:
+                advice = "draw on the photos with this pen first"
+            elif "second pen" in low:
+                advice = "pick the other curve's pen in the 'with' box of the Primitives panel"
+            else:
+                advice = "adjust the strokes or try another kind in the Primitives panel, then press F"
+        self.last_fit_error = f"{head}: {text}"
+        self.last_fit_advice = advice
+        self.show_notice(f"{head} was not fitted: {text}", kind="error", advice=advice)
+        self.statusBar().showMessage(f"{head}: fit failed (see the message above)", 6000)
+
+    def show_notice(self, text: str, kind: str = "error", advice: str = "") -> None:
+        """A message that stays until the user dismisses it (failures, refusals, recoveries)."""
+        self.notice.show_notice(text, kind, advice)
 
     def _delete_selected(self) -> None:
         i = self.prims_panel.current
@@ -1167,7 +1323,7 @@ class MainWindow(QMainWindow):
         self.closure_done.emit(res)
 
     def export_dialog(self) -> None:
-        base = str(self.scene_path / "out") if self.scene_path else ""
+        base = str((self.scene_path / "out").resolve()) if self.scene_path else str(Path.cwd() / "out")
         path = self.prompts.export_dir(base)
         if path:
             self.export_to(path)

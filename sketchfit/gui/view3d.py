@@ -447,6 +447,9 @@ class View3D(QWidget):
                                           specular_power=25, reset_camera=False, render=False,
                                           name=f"prim_{id(key)}")
             self._in_front(actor)
+            focus = getattr(self, "_focus", None)
+            if focus is not None and key not in focus:
+                actor.GetProperty().SetOpacity(self.GHOST_OPACITY)
             actor._sketchfit_visible = bool(visible)
             actor.SetVisibility(bool(visible) and self.show_primitives)
             self._mesh_actors[key] = actor
@@ -460,6 +463,32 @@ class View3D(QWidget):
         m = actor.GetMapper()
         m.SetResolveCoincidentTopologyToPolygonOffset()
         m.SetRelativeCoincidentTopologyPolygonOffsetParameters(-2.0, -60.0)
+
+    #: opacity of the meshes that are not in focus (see :meth:`set_focus`)
+    GHOST_OPACITY = 0.3
+
+    def set_focus(self, keys) -> None:
+        """Draw only the meshes of ``keys`` opaque, the others as see-through ghosts (None: all opaque).
+
+        While the artist works on a pen, its selection and its new fit lie among, and often inside
+        or behind, the primitives fitted before (a post box's cap inside its body's mesh, a wall's
+        points behind a column): opaque, those would hide them.
+        """
+        focus = None if keys is None else set(keys)
+        self._focus = focus
+        changed = False
+        for key, actor in self._mesh_actors.items():
+            want = 1.0 if focus is None or key in focus else self.GHOST_OPACITY
+            prop = actor.GetProperty()
+            if prop.GetOpacity() != want:
+                prop.SetOpacity(want)
+                changed = True
+        if changed:
+            self.request_render()
+
+    def mesh_opacity(self, key) -> float | None:
+        actor = self._mesh_actors.get(key)
+        return None if actor is None else float(actor.GetProperty().GetOpacity())
 
     def clear_meshes(self) -> None:
         for key in list(self._mesh_actors):

@@ -40,7 +40,8 @@ import numpy as np
 from sketchfit.errors import InputError
 from sketchfit.io.atomic import atomic_path
 from sketchfit.session.model import (
-    DEFAULT_PALETTE, PRIMITIVE_KINDS, Group, Primitive, Session, Stroke, _COLOR_RE, _is_int, _short,
+    DEFAULT_PALETTE, MAX_STROKE_WIDTH, MIN_STROKE_WIDTH, PRIMITIVE_KINDS, Group, Primitive, Session, Stroke,
+    _COLOR_RE, _is_int, _short,
     groups_error, kind_error,
 )
 
@@ -194,6 +195,9 @@ class _Reader:
         if not _is_number(width) or not _finite(width) or not width > 0:
             raise self.error(f"{where}.width",
                              f"expected a positive number (the brush sigma in pixels), got {_short(width)}")
+        if not MIN_STROKE_WIDTH <= width <= MAX_STROKE_WIDTH:
+            raise self.error(f"{where}.width", f"the brush sigma must be {MIN_STROKE_WIDTH:g} to "
+                                               f"{MAX_STROKE_WIDTH:g} pixels, got {_short(width)}")
         if "points" not in s:
             raise self.error(f"{where}.points", "missing: the stroke's [x, y] pixel points")
         xy, pressure = self.points(s["points"], f"{where}.points")
@@ -325,6 +329,29 @@ def session_from_dict(data: Any, path: str | PathLike | None = None) -> Session:
     return Session(strokes, primitives, groups, path=path, extra=extra)
 
 
+#: Deepest nesting accepted in a session file.  The format needs 4 levels (strokes[i].points[j]) plus
+#: what ``params`` and extension keys hold; Python's recursion limit (about 1,000) must never be reached.
+MAX_JSON_DEPTH = 64
+
+
+def _too_deep(data: Any) -> str | None:
+    """The path of the first value nested deeper than MAX_JSON_DEPTH, or None (iterative: no recursion)."""
+    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
+    while stack:
+        v, depth, where = stack.pop()
+        if isinstance(v, (dict, list)):
+            if depth >= MAX_JSON_DEPTH:
+                return (where if len(where) <= 48 else where[:40] + "...") or "(top level)"
+            if isinstance(v, dict):
+                # Only containers are walked: a stroke's thousands of [x, y] pairs cost one check each.
+                stack.extend((x, depth + 1, f"{where}.{k}" if where else str(k))
+                             for k, x in v.items() if isinstance(x, (dict, list)))
+            else:
+                stack.extend((x, depth + 1, f"{where}[{k}]") for k, x in enumerate(v)
+                             if isinstance(x, (dict, list)))
+    return None
+
+
 def load_session(path: str | PathLike) -> Session:
     """Read a session file (FORMATS.md section 2).
 
@@ -358,7 +385,11 @@ def load_session(path: str | PathLike) -> Session:
     except json.JSONDecodeError as e:
         raise InputError(shown, f"not valid JSON: {e.msg}", f"line {e.lineno} column {e.colno}") from None
     except RecursionError:
-        raise InputError(shown, "not valid JSON: nested too deeply") from None
+        raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels") from None
+    where = _too_deep(data)
+    if where is not None:
+        raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels (a session is a few levels deep)",
+                         where)
     session = session_from_dict(data, path=shown)
     session.path = p
     return session
@@ -471,8 +502,9 @@ def save_session(session: Session, path: str | PathLike | None = None) -> Path:
 
 
 def validate_against_images(session: Session, image_names: Iterable[str],
-                            path: str | PathLike | None = None) -> None:
-    """Check that every stroke is drawn on an image of the scene.
+                            path: str | PathLike | None = None,
+                            sizes: Mapping[str, tuple[int, int]] | None = None) -> None:
+    """Check that every stroke is drawn on an image of the scene (and on the photo, given its size).
 
     Parameters
     ----------
@@ -481,6 +513,10 @@ def validate_against_images(session: Session, image_names: Iterable[str],
         The scene's image names (as its model names them).
     path : str or PathLike, optional
         The session file named in the error (default ``session.path``).
+    sizes : mapping of str to (width, height), optional
+        The photos' sizes in pixels.  A stroke may run off the photo's edge a
+        little, but one whose points lie more than a photo's width or height
+        beyond it was drawn for another photo (or in other units): refused.
 
     Raises
     ------
@@ -497,6 +533,15 @@ def validate_against_images(session: Session, image_names: Iterable[str],
                     else f" (the scene has {len(names)} images)")
             raise InputError(where, f'unknown image "{s.image}": the scene has no such image{hint}',
                              f"strokes[{i}].image")
+        if sizes is not None and s.image in sizes:
+            w, h = sizes[s.image]
+            p = s.points
+            off = (p[:, 0] < -w) | (p[:, 0] > 2 * w) | (p[:, 1] < -h) | (p[:, 1] > 2 * h)
+            if off.any():
+                j = int(np.argmax(off))
+                raise InputError(where, f"point ({p[j, 0]:.6g}, {p[j, 1]:.6g}) lies far outside the "
+                                        f"{w}x{h} photo {s.image} (pixels: x right, y down, from the "
+                                        f"top-left corner)", f"strokes[{i}].points[{j}]")
 
 
 def _closest_name(name: str, names: set[str]) -> str | None:
@@ -564,24 +609,56 @@ def autosave_path(session_path_or_scene: Any = None, *, scene: str | PathLike | 
     return _candidates(session_path_or_scene, scene)[1][0]
 
 
-def save_autosave(session: Session, *, scene: str | PathLike | None = None) -> Path:
+#: the autosave's own top-level key: the token of its results file (never written to a session file)
+AUTOSAVE_KEY = "sketchfit_autosave"
+_fits_written: dict[Path, tuple[tuple, str]] = {}
+
+
+def save_autosave(session: Session, *, scene: str | PathLike | None = None, fits: bool = True,
+                  stale: Iterable[int] = ()) -> Path:
     """Write ``session`` to its autosave file atomically (the GUI calls this on a timer).
 
     Does not mark the session saved.  Falls back to the user cache folder when
-    the session's folder cannot be written.
+    the session's folder cannot be written.  With ``fits`` (the default) the
+    primitives' fit results (meshes, parameters, residuals) are written beside
+    it (:mod:`sketchfit.session.fits`), so that a recovery shows exactly what
+    was on screen instead of re-fitting; ``stale`` lists the primitives whose
+    strokes changed since their fit.  The results file is rewritten only when a
+    result changed (its meshes may be megabytes; strokes change every second).
 
     Returns
     -------
     Path
         The autosave written.
     """
+    import secrets
+
+    from sketchfit.session.fits import fits_path, write_fits
+
     d = session_to_dict(session)
     _, places = _candidates(session, scene)
+    results = [p.result for p in session.primitives]
+    stale = tuple(sorted(int(i) for i in stale))
     error: OSError | None = None
     for place in places:
         try:
             if place.parent == _cache_dir():
                 place.parent.mkdir(parents=True, exist_ok=True)
+            if fits and any(r is not None for r in results):
+                key = (tuple(id(r) for r in results), stale)
+                done = _fits_written.get(place)
+                fp = fits_path(place)
+                if done is not None and done[0] == key and fp.is_file():
+                    token = done[1]
+                else:
+                    # The results first, then the autosave naming their token: a crash between the
+                    # two leaves a results file that matches no autosave, which is then ignored.
+                    token = secrets.token_hex(8)
+                    write_fits(fp, results, token, stale)
+                    _fits_written[place] = (key, token)
+                d[AUTOSAVE_KEY] = {"fits": fp.name, "token": token}
+            else:
+                d.pop(AUTOSAVE_KEY, None)
             _write_atomic(place, d)
             return place
         except OSError as e:
@@ -617,16 +694,43 @@ def find_autosave(session_path_or_scene: Any = None, *,
 def discard_autosave(session_path_or_scene: Any = None, *,
                      scene: str | PathLike | None = None) -> None:
     """Remove the autosave(s) of a session (after a save, or when the user declines recovery)."""
+    from sketchfit.session.fits import fits_path
+
     for place in _candidates(session_path_or_scene, scene)[1]:
-        try:
-            place.unlink()
-        except FileNotFoundError:
-            pass
+        _fits_written.pop(place, None)
+        for f in (place, fits_path(place)):
+            try:
+                f.unlink()
+            except FileNotFoundError:
+                pass
 
 
 def load_autosave(autosave: str | PathLike, session_path: str | PathLike | None = None) -> Session:
-    """Load an autosave as the session of ``session_path`` (None: unsaved), marked dirty."""
+    """Load an autosave as the session of ``session_path`` (None: unsaved), marked dirty.
+
+    The primitives come back with the fit results the autosave kept (when its
+    results file is there and matches): ``primitive.result`` is set, and
+    ``result.extra["stale_at_autosave"]`` is True for a fit whose strokes had
+    changed since.  Primitives without a kept result have ``result`` None (the
+    caller fits them).
+    """
+    import dataclasses
+
+    from sketchfit.session.fits import read_fits
+
     session = load_session(autosave)
+    info = session.extra.pop(AUTOSAVE_KEY, None)
+    if isinstance(info, dict) and isinstance(info.get("fits"), str) and "/" not in info["fits"] \
+            and "\\" not in info["fits"]:
+        kept = read_fits(Path(autosave).with_name(info["fits"]), info.get("token"), len(session.primitives))
+        if kept is not None:
+            prims = []
+            for p, (r, stale) in zip(session.primitives, kept):
+                if r is not None and r.kind == p.kind:
+                    r.extra["stale_at_autosave"] = stale
+                    p = dataclasses.replace(p, result=r)
+                prims.append(p)
+            session = Session(session.strokes, prims, session.groups.values(), path=None, extra=session.extra)
     session.path = None if session_path is None else Path(session_path)
     session.mark_modified()
     return session

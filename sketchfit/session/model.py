@@ -154,6 +154,12 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- values
 
+#: The brush sigma's range in pixels.  Below a quarter pixel a stroke's Gaussians are narrower than
+#: the pixels they are drawn on (and sampling it at a fraction of sigma runs away: 1e-300 px asked
+#: for 1e300 samples); above 10,000 px one stroke covers any photo taken today many times over.
+MIN_STROKE_WIDTH = 0.25
+MAX_STROKE_WIDTH = 10_000.0
+
 
 @dataclass(frozen=True, eq=False)
 class Stroke:
@@ -198,6 +204,9 @@ class Stroke:
             width = float("nan")
         if isinstance(self.width, bool) or not (np.isfinite(width) and width > 0):
             raise InputError(None, f"expected a positive number of pixels, got {_short(self.width)}", "width")
+        if not MIN_STROKE_WIDTH <= width <= MAX_STROKE_WIDTH:
+            raise InputError(None, f"the brush sigma must be {MIN_STROKE_WIDTH:g} to {MAX_STROKE_WIDTH:g} pixels, "
+                                   f"got {_short(self.width)}", "width")
         set_(self, "width", width)
         pts = np.array(self.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
@@ -774,6 +783,62 @@ class Session:
         self._execute(_Command(text, lambda: self._remove_strokes(idx),
                                lambda: self._insert_strokes(pairs)))
         return idx
+
+    def cut_strokes(self, pieces: Mapping[int, Iterable[Stroke]], text: str | None = None) -> list[int]:
+        """Replace strokes by pieces of themselves in one undo step (the GUI's eraser).
+
+        Parameters
+        ----------
+        pieces : mapping of int to iterable of Stroke
+            Stroke index -> what remains of it (empty: the stroke is erased).
+            The pieces take the stroke's place in drawing order.
+        text : str, optional
+            The undo text (default ``"Erase"``).
+
+        Returns
+        -------
+        list of int
+            The indices of the pieces in the new stroke list, ascending.
+            Nothing (no command, no event) when ``pieces`` is empty.
+        """
+        self._check_busy()
+        cuts = {int(i): list(v) for i, v in pieces.items()}
+        bad = [i for i in cuts if not 0 <= i < len(self._strokes)]
+        if bad:
+            raise IndexError(f"no stroke {bad[0]}; the session has {len(self._strokes)}")
+        for v in cuts.values():
+            for s in v:
+                if not isinstance(s, Stroke):
+                    raise TypeError(f"expected Stroke pieces, got {type(s).__name__}")
+        if not cuts:
+            return []
+        old = sorted(cuts)
+        old_pairs = [(i, self._strokes[i]) for i in old]
+        new_pairs: list[tuple[int, Stroke]] = []
+        pos = 0
+        for i, s in enumerate(self._strokes):
+            if i in cuts:
+                for piece in cuts[i]:
+                    new_pairs.append((pos, piece))
+                    pos += 1
+            else:
+                pos += 1
+        new_idx = [i for i, _ in new_pairs]
+
+        def apply() -> None:
+            self._remove_strokes(old)
+            if new_pairs:
+                self._insert_strokes(new_pairs)
+
+        def revert() -> None:
+            if new_idx:
+                self._remove_strokes(new_idx)
+            self._insert_strokes(old_pairs)
+
+        n_erased = sum(1 for v in cuts.values() if not v)
+        default = "Erase" if n_erased < len(cuts) else ("Erase strokes" if n_erased > 1 else "Erase stroke")
+        self._execute(_Command(text or default, apply, revert))
+        return new_idx
 
     def clear_group(self, group: int) -> list[int]:
         """Erase every stroke of ``group`` (the group itself stays); returns the removed indices."""

@@ -79,12 +79,23 @@ def test_tablet_pressure_and_eraser_end(qtbot, window, scene_dir):
     assert s.pressure is not None and np.allclose(s.pressure, pressure, atol=1e-6)
     assert np.allclose(s.points, pts, atol=1e-6)
     shoot(w, "10_tablet_stroke")
-    # The pen's eraser end erases the stroke it passes over: one undoable command.
+    # The pen's eraser end erases the ink it passes over, not the whole stroke: one undoable command
+    # that leaves the two ends, each keeping its samples and their pressure exactly.
+    orig = w.session.strokes[0]
     draw_tablet(c, pts[6:9], [0.5] * 3, eraser=True)
-    assert not w.session.strokes
+    assert len(w.session.strokes) == 2
+    left, right = w.session.strokes
+    nl, nr = len(left.points) - 1, len(right.points) - 1      # the samples kept, then the cut's own
+    assert nl >= 2 and nr >= 2
+    assert np.array_equal(left.points[:nl], orig.points[:nl]) and np.array_equal(right.points[1:], orig.points[-nr:])
+    assert np.array_equal(left.pressure[:nl], orig.pressure[:nl])
+    assert left.points[-1, 0] < pts[6, 0] and right.points[0, 0] > pts[8, 0]
     assert "Erase" in w.session.undo_text
     w.session.undo()
-    assert len(w.session.strokes) == 1
+    assert len(w.session.strokes) == 1 and np.allclose(w.session.strokes[0].points, pts, atol=1e-6)
+    # Over its whole length: gone.
+    draw_tablet(c, pts, [0.5] * len(pts), eraser=True)
+    assert not w.session.strokes
 
 
 def test_eraser_tool_and_right_button(qtbot, window, scene_dir):
@@ -94,15 +105,20 @@ def test_eraser_tool_and_right_button(qtbot, window, scene_dir):
     draw_mouse(w.canvas, a)
     draw_mouse(w.canvas, b)
     assert len(w.session.strokes) == 2
+    # The right button erases where it passes: b is cut in two, a (120 px away) is untouched.
     draw_mouse(w.canvas, b[4:7], button=Qt.MouseButton.RightButton)
-    assert len(w.session.strokes) == 1 and np.allclose(w.session.strokes[0].points, a)
+    assert len(w.session.strokes) == 3 and w.session.strokes[0].points is not None
+    assert np.allclose(w.session.strokes[0].points, a)
+    assert all(len(s.points) < len(b) for s in w.session.strokes[1:])
+    w.session.undo()
+    assert len(w.session.strokes) == 2
     w.act_eraser.trigger()
     assert w.canvas.tool == "eraser"
-    draw_mouse(w.canvas, a[3:6])
-    assert not w.session.strokes
+    draw_mouse(w.canvas, a)                      # along the whole of a: a goes, b stays
+    assert len(w.session.strokes) == 1 and np.allclose(w.session.strokes[0].points, b)
     w.act_pen.trigger()
     draw_mouse(w.canvas, a)
-    assert len(w.session.strokes) == 1
+    assert len(w.session.strokes) == 2
 
 
 def test_touch_one_finger_draws_two_fingers_zoom(qtbot, window, scene_dir):
