@@ -46,41 +46,73 @@ class PlyData:
     extra: dict = field(default_factory=dict)
 
 
+_INT_TYPES = {k for k, v in _PLY_TYPES.items() if v[0] in "iu"}
+_HEADER_LINE_MAX = 1 << 16
+
+
 def _parse_header(f, path):
-    first = f.readline()
+    """The format and the elements: ``[name, count, [(prop, dtype) | (prop, ('list', cnt, item))], line]``.
+
+    Raises InputError naming the header line: unknown format or type, a negative or
+    non-integer count, a list whose count type is not an integer type.
+    """
+    first = f.readline(_HEADER_LINE_MAX)
     if first.strip() != b"ply":
         raise InputError(path, "not a PLY file (the first line is not 'ply')", "line 1")
     fmt = None
-    elements: list[list] = []  # [name, count, [(prop, dtype) | (prop, ('list', cnt, item))]]
+    elements: list[list] = []
     lineno = 1
     while True:
-        raw = f.readline()
+        raw = f.readline(_HEADER_LINE_MAX)
         lineno += 1
         if not raw:
             raise InputError(path, "the header has no 'end_header' line", f"line {lineno}")
+        if len(raw) >= _HEADER_LINE_MAX and not raw.endswith(b"\n"):
+            raise InputError(path, f"header line longer than {_HEADER_LINE_MAX} bytes (binary data before "
+                                   "'end_header'?)", f"line {lineno}")
         words = raw.decode("ascii", errors="replace").split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
         key = words[0]
+        where = f"line {lineno}"
+        text = raw.decode(errors="replace").strip()[:80]
         try:
             if key == "format":
                 fmt = words[1]
                 if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-                    raise InputError(path, f"unknown PLY format {fmt!r}", f"line {lineno}")
+                    raise InputError(path, f"unknown PLY format {fmt!r}", where)
             elif key == "element":
-                elements.append([words[1], int(words[2]), []])
+                name = words[1]
+                try:
+                    count = int(words[2])
+                except ValueError:
+                    raise InputError(path, f"the {name} count {words[2]!r} is not an integer ({text!r})",
+                                     where) from None
+                if count < 0:
+                    raise InputError(path, f"the {name} count is negative ({text!r})", where)
+                elements.append([name, count, [], lineno])
             elif key == "property":
                 if not elements:
-                    raise InputError(path, "a property comes before any element", f"line {lineno}")
+                    raise InputError(path, "a property comes before any element", where)
                 if words[1] == "list":
-                    elements[-1][2].append((words[4], ("list", _PLY_TYPES[words[2]], _PLY_TYPES[words[3]])))
+                    ct, it, pname = words[2], words[3], words[4]
+                    for t in (ct, it):
+                        if t not in _PLY_TYPES:
+                            raise InputError(path, f"unknown property type {t!r} in {text!r} "
+                                                   f"(PLY types: {', '.join(_PLY_TYPES)})", where)
+                    if ct not in _INT_TYPES:
+                        raise InputError(path, f"a list's count type must be an integer type, not {ct!r}", where)
+                    elements[-1][2].append((pname, ("list", _PLY_TYPES[ct], _PLY_TYPES[it])))
                 else:
-                    elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
+                    t, pname = words[1], words[2]
+                    if t not in _PLY_TYPES:
+                        raise InputError(path, f"unknown property type {t!r} in {text!r} "
+                                               f"(PLY types: {', '.join(_PLY_TYPES)})", where)
+                    elements[-1][2].append((pname, _PLY_TYPES[t]))
             elif key == "end_header":
                 break
-        except (IndexError, KeyError, ValueError):
-            raise InputError(path, f"malformed header line {raw.decode(errors='replace').strip()!r}",
-                             f"line {lineno}") from None
+        except IndexError:
+            raise InputError(path, f"malformed header line {text!r}", where) from None
     if fmt is None:
         raise InputError(path, "the header has no 'format' line", "header")
     return fmt, elements
@@ -92,9 +124,12 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     Raises
     ------
     InputError
-        Naming the file and the element/property at fault: not a PLY, no
-        vertex element, no x/y/z, truncated data, NaN or infinite coordinates,
-        or (with ``require_vertices``) no vertices at all.
+        Naming the file and the element/property (or header line) at fault: not
+        a PLY, an unknown format or type, a negative count or one larger than the
+        file can hold (checked before anything is read), no vertex element, no
+        x/y/z, truncated data, NaN or infinite coordinates or colours, or (with
+        ``require_vertices``) no vertices at all.  A cloud with NaN points is
+        refused rather than trimmed: it names the first bad vertex and the count.
     """
     path = Path(path)
     try:
@@ -109,11 +144,11 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     if fmt == "ascii":
         lines = body.decode("ascii", errors="replace").splitlines()
         pos = 0
-        for name, count, props in elements:
+        for name, count, props, hline in elements:
             rows = lines[pos:pos + count]
             if len(rows) < count:
-                raise InputError(path, f"truncated: {count} {name} rows declared, {len(rows)} found",
-                                 f"element {name}")
+                raise InputError(path, f"truncated: the header (line {hline}) declares {count} {name} rows, "
+                                       f"{len(rows)} follow", f"element {name}")
             pos += count
             if all(not isinstance(t, tuple) for _, t in props):
                 try:
@@ -133,6 +168,8 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                         for p, t in props:
                             if isinstance(t, tuple):
                                 n = int(vals[i])
+                                if n < 0 or i + 1 + n > len(vals):
+                                    raise ValueError
                                 out[p].append([int(v) for v in vals[i + 1:i + 1 + n]])
                                 i += 1 + n
                             else:
@@ -144,14 +181,16 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     else:
         offset = 0
         mv = memoryview(body)
-        for name, count, props in elements:
+        for name, count, props, hline in elements:
+            # Every record takes at least this many bytes: an absurd count fails here, before any work.
+            least = sum(np.dtype(t[1] if isinstance(t, tuple) else t).itemsize for _, t in props)
+            if count * least > len(body) - offset:
+                raise InputError(path, f"truncated: the header (line {hline}) declares {count} {name} records "
+                                       f"of at least {least} bytes, the file holds "
+                                       f"{(len(body) - offset) // max(least, 1)}", f"element {name}")
             if all(not isinstance(t, tuple) for _, t in props):
                 dt = np.dtype([(p, endian + t) for p, t in props])
                 need = dt.itemsize * count
-                if offset + need > len(body):
-                    raise InputError(path, f"truncated: {count} {name} records declared, "
-                                           f"the file ends after {(len(body) - offset) // max(dt.itemsize, 1)}",
-                                     f"element {name}")
                 arr = np.frombuffer(mv[offset:offset + need], dtype=dt, count=count)
                 offset += need
                 data[name] = {p: arr[p].astype(arr[p].dtype.newbyteorder("=")) for p, _ in props}
@@ -176,12 +215,17 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                                 cdt, idt = np.dtype(endian + ct), np.dtype(endian + it)
                                 n = int(np.frombuffer(mv[offset:offset + cdt.itemsize], cdt)[0])
                                 offset += cdt.itemsize
+                                if n < 0:
+                                    raise InputError(path, f"a list has a negative length ({n})",
+                                                     f"element {name} row {k}")
                                 out[p].append(np.frombuffer(mv[offset:offset + n * idt.itemsize], idt, count=n))
                                 offset += n * idt.itemsize
                             else:
                                 sdt = np.dtype(endian + t)
                                 out[p].append(np.frombuffer(mv[offset:offset + sdt.itemsize], sdt)[0])
                                 offset += sdt.itemsize
+                        except InputError:
+                            raise
                         except (ValueError, IndexError):
                             raise InputError(path, "truncated list data", f"element {name} row {k}") from None
                 data[name] = out
@@ -210,6 +254,10 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
         if all(c in v for c in cn):
             c = np.stack([v[k] for k in cn], axis=1)
             if c.dtype.kind == "f":  # float colours in [0, 1]
+                if not np.isfinite(c).all():
+                    i = int(np.flatnonzero(~np.isfinite(c).all(axis=1))[0])
+                    raise InputError(path, f"colours must be finite numbers (first bad: vertex {i})",
+                                     f"element vertex property {cn[0]}")
                 c = np.clip(c * 255.0 + 0.5, 0, 255)
             colors = c.astype(np.uint8)
             break

@@ -321,3 +321,87 @@ class View:
         d = d_cam @ self.R  # R^T applied to row vectors
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return self.center, d
+
+
+# ---------------------------------------------------------------------------------------
+# Validation of untrusted intrinsics and poses (every scene reader calls these).
+
+#: Largest image side accepted, in pixels.  The largest photos made today (medium-format
+#: backs, stitched panoramas aside) are about 15000 px wide; sketchfit allocates per-view
+#: buffers of width x height (depth buffers, masks), so a corrupt width of 2e9 would ask
+#: for exabytes long after the scene was opened.
+MAX_IMAGE_SIDE = 100_000
+
+#: A quaternion shorter than this is not a rotation (a zero quaternion, or a corrupt one):
+#: COLMAP would silently turn it into the identity or into NaNs.
+MIN_QUATERNION_NORM = 1e-6
+
+#: Tolerance of the orthonormality check of a rotation matrix read from a model.
+ROTATION_TOLERANCE = 1e-6
+
+
+def intrinsics_problem(model: str, width, height, params) -> str | None:
+    """What is wrong with a camera's intrinsics, or None when they are usable.
+
+    Checks: width and height are integers in 1..:data:`MAX_IMAGE_SIDE`, every
+    parameter is finite (focal lengths, principal point, distortion), the focal
+    lengths are positive, and (for a known model) the number of parameters.
+    """
+    try:
+        w_ok = int(width) == width
+        h_ok = int(height) == height
+    except (TypeError, ValueError, OverflowError):
+        w_ok = h_ok = False
+    if not (w_ok and h_ok and 0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        return (f"image size {width}x{height} is out of range: width and height must be integers in "
+                f"1..{MAX_IMAGE_SIDE} pixels (no camera makes larger photos, and sketchfit allocates "
+                f"width x height buffers per view)")
+    p = np.asarray(params, dtype=np.float64).reshape(-1)
+    names = CAMERA_MODELS.get(model)
+    if names is not None and p.size != len(names):
+        return f"{model} takes {len(names)} parameters ({', '.join(names)}), got {p.size}"
+    names = names or tuple(f"params[{i}]" for i in range(p.size))
+    for name, val in zip(names, p):
+        if not np.isfinite(val):
+            return f"camera parameter {name} is {float(val)}: every parameter must be a finite number"
+    if model in CAMERA_MODELS:
+        n_focal = 1 if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "VSFM_RADIAL") else 2
+        for name, val in zip(names[:n_focal], p[:n_focal]):
+            if not val > 0:
+                return f"focal length {name} = {float(val)!r} must be positive"
+    return None
+
+
+def quaternion_problem(q) -> str | None:
+    """What is wrong with a raw quaternion [qw, qx, qy, qz] read from a file, or None."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1)
+    if q.size != 4 or not np.all(np.isfinite(q)):
+        return f"the rotation quaternion {q.tolist()} is not 4 finite numbers"
+    m = float(np.abs(q).max())
+    n = m * float(np.linalg.norm(q / m)) if m > 0 else 0.0  # scaled: no overflow for 1e200
+    if not (np.isfinite(n) and n >= MIN_QUATERNION_NORM):
+        return f"the rotation quaternion {q.tolist()} has length {n:.3g}: not a rotation"
+    return None
+
+
+def pose_problem(R, t) -> str | None:
+    """What is wrong with a pose (rotation matrix R, translation t) after reading, or None."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    if t.size != 3 or not np.all(np.isfinite(t)):
+        return f"the translation {t.tolist()} is not 3 finite numbers"
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return "the rotation is not finite (NaN or infinite quaternion)"
+    err = float(np.abs(R @ R.T - np.eye(3)).max())
+    if err > ROTATION_TOLERANCE or np.linalg.det(R) <= 0:
+        return f"the rotation is not a rotation matrix (|R R^T - I| = {err:.3g}, det {np.linalg.det(R):.3g})"
+    return None
+
+
+def check_camera(camera: "Camera", path, field: str | None) -> None:
+    """Raise an InputError naming ``path`` and ``field`` when the camera's intrinsics are unusable."""
+    msg = intrinsics_problem(camera.model, camera.width, camera.height, camera.params)
+    if msg is not None:
+        from sketchfit.errors import InputError
+
+        raise InputError(path, msg, field)

@@ -1,63 +1,145 @@
 """COLMAP models: read (text and binary, through pycolmap 4.x) and write.
 
 pycolmap parses the model; when it rejects a file, its message names neither
-the file nor the line, so the text files are then checked line by line here
-to tell the user exactly where the problem is.
+the file nor the line, and it accepts some nonsense silently (a zero
+quaternion becomes the identity, a width of -5 becomes 2^64 - 5).  So the
+text files are checked line by line first, and what pycolmap read (either
+format) is checked again: intrinsics, poses, names and points, each error
+naming the file and the line, camera, image or point.
+
+Non-finite 3D points are refused, never dropped: the text format cannot even
+carry them (pycolmap rejects "nan"), and a structure-from-motion model with a
+NaN point is corrupt, not noisy.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.scene.camera import CAMERA_MODELS, Camera, View, rotation_to_quat
+from sketchfit.scene.camera import (CAMERA_MODELS, Camera, View, intrinsics_problem, pose_problem,
+                                    quat_to_rotation, quaternion_problem, rotation_to_quat)
 from sketchfit.scene.scene import Tracks
 
 # The models COLMAP itself knows (VSFM_RADIAL is sketchfit's own, for NVM scenes).
 COLMAP_MODELS = {k: v for k, v in CAMERA_MODELS.items() if k != "VSFM_RADIAL"}
 
 MODEL_FILES = ("cameras", "images", "points3D")
+# COLMAP 4 also writes these; pycolmap reads them when present.
+OPTIONAL_MODEL_FILES = ("rigs", "frames")
 
 
 def find_model_dir(root: Path) -> Path | None:
     """The folder holding the sparse model: ``sparse/0``, ``sparse`` or the folder itself."""
     for cand in (root / "sparse" / "0", root / "sparse", root):
-        if any((cand / f"{n}{ext}").is_file() for n in ("cameras", "images") for ext in (".txt", ".bin")):
+        # lexists, not is_file: an unreadable cameras.txt must be reported as such, not skipped.
+        if any(os.path.lexists(cand / f"{n}{ext}") for n in ("cameras", "images") for ext in (".txt", ".bin")):
             return cand
     return None
 
 
 def model_format(model_dir: Path) -> str:
-    if all((model_dir / f"{n}.bin").is_file() for n in MODEL_FILES):
-        return "bin"
-    if all((model_dir / f"{n}.txt").is_file() for n in MODEL_FILES):
-        return "txt"
-    have = sorted(p.name for p in model_dir.iterdir() if p.stem in MODEL_FILES)
-    need = [f"{n}.txt|.bin" for n in MODEL_FILES]
-    raise InputError(model_dir, f"incomplete COLMAP model: needs {', '.join(need)}; found {have or 'none'}")
+    """``"bin"`` or ``"txt"``: the format whose three model files are all present (binary first).
+
+    Raises
+    ------
+    InputError
+        The model is incomplete, or one of its files (cameras, images, points3D, and
+        rigs/frames when present) exists but cannot be read: naming that file.
+    """
+    fmt = None
+    for ext in ("bin", "txt"):
+        if all(os.path.lexists(model_dir / f"{n}.{ext}") for n in MODEL_FILES):
+            fmt = ext
+            break
+    if fmt is None:
+        have = sorted(p.name for p in model_dir.iterdir() if p.stem in MODEL_FILES)
+        need = [f"{n}.txt|.bin" for n in MODEL_FILES]
+        raise InputError(model_dir, f"incomplete COLMAP model: needs {', '.join(need)}; found {have or 'none'}")
+    for n in MODEL_FILES + OPTIONAL_MODEL_FILES:
+        p = model_dir / f"{n}.{fmt}"
+        if n in OPTIONAL_MODEL_FILES and not os.path.lexists(p):
+            continue
+        _check_readable(p)
+    return fmt
+
+
+def _check_readable(path: Path) -> None:
+    """Raise an InputError naming ``path`` when it is not a regular file that can be opened for reading."""
+    if path.is_dir():
+        raise InputError(path, "cannot read: it is a folder, not a file")
+    try:
+        with open(path, "rb") as f:
+            f.read(1)
+    except OSError as e:
+        raise InputError(path, f"cannot read: {e.strerror or e}") from None
 
 
 # ---------------------------------------------------------------------------------------
-# Line-level checks of the text format (used to locate an error pycolmap reports vaguely).
+# Line-level checks of the text format: every value pycolmap would reject without naming the
+# file or line, or accept silently although it is nonsense (a zero quaternion, a focal length
+# of 0, a 2e9-pixel-wide image, a colour of 300, a duplicate image name, ...).
+def _lines(path: Path):
+    """(line number, text) of each data line (not blank, not a comment) of a model text file.
+
+    Raises InputError naming the file (unreadable) or the line (not UTF-8).
+    """
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+    with f:
+        try:
+            for i, raw in enumerate(f, 1):
+                if raw[:1] == b"#":
+                    continue
+                try:
+                    yield i, raw.decode("utf-8").rstrip("\r\n")
+                except UnicodeDecodeError as e:
+                    raise InputError(path, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at column {e.start + 1}): "
+                                           "COLMAP names must be UTF-8", f"line {i}") from None
+        except OSError as e:
+            raise InputError(path, f"cannot read: {e.strerror or e}") from None
+
+
 def _data_lines(path: Path):
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for i, line in enumerate(f, 1):
-            s = line.strip()
-            if s and not s.startswith("#"):
-                yield i, s
+    for i, s in _lines(path):
+        s = s.strip()
+        if s:
+            yield i, s
 
 
-def check_text_model(model_dir: Path) -> None:
-    """Raise an InputError naming the file and line of the first malformed entry."""
+def _finite(words, path, i, what):
+    vals = [float(x) for x in words]
+    for x in vals:
+        if not math.isfinite(x):
+            raise InputError(path, f"{what} ({' '.join(words)}) must be finite numbers", f"line {i}")
+    return vals
+
+
+def check_text_model(model_dir: Path) -> dict[int, int]:
+    """Check a text model line by line; raise an InputError naming the file and line of the first bad entry.
+
+    Besides the syntax: camera intrinsics (:func:`~sketchfit.scene.camera.intrinsics_problem`),
+    quaternions (finite, not zero) and translations (finite), 3D points (finite, colours
+    0..255), unique ids and image names, and every reference between the files (an
+    image's camera, a track's image and 2D point).
+
+    Returns
+    -------
+    dict camera id -> line number in cameras.txt (for messages about a camera later).
+    """
     cams = model_dir / "cameras.txt"
+    cam_line: dict[int, int] = {}
     for i, s in _data_lines(cams):
         w = s.split()
         try:
-            int(w[0]); int(w[2]); int(w[3])
-            [float(x) for x in w[4:]]
+            cid, width, height = int(w[0]), int(w[2]), int(w[3])
+            params = [float(x) for x in w[4:]]
             model = w[1]
         except (ValueError, IndexError):
             raise InputError(cams, f"expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {s[:80]!r}",
@@ -65,43 +147,106 @@ def check_text_model(model_dir: Path) -> None:
         if model not in COLMAP_MODELS:
             raise InputError(cams, f"camera model {model!r} is not supported "
                                    f"(supported: {', '.join(COLMAP_MODELS)})", f"line {i}")
-        if len(w) - 4 != len(CAMERA_MODELS[model]):
-            raise InputError(cams, f"{model} takes {len(CAMERA_MODELS[model])} parameters, got {len(w) - 4}",
-                             f"line {i}")
+        if cid in cam_line:
+            raise InputError(cams, f"camera id {cid} is already used on line {cam_line[cid]}", f"line {i}")
+        msg = intrinsics_problem(model, width, height, params)
+        if msg is not None:
+            raise InputError(cams, f"camera {cid}: {msg}", f"line {i}")
+        cam_line[cid] = i
+
     imgs = model_dir / "images.txt"
     # images.txt has two lines per image; the second (POINTS2D) may be empty, so count raw lines.
-    with open(imgs, encoding="utf-8", errors="replace") as f:
-        raw = [(i, ln.rstrip("\n")) for i, ln in enumerate(f, 1) if not ln.startswith("#")]
+    raw = list(_lines(imgs))
+    image_line: dict[int, int] = {}
+    name_line: dict[str, int] = {}
+    n_points2d: dict[int, int] = {}
+    point3d_of: dict[int, list[int]] = {}  # image id -> POINT3D_ID of each 2D point
+    points2d_line: dict[int, int] = {}
     for k in range(0, len(raw), 2):
         i, s = raw[k]
         if not s.strip():
             continue
         w = s.split()
         try:
-            int(w[0]); [float(x) for x in w[1:8]]; int(w[8]); w[9]
+            iid = int(w[0]); [float(x) for x in w[1:8]]; cid = int(w[8]); name = w[9]
         except (ValueError, IndexError):
             raise InputError(imgs, "expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
                                    f"got {s[:80]!r}", f"line {i}") from None
+        msg = quaternion_problem([float(x) for x in w[1:5]])
+        if msg is not None:
+            raise InputError(imgs, f"image {iid}: {msg} (QW QX QY QZ)", f"line {i}")
+        _finite(w[5:8], imgs, i, f"image {iid}: the translation TX TY TZ")
+        if iid in image_line:
+            raise InputError(imgs, f"image id {iid} is already used on line {image_line[iid]}", f"line {i}")
+        if name in name_line:
+            raise InputError(imgs, f"image name {name!r} is already used on line {name_line[name]}",
+                             f"line {i}")
+        if cid not in cam_line:
+            raise InputError(imgs, f"image {iid} refers to camera {cid}, which {cams.name} does not have",
+                             f"line {i}")
+        image_line[iid], name_line[name] = i, i
+        n2 = 0
         if k + 1 < len(raw):
             j, s2 = raw[k + 1]
             w2 = s2.split()
             try:
                 if len(w2) % 3:
                     raise ValueError
-                [float(x) for x in w2]
+                xy = np.array(w2, dtype=np.float64)  # as fast as float() per word, and vectorised after
+                point3d_of[iid] = list(map(int, w2[2::3]))
+                points2d_line[iid] = j
             except ValueError:
                 raise InputError(imgs, "expected POINTS2D triples 'X Y POINT3D_ID'", f"line {j}") from None
+            if not np.isfinite(xy).all():
+                raise InputError(imgs, "a POINTS2D coordinate is not finite", f"line {j}")
+            n2 = len(w2) // 3
+        n_points2d[iid] = n2
+
     pts = model_dir / "points3D.txt"
+    point_line: dict[int, int] = {}
     for i, s in _data_lines(pts):
         w = s.split()
         try:
-            int(w[0]); [float(x) for x in w[1:4]]; [int(x) for x in w[4:7]]; float(w[7])
-            if (len(w) - 8) % 2:
+            pid = int(w[0]); x, y, z = map(float, w[1:4]); rgb = list(map(int, w[4:7])); float(w[7])
+            if len(w) < 8 or (len(w) - 8) % 2:
                 raise ValueError
-            [int(x) for x in w[8:]]
+            track = list(map(int, w[8:]))
         except (ValueError, IndexError):
             raise InputError(pts, "expected 'POINT3D_ID X Y Z R G B ERROR TRACK[]', "
                                   f"got {s[:80]!r}", f"line {i}") from None
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            _finite(w[1:4], pts, i, f"point {pid}: the coordinates X Y Z")
+        if min(rgb) < 0 or max(rgb) > 255:
+            raise InputError(pts, f"point {pid}: the colour {' '.join(w[4:7])} is outside 0..255", f"line {i}")
+        if pid in point_line:
+            raise InputError(pts, f"point id {pid} is already used on line {point_line[pid]}", f"line {i}")
+        point_line[pid] = i
+        for img, idx in zip(track[0::2], track[1::2]):
+            if img not in n_points2d:
+                raise InputError(pts, f"point {pid}: the track refers to image {img}, which {imgs.name} "
+                                      "does not have", f"line {i}")
+            if not 0 <= idx < n_points2d[img]:
+                raise InputError(pts, f"point {pid}: the track refers to 2D point {idx} of image {img}, "
+                                      f"which has {n_points2d[img]} (0..{n_points2d[img] - 1}) in {imgs.name}",
+                                 f"line {i}")
+            if point3d_of[img][idx] != pid:
+                raise InputError(pts, f"point {pid}: the track has 2D point {idx} of image {img}, but "
+                                      f"{imgs.name} line {points2d_line[img]} gives that 2D point the POINT3D_ID "
+                                      f"{point3d_of[img][idx]}", f"line {i}")
+    frames = model_dir / "frames.txt"
+    if frames.exists():
+        for i, s in _data_lines(frames):
+            w = s.split()
+            try:
+                [float(x) for x in w[2:9]]
+            except ValueError:
+                continue  # the syntax is pycolmap's to judge
+            if len(w) >= 9:
+                msg = quaternion_problem([float(x) for x in w[2:6]])
+                if msg is not None:
+                    raise InputError(frames, f"frame {w[0]}: {msg} (RIG_FROM_WORLD QW QX QY QZ)", f"line {i}")
+                _finite(w[6:9], frames, i, f"frame {w[0]}: the translation TX TY TZ")
+    return cam_line
 
 
 def _guess_bad_binary(model_dir: Path, message: str) -> Path:
@@ -123,6 +268,13 @@ def _guess_bad_binary(model_dir: Path, message: str) -> Path:
 def read_colmap(model_dir: Path, image_dir: Path | None = None):
     """Read a COLMAP model folder.
 
+    Every camera's intrinsics, every registered image's pose and name and every
+    point are checked after pycolmap has read them (both formats): an InputError
+    names the file and the camera, image or point at fault.  Text models are
+    first checked line by line (:func:`check_text_model`), so their errors name
+    the line.  Each view's ``extra["camera_ref"]`` says where its camera is
+    defined (``"sparse/0/cameras.txt line 4"``), for later messages.
+
     Returns
     -------
     views : list of View
@@ -135,9 +287,14 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
 
     model_dir = Path(model_dir)
     fmt = model_format(model_dir)
+    cam_line: dict[int, int] = {}
     if fmt == "txt":
         # Check first: pycolmap accepts some malformed lines silently and rejects others without a line number.
-        check_text_model(model_dir)
+        cam_line = check_text_model(model_dir)
+    elif fmt == "bin":
+        # Check first: pycolmap's binary reader allocates whatever a corrupt count says.
+        from sketchfit.scene.colmap_binary import validate_binary_model
+        validate_binary_model(model_dir)
     try:
         rec = pycolmap.Reconstruction(str(model_dir))
     except Exception as e:  # pycolmap raises ValueError/IndexError/RuntimeError on corrupt input
@@ -147,24 +304,62 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
                              f"truncated or corrupt COLMAP binary model ({msg})") from None
         raise InputError(model_dir, f"COLMAP could not read the model ({msg})") from None
 
-    views: list[View] = []
     cam_file = model_dir / f"cameras.{fmt}"
+    img_file = model_dir / f"images.{fmt}"
+    # COLMAP 4 keeps the poses in frames.* (images.* then only names the frame).
+    pose_file = model_dir / f"frames.{fmt}"
+    pose_file = pose_file if pose_file.is_file() else img_file
+
+    def cam_field(cid: int) -> str:
+        return f"line {cam_line[cid]}" if cid in cam_line else f"camera {cid}"
+
+    cameras: dict[int, Camera] = {}
+    for cid in sorted(rec.cameras):
+        cam = rec.cameras[cid]
+        model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
+        msg = intrinsics_problem(model, int(cam.width), int(cam.height), np.array(cam.params))
+        if msg is not None:
+            raise InputError(cam_file, f"camera {cid}: {msg}" if cid in cam_line else msg, cam_field(cid))
+        if model in COLMAP_MODELS:
+            cameras[cid] = Camera(model, int(cam.width), int(cam.height), np.array(cam.params))
+
+    views: list[View] = []
+    names: dict[str, int] = {}
     for image_id in sorted(rec.images):
         im = rec.images[image_id]
         if not im.has_pose:
             continue
-        cam = rec.cameras[im.camera_id]
-        model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
-        if model not in COLMAP_MODELS:
+        try:
+            name = im.name
+        except UnicodeDecodeError:
+            raise InputError(img_file, "the image name is not UTF-8 text", f"image {image_id}") from None
+        if name in names:
+            raise InputError(img_file, f"image name {name!r} is used by images {names[name]} and {image_id}",
+                             f"image {image_id}")
+        names[name] = image_id
+        if im.camera_id not in cameras:
+            cam = rec.cameras[im.camera_id]
+            model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
             raise InputError(cam_file, f"camera model {model!r} is not supported "
-                                       f"(supported: {', '.join(COLMAP_MODELS)})", f"camera {im.camera_id}")
+                                       f"(supported: {', '.join(COLMAP_MODELS)})", cam_field(im.camera_id))
         pose = im.cam_from_world()
         R = np.asarray(pose.rotation.matrix())
         t = np.asarray(pose.translation)
-        views.append(View(im.name, Camera(model, cam.width, cam.height, np.array(cam.params)), R, t,
-                          image_id=image_id, camera_id=im.camera_id))
+        q = np.asarray(pose.rotation.quat, dtype=np.float64)  # x y z w, as stored: pycolmap 4 keeps its length
+        msg = quaternion_problem(q[[3, 0, 1, 2]])  # a zero quaternion reads as the identity matrix
+        if msg is None and pose_problem(R, t) is not None and np.all(np.isfinite(t)):
+            # Not unit length: pycolmap 4 makes a non-rotation of it (COLMAP 3 normalised on reading). Normalise.
+            R = quat_to_rotation(q[[3, 0, 1, 2]])
+        msg = msg or pose_problem(R, t)
+        if msg is not None:
+            raise InputError(pose_file, f"the pose of image {image_id} ({name}): {msg}",
+                             f"frame {im.frame_id}" if pose_file != img_file else f"image {image_id}")
+        c = cameras[im.camera_id]
+        views.append(View(name, Camera(c.model, c.width, c.height, c.params.copy()), R, t,
+                          image_id=image_id, camera_id=im.camera_id,
+                          extra={"camera_ref": f"{_short(cam_file)} {cam_field(im.camera_id)}"}))
     if not views:
-        raise InputError(model_dir / f"images.{fmt}", "the model has no registered images")
+        raise InputError(img_file, "the model has no registered images")
 
     ids = np.array(sorted(rec.points3D), dtype=np.int64)
     n = len(ids)
@@ -188,8 +383,18 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
             tp.append(k)
             tv.append(vi)
             txy.append(p2[el.point2D_idx])
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        first = int(ids[np.flatnonzero(bad)[0]])
+        raise InputError(model_dir / f"points3D.{fmt}", f"{int(bad.sum())} of {n} points have NaN or infinite "
+                                                        f"coordinates (first: point {first})", f"point3D {first}")
     tracks = Tracks(np.asarray(tp, np.int64), np.asarray(tv, np.int64), np.asarray(txy, np.float64).reshape(-1, 2))
     return views, points, colors, tracks, fmt
+
+
+def _short(path: Path) -> str:
+    """``sparse/0/cameras.txt``: the last three parts of a path, for messages."""
+    return "/".join(Path(path).parts[-3:])
 
 
 # ---------------------------------------------------------------------------------------

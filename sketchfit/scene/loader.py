@@ -9,7 +9,7 @@ import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.io.ply import read_ply
-from sketchfit.scene.scene import Scene
+from sketchfit.scene.scene import Scene, check_photos
 
 # FORMATS.md: the cloud used for fitting is the first of these that exists, else the sparse points.
 DENSE_CANDIDATES = ("dense/fused.ply", "dense/0/fused.ply", "fused.ply", "points.ply")
@@ -33,6 +33,13 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
         dense cloud), a COLMAP model folder itself, or a ``.nvm`` file.
     cloud : path, optional
         Use this PLY as the cloud instead of the lookup order.
+
+    Every reader validates what it reads (intrinsics, poses, names, points, counts;
+    see :mod:`sketchfit.scene.colmap`, :mod:`sketchfit.scene.nvm`,
+    :func:`sketchfit.io.ply.read_ply`), and the size of every photo present on
+    disk is checked against its camera (:func:`~sketchfit.scene.scene.check_photos`,
+    headers only; missing photos are allowed and listed by ``images_missing``).
+    Clouds with NaN or infinite points are refused, never silently trimmed.
 
     Raises
     ------
@@ -62,6 +69,8 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
         _attach_cloud(scene, Path(cloud))
     if len(scene.points) == 0:
         raise InputError(scene.cloud_path or path, "the scene has no points")
+    # The photos on disk must be the ones the cameras describe (headers only: ~0.1 ms a photo).
+    check_photos(scene, decode=False)
     return scene
 
 

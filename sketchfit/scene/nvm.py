@@ -31,51 +31,28 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.scene.camera import Camera, View, quat_to_rotation, rotation_to_quat
+from sketchfit.scene.camera import (MAX_IMAGE_SIDE, Camera, View, intrinsics_problem, quat_to_rotation,
+                                    quaternion_problem, rotation_to_quat)
 from sketchfit.scene.scene import Tracks
 
 
-def _image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) read from a JPEG or PNG header without decoding the pixels."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(26)
-            if head[:8] == b"\x89PNG\r\n\x1a\n":
-                return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-            if head[:2] == b"\xff\xd8":
-                f.seek(2)
-                while True:
-                    marker = f.read(2)
-                    if len(marker) < 2 or marker[0] != 0xFF:
-                        return None
-                    length = int.from_bytes(f.read(2), "big")
-                    if 0xC0 <= marker[1] <= 0xCF and marker[1] not in (0xC4, 0xC8, 0xCC):
-                        f.read(1)
-                        h = int.from_bytes(f.read(2), "big")
-                        w = int.from_bytes(f.read(2), "big")
-                        return w, h
-                    f.seek(length - 2, 1)
-    except OSError:
-        return None
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    return None if img is None else (img.shape[1], img.shape[0])
-
-
 class _Tokens:
-    """Whitespace tokens of a text file with their line numbers (for messages)."""
+    """The data lines of a text file with their line numbers (for messages)."""
 
     def __init__(self, path: Path):
         self.path = path
         try:
-            text = path.read_text(encoding="utf-8", errors="replace")
+            data = path.read_bytes()
         except OSError as e:
             raise InputError(path, f"cannot open: {e.strerror}") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as e:
+            line = data.count(b"\n", 0, e.start) + 1
+            raise InputError(path, f"not UTF-8 text (byte 0x{data[e.start]:02x}): image names must be UTF-8",
+                             f"line {line}") from None
         self.lines = text.splitlines()
-        self.li = 0  # current line index
-        self.words: list[str] = []
-        self.wi = 0
+        self.li = 0  # lines consumed
 
     def next_line(self) -> list[str]:
         """The next non-empty line's words."""
@@ -89,9 +66,37 @@ class _Tokens:
     def where(self) -> str:
         return f"line {self.li}"
 
+    def remaining(self) -> int:
+        """An upper bound on the data lines left (for checking a declared count before allocating)."""
+        return len(self.lines) - self.li
+
+    def count(self, what: str) -> int:
+        """The next line's first word as a count of ``what`` records, checked against the file's length."""
+        w = self.next_line()
+        try:
+            n = int(w[0])
+        except ValueError:
+            raise InputError(self.path, f"expected the number of {what}, got {w[0][:40]!r}", self.where()) from None
+        if n < 0:
+            raise InputError(self.path, f"the number of {what} is negative ({n})", self.where())
+        if n > self.remaining():
+            raise InputError(self.path, f"the file declares {n} {what} but only {self.remaining()} lines follow",
+                             self.where())
+        return n
+
+    def error(self, message: str, line: int | None = None) -> InputError:
+        return InputError(self.path, message, f"line {line if line is not None else self.li}")
+
 
 def read_nvm(path: str | os.PathLike):
     """Read the first model of a VisualSFM NVM_V3 file.
+
+    Every count is checked against the lines left in the file before anything is
+    allocated; intrinsics (:func:`~sketchfit.scene.camera.intrinsics_problem`, once
+    the image size is known), quaternions, centres, points, colours (0..255) and
+    measurements are checked, and image names must be unique and UTF-8.  Errors
+    name the file and line.  Non-finite points are refused, not dropped (as for
+    COLMAP models and PLY clouds: a NaN in a reconstruction means it is corrupt).
 
     Returns
     -------
@@ -100,6 +105,8 @@ def read_nvm(path: str | os.PathLike):
     colors : (n, 3) uint8
     tracks : Tracks
     """
+    from sketchfit.scene.scene import photo_size
+
     path = Path(path)
     tok = _Tokens(path)
     head = tok.next_line()
@@ -109,15 +116,16 @@ def read_nvm(path: str | os.PathLike):
     if len(head) >= 2 and head[1] == "FixedK":
         try:
             fixed_k = [float(x) for x in head[2:6]]  # fx cx fy cy
+            if len(fixed_k) != 4:
+                raise ValueError
         except ValueError:
-            raise InputError(path, "malformed FixedK calibration", "line 1") from None
-    try:
-        n_cams = int(tok.next_line()[0])
-    except ValueError:
-        raise InputError(path, "expected the number of cameras", tok.where()) from None
-    if n_cams <= 0:
+            raise InputError(path, "malformed FixedK calibration (expected 'FixedK fx cx fy cy')", "line 1") from None
+    n_cams = tok.count("cameras")
+    if n_cams == 0:
         raise InputError(path, "the model has no cameras", tok.where())
     views: list[View] = []
+    cam_lines: list[int] = []
+    name_line: dict[str, int] = {}
     for k in range(n_cams):
         w = tok.next_line()
         try:
@@ -129,39 +137,53 @@ def read_nvm(path: str | os.PathLike):
             if len(w) < 11:
                 raise IndexError
         except (ValueError, IndexError):
-            raise InputError(path, "expected '<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0', "
-                                   f"got {' '.join(w)[:80]!r}", tok.where()) from None
-        if not (np.isfinite(f) and f > 0 and np.all(np.isfinite(q)) and np.linalg.norm(q) > 0 and np.all(np.isfinite(c))):
-            raise InputError(path, "camera has a non-positive focal length or non-finite pose", tok.where())
+            raise tok.error("expected '<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0', "
+                            f"got {' '.join(w)[:80]!r}") from None
+        if not (np.isfinite(f) and f > 0):
+            raise tok.error(f"camera {k} ({name}): focal length {f} must be a positive number")
+        msg = quaternion_problem(q)
+        if msg is not None:
+            raise tok.error(f"camera {k} ({name}): {msg}")
+        if not (np.all(np.isfinite(c)) and np.isfinite(r)):
+            raise tok.error(f"camera {k} ({name}): the centre and the radial distortion must be finite numbers")
+        if name in name_line:
+            raise tok.error(f"image name {name!r} is already used on line {name_line[name]}")
+        name_line[name] = tok.li
+        cam_lines.append(tok.li)
         R = quat_to_rotation(q)
         views.append(View(name, Camera("VSFM_RADIAL", 0, 0, [f, 0.0, 0.0, r]), R, -R @ c, image_id=k + 1,
-                          camera_id=k + 1))
-    try:
-        n_pts = int(tok.next_line()[0])
-    except ValueError:
-        raise InputError(path, "expected the number of points", tok.where()) from None
+                          camera_id=k + 1, extra={"camera_ref": f"{path.name} line {tok.li}"}))
+    n_pts = tok.count("points")
     points = np.empty((n_pts, 3))
     colors = np.empty((n_pts, 3), np.uint8)
     tp, tv, txy = [], [], []
     for i in range(n_pts):
         w = tok.next_line()
         try:
-            points[i] = [float(x) for x in w[0:3]]
-            colors[i] = [int(x) for x in w[3:6]]
+            xyz = [float(x) for x in w[0:3]]
+            rgb = [int(x) for x in w[3:6]]
             m = int(w[6])
-            if len(w) < 7 + 4 * m:
+            if len(xyz) != 3 or len(rgb) != 3 or m < 0 or len(w) < 7 + 4 * m:
                 raise IndexError
             meas = np.array(w[7:7 + 4 * m], dtype=np.float64).reshape(m, 4)
         except (ValueError, IndexError):
-            raise InputError(path, "expected '<x y z> <r g b> <n> (<image> <feature> <x> <y>)*n', "
-                                   f"got {' '.join(w)[:80]!r}", tok.where()) from None
-        if not np.all(np.isfinite(points[i])):
-            raise InputError(path, "point has non-finite coordinates", tok.where())
-        img = meas[:, 0].astype(np.int64)
-        if m and (img.min() < 0 or img.max() >= n_cams):
-            raise InputError(path, f"measurement refers to image {int(img.max())} of {n_cams}", tok.where())
+            raise tok.error("expected '<x y z> <r g b> <n> (<image> <feature> <x> <y>)*n' with n >= 0, "
+                            f"got {' '.join(w)[:80]!r}") from None
+        if not np.all(np.isfinite(xyz)):
+            raise tok.error(f"point {i} has non-finite coordinates")
+        if not all(0 <= v <= 255 for v in rgb):
+            raise tok.error(f"point {i}: the colour {' '.join(w[3:6])} is outside 0..255")
+        points[i] = xyz
+        colors[i] = rgb
+        if not np.all(np.isfinite(meas)):
+            raise tok.error(f"point {i}: a measurement is not finite")
+        img = meas[:, 0]
+        if m and (img.min() < 0 or img.max() >= n_cams or np.any(img != np.floor(img))):
+            bad = img[(img < 0) | (img >= n_cams) | (img != np.floor(img))][0]
+            raise tok.error(f"point {i}: a measurement refers to image {bad:g}, not one of the {n_cams} "
+                            f"cameras (0..{n_cams - 1})")
         tp.extend([i] * m)
-        tv.extend(img.tolist())
+        tv.extend(img.astype(np.int64).tolist())
         txy.extend(meas[:, 2:4].tolist())
 
     # Image sizes: from the photos if present, else from the measurements' extent.
@@ -169,18 +191,27 @@ def read_nvm(path: str | os.PathLike):
     txy_a = np.asarray(txy, np.float64).reshape(-1, 2)
     root = path.parent
     for k, v in enumerate(views):
-        size = _image_size(root / v.name)
+        size = photo_size(root / v.name)
+        source = "its photo"
         if size is None:
             sel = txy_a[tv_a == k]
             half = np.abs(sel).max(axis=0) if len(sel) else np.array([0.5, 0.5])
+            # Bounded first: a measurement of 1e300 must not become a 1e300-pixel image (or overflow int()).
+            half = np.minimum(half, 2.0 * MAX_IMAGE_SIDE)
             size = (int(np.ceil(2 * half[0])) or 1, int(np.ceil(2 * half[1])) or 1)
+            source = "twice its largest measurement (no photo on disk)"
         W, H = size
         p = v.camera.params
         if fixed_k is not None:
             fx, cx, fy, cy = fixed_k
             v.camera = Camera("PINHOLE", W, H, [fx, fy, cx, cy])
+            where = 1
         else:
             v.camera = Camera("VSFM_RADIAL", W, H, [p[0], W / 2.0, H / 2.0, p[3]])
+            where = cam_lines[k]
+        msg = intrinsics_problem(v.camera.model, W, H, v.camera.params)
+        if msg is not None:
+            raise tok.error(f"camera {k} ({v.name}, image size from {source}): {msg}", where)
     # Measurements are relative to the image centre: convert to COLMAP pixels.
     if len(txy_a):
         centres = np.array([v.camera.principal_point for v in views])

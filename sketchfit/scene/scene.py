@@ -22,6 +22,143 @@ from sketchfit.scene.camera import View
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
 
 
+def _open_image(path: Path):
+    """A lazily opened PIL image (only the header read), without PIL's decompression-bomb limit.
+
+    PIL refuses images over 179 Mpx and warns over 89 Mpx; a 150 Mpx photo is legitimate
+    here (the camera check already bounds the size), so on refusal the format plugin is
+    called directly, which reads the same header without that check.
+    """
+    import warnings
+
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        try:
+            return Image.open(path)
+        except Image.DecompressionBombError:
+            pass
+    Image.init()
+    with open(path, "rb") as f:
+        prefix = f.read(16)
+    for fmt_id in Image.ID:
+        factory, accept = Image.OPEN[fmt_id]
+        if accept is None or accept(prefix):
+            try:
+                return factory(str(path))  # given a path, the plugin opens (and closes) the file itself
+            except Exception:
+                continue
+    raise OSError("cannot identify image file")
+
+
+def _cv2_size(path: Path) -> tuple[int, int] | None:
+    """OpenCV's reading of a photo PIL cannot identify (OpenCV reads the photos later): a full decode, rare."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return None if img is None else (img.shape[1], img.shape[0])
+
+
+def photo_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) of a photo from its header only (well under a millisecond), None when missing.
+
+    Raises
+    ------
+    InputError
+        The file exists but cannot be read, or is not an image.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with _open_image(path) as img:
+            return int(img.size[0]), int(img.size[1])
+    except PermissionError as e:
+        raise InputError(path, f"cannot read the photo: {e.strerror}") from None
+    except Exception:  # not identified by PIL (or a corrupt header): let OpenCV decide
+        pass
+    size = _cv2_size(path)
+    if size is None:
+        raise InputError(path, "the photo cannot be read: not an image, or corrupt")
+    return size
+
+
+def decode_photo(path: str | Path) -> None:
+    """Decode a photo cheaply (JPEGs at 1/8 scale) to prove it is not truncated or corrupt.
+
+    PIL raises on a truncated JPEG, where OpenCV (which the rest of sketchfit reads
+    photos with) would return the photo grey below the cut, with no error.
+
+    Raises
+    ------
+    InputError
+        Naming the photo.
+    """
+    path = Path(path)
+    try:
+        img = _open_image(path)
+    except PermissionError as e:
+        raise InputError(path, f"cannot read the photo: {e.strerror}") from None
+    except Exception:
+        img = None
+    if img is None:
+        if _cv2_size(path) is None:
+            raise InputError(path, "the photo cannot be decoded: not an image, or corrupt")
+        return
+    with img:
+        try:
+            w, h = img.size
+            if img.format == "JPEG":
+                img.draft("RGB", (max(1, w // 8), max(1, h // 8)))
+            img.load()
+        except Exception as e:  # truncated data, corrupt entropy-coded data, bad zlib stream
+            why = " ".join(str(e).split())[:120] or type(e).__name__
+            raise InputError(path, f"the photo cannot be decoded ({why}): corrupt or truncated") from None
+
+
+def check_photos(scene: "Scene", decode: bool = False, progress=None) -> dict:
+    """Check the scene's photos that exist on disk against their cameras.
+
+    Every photo's size is read from its header (about 0.1 ms a photo) and must
+    equal its camera's; with ``decode`` each photo is also decoded (JPEGs at
+    1/8 scale, a few milliseconds each) so that a truncated or corrupt photo
+    is refused before any work.  Missing photos are allowed (``info`` lists
+    them under ``images_missing``).  The GUI can call this too.
+
+    Returns
+    -------
+    dict with ``checked`` (number of photos checked) and ``missing`` (names).
+
+    Raises
+    ------
+    InputError
+        Naming the photo and the camera (file and line or id) it disagrees with.
+    """
+    checked, missing = 0, []
+    n = max(len(scene.views), 1)
+    for k, v in enumerate(scene.views):
+        path = scene.image_path(v.name)
+        size = photo_size(path)
+        if size is None:
+            missing.append(v.name)
+            continue
+        cam = v.camera
+        if size != (cam.width, cam.height):
+            ref = v.extra.get("camera_ref") or f"camera {v.camera_id}"
+            raise InputError(path, f"the photo is {size[0]}x{size[1]} pixels but its camera ({ref}) is "
+                                   f"{cam.width}x{cam.height}: the photos must be the ones the model was "
+                                   f"made from, at their original size", "size")
+        if decode:
+            decode_photo(path)
+        checked += 1
+        if progress is not None:
+            from sketchfit.progress import report
+
+            report(progress, (k + 1) / n, "checking photos")
+    return {"checked": checked, "missing": missing}
+
+
 @dataclass
 class Tracks:
     """Observations of the cloud's points in the views (sparse models only).
