@@ -741,3 +741,21 @@ def test_cli_corrupt_photo_fit(jpeg_scene, tmp_path):
     assert code == 0, lines
     assert_cli_error(*run_cli("fit", jpeg_scene, sess, "--out", tmp_path / "out", "--no-close", "--quiet"),
                      "img_000.png", "cannot be decoded")
+
+
+def test_exif_orientation_does_not_rotate_the_calibrated_pixels(tmp_path):
+    """COLMAP calibrates the pixels as stored; OpenCV would rotate a photo tagged 'rotate 90'."""
+    from PIL import Image
+
+    from sketchfit.scene.scene import ImageCache, photo_size
+
+    a = np.zeros((60, 100, 3), np.uint8)
+    a[:, :50] = 255
+    im = Image.fromarray(a)
+    exif = im.getexif()
+    exif[0x0112] = 6                                   # Orientation: rotate 90 CW to display
+    p = tmp_path / "tagged.jpg"
+    im.save(p, exif=exif, quality=95)
+    img = ImageCache().full(p)
+    assert img.shape == (60, 100, 3) and photo_size(p) == (100, 60)
+    assert img[:, :40].mean() > 200 and img[:, 60:].mean() < 50

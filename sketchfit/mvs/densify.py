@@ -205,7 +205,7 @@ class _Views:
         import cv2
 
         path = self.image_dir / self.views[i].name
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)  # pixels as calibrated
         if img is None:
             raise InputError(path, "the photo is missing or cannot be decoded")
         cam = self.cams[i]
@@ -679,16 +679,45 @@ def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, n
 
 
 def run_densify(args) -> int:
-    """The ``sketchfit densify SCENE`` command: returns the exit code."""
-    from sketchfit.progress import TqdmProgress
+    """The ``sketchfit densify SCENE`` command: returns the exit code.
 
-    prog = TqdmProgress("densify", disable=None)
+    ``SCENE/dense/fused.ply`` is checked and locked before any work (a folder in its place, a
+    read-only or full disk, another run writing it: InputError, exit 2), written beside it and
+    renamed onto it at the end (:class:`sketchfit.io.outdir.OutputFile`).
+    """
+    from sketchfit.io.outdir import OutputFile, watch
+    from sketchfit.progress import TqdmProgress
+    from sketchfit.scene.colmap import find_model_dir
+
+    root = Path(args.scene)
+    if not root.is_dir():
+        raise InputError(root, "not a scene folder")
+    if find_model_dir(root) is None:
+        raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, "
+                               "points3D)")
+    if root.name == "0" and root.parent.name == "sparse":  # as densify_scene: SCENE/sparse/0 given
+        root = root.parent.parent
+    final = root / "dense" / "fused.ply"
+    out = OutputFile(final, option=None)
+    out.open()
     try:
-        res = densify_scene(args.scene, resolution=getattr(args, "resolution", None),
-                            neighbours=getattr(args, "neighbours", None), progress=prog)
+        prog = TqdmProgress("densify", disable=None)
+        watch(prog)
+        try:
+            res = densify_scene(args.scene, resolution=getattr(args, "resolution", None),
+                                neighbours=getattr(args, "neighbours", None), progress=prog, out_path=out.path)
+        except OSError as e:  # ENOSPC, EIO, a quota... (reading a photo names its own file)
+            where = final if not e.filename or Path(e.filename).parent == out.tmp else e.filename
+            raise InputError(where, f"{e.strerror or e}") from None
+        finally:
+            prog.close()
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
     finally:
-        prog.close()
+        out.close()
     t = res.timings_s
-    print(f"wrote {res.path}: {res.n_points} points "
+    print(f"wrote {final}: {res.n_points} points "
           f"(depth {t['depth']:.1f} s, fusion {t['fuse']:.1f} s, resolution {res.resolution})", file=sys.stderr)
     return 0

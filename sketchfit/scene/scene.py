@@ -193,7 +193,9 @@ class ImageCache:
 
         flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
                 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
-        img = cv2.imread(str(path), flag)
+        # COLMAP calibrates the pixels as stored: an EXIF orientation tag must not rotate them
+        # (OpenCV applies it by default, and the strokes would then land on a rotated photo).
+        img = cv2.imread(str(path), flag | cv2.IMREAD_IGNORE_ORIENTATION)
         if img is None:
             if not path.exists():
                 raise InputError(path, "the photo is missing on disk")
