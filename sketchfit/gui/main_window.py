@@ -172,6 +172,7 @@ class ExportFolderDialog(QFileDialog):
         self.setOption(QFileDialog.Option.DontConfirmOverwrite, True)
         self.setOption(QFileDialog.Option.ShowDirsOnly, True)
         self.setLabelText(QFileDialog.DialogLabel.FileName, "Folder:")
+        self.setNameFilter("Folders (*)")
         self.setLabelText(QFileDialog.DialogLabel.Accept, "Export")
         target = Path(suggestion or "out").expanduser()
         target = target if target.is_absolute() else Path.cwd() / target
@@ -1131,6 +1132,9 @@ class MainWindow(QMainWindow):
         if key == self._sel_key:
             self.view3d.set_highlight(None, None)
             self.sel_label.setText(f"selection: {e}")
+            why = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
+            self.show_notice(f"The selection of {self._pen_name(key[0])} failed: {why}", "error",
+                             "undo the last stroke (Ctrl+Z) or draw it again, perhaps on another photo")
             self.selection_shown.emit(-1.0)
 
     # ================================================================== fitting
@@ -1244,6 +1248,8 @@ class MainWindow(QMainWindow):
         label = KIND_LABELS.get(kind, kind).split(" (")[0]
         pens = " and ".join(self._pen_name(g) for g in groups)
         head = f"{label} from {pens}" if pens else label
+        if len(groups) == 1 and text.startswith(f"{self._pen_name(groups[0])}: "):
+            text = text[len(self._pen_name(groups[0])) + 2:]      # said in the head already
         if not advice:
             low = text.lower()
             if "too few selected points" in low or "selects no point" in low:
@@ -1255,6 +1261,11 @@ class MainWindow(QMainWindow):
                 advice = "pick the other curve's pen in the 'with' box of the Primitives panel"
             else:
                 advice = "adjust the strokes or try another kind in the Primitives panel, then press F"
+        if advice:
+            # The fitters' reasons end with the same advice (for the command line): say it once.
+            k = text.lower().find(advice.lower().rstrip(".")[:40])
+            if k > 0:
+                text = text[:k].rstrip(" :;,-")
         self.last_fit_error = f"{head}: {text}"
         self.last_fit_advice = advice
         self.show_notice(f"{head} was not fitted: {text}", kind="error", advice=advice)
@@ -1347,7 +1358,8 @@ class MainWindow(QMainWindow):
         if self.closed_result is None:
             self.statusBar().showMessage("Close the primitives first (Fit > Close Mesh)", 5000)
             return
-        base = str(self.scene_path / "out" / "closed.glb") if self.scene_path else "closed.glb"
+        # Not inside "out/": File > Export replaces that folder as a whole, textured files included.
+        base = str((self.scene_path / "textured" / "closed.glb").resolve()) if self.scene_path else "closed.glb"
         path = self.prompts.textured_path(base)
         if path:
             self.export_textured_to(path)
