@@ -66,11 +66,14 @@ def fit_surface(kind: str, points: np.ndarray, normals: np.ndarray | None = None
     **params
         The session's ``primitives[].params`` overrides; see each fitter's docstring.
     """
+    from sketchfit.fitting.guards import ADVICE_PARAMS, refuse
+
     if kind not in WHOLE_SURFACE_KINDS:
-        return FitResult.failure(kind, f"{kind!r} is not a whole-surface kind ({', '.join(WHOLE_SURFACE_KINDS)})")
+        return refuse(kind, f"{kind!r} is not a whole-surface kind ({', '.join(WHOLE_SURFACE_KINDS)})",
+                      "Pick ellipsoid, cylinder or plane in the kind box for one pen.")
     bad = _check_params(kind, params)
     if bad:
-        return FitResult.failure(kind, bad, len(points))
+        return refuse(kind, bad, ADVICE_PARAMS, len(points))
     return _fitter(kind)(np.asarray(points, dtype=np.float64), normals, **params)
 
 
@@ -80,11 +83,14 @@ def fit_curves(kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=
 
     For ``extrude`` the first group is the profile and the second the path (FORMATS.md).
     """
+    from sketchfit.fitting.guards import ADVICE_PARAMS, refuse
+
     if kind not in CURVE_KINDS:
-        return FitResult.failure(kind, f"{kind!r} is not a curve kind ({', '.join(CURVE_KINDS)})")
+        return refuse(kind, f"{kind!r} is not a curve kind ({', '.join(CURVE_KINDS)})",
+                      "Pick interpolate or extrude in the kind box for two pens.")
     bad = _check_params(kind, params)
     if bad:
-        return FitResult.failure(kind, bad, len(points_a) + len(points_b))
+        return refuse(kind, bad, ADVICE_PARAMS, len(points_a) + len(points_b))
     return _fitter(kind)(kind, np.asarray(points_a, dtype=np.float64), np.asarray(points_b, dtype=np.float64),
                          normals_a, normals_b, **params)
 

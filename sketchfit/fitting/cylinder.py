@@ -36,6 +36,7 @@ import numpy as np
 
 from sketchfit.fitting.meshing import (angular_range, check_points, clean_mesh, grid_faces,
                                        reject_unknown, seen_from_inside)
+from sketchfit.fitting.guards import ADVICE_CYLINDER_FLAT, ADVICE_FEW, ADVICE_LINE, refuse
 from sketchfit.fitting.result import FitResult
 
 _KNOWN = ("elliptic", "angular_trim", "loss", "resolution", "f_scale", "inlier_threshold",
@@ -392,17 +393,17 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         raise InputError(None, f"resolution must be >= 8, not {resolution!r}", field="primitives[].params.resolution")
     P, N, reason = check_points("cylinder", points, normals, min_points=10)
     if reason:
-        return FitResult.failure("cylinder", reason, 0 if P is None else len(P))
+        return refuse("cylinder", reason, ADVICE_FEW, 0 if P is None else len(P))
     n = len(P)
     m = P.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
     Q = (P - m) / s
     sv = np.linalg.svd(Q[:: max(1, n // 20000)], compute_uv=False)
     if sv[1] <= 1e-6 * sv[0]:
-        return FitResult.failure("cylinder", "cylinder: the points are collinear", n)
+        return refuse("cylinder", "cylinder: the points are collinear", ADVICE_LINE, n)
     if sv[2] <= 1e-9 * sv[0]:
-        return FitResult.failure("cylinder", "cylinder: the points are coplanar: a plane is not a cylinder "
-                                 "(fit a plane instead)", n)
+        return refuse("cylinder", "cylinder: the points are coplanar: a plane is not a cylinder",
+                      ADVICE_CYLINDER_FLAT, n)
 
     rng = np.random.default_rng(seed)
     sub = rng.choice(n, size=max_points, replace=False) if n > max_points else np.arange(n)
@@ -424,8 +425,8 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         nfev += k
         starts.append((x, d0, u0, v0, _circle_residuals(x, Qs, d0, u0, v0)))
     if not starts:
-        return FitResult.failure("cylinder", "cylinder: no circle fits the cross-section for any axis guess "
-                                 "(the points are nearly flat or collinear)", n)
+        return refuse("cylinder", "cylinder: no circle fits the cross-section for any axis guess "
+                      "(the points are nearly flat or collinear)", ADVICE_CYLINDER_FLAT, n)
     f_common = fs_user or max(min(_robust_scale(st[4]) for st in starts), 1e-6)
     costs = [_robust_cost(st[4], f_common, loss) for st in starts]
     x, d0, u0, v0, _ = starts[int(np.argmin(costs))]
@@ -493,9 +494,10 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     cross = Ws - np.outer(Ws @ d, d)
     span = float(np.max(np.ptp(cross @ np.column_stack(_frame(d)), axis=0)))
     if not np.isfinite(r_big) or r_big > max_radius_ratio * max(span, 1e-12):
-        return FitResult.failure("cylinder", f"cylinder: the best circle's radius ({r_big * s:.3g}) is over "
-                                 f"{max_radius_ratio:g} times the cross-section's extent ({span * s:.3g}): the "
-                                 "points are (nearly) coplanar; a plane is not a cylinder (fit a plane instead)", n)
+        return refuse("cylinder", f"cylinder: the best circle's radius ({r_big * s:.3g}) is over "
+                      f"{max_radius_ratio:g} times the cross-section's extent ({span * s:.3g}): the points are "
+                      "(nearly) coplanar, and a plane is not a cylinder", ADVICE_CYLINDER_FLAT, n,
+                      "params.max_radius_ratio")
 
     # World frame; canonical axis sign; point at the middle of the inliers.
     if d[int(np.argmax(np.abs(d)))] < 0:
@@ -527,7 +529,7 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     mesh = cylinder_mesh(point, d, (s * radii) if elliptic else s * r_big, extent, resolution,
                          frame=(fu, fv), angle_range=ang_range, inward=inward)
     if mesh is None:
-        return FitResult.failure("cylinder", "cylinder: the mesh is empty", n)
+        return refuse("cylinder", "cylinder: the mesh is empty", ADVICE_FEW, n)
     params = {"point": point, "axis": d, "extent": extent}
     if elliptic:
         params.update(radii=s * radii, axes=np.vstack([e1, np.cross(d, e1)]))

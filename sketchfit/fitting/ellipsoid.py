@@ -20,6 +20,8 @@ import numpy as np
 
 from sketchfit.fitting.meshing import (check_points, clean_mesh, reject_unknown, seen_from_inside,
                                        slice_by_slab, sphere_cap_grid)
+from sketchfit.fitting.guards import (ADVICE_FEW, ADVICE_FLAT, ADVICE_LINE, ADVICE_MORE_STROKES, SESSION_HINT,
+                                      refuse)
 from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
 from sketchfit.fitting.result import FitResult
 
@@ -421,14 +423,14 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
     _check_params(sigma=sigma, resolution=resolution, refine=refine)
     P, N, reason = check_points("ellipsoid", points, normals, min_points=10)
     if reason:
-        return FitResult.failure("ellipsoid", reason, 0 if P is None else len(P))
+        return refuse("ellipsoid", reason, ADVICE_FEW, 0 if P is None else len(P))
     n = len(P)
     sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
     if sv[1] <= 1e-9 * sv[0]:
-        return FitResult.failure("ellipsoid", "ellipsoid: the points are collinear", n)
+        return refuse("ellipsoid", "ellipsoid: the points are collinear", ADVICE_LINE, n)
     if sv[2] <= 1e-9 * sv[0]:
-        return FitResult.failure("ellipsoid", "ellipsoid: the points are coplanar: an ellipsoid needs "
-                                 "points off a plane (fit a plane instead)", n)
+        return refuse("ellipsoid", "ellipsoid: the points are coplanar: an ellipsoid needs points off a plane",
+                      ADVICE_FLAT, n)
     try:
         q = fit_quadric_map(P, sigma=float(sigma), prior_precision=prior_precision)
     except ValueError as err:
@@ -437,26 +439,27 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
         raise InputError(None, str(err), field="primitives[].params.prior_precision") from None
     ell = q.ellipsoid()
     if isinstance(ell, str):
-        return FitResult.failure("ellipsoid", f"ellipsoid: {ell}; try a smaller sigma (stronger sphere prior)", n)
+        return refuse("ellipsoid", f"ellipsoid: {ell}", "Draw more strokes around the object and mark it on "
+                      "another photo, or try the cylinder or plane kind.", n, SESSION_HINT["ellipsoid"])
     center, axes, radii = ell
     extent = float(np.linalg.norm(np.ptp(P, axis=0)))
     if radii.max() > 1e6 * extent:
-        return FitResult.failure("ellipsoid", f"ellipsoid: radius {radii.max():.3g} is over 1e6 times the "
-                                 f"data's size {extent:.3g}: the points are (nearly) flat", n)
+        return refuse("ellipsoid", f"ellipsoid: radius {radii.max():.3g} is over 1e6 times the data's size "
+                      f"{extent:.3g}: the points are (nearly) flat", ADVICE_FLAT, n)
     map_fit = {"center": center, "axes": axes, "radii": radii}
     info = None
     if refine:
         out = refine_ellipsoid(P, center, axes, radii)
         if isinstance(out, str):
-            return FitResult.failure("ellipsoid", f"ellipsoid: {out}; set refine to false for the MAP "
-                                     "ellipsoid, or a smaller sigma", n)
+            return refuse("ellipsoid", f"ellipsoid: {out}", ADVICE_MORE_STROKES["ellipsoid"], n,
+                          "params.refine = false for the paper's MAP ellipsoid, or a smaller params.sigma")
         center, axes, radii, info = out
     d = ellipsoid_distance((P - center) @ axes.T, radii)
     outward = (((P - center) @ axes.T) / radii ** 2) @ axes
     inward = seen_from_inside(N, outward)
     mesh, box = ellipsoid_mesh(center, axes, radii, P, resolution=resolution, trim=trim, inward=inward)
     if mesh is None:
-        return FitResult.failure("ellipsoid", "ellipsoid: the trimmed mesh is empty", n)
+        return refuse("ellipsoid", "ellipsoid: the trimmed mesh is empty", ADVICE_FEW, n)
     return FitResult(kind="ellipsoid", ok=True,
                      params={"center": center, "axes": axes, "radii": radii},
                      n_points=n, rms=float(np.sqrt(np.mean(d ** 2))), mesh=mesh,

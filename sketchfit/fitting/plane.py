@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sketchfit.fitting.guards import ADVICE_FEW, ADVICE_LINE, refuse
 from sketchfit.fitting.meshing import check_points, clean_mesh, outline_polygon, reject_unknown, triangulate_polygon
 from sketchfit.fitting.result import FitResult
 
@@ -97,14 +98,14 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
             raise InputError(None, f"{key} must be a positive number, not {v!r}", field=f"primitives[].params.{key}")
     P, N, reason = check_points("plane", points, normals, min_points=3)
     if reason:
-        return FitResult.failure("plane", reason, 0 if P is None else len(P))
+        return refuse("plane", reason, ADVICE_FEW, 0 if P is None else len(P))
     n = len(P)
     m = P.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
     Q = (P - m) / s
     w_all, v_all = np.linalg.eigh(Q.T @ Q)
     if w_all[1] <= 1e-12 * w_all[2]:
-        return FitResult.failure("plane", "plane: the points are collinear: they do not define a plane", n)
+        return refuse("plane", "plane: the points are collinear: they do not define a plane", ADVICE_LINE, n)
 
     rng = np.random.default_rng(seed)
     cands = [v_all[:, 0]]
@@ -168,7 +169,7 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
     uv = np.column_stack([D @ u, D @ v])
     extent = np.array([[uv[:, 0].min(), uv[:, 0].max()], [uv[:, 1].min(), uv[:, 1].max()]])
     if min(extent[0, 1] - extent[0, 0], extent[1, 1] - extent[1, 0]) <= 1e-9:
-        return FitResult.failure("plane", "plane: the inliers are collinear: they do not span an area", n)
+        return refuse("plane", "plane: the inliers are collinear: they do not span an area", ADVICE_LINE, n)
 
     uvo = uv[rng.choice(len(uv), max_outline_points, replace=False)] if len(uv) > max_outline_points else uv
     max_edge = None
@@ -183,7 +184,8 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
             max_edge = alpha_factor * spacing if spacing > 0 else np.inf
     poly = outline_polygon(uvo, outline, max_edge=max_edge)
     if poly is None:
-        return FitResult.failure("plane", "plane: the outline of the inliers is empty (alpha too small?)", n)
+        return refuse("plane", "plane: the outline of the inliers is empty (alpha too small?)", ADVICE_FEW, n,
+                      "a larger params.alpha or params.alpha_factor")
     # The extent is the meshed outline's: a concave outline leaves out stray
     # in-plane outliers that the distance test alone cannot reject.
     x0, y0, x1, y1 = poly.bounds
@@ -191,12 +193,12 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
     size = float(max(extent[0, 1] - extent[0, 0], extent[1, 1] - extent[1, 0]))
     uvm, faces = triangulate_polygon(poly, size / max(int(resolution), 1))
     if len(faces) == 0:
-        return FitResult.failure("plane", "plane: the outline could not be triangulated", n)
+        return refuse("plane", "plane: the outline could not be triangulated", ADVICE_FEW, n)
     point = m + s * centre
     vertices = point + s * (np.outer(uvm[:, 0], u) + np.outer(uvm[:, 1], v))
     mesh = clean_mesh(vertices, faces, np.broadcast_to(nrm, vertices.shape))
     if mesh is None:
-        return FitResult.failure("plane", "plane: the mesh is empty", n)
+        return refuse("plane", "plane: the mesh is empty", ADVICE_FEW, n)
     dist_w = s * ((Q - centre) @ nrm)
     import shapely.affinity
 

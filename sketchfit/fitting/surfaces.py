@@ -57,6 +57,7 @@ import numpy as np
 from sketchfit.errors import InputError
 from sketchfit.fitting.gtm import (GTM_PARAMS, distances_to_polyline, fit_gtm, polyline_length,
                                    resample_polyline)
+from sketchfit.fitting.guards import ADVICE_MORE_STROKES, refuse
 from sketchfit.fitting.result import FitResult
 from sketchfit.progress import Progress, report
 
@@ -469,12 +470,13 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
     hook = params.get("curve_hook")
     if kind == "extrude" and "n_across" in sparams:
         raise InputError(None, "n_across applies to interpolate primitives only", field="params.n_across")
+    retrace = ADVICE_MORE_STROKES[kind]
     pa, na, err = _group_points(points_a, normals_a, "first group")
     if err:
-        return FitResult.failure(kind, err)
+        return refuse(kind, err, retrace)
     pb, nb, err = _group_points(points_b, normals_b, "second group")
     if err:
-        return FitResult.failure(kind, err, len(pa))
+        return refuse(kind, err, retrace, len(pa))
     n_total = len(pa) + len(pb)
 
     roles = ("profile", "path") if kind == "extrude" else ("first edge", "second edge")
@@ -483,7 +485,9 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         sub = None if progress is None else progress.sub(0.45 * i, 0.45 * (i + 1))
         fit, keep = robust_curve_fit(pts, progress=sub, **gparams)
         if not fit:
-            return FitResult.failure(kind, f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}", n_total)
+            return refuse(kind, f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}",
+                          f"Trace the {roles[i]} again along its whole length, with its own pen, on two or "
+                          "three photos.", n_total, "a lower params.degree" if "degree" in fit.reason else None)
         fits.append(fit)
         kept.append(keep)
     fa, fb = fits
@@ -507,9 +511,11 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
     size = max(polyline_length(qa), polyline_length(qb))
     sep = curve_separation(qa, qb)
     if sep <= max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
-        return FitResult.failure(kind, f"the two groups give the same curve (mean separation {sep:.3g} is "
-                                       f"within the points' noise {noise:.3g}): draw the second curve "
-                                       f"elsewhere", n_total)
+        return refuse(kind, f"the two groups give the same curve (mean separation {sep:.3g} is within the "
+                            f"points' noise {noise:.3g})",
+                      "Trace the second curve elsewhere with the second pen: "
+                      + ("along the opposite edge." if kind == "interpolate" else "the path, along the surface."),
+                      n_total)
 
     extra = {}
     if kind == "interpolate":
@@ -523,14 +529,16 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         curves = [qa, qb]
     area = surface_area(grid)
     if kind == "interpolate" and area <= size * max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
-        return FitResult.failure(kind, f"the surface has (almost) zero area ({area:.3g}): it is no wider "
-                                       f"than the points' noise, the two edges coincide", n_total)
+        return refuse(kind, f"the surface has (almost) zero area ({area:.3g}): it is no wider than the points' "
+                            f"noise, the two edges coincide",
+                      "Trace the two opposite edges of the surface, one pen each.", n_total)
     if kind == "extrude":
         mean_sin = area / max(polyline_length(qa) * polyline_length(qb), 1e-300)
         if mean_sin < _SWEEP_MIN_SIN:
-            return FitResult.failure(kind, f"the surface has (almost) zero area ({area:.3g}): the profile and "
-                                           f"the path are (nearly) parallel, so the sweep folds onto itself",
-                                     n_total)
+            return refuse(kind, f"the surface has (almost) zero area ({area:.3g}): the profile and the path "
+                                f"are (nearly) parallel, so the sweep folds onto itself",
+                          "Trace the profile across the surface with the first pen and the path along it "
+                          "with the second.", n_total)
 
     # Only the points the curves were fitted to vote (a stray strand's normals say nothing of this surface).
     hint_pts = [x[k] for x, nn, k in ((pa, na, kept[0]), (pb, nb, kept[1])) if nn is not None]
