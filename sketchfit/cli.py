@@ -3,6 +3,19 @@
 Every command exits 0 on success and 2 on bad input, printing one line on
 stderr that names the file and the field.  Heavy modules are imported inside
 the commands so that ``sketchfit --help`` is instant.
+
+- Numeric options are checked by argparse (``type=`` range checks below):
+  a value out of range is a usage error naming the option (exit 2, as
+  argparse does), before any work.
+- Output locations are checked, and locked, before any work
+  (:mod:`sketchfit.io.outdir`); an OSError while writing (a full disk, ...)
+  is one line on stderr naming the path, exit 2, never a traceback.
+- SIGTERM and SIGINT stop the work like Cancel (raised in the main thread;
+  the running progress is cancelled too): the temporary output is removed,
+  the lock released, the previous output left as it was, and the exit status
+  is the shell's convention, 128 + the signal: **143** for SIGTERM, **130**
+  for SIGINT (Ctrl+C).  A cancellation from anything else exits 1.  SIGKILL
+  cannot be handled: the next run into the same output removes what it left.
 """
 
 from __future__ import annotations
@@ -16,6 +29,30 @@ from sketchfit import __version__
 from sketchfit.errors import Cancelled, InputError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+#: the accepted ranges of the numeric options (inclusive; None: unbounded)
+DEPTH_RANGE = (1, 12)            # screened Poisson octree depth: < 1 crashes it, 12 is 4096^3 cells already
+TEXTURE_SIZE_RANGE = (64, 16384)
+RESOLUTION_RANGE = (64, 16384)   # densify: longest image side used for matching
+NEIGHBOURS_RANGE = (1, 32)       # densify: stereo partners per view
+SEED_RANGE = (0, 2**32 - 1)
+
+
+def int_in(lo: int | None, hi: int | None):
+    """An argparse ``type=``: an integer in [lo, hi], else a usage error naming the option."""
+    def parse(text: str) -> int:
+        span = (f"from {lo} to {hi}" if lo is not None and hi is not None
+                else f"at least {lo}" if lo is not None else f"at most {hi}" if hi is not None else "")
+        try:
+            v = int(str(text).strip(), 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer{' ' + span if span else ''}, got {text!r}") from None
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be an integer {span}, got {v}")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
 
 
 def _cmd_info(args) -> int:
@@ -106,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("select", help="select one group's points")
     s.add_argument("scene")
     s.add_argument("session")
-    s.add_argument("--group", type=int, required=True)
+    s.add_argument("--group", type=int_in(None, None), required=True, help="the group (pen) number")
     s.add_argument("--out", required=True, help="POINTS.ply")
     s.add_argument("--json", action="store_true")
     s.add_argument("--mode", choices=["auto", "tube", "region"], default="auto",
@@ -118,25 +155,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("session")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--no-close", action="store_true", help="skip the closure (no closed.ply)")
-    s.add_argument("--depth", type=int, default=None, help="Poisson depth (default: see closure)")
+    s.add_argument("--depth", type=int_in(*DEPTH_RANGE), default=None,
+                   help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]} (default 8)")
     s.add_argument("--texture", choices=["obj", "glb"], default=None,
                    help="also write the closed mesh with a texture baked from the photos: "
                         "closed.obj + closed.mtl + closed.png, or closed.glb")
-    s.add_argument("--texture-size", type=int, default=None, help="texture side in pixels (default 2048)")
+    s.add_argument("--texture-size", type=int_in(*TEXTURE_SIZE_RANGE), default=None,
+                   help=f"texture side in pixels, {TEXTURE_SIZE_RANGE[0]}..{TEXTURE_SIZE_RANGE[1]} (default 2048)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_fit)
 
     s = sub.add_parser("baseline", help="the autonomous pipeline (normals + screened Poisson)")
     s.add_argument("scene")
     s.add_argument("--out", required=True)
-    s.add_argument("--depth", type=int, default=None)
+    s.add_argument("--depth", type=int_in(*DEPTH_RANGE), default=None,
+                   help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]}")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_baseline)
 
     s = sub.add_parser("synth", help="write a synthetic scene with ground truth ('list' lists them)")
     s.add_argument("name")
     s.add_argument("out", nargs="?", default=".")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
     s.add_argument("--detail", action="store_true",
                    help="fine seeded texture detail, so that 'sketchfit reconstruct' can match the photos")
     s.set_defaults(func=_cmd_synth)
@@ -148,8 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("densify", help="CPU multi-view stereo: writes SCENE/dense/fused.ply")
     s.add_argument("scene")
-    s.add_argument("--resolution", type=int, default=None, help="longest image side used for matching")
-    s.add_argument("--neighbours", type=int, default=None)
+    s.add_argument("--resolution", type=int_in(*RESOLUTION_RANGE), default=None,
+                   help=f"longest image side used for matching, {RESOLUTION_RANGE[0]}..{RESOLUTION_RANGE[1]}")
+    s.add_argument("--neighbours", type=int_in(*NEIGHBOURS_RANGE), default=None,
+                   help=f"stereo partners per view, {NEIGHBOURS_RANGE[0]}..{NEIGHBOURS_RANGE[1]}")
     s.set_defaults(func=_cmd_densify)
     return p
 
@@ -170,17 +212,38 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return EXIT_OK
+    from sketchfit.io.outdir import stop_on_signals, stop_requested
+
+    restore = stop_on_signals() if args.func is not _cmd_gui else (lambda: None)
     try:
         return int(args.func(args) or 0)
     except InputError as e:
         print(f"sketchfit: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Cancelled:
+        signum = stop_requested()
+        if signum is not None:
+            return _stopped(signum)
         print("sketchfit: cancelled", file=sys.stderr)
         return EXIT_FAILED
-    except KeyboardInterrupt:
-        print("sketchfit: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # sketchfit.io.outdir.Terminated (SIGTERM, SIGINT) or a plain Ctrl+C
+        import signal
+
+        return _stopped(getattr(e, "signum", None) or stop_requested() or signal.SIGINT)
+    except OSError as e:  # an output or input the OS refused (disk full, I/O error, ...): one line, no traceback
+        where = e.filename if e.filename is not None else ""
+        print(f"sketchfit: error: {where}{': ' if where else ''}{e.strerror or e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    finally:
+        restore()
+
+
+def _stopped(signum: int) -> int:
+    import signal
+
+    name = signal.Signals(signum).name
+    print(f"sketchfit: stopped by {name}", file=sys.stderr)
+    return 128 + int(signum)
 
 
 if __name__ == "__main__":

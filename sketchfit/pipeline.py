@@ -62,28 +62,36 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
 
 def fit_primitive(scene, session, index: int, *, context=None, progress: Progress | None = None,
                   selections: dict | None = None) -> FitResult:
-    """Select the points of primitive ``index``'s groups and fit it.
+    """Select the points of primitive ``index``'s groups, fit it, and check that the fit is plausible.
 
     Never raises on a failed fit: returns a falsy FitResult whose reason
     names the primitive and what went wrong (no strokes, too few points,
-    degenerate geometry, ...).
+    degenerate geometry, ...) and what to do, and whose ``extra["advice"]``
+    is that advice alone, in the window's terms.  A fit its points or the
+    scene cannot support (a flat scribble fitted as a 7 m ellipsoid) is
+    refused too (:func:`sketchfit.fitting.guards.check_plausible`).
 
     Parameters
     ----------
     selections : dict, optional
         group -> SelectionResult cache shared between primitives (filled in).
     """
+    from sketchfit.fitting import guards
+
     prim = session.primitives[index]
     kind = prim.kind
     where = f"primitives[{index}]"
     if kind not in KIND_GROUPS:
-        return FitResult.failure(kind, f"{where}: unknown kind {kind!r}")
+        return guards.refuse(kind, f"{where}: unknown kind {kind!r}", "Pick a kind in the kind box.")
     if len(prim.groups) != KIND_GROUPS[kind]:
-        return FitResult.failure(kind, f"{where}: {kind} takes {KIND_GROUPS[kind]} group(s), got {len(prim.groups)}")
+        return guards.refuse(kind, f"{where}: {kind} takes {KIND_GROUPS[kind]} group(s), got {len(prim.groups)}",
+                             "Ellipsoid, cylinder and plane take one pen; interpolate and extrude take two, "
+                             "one per curve.")
     sels = []
     for g in prim.groups:
         if not session.strokes_of_group(g):
-            return FitResult.failure(kind, f"{where}: group {g} has no strokes")
+            return guards.refuse(kind, f"{where}: group {g} has no strokes",
+                                 "Draw with this pen on two or three photos first.")
         if selections is not None and g in selections:
             sel = selections[g]
         else:
@@ -92,9 +100,9 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
                 selections[g] = sel
         if not sel or len(sel.indices) < MIN_POINTS:
             why = getattr(sel, "reason", "") or ""
-            r = FitResult.failure(kind, f"{where}: group {g}: too few selected points "
-                                        f"({len(sel.indices)}, need {MIN_POINTS}){'; ' + why if why else ''}",
-                                  len(sel.indices))
+            r = guards.refuse(kind, f"{where}: group {g}: too few selected points "
+                                    f"({len(sel.indices)}, need {MIN_POINTS}){'; ' + why if why else ''}",
+                              guards.ADVICE_FEW, len(sel.indices))
             r.extra["input_error"] = True
             return r
         sels.append(sel)
@@ -117,8 +125,18 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
                 params["curve_hook"] = _stroke_tracer(scene, session, prim.groups)
             result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,
                                 **params)
+    except InputError as e:  # a bad params value: only the session file sets them
+        result = guards.refuse(kind, f"{where}: {e}", guards.ADVICE_PARAMS)
     except Exception as e:  # a fitter bug must not take the session down: report it as a failed fit
-        result = FitResult.failure(kind, f"{where}: {type(e).__name__}: {e}")
+        result = guards.refuse(kind, f"{where}: {type(e).__name__}: {e}",
+                               "Fit again; if it fails again, save the session and report the error.")
+    if result:
+        # The fit answers the question asked; whether its points and the scene support it is a second
+        # question (a flat scribble fitted as an ellipsoid is a valid, 7 m quadric).
+        result = guards.check_plausible(result, np.concatenate([scene.points[s.indices] for s in sels]),
+                                        scene.diagonal)
+    if not result:
+        result.extra.setdefault("advice", guards.ADVICE_MORE_STROKES.get(kind, guards.ADVICE_FEW))
     if not result and not result.reason.startswith(where):
         result.reason = f"{where}: {result.reason}"
     result.extra["selections"] = [s.indices for s in sels]
@@ -195,41 +213,73 @@ def build_report(session, results: list[FitResult], closed=None, timings: dict |
 def export_results(out_dir, session, results: list[FitResult], closed=None, timings: dict | None = None,
                    scene=None, colour_primitives: bool = True, texture: str | None = None,
                    texture_size: int | None = None, progress: Progress | None = None) -> dict:
-    """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then move).
+    """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then swap).
+
+    ``out_dir`` is a path, or an open :class:`sketchfit.io.outdir.OutputDir` (``sketchfit fit``
+    opens it before any work and commits it itself).  For a path, the folder is checked, locked
+    and written here; either way the new folder replaces the old one as a whole (no file of an
+    earlier export survives), and a folder that does not look like a sketchfit output (not empty,
+    no sketchfit ``report.json``) is refused with an :class:`InputError` rather than deleted.  An
+    OSError while writing (disk full, ...) is raised as an InputError naming the output; the old
+    folder is then untouched.
 
     ``texture`` ("obj" or "glb", an extension of FORMATS.md): also the closed mesh with a texture
     baked from the photos, ``closed.obj`` (+ ``closed.mtl``, ``closed.png``) or ``closed.glb``
     (:func:`sketchfit.closure.texture.export_textured`).  If that fails, everything else is still
-    written and ``report["closed"]["texture_error"]`` says why.
+    written and ``report["closed"]["texture_error"]`` says why (a full disk, though, fails the whole export).
 
     Returns the report dict that was written.
     """
-    from sketchfit.io.atomic import atomic_dir
-    from sketchfit.io.ply import write_mesh_ply
+    from sketchfit.io.outdir import OutputDir
+
+    def write_into(out) -> None:
+        """The files into the open OutputDir ``out``'s temporary folder."""
+        from sketchfit.io.ply import write_mesh_ply
+
+        tmp = Path(out.tmp)
+        try:
+            (tmp / "primitives").mkdir(parents=True, exist_ok=True)
+            for i, (p, r) in enumerate(zip(session.primitives, results)):
+                if not r or r.mesh is None:
+                    continue
+                cols = None
+                if scene is not None and colour_primitives:
+                    try:
+                        from sketchfit.closure import colour_mesh
+
+                        cols = colour_mesh(r.mesh, scene)
+                    except Exception:  # colours are a nicety; the geometry must still be written
+                        cols = None
+                write_mesh_ply(tmp / "primitives" / primitive_file_name(i, p.kind), r.mesh, colors=cols)
+            if closed is not None and closed:
+                write_mesh_ply(tmp / "closed.ply", closed.mesh)
+                if texture and scene is not None:
+                    _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress)
+            (tmp / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+        except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output, never a traceback
+            import re
+
+            what = "its files"
+            if e.filename:
+                f = Path(os.fspath(e.filename))
+                name = re.sub(r"^\.(.+)\.[^.]+\.tmp$", r"\1", f.name)                  # io.ply's temporaries
+                name = re.sub(r"^\.(.+)\.tmp-[0-9a-f]+(\.[^.]*)?$", r"\1\2", name)     # atomic_path's
+                try:
+                    what = (f.parent.relative_to(tmp) / name).as_posix()
+                except ValueError:
+                    what = str(f.parent / name)
+            raise InputError(out.shown, f"cannot write {what}: {e.strerror or e}; nothing was changed there",
+                             out.option) from None
 
     rep = build_report(session, results, closed, timings)
     if texture not in (None, "obj", "glb"):
         raise InputError(None, f"unknown texture format {texture!r} (obj or glb)", "texture")
-    with atomic_dir(Path(out_dir)) as tmp:
-        tmp = Path(tmp)
-        (tmp / "primitives").mkdir(parents=True, exist_ok=True)
-        for i, (p, r) in enumerate(zip(session.primitives, results)):
-            if not r or r.mesh is None:
-                continue
-            cols = None
-            if scene is not None and colour_primitives:
-                try:
-                    from sketchfit.closure import colour_mesh
-
-                    cols = colour_mesh(r.mesh, scene)
-                except Exception:  # colours are a nicety; the geometry must still be written
-                    cols = None
-            write_mesh_ply(tmp / "primitives" / primitive_file_name(i, p.kind), r.mesh, colors=cols)
-        if closed is not None and closed:
-            write_mesh_ply(tmp / "closed.ply", closed.mesh)
-            if texture and scene is not None:
-                _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress)
-        (tmp / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    if isinstance(out_dir, OutputDir):
+        write_into(out_dir)
+        return rep
+    inputs = [p for p in (getattr(scene, "root", None), getattr(session, "path", None)) if p is not None]
+    with OutputDir(Path(out_dir), replace=True, option=None, inputs=inputs) as out:
+        write_into(out)
     return rep
 
 
@@ -246,6 +296,13 @@ def _export_texture(folder: Path, mesh, scene, fmt: str, size: int | None, rep: 
         rep["closed"]["texture"] = [f.name for f in files]
     except Cancelled:
         raise
+    except OSError as e:
+        import errno
+
+        # The output itself cannot be written (not: this one texture failed): export_results reports it.
+        if e.errno in {getattr(errno, n, None) for n in ("ENOSPC", "EDQUOT", "EROFS", "EIO", "EFBIG", "EACCES")}:
+            raise
+        rep["closed"]["texture_error"] = f"{type(e).__name__}: {e}"
     except Exception as e:  # the geometry and the report are still written
         rep["closed"]["texture_error"] = f"{type(e).__name__}: {e}"
     rep["timings_s"]["texture"] = round(time.perf_counter() - t0, 4)
@@ -273,6 +330,11 @@ def load_inputs(scene_path, session_path):
         for g in p.groups:
             if not session.strokes_of_group(g):
                 raise InputError(session_path, f"group {g} has no strokes", f"primitives[{i}].groups")
+    # Before any work: a truncated or corrupt photo would otherwise fail only in the colouring,
+    # after the closure (or never, with --no-close).  JPEGs decode at 1/8 scale: ~1-5 ms a photo.
+    from sketchfit.scene.scene import check_photos
+
+    check_photos(scene, decode=True)
     return scene, session
 
 
@@ -308,26 +370,47 @@ def run_session(scene, session, *, close: bool = True, depth: int | None = None,
 # ---------------------------------------------------------------------------------------------
 # Command-line entry points (sketchfit.cli wires these)
 def run_fit(args) -> int:
+    """``sketchfit fit``: the output folder is checked and locked before any work (InputError: exit 2),
+    written into a temporary folder beside it, and swapped in whole at the end (:mod:`sketchfit.io.outdir`)."""
+    from sketchfit.io.outdir import OutputDir, watch
     from sketchfit.progress import TqdmProgress
 
-    t0 = time.perf_counter()
-    scene, session = load_inputs(args.scene, args.session)
-    t_load = time.perf_counter() - t0
-    prog = TqdmProgress("fit", disable=True if getattr(args, "quiet", False) else None)
+    # argparse checks these (sketchfit.cli.DEPTH_RANGE, TEXTURE_SIZE_RANGE: the same figures; the core
+    # may not import the cli); again here for callers that build ``args`` themselves (a depth below 1
+    # crashes the Poisson solver's octree).
+    for opt, value, (lo, hi) in (("--depth", args.depth, (1, 12)),
+                                 ("--texture-size", getattr(args, "texture_size", None), (64, 16384))):
+        if value is not None and not (isinstance(value, int) and lo <= value <= hi):
+            raise InputError(None, f"must be an integer from {lo} to {hi}, got {value!r}", opt)
+    out = OutputDir(args.out, replace=True, inputs=[args.scene, args.session, getattr(args, "cloud", None)])
+    out.open()  # before any work: a file in the way, a read-only or full disk, another run's lock
     try:
-        # Headless: the solver may have every core.
-        run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog,
-                          threads=os.cpu_count() or 1)
+        t0 = time.perf_counter()
+        scene, session = load_inputs(args.scene, args.session)
+        t_load = time.perf_counter() - t0
+        prog = TqdmProgress("fit", disable=True if getattr(args, "quiet", False) else None)
+        watch(prog)  # SIGTERM / SIGINT cancel it (sketchfit.cli)
+        try:
+            # Headless: the solver may have every core.
+            run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog,
+                              threads=os.cpu_count() or 1)
+        finally:
+            prog.close()
+        timings = {"load": t_load, **run.timings}
+        texture = getattr(args, "texture", None)
+        prog = TqdmProgress("texture", disable=True if getattr(args, "quiet", False) or not texture else None)
+        watch(prog)
+        try:
+            rep = export_results(out, session, run.results, run.closed, timings, scene=scene, texture=texture,
+                                 texture_size=getattr(args, "texture_size", None), progress=prog)
+        finally:
+            prog.close()
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
     finally:
-        prog.close()
-    timings = {"load": t_load, **run.timings}
-    texture = getattr(args, "texture", None)
-    prog = TqdmProgress("texture", disable=True if getattr(args, "quiet", False) or not texture else None)
-    try:
-        rep = export_results(args.out, session, run.results, run.closed, timings, scene=scene, texture=texture,
-                             texture_size=getattr(args, "texture_size", None), progress=prog)
-    finally:
-        prog.close()
+        out.close()
     failed = [(i, r) for i, r in enumerate(run.results) if not r]
     for i, r in enumerate(run.results):
         if r:

@@ -138,21 +138,36 @@ def run_baseline_cli(args) -> int:
 
     Returns 0; bad input raises :class:`InputError` (the CLI prints it and exits 2).
     """
+    from sketchfit.io.outdir import OutputDir, watch
     from sketchfit.io.ply import write_mesh_ply
     from sketchfit.progress import TqdmProgress
     from sketchfit.scene import load_scene
 
-    scene = load_scene(args.scene)
     depth = DEFAULT_DEPTH if getattr(args, "depth", None) is None else int(args.depth)
     if not 1 <= depth <= 16:
         raise InputError(None, f"--depth must be in [1, 16], got {depth}", "--depth")
-    progress = TqdmProgress("baseline", disable=True if getattr(args, "quiet", False) else None)
+    # Before any work: DIR a file, its parent a file, a read-only or full disk, another run's lock.
+    # DIR/poisson.ply is replaced; other files in DIR are left alone (a merge, not a whole-folder swap).
+    out = OutputDir(Path(args.out), replace=False, inputs=[args.scene])
+    out.open()
     try:
-        mesh = run_baseline(scene, depth=depth, progress=progress, threads=os.cpu_count() or 1)  # headless: every core
+        scene = load_scene(args.scene)
+        progress = TqdmProgress("baseline", disable=True if getattr(args, "quiet", False) else None)
+        watch(progress)
+        try:
+            mesh = run_baseline(scene, depth=depth, progress=progress, threads=os.cpu_count() or 1)  # every core
+        finally:
+            progress.close()
+        colours = np.asarray(mesh.visual.vertex_colors)[:, :3] if mesh.visual.kind == "vertex" else None
+        try:
+            write_mesh_ply(out.tmp / "poisson.ply", mesh, colours)
+        except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output
+            raise InputError(args.out, f"cannot write poisson.ply: {e.strerror or e}; nothing was changed there",
+                             "--out") from None
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
     finally:
-        progress.close()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    colours = np.asarray(mesh.visual.vertex_colors)[:, :3] if mesh.visual.kind == "vertex" else None
-    write_mesh_ply(out / "poisson.ply", mesh, colours)  # atomic: temp file + rename
+        out.close()
     return 0

@@ -11,11 +11,19 @@ the temporary is removed and the old file is untouched.
 Temporary names start with a dot and keep the target's extension
 (``.mesh.tmp-1a2b3c4d.ply``), so writers that pick a format from the extension
 (trimesh, pymeshlab) work on them.
+
+Folders (:func:`atomic_dir`) are written into ``.NAME.tmp-XXXX`` beside the
+target and then either swapped in whole (:func:`replace_dir`: one
+``renameat2(RENAME_EXCHANGE)`` on Linux, else two renames) or merged file by
+file; the checks made before any work, the lock that makes one run own an
+output, and the repair of what a killed run left are in
+:mod:`sketchfit.io.outdir`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import secrets
 import shutil
@@ -23,7 +31,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_dir"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_dir", "replace_dir"]
 
 
 def _fsync_file(path: Path) -> None:
@@ -122,8 +130,8 @@ def atomic_write_text(path: str | PathLike, text: str, encoding: str = "utf-8") 
 
 
 @contextlib.contextmanager
-def atomic_dir(final_dir: str | PathLike) -> Iterator[Path]:
-    """Yield a temporary folder beside ``final_dir``; on success its contents land in ``final_dir``.
+def atomic_dir(final_dir: str | PathLike, *, replace: bool = False) -> Iterator[Path]:
+    """Yield a temporary folder beside ``final_dir``; on success it lands in ``final_dir``.
 
     The heavy work (fitting, meshing, writing) happens inside the temporary
     folder; only when the block returns normally are its files fsynced and
@@ -131,49 +139,104 @@ def atomic_dir(final_dir: str | PathLike) -> Iterator[Path]:
 
     - if ``final_dir`` does not exist, the temporary folder is renamed onto it
       in one step (atomic as a whole);
-    - otherwise each file is moved with :func:`os.replace` (atomic per file;
-      existing files of the same name are replaced, other existing files are
-      left alone), sub-folders are created as needed.
+    - ``replace=True`` (what ``sketchfit fit --out DIR`` uses): the new folder
+      replaces the old one as a whole (:func:`replace_dir`), so no file of an
+      earlier run survives; only an empty folder or a sketchfit output is
+      replaced (anything else raises :class:`~sketchfit.errors.InputError`
+      before the block runs);
+    - ``replace=False``: each file is moved with :func:`os.replace` (atomic per
+      file; existing files of the same name are replaced, other existing files
+      are left alone), sub-folders are created as needed.
 
-    When the block raises, the temporary folder and everything in it are
-    removed and ``final_dir`` is untouched.  This is what ``sketchfit fit --out
-    DIR`` relies on for "nothing in DIR is left half-written".
+    The folder's lock (``.NAME.lock`` beside it) is held meanwhile, and the
+    leftovers of a killed run into the same folder are cleaned first
+    (:mod:`sketchfit.io.outdir`).  When the block raises, the temporary folder
+    and everything in it are removed and ``final_dir`` is untouched.  This is
+    what ``sketchfit fit --out DIR`` relies on for "nothing in DIR is left
+    half-written".
 
     Parameters
     ----------
     final_dir : str or PathLike
         The output folder; its parent folders are created if needed.
+    replace : bool
+        Replace the folder as a whole (True) or merge into it (False, the default).
 
     Yields
     ------
     tmp_dir : Path
         The temporary folder to write into (same layout as ``final_dir``).
     """
-    final = Path(final_dir)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(100):
-        tmp = final.with_name(f".{final.name}.tmp-{secrets.token_hex(4)}")
-        try:
-            os.mkdir(tmp, 0o777)  # umask decides, as for mkdir(1); mkdtemp's 0o700 would stick
-            break
-        except FileExistsError:
-            continue
-    else:  # pragma: no cover
-        raise FileExistsError(f"could not create a temporary folder beside {final}")
+    from sketchfit.io.outdir import OutputDir
+
+    with OutputDir(final_dir, replace=replace, min_free=0, option=None) as out:
+        yield out.tmp
+
+
+def _fsync_tree(root: Path) -> None:
+    for r, _dirs, files in os.walk(root):
+        for name in files:
+            _fsync_file(Path(r) / name)
+
+
+def _renameat2_exchange():
+    """``renameat2(..., RENAME_EXCHANGE)`` through libc, or None where there is none."""
+    if not os.uname().sysname == "Linux":  # pragma: no cover
+        return None
     try:
-        yield tmp
-        for root, _dirs, files in os.walk(tmp):
-            for name in files:
-                _fsync_file(Path(root) / name)
-        if not final.exists():
-            os.replace(tmp, final)
-        else:
-            _merge_into(tmp, final)
-        _fsync_dir(final.parent)
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):  # pragma: no cover - glibc < 2.28, musl without it
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+
+    def exchange(a: Path, b: Path) -> None:
+        if fn(-100, os.fsencode(a), -100, os.fsencode(b), 2) != 0:  # AT_FDCWD, RENAME_EXCHANGE
+            e = ctypes.get_errno()
+            raise OSError(e, os.strerror(e), str(b))
+
+    return exchange
+
+
+_EXCHANGE = _renameat2_exchange()
+
+
+def replace_dir(new: str | PathLike, final: str | PathLike) -> None:
+    """Put the folder ``new`` where ``final`` is, replacing the old ``final`` folder as a whole.
+
+    ``final`` missing: one rename.  Otherwise, on Linux, one
+    ``renameat2(RENAME_EXCHANGE)`` swaps the two (atomic: ``final`` is always
+    the old folder or the new one) and the old one, now at ``new``'s name, is
+    left for the caller to delete.  Without the exchange (other systems, file
+    systems without it): ``final`` is renamed aside to ``.NAME.old-XXXX``,
+    ``new`` renamed onto ``final``, the old folder deleted.  Each rename is
+    atomic; a crash between the two leaves no ``final`` and the complete old
+    folder at ``.NAME.old-XXXX``, which :mod:`sketchfit.io.outdir` renames back
+    at the start of the next run into ``final``.
+    """
+    new, final = Path(new), Path(final)
+    if not os.path.lexists(final):
+        os.rename(new, final)
+        return
+    if _EXCHANGE is not None:
+        try:
+            _EXCHANGE(new, final)
+            return
+        except OSError as e:
+            if e.errno not in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+                raise
+    aside = final.with_name(f".{final.name}.old-{secrets.token_hex(4)}")
+    os.rename(final, aside)
+    try:
+        os.rename(new, final)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            os.rename(aside, final)   # put the old one back
         raise
-    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _merge_into(src: Path, dst: Path) -> None:

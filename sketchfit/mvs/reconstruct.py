@@ -271,13 +271,24 @@ def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
 
 def run_reconstruct(args) -> int:
     """The ``sketchfit reconstruct PHOTOS_DIR --out SCENE`` command: returns the exit code."""
+    from sketchfit.io.outdir import OutputDir, watch
     from sketchfit.progress import TqdmProgress
 
-    prog = TqdmProgress("reconstruct", disable=None)
+    # Before any work: SCENE a file, its parent a file, a read-only or full disk, another run's lock.
+    # reconstruct_scene writes through atomic_dir (a merge into SCENE), which shares this lock.
+    out = OutputDir(args.out, replace=False, inputs=[args.photos])
+    out.open()
     try:
-        res = reconstruct_scene(args.photos, args.out, progress=prog)
+        prog = TqdmProgress("reconstruct", disable=None)
+        watch(prog)
+        try:
+            res = reconstruct_scene(args.photos, args.out, progress=prog)
+        except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the file
+            raise InputError(e.filename or args.out, f"{e.strerror or e}") from None
+        finally:
+            prog.close()
     finally:
-        prog.close()
+        out.abort()  # its own temporary was never used: remove it, release the lock
     for name, why in res.left_out.items():
         print(f"left out {name}: {why}", file=sys.stderr)
     print(f"wrote {res.scene}: {len(res.registered)} photos registered, {len(res.left_out)} left out, "

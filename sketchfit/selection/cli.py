@@ -74,6 +74,23 @@ def auto_mode(kind: str | None) -> str:
 
 def run_select(args) -> int:
     """The ``select`` command.  ``args``: scene, session, group, out, json, mode (auto)."""
+    from sketchfit.io.outdir import OutputFile
+
+    # Before any work: --out is a folder, its parent a file, a read-only or full disk, another run's lock.
+    out = OutputFile(args.out)
+    out.open()
+    try:
+        code = _run_select(args, out)
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
+    finally:
+        out.close()
+    return code
+
+
+def _run_select(args, out) -> int:
     from sketchfit.io.ply import write_ply
     from sketchfit.scene import load_scene
     from sketchfit.selection.select import select_group
@@ -108,7 +125,10 @@ def run_select(args) -> int:
     states = {nm: ctx.states(nm) for nm in res.views}
     normals = _selection_normals(ctx, res.indices, res.views, states)
     pts = scene.points[res.indices]
-    write_ply(args.out, pts, normals=normals, colors=scene.colors[res.indices])
+    try:
+        write_ply(out.path, pts, normals=normals, colors=scene.colors[res.indices])
+    except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output
+        raise InputError(args.out, f"cannot write it: {e.strerror or e}; nothing was changed there", "--out") from None
     if getattr(args, "json", False):
         print(json.dumps({"n_points": int(len(scene.points)), "n_selected": int(res.n_selected),
                           "select_s": round(select_s, 4)}))
