@@ -169,6 +169,12 @@ def test_poisson_rejects_bad_shapes():
         poisson_reconstruct(np.zeros((2, 3)), np.ones((2, 3)))
     with pytest.raises(ValueError, match=r"\(n, 3\)"):
         poisson_reconstruct(np.zeros((10, 3)), np.ones((10, 2)))
+    # Depths MeshLab's octree cannot take (-3 segfaulted) are refused before the C code runs.
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(50, 3))
+    for depth in (-3, 0, 13, 8.5, True):
+        with pytest.raises(ValueError, match="depth must be an integer 1 to 12"):
+            poisson_reconstruct(p, p, depth=depth)
 
 
 def test_sampling_is_area_weighted_and_outward():

@@ -202,6 +202,10 @@ def _poisson_subprocess(points, normals, depth, point_weight, samples_per_node, 
     return payload
 
 
+#: the octree depths the solver is run at (see :func:`poisson_reconstruct`)
+MIN_DEPTH, MAX_DEPTH = 1, 12
+
+
 def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = DEFAULT_DEPTH,
                         point_weight: float = DEFAULT_POINT_WEIGHT,
                         samples_per_node: float = DEFAULT_SAMPLES_PER_NODE, threads: int = 1,
@@ -242,6 +246,10 @@ def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int =
     """
     import trimesh
 
+    # MeshLab's octree segfaults below depth 1 (measured: --depth -3); above 12 the grid is
+    # 4096^3 and the solve runs for hours on a workstation.  Refuse both before the C code runs.
+    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or not MIN_DEPTH <= depth <= MAX_DEPTH:
+        raise ValueError(f"Poisson depth must be an integer {MIN_DEPTH} to {MAX_DEPTH}, got {depth!r}")
     pts = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or nrm.shape != pts.shape:
