@@ -9,7 +9,8 @@ SHORTCUTS = [
     ("Ctrl+O", "Open a scene (COLMAP folder or .nvm) or a session (.json)"),
     ("Ctrl+S / Ctrl+Shift+S", "Save the session / save it as"),
     ("Ctrl+Z / Ctrl+Shift+Z", "Undo / redo (strokes, pens, primitives, fits)"),
-    ("B / E", "Pen / eraser (the pen's eraser end and the right mouse button always erase)"),
+    ("B / E", "Pen / eraser: it erases the ink it passes over and leaves the rest of each stroke "
+              "(the pen's eraser end and the right mouse button always erase)"),
     ("[ / ]", "Thinner / wider brush"),
     ("N", "A new pen (group) in the next colour"),
     ("1 … 9", "Pick pen 1 … 9"),
@@ -25,6 +26,7 @@ SHORTCUTS = [
     ("Ctrl+Shift+C", "Close: one watertight mesh from the primitives and the cloud"),
     ("Ctrl+E", "Export the meshes and report.json to a folder"),
     ("Ctrl+Shift+E", "Export the closed mesh with a texture baked from the photos (.glb or .obj)"),
+    ("Esc", "Dismiss the message bar (failed fits and other problems stay there until dismissed)"),
     ("F1", "This help"),
 ]
 
@@ -41,7 +43,13 @@ WORKFLOW = """
     <b>Export</b> writes the meshes and <code>report.json</code> — the same files as
     <code>sketchfit fit</code> on the saved session.</li>
 </ol>
-<p>Your work is autosaved every few seconds and offered back after a crash.</p>
+<p>While you work on a pen, the other pens' meshes turn see-through, so that its selection and its
+new fit are never hidden under them.</p>
+<p>Every change is autosaved a few seconds after you make it, whether or not the session was saved
+before. After a crash, sketchfit offers the work back exactly as it was on screen: the strokes and
+the fits with their numbers (nothing is re-fitted behind your back).</p>
+<p>A fit that would be nonsense (a flat scribble asked to be an ellipsoid, a surface far larger than
+its points) is refused; the message bar says why and what to do.</p>
 """
 
 
