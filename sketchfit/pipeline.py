@@ -383,8 +383,7 @@ def run_fit(args) -> int:
         if value is not None and not (isinstance(value, int) and lo <= value <= hi):
             raise InputError(None, f"must be an integer from {lo} to {hi}, got {value!r}", opt)
     out = OutputDir(args.out, replace=True, inputs=[args.scene, args.session, getattr(args, "cloud", None)])
-    out.open()  # before any work: a file in the way, a read-only or full disk, another run's lock
-    try:
+    with out:  # before any work: a file in the way, a read-only or full disk, another run's lock
         t0 = time.perf_counter()
         scene, session = load_inputs(args.scene, args.session)
         t_load = time.perf_counter() - t0
@@ -405,12 +404,6 @@ def run_fit(args) -> int:
                                  texture_size=getattr(args, "texture_size", None), progress=prog)
         finally:
             prog.close()
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
-    finally:
-        out.close()
     failed = [(i, r) for i, r in enumerate(run.results) if not r]
     for i, r in enumerate(run.results):
         if r:

@@ -144,13 +144,12 @@ def run_baseline_cli(args) -> int:
     from sketchfit.scene import load_scene
 
     depth = DEFAULT_DEPTH if getattr(args, "depth", None) is None else int(args.depth)
-    if not 1 <= depth <= 16:
-        raise InputError(None, f"--depth must be in [1, 16], got {depth}", "--depth")
+    if not 1 <= depth <= 12:   # as sketchfit.closure.poisson.MIN_DEPTH, MAX_DEPTH
+        raise InputError(None, f"must be an integer from 1 to 12, got {depth}", "--depth")
     # Before any work: DIR a file, its parent a file, a read-only or full disk, another run's lock.
     # DIR/poisson.ply is replaced; other files in DIR are left alone (a merge, not a whole-folder swap).
     out = OutputDir(Path(args.out), replace=False, inputs=[args.scene])
-    out.open()
-    try:
+    with out:  # open: checked and locked before any work; committed (moved into place) at the end
         scene = load_scene(args.scene)
         progress = TqdmProgress("baseline", disable=True if getattr(args, "quiet", False) else None)
         watch(progress)
@@ -164,10 +163,4 @@ def run_baseline_cli(args) -> int:
         except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output
             raise InputError(args.out, f"cannot write poisson.ply: {e.strerror or e}; nothing was changed there",
                              "--out") from None
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
-    finally:
-        out.close()
     return 0

@@ -699,8 +699,7 @@ def run_densify(args) -> int:
         root = root.parent.parent
     final = root / "dense" / "fused.ply"
     out = OutputFile(final, option=None)
-    out.open()
-    try:
+    with out:  # open: checked and locked before any work; committed (moved into place) at the end
         prog = TqdmProgress("densify", disable=None)
         watch(prog)
         try:
@@ -711,12 +710,6 @@ def run_densify(args) -> int:
             raise InputError(where, f"{e.strerror or e}") from None
         finally:
             prog.close()
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
-    finally:
-        out.close()
     t = res.timings_s
     print(f"wrote {final}: {res.n_points} points "
           f"(depth {t['depth']:.1f} s, fusion {t['fuse']:.1f} s, resolution {res.resolution})", file=sys.stderr)

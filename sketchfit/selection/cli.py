@@ -78,15 +78,8 @@ def run_select(args) -> int:
 
     # Before any work: --out is a folder, its parent a file, a read-only or full disk, another run's lock.
     out = OutputFile(args.out)
-    out.open()
-    try:
+    with out:  # open: checked and locked before any work; committed (moved into place) at the end
         code = _run_select(args, out)
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
-    finally:
-        out.close()
     return code
 
 
