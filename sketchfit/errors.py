@@ -16,6 +16,10 @@ class SketchfitError(Exception):
     """Base class of sketchfit's own errors."""
 
 
+#: line breaks (str.splitlines's) shown escaped, so that an error is one line whatever it quotes
+_ONE_LINE = {ord(c): repr(c)[1:-1] for c in "\n\r\v\f\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
 class InputError(SketchfitError, ValueError):
     """Bad user input: names the file and the field (or line) at fault.
 
@@ -37,7 +41,8 @@ class InputError(SketchfitError, ValueError):
 
     def __str__(self) -> str:
         parts = [p for p in (self.path, self.field) if p]
-        return ": ".join(parts + [self.message])
+        # One line, always: a name or value quoted from a file may hold a line break.
+        return ": ".join(parts + [self.message]).translate(_ONE_LINE)
 
 
 class Cancelled(SketchfitError):

@@ -37,7 +37,7 @@ FORMATS_EXAMPLE = """\
 def rich_session(seed=0) -> Session:
     """Strokes with and without pressure, awkward floats, unknown keys at every level."""
     rng = np.random.default_rng(seed)
-    awkward = np.array([[0.1, 1 / 3], [-0.0, 5e-324], [1.7976931348623157e308, 2.0 ** -1074 * 3],
+    awkward = np.array([[0.1, 1 / 3], [-0.0, 5e-324], [9999999.999999998, 2.0 ** -1074 * 3],
                         [412.5, 300.0]])
     strokes = [
         Stroke("0003.jpg", 0, 12.0, awkward, extra={"t_ms": [0, 16, 33, 50], "tool": {"kind": "pen"}}),
@@ -92,7 +92,8 @@ def test_round_trip_is_exact(tmp_path):
 
 def test_round_trip_of_random_floats_bitwise(tmp_path):
     rng = np.random.default_rng(11)
-    pts = rng.uniform(-1, 1, (500, 2)) * 10.0 ** rng.integers(-300, 300, (500, 2))
+    # Every exponent a pixel coordinate can have (|x| <= 1e7 is the accepted range), down to subnormals.
+    pts = rng.uniform(-1, 1, (500, 2)) * 10.0 ** rng.integers(-320, 7, (500, 2))
     s = Session([Stroke("a.jpg", 0, float(rng.uniform(0.1, 50)), pts, pressure=rng.uniform(0, 1, 500))])
     save_session(s, tmp_path / "s.json")
     back = load_session(tmp_path / "s.json").strokes[0]

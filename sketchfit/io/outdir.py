@@ -216,6 +216,13 @@ class _Output:
         final = self.final
         if not final.name:
             raise self._error("is the root of the file system")
+        for p in self.inputs:
+            try:
+                same = os.path.samefile(p, final)
+            except OSError:
+                same = _absolute(p) == final
+            if same:
+                raise self._error("is one of this run's inputs: writing there would destroy it")
         if final.exists():
             if self.is_dir and not final.is_dir():
                 raise self._error("exists and is not a folder")

@@ -50,6 +50,11 @@ _INT_TYPES = {k for k, v in _PLY_TYPES.items() if v[0] in "iu"}
 _HEADER_LINE_MAX = 1 << 16
 
 
+def _no_duplicate(path, element, pname: str, where: str) -> None:
+    if any(pname == name for name, _ in element[2]):
+        raise InputError(path, f"element {element[0]} has two properties named {pname!r}", where)
+
+
 def _parse_header(f, path):
     """The format and the elements: ``[name, count, [(prop, dtype) | (prop, ('list', cnt, item))], line]``.
 
@@ -102,12 +107,14 @@ def _parse_header(f, path):
                                                    f"(PLY types: {', '.join(_PLY_TYPES)})", where)
                     if ct not in _INT_TYPES:
                         raise InputError(path, f"a list's count type must be an integer type, not {ct!r}", where)
+                    _no_duplicate(path, elements[-1], pname, where)
                     elements[-1][2].append((pname, ("list", _PLY_TYPES[ct], _PLY_TYPES[it])))
                 else:
                     t, pname = words[1], words[2]
                     if t not in _PLY_TYPES:
                         raise InputError(path, f"unknown property type {t!r} in {text!r} "
                                                f"(PLY types: {', '.join(_PLY_TYPES)})", where)
+                    _no_duplicate(path, elements[-1], pname, where)
                     elements[-1][2].append((pname, _PLY_TYPES[t]))
             elif key == "end_header":
                 break
@@ -248,6 +255,11 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     normals = None
     if all(c in v for c in ("nx", "ny", "nz")):
         normals = np.stack([v["nx"], v["ny"], v["nz"]], axis=1).astype(np.float32)
+        badn = ~np.isfinite(normals).all(axis=1)
+        if badn.any():
+            i = int(np.flatnonzero(badn)[0])
+            raise InputError(path, f"{int(badn.sum())} vertices have NaN or infinite normals (first: vertex {i}); "
+                                   "remove nx, ny, nz and sketchfit estimates them", "element vertex property nx")
     colors = None
     names = [("red", "green", "blue"), ("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue")]
     for cn in names:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +94,8 @@ def _lines(path: Path):
     except OSError as e:
         raise InputError(path, f"cannot read: {e.strerror or e}") from None
     with f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):   # a device (/dev/zero) never ends
+            raise InputError(path, "not a regular file")
         try:
             for i, raw in enumerate(f, 1):
                 if raw[:1] == b"#":
@@ -121,6 +124,14 @@ def _finite(words, path, i, what):
     return vals
 
 
+def _ascii(s: str, path: Path, line: int) -> None:
+    """Numbers in a model are ASCII: Python's int() and float() also take other scripts' digits
+    ('\uff13' is 3), which COLMAP's reader refuses."""
+    if not s.isascii():
+        bad = next(c for c in s if not c.isascii())
+        raise InputError(path, f"a number holds the non-ASCII character {bad!r}", f"line {line}")
+
+
 def check_text_model(model_dir: Path) -> dict[int, int]:
     """Check a text model line by line; raise an InputError naming the file and line of the first bad entry.
 
@@ -136,6 +147,7 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
     cams = model_dir / "cameras.txt"
     cam_line: dict[int, int] = {}
     for i, s in _data_lines(cams):
+        _ascii(s, cams, i)
         w = s.split()
         try:
             cid, width, height = int(w[0]), int(w[2]), int(w[3])
@@ -167,6 +179,7 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         if not s.strip():
             continue
         w = s.split()
+        _ascii(" ".join(w[:9]), imgs, i)
         try:
             iid = int(w[0]); [float(x) for x in w[1:8]]; cid = int(w[8]); name = w[9]
         except (ValueError, IndexError):
@@ -178,6 +191,8 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         _finite(w[5:8], imgs, i, f"image {iid}: the translation TX TY TZ")
         if iid in image_line:
             raise InputError(imgs, f"image id {iid} is already used on line {image_line[iid]}", f"line {i}")
+        if any(ord(c) < 32 or c in "\x7f\x85\u2028\u2029" for c in name):
+            raise InputError(imgs, f"image {iid}: the name {name!r} holds a control character", f"line {i}")
         if name in name_line:
             raise InputError(imgs, f"image name {name!r} is already used on line {name_line[name]}",
                              f"line {i}")
@@ -188,6 +203,7 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         n2 = 0
         if k + 1 < len(raw):
             j, s2 = raw[k + 1]
+            _ascii(s2, imgs, j)
             w2 = s2.split()
             try:
                 if len(w2) % 3:
@@ -205,17 +221,23 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
     pts = model_dir / "points3D.txt"
     point_line: dict[int, int] = {}
     for i, s in _data_lines(pts):
+        _ascii(s, pts, i)
         w = s.split()
         try:
-            pid = int(w[0]); x, y, z = map(float, w[1:4]); rgb = list(map(int, w[4:7])); float(w[7])
+            pid = int(w[0]); x, y, z = map(float, w[1:4]); rgb = list(map(int, w[4:7])); err = float(w[7])
             if len(w) < 8 or (len(w) - 8) % 2:
                 raise ValueError
             track = list(map(int, w[8:]))
         except (ValueError, IndexError):
             raise InputError(pts, "expected 'POINT3D_ID X Y Z R G B ERROR TRACK[]', "
                                   f"got {s[:80]!r}", f"line {i}") from None
+        if not 0 <= pid < 2 ** 63:   # COLMAP ids are unsigned 64-bit; -1 would wrap to 2^64 - 1
+            raise InputError(pts, f"point id {pid} is outside 0..2^63-1", f"line {i}")
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             _finite(w[1:4], pts, i, f"point {pid}: the coordinates X Y Z")
+        if not (math.isfinite(err) and (err >= 0 or err == -1)):   # COLMAP writes -1 for "unknown"
+            raise InputError(pts, f"point {pid}: the reprojection ERROR {w[7]!r} is not a finite number >= 0",
+                             f"line {i}")
         if min(rgb) < 0 or max(rgb) > 255:
             raise InputError(pts, f"point {pid}: the colour {' '.join(w[4:7])} is outside 0..255", f"line {i}")
         if pid in point_line:

@@ -34,6 +34,8 @@ record to the next is a Python loop (about 0.3 s per million points).
 from __future__ import annotations
 
 import mmap
+import os
+import stat
 import struct
 from pathlib import Path
 
@@ -97,6 +99,8 @@ class _File:
         self.path = path
         try:
             with open(path, "rb") as f:
+                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):   # a device (/dev/zero) never ends
+                    raise InputError(path, "not a regular file")
                 self.size = size = f.seek(0, 2)
                 if size >= self.MMAP_FROM:
                     self.buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)

@@ -23,6 +23,25 @@ def _attach_cloud(scene: Scene, ply_path: Path, dense: bool = True) -> Scene:
     return scene
 
 
+#: Largest coordinate accepted, in scene units: a thousand times the largest georeferenced frames
+#: (UTM northings are about 1e7 m).  Beyond it the scene is garbage, and every size derived from it
+#: (the diagonal: inf at 1e155) would make every tolerance meaningless.
+MAX_COORDINATE = 1e10
+
+
+def _check_extent(scene, path) -> None:
+    big = np.abs(scene.points).max(axis=1) > MAX_COORDINATE
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise InputError(scene.cloud_path or path, f"{int(big.sum())} points lie beyond {MAX_COORDINATE:g} scene units "
+                                                  f"from the origin (first: point {i}, {scene.points[i].tolist()})")
+    for v in scene.views:
+        c = v.center
+        if not (np.isfinite(c).all() and np.abs(c).max() <= MAX_COORDINATE):
+            raise InputError(scene.model_path or path, f"camera of image {v.name!r} lies beyond {MAX_COORDINATE:g} "
+                                                      f"scene units from the origin ({np.asarray(c).tolist()})")
+
+
 def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) -> Scene:
     """Open a scene.
 
@@ -69,6 +88,7 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
         _attach_cloud(scene, Path(cloud))
     if len(scene.points) == 0:
         raise InputError(scene.cloud_path or path, "the scene has no points")
+    _check_extent(scene, path)
     # The photos on disk must be the ones the cameras describe (headers only: ~0.1 ms a photo).
     check_photos(scene, decode=False)
     return scene

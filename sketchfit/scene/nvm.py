@@ -111,7 +111,8 @@ def read_nvm(path: str | os.PathLike):
     tok = _Tokens(path)
     head = tok.next_line()
     if not head or head[0] != "NVM_V3":
-        raise InputError(path, f"not an NVM_V3 file (first word {head[0] if head else ''!r})", "line 1")
+        first = (head[0] if head else "")[:40]
+        raise InputError(path, f"not an NVM_V3 file (first word {first!r})", "line 1")
     fixed_k = None
     if len(head) >= 2 and head[1] == "FixedK":
         try:

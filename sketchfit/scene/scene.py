@@ -52,6 +52,26 @@ def _open_image(path: Path):
     raise OSError("cannot identify image file")
 
 
+_SIGNATURES = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff")
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:   # ENAMETOOLONG and the like: no such file
+        return False
+
+
+def _pil_format(path: Path) -> bool:
+    """True for a file that starts like a PNG or a JPEG (formats PIL reads fully)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError:
+        return False
+    return any(head.startswith(s) for s in _SIGNATURES)
+
+
 def _cv2_size(path: Path) -> tuple[int, int] | None:
     """OpenCV's reading of a photo PIL cannot identify (OpenCV reads the photos later): a full decode, rare."""
     import cv2
@@ -69,7 +89,10 @@ def photo_size(path: str | Path) -> tuple[int, int] | None:
         The file exists but cannot be read, or is not an image.
     """
     path = Path(path)
-    if not path.is_file():
+    try:
+        if not path.is_file():
+            return None
+    except OSError:  # a name longer than the file system allows (ENAMETOOLONG): no such photo
         return None
     try:
         with _open_image(path) as img:
@@ -78,6 +101,10 @@ def photo_size(path: str | Path) -> tuple[int, int] | None:
         raise InputError(path, f"cannot read the photo: {e.strerror}") from None
     except Exception:  # not identified by PIL (or a corrupt header): let OpenCV decide
         pass
+    if _pil_format(path):
+        # A PNG or JPEG signature that PIL cannot read is corrupt; OpenCV would only add libpng's
+        # warnings on stderr before saying the same.
+        raise InputError(path, "the photo cannot be read: a corrupt or empty header")
     size = _cv2_size(path)
     if size is None:
         raise InputError(path, "the photo cannot be read: not an image, or corrupt")
@@ -103,7 +130,7 @@ def decode_photo(path: str | Path) -> None:
     except Exception:
         img = None
     if img is None:
-        if _cv2_size(path) is None:
+        if _pil_format(path) or _cv2_size(path) is None:
             raise InputError(path, "the photo cannot be decoded: not an image, or corrupt")
         return
     with img:
@@ -195,7 +222,15 @@ class ImageCache:
                 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
         # COLMAP calibrates the pixels as stored: an EXIF orientation tag must not rotate them
         # (OpenCV applies it by default, and the strokes would then land on a rotated photo).
-        img = cv2.imread(str(path), flag | cv2.IMREAD_IGNORE_ORIENTATION)
+        try:
+            img = cv2.imread(str(path), flag | cv2.IMREAD_IGNORE_ORIENTATION)
+        except cv2.error:
+            # OpenCV's reduced decode of a tiny photo (1x1) fails inside its resize: decode it whole.
+            if reduce == 1:
+                raise InputError(path, "the photo cannot be decoded (not an image, or corrupt)") from None
+            return ImageCache._read(path, 1)
+        if img is not None and img.size == 0 and reduce > 1:
+            return ImageCache._read(path, 1)
         if img is None:
             if not path.exists():
                 raise InputError(path, "the photo is missing on disk")
@@ -309,7 +344,7 @@ class Scene:
 
     @property
     def images_missing(self) -> list[str]:
-        return [v.name for v in self.views if not self.image_path(v.name).is_file()]
+        return [v.name for v in self.views if not _is_file(self.image_path(v.name))]
 
     def image(self, name: str) -> np.ndarray:
         """The photo as (h, w, 3) uint8 RGB, loaded on first use and cached."""
