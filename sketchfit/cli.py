@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="POINTS.ply")
     s.add_argument("--json", action="store_true")
     s.add_argument("--mode", choices=["auto", "tube", "region"], default="auto",
-                   help="selection mode (default: region for whole-surface groups, tube for curves)")
+                   help="selection mode (default auto: tube for a group a curve kind uses, else region)")
     s.set_defaults(func=_cmd_select)
 
     s = sub.add_parser("fit", help="replay a session headlessly and write every mesh")

@@ -4,53 +4,26 @@ Whole-surface kinds take one group's points: :func:`fit_surface`
 (``ellipsoid``, ``cylinder``, ``plane``).  Curve kinds take two groups' points:
 :func:`fit_curves` (``interpolate``, ``extrude``).  Both return a
 :class:`~sketchfit.fitting.result.FitResult` and never raise on degenerate
-input: a failed fit is a falsy result with a reason.
+input: a failed fit is a falsy result with a reason.  The kinds, their fitters
+and their ``params`` keys are registered in :mod:`sketchfit.kinds`.
 """
 
 from __future__ import annotations
 
-import inspect
-
 import numpy as np
 
 from sketchfit.fitting.result import FitResult
-
-#: kind -> number of stroke groups it takes (FORMATS.md section 2)
-WHOLE_SURFACE_KINDS = ("ellipsoid", "cylinder", "plane")
-CURVE_KINDS = ("interpolate", "extrude")
-KIND_GROUPS = {**{k: 1 for k in WHOLE_SURFACE_KINDS}, **{k: 2 for k in CURVE_KINDS}}
-
-
-def _fitter(kind: str):
-    if kind == "ellipsoid":
-        from sketchfit.fitting.ellipsoid import fit_ellipsoid as f
-    elif kind == "cylinder":
-        from sketchfit.fitting.cylinder import fit_cylinder as f
-    elif kind == "plane":
-        from sketchfit.fitting.plane import fit_plane as f
-    elif kind in CURVE_KINDS:
-        from sketchfit.fitting.surfaces import fit_curve_surface as f
-    else:
-        raise ValueError(f"unknown primitive kind {kind!r} (known: {', '.join(KIND_GROUPS)})")
-    return f
+from sketchfit.kinds import CURVE_KINDS, KIND_GROUPS, KINDS, WHOLE_SURFACE_KINDS
 
 
 def parameter_names(kind: str) -> list[str]:
-    """The ``params`` override keys a kind accepts (its fitter's keyword arguments)."""
-    sig = inspect.signature(_fitter(kind))
-    return [n for n, p in sig.parameters.items() if p.kind == p.KEYWORD_ONLY]
+    """The ``params`` override keys a kind's fitter accepts (:mod:`sketchfit.kinds`)."""
+    return list(KINDS[kind].param_names("fit"))
 
 
-def _check_params(kind: str, params: dict) -> str | None:
-    f = _fitter(kind)
-    sig = inspect.signature(f)
-    if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
-        return None
-    unknown = sorted(set(params) - set(parameter_names(kind)))
-    if unknown:
-        return (f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for {kind} "
-                f"(accepted: {', '.join(parameter_names(kind))})")
-    return None
+def _one_of(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
 def fit_surface(kind: str, points: np.ndarray, normals: np.ndarray | None = None, **params) -> FitResult:
@@ -58,23 +31,22 @@ def fit_surface(kind: str, points: np.ndarray, normals: np.ndarray | None = None
 
     Parameters
     ----------
-    kind : {"ellipsoid", "cylinder", "plane"}
+    kind : str
+        One of :data:`~sketchfit.kinds.WHOLE_SURFACE_KINDS` (``ellipsoid``, ``cylinder``, ``plane``).
     points : (n, 3) float
         Selected points, world frame.
     normals : (n, 3) float, optional
         Unit normals oriented towards the cameras (outward for objects seen from outside).
     **params
         The session's ``primitives[].params`` overrides; see each fitter's docstring.
+        An unknown or invalid key raises :class:`~sketchfit.errors.InputError` (the fitter's check).
     """
-    from sketchfit.fitting.guards import ADVICE_PARAMS, refuse
+    from sketchfit.fitting.guards import refuse
 
     if kind not in WHOLE_SURFACE_KINDS:
         return refuse(kind, f"{kind!r} is not a whole-surface kind ({', '.join(WHOLE_SURFACE_KINDS)})",
-                      "Pick ellipsoid, cylinder or plane in the kind box for one pen.")
-    bad = _check_params(kind, params)
-    if bad:
-        return refuse(kind, bad, ADVICE_PARAMS, len(points))
-    return _fitter(kind)(np.asarray(points, dtype=np.float64), normals, **params)
+                      f"Pick {_one_of(WHOLE_SURFACE_KINDS)} in the kind box for one pen.")
+    return KINDS[kind].fitter(np.asarray(points, dtype=np.float64), normals, **params)
 
 
 def fit_curves(kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=None, normals_b=None,
@@ -83,16 +55,13 @@ def fit_curves(kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=
 
     For ``extrude`` the first group is the profile and the second the path (FORMATS.md).
     """
-    from sketchfit.fitting.guards import ADVICE_PARAMS, refuse
+    from sketchfit.fitting.guards import refuse
 
     if kind not in CURVE_KINDS:
         return refuse(kind, f"{kind!r} is not a curve kind ({', '.join(CURVE_KINDS)})",
-                      "Pick interpolate or extrude in the kind box for two pens.")
-    bad = _check_params(kind, params)
-    if bad:
-        return refuse(kind, bad, ADVICE_PARAMS, len(points_a) + len(points_b))
-    return _fitter(kind)(kind, np.asarray(points_a, dtype=np.float64), np.asarray(points_b, dtype=np.float64),
-                         normals_a, normals_b, **params)
+                      f"Pick {_one_of(CURVE_KINDS)} in the kind box for two pens.")
+    return KINDS[kind].fitter(kind, np.asarray(points_a, dtype=np.float64), np.asarray(points_b, dtype=np.float64),
+                              normals_a, normals_b, **params)
 
 
 __all__ = ["FitResult", "KIND_GROUPS", "WHOLE_SURFACE_KINDS", "CURVE_KINDS", "fit_surface", "fit_curves",

@@ -49,6 +49,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 
+from sketchfit import kinds as _kinds
 from sketchfit.errors import InputError
 from sketchfit.session.events import Event, EventEmitter
 
@@ -58,19 +59,11 @@ __all__ = [
     "kind_error", "groups_error",
 ]
 
-#: Primitive kinds and how many stroke groups each takes (FORMATS.md section 2).
-#: Fitting code may register new kinds here (FORMATS.md allows new kinds).
-PRIMITIVE_KINDS: dict[str, int] = {
-    "ellipsoid": 1, "cylinder": 1, "plane": 1,
-    "interpolate": 2, "extrude": 2,
-}
+#: Primitive kinds and how many stroke groups each takes: a view of :data:`sketchfit.kinds.KINDS`.
+PRIMITIVE_KINDS: Mapping[str, int] = _kinds.KIND_GROUPS
 
-#: What each group of a kind means, for error messages and the GUI.
-GROUP_ROLES: dict[str, tuple[str, ...]] = {
-    "ellipsoid": ("surface",), "cylinder": ("surface",), "plane": ("surface",),
-    "interpolate": ("first edge curve", "second edge curve"),
-    "extrude": ("profile curve", "path curve"),
-}
+#: What each group of a kind means, for error messages and the GUI (from :mod:`sketchfit.kinds`).
+GROUP_ROLES: Mapping[str, tuple[str, ...]] = _kinds.GROUP_ROLES
 
 #: Pen colours, in the order new groups get them: Okabe & Ito's colour-blind-safe
 #: palette (without black, which vanishes on dark photos) followed by five of
@@ -100,16 +93,15 @@ def _is_int(value: Any) -> bool:
 
 def kind_error(kind: Any) -> str | None:
     """The message for a bad primitive kind, or None if ``kind`` is known."""
-    if isinstance(kind, str) and kind in PRIMITIVE_KINDS:
+    if isinstance(kind, str) and kind in _kinds.KINDS:
         return None
     shown = f'"{kind}"' if isinstance(kind, str) else repr(kind)
-    return f"unknown primitive kind {shown}; expected one of {', '.join(sorted(PRIMITIVE_KINDS))}"
+    return f"unknown primitive kind {shown}; expected one of {', '.join(sorted(_kinds.KINDS))}"
 
 
 def groups_error(kind: str, groups: Any) -> tuple[int | None, str] | None:
     """``(element index or None, message)`` for bad ``groups`` of a known ``kind``, or None."""
-    n = PRIMITIVE_KINDS[kind]
-    roles = GROUP_ROLES.get(kind, ())
+    n, roles = _kinds.KINDS[kind].n_groups, _kinds.KINDS[kind].roles
     want = (f"a list of {n} group number{'s' if n > 1 else ''} for {kind}"
             + (f" ({', '.join(roles)})" if roles else ""))
     if not isinstance(groups, (list, tuple)):
@@ -300,7 +292,7 @@ class Primitive:
     Attributes
     ----------
     kind : str
-        A key of :data:`PRIMITIVE_KINDS`: ``ellipsoid``, ``cylinder``,
+        A key of :data:`sketchfit.kinds.KINDS`: ``ellipsoid``, ``cylinder``,
         ``plane`` (one group) or ``interpolate``, ``extrude`` (two groups:
         edge curves; profile then path).
     groups : tuple of int
@@ -308,6 +300,8 @@ class Primitive:
     params : dict
         Overrides for the fit (documented by each fitting function); JSON-like
         values (numpy arrays and scalars are converted to lists and numbers).
+        Known keys are checked against the kind's schema
+        (:mod:`sketchfit.kinds`); unknown keys are kept (the fit refuses them).
     name : str
         Label shown in the GUI; empty means "use the kind".
     visible : bool
@@ -338,6 +332,7 @@ class Primitive:
         if not isinstance(self.params, Mapping):
             raise InputError(None, f"expected an object, got {_short(self.params)}", "params")
         object.__setattr__(self, "params", _plain(self.params))
+        _kinds.validate_params(self.kind, self.params)
         if not isinstance(self.name, str):
             raise InputError(None, f"expected a string, got {_short(self.name)}", "name")
         if not isinstance(self.visible, (bool, np.bool_)):

@@ -1,0 +1,366 @@
+"""The primitive kinds: one registry that the session, fitting, the pipeline, selection and the GUI read.
+
+Per kind (:class:`Kind`): its name, how many stroke groups it takes and what
+each means, whether it is a whole surface or made from curves, how its groups
+are selected, its GUI label, its ``primitives[].params`` schema
+(:class:`Param`) and, referenced by name and imported only when asked for,
+its fitter, mesher and distance function.  Nothing else lists kinds: the old
+names (``WHOLE_SURFACE_KINDS``, ``CURVE_KINDS``, ``KIND_GROUPS``,
+``PRIMITIVE_KINDS``, ...) are views of :data:`KINDS`.
+
+Layering: this module imports only the standard library and
+:mod:`sketchfit.errors`, so any package (session, fitting, selection,
+pipeline, gui) may import it and ``import sketchfit.session`` loads no fitter.
+An import-linter contract in pyproject.toml keeps it so.
+
+One rule decides how a group's strokes select points (:func:`selection_mode`):
+``"tube"`` when any curve kind uses the group, else ``"region"``, also for a
+group no primitive uses yet.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import numbers
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Callable, Iterable, Mapping
+
+from sketchfit.errors import InputError
+
+__all__ = [
+    "Param", "Kind", "KINDS", "kind",
+    "WHOLE_SURFACE_KINDS", "CURVE_KINDS", "KIND_GROUPS", "KIND_LABELS", "GROUP_ROLES",
+    "selection_mode", "refine_kind", "params_error", "validate_params",
+]
+
+
+@dataclass(frozen=True)
+class Param:
+    """One ``primitives[].params`` key of a kind: its type and range.
+
+    Attributes
+    ----------
+    name : str
+    type : {"bool", "int", "number", "choice", "precision"}
+        ``int`` accepts integral numbers (``64`` or ``64.0``); ``number`` any
+        finite number; ``choice`` one of ``choices``; ``precision`` a number,
+        6 numbers or a 6 x 6 matrix (the ellipsoid prior's precision ``J``).
+    low, high : float, optional
+        Bounds on the value (for ``precision``: on each diagonal or scalar value).
+    low_open, high_open : bool
+        Whether ``low`` / ``high`` themselves are excluded.
+    choices : tuple of str
+    nullable : bool
+        ``null`` (the fitter's default) is accepted too.
+    stage : {"fit", "pipeline"}
+        ``fit``: a keyword of the kind's fitter; ``pipeline``: read by
+        :func:`sketchfit.pipeline.fit_primitive` and not passed to the fitter.
+    """
+
+    name: str
+    type: str
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    nullable: bool = False
+    stage: str = "fit"
+
+    def expected(self) -> str:
+        """What a valid value is, in words: ``"an integer from 8 to 1024"``."""
+        if self.type == "bool":
+            text = "true or false"
+        elif self.type == "choice":
+            text = "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        else:
+            r = self._range_text()
+            text = {"int": "an integer" + r, "number": "a number" + r,
+                    "precision": f"a number{r}, a list of 6 numbers{r} or a 6 x 6 list of lists"}[self.type]
+        return text + (" or null" if self.nullable else "")
+
+    def _range_text(self) -> str:
+        lo, hi = self.low, self.high
+        if lo is not None and hi is not None:
+            if not self.low_open and not self.high_open:
+                return f" from {lo:g} to {hi:g}"
+            return f" in {'(' if self.low_open else '['}{lo:g}, {hi:g}{')' if self.high_open else ']'}"
+        if lo is not None:
+            return f" {'>' if self.low_open else '>='} {lo:g}"
+        if hi is not None:
+            return f" {'<' if self.high_open else '<='} {hi:g}"
+        return ""
+
+    def _in_range(self, v) -> bool:
+        if self.low is not None and (v < self.low or (self.low_open and v == self.low)):
+            return False
+        return not (self.high is not None and (v > self.high or (self.high_open and v == self.high)))
+
+    def error(self, value: Any, kind_name: str = "") -> str | None:
+        """The message for a bad ``value`` of this key, or None if it is valid."""
+        if value is None and self.nullable:
+            return None
+        if self.type == "bool":
+            ok = isinstance(value, bool)
+        elif self.type == "choice":
+            ok = isinstance(value, str) and value in self.choices
+        elif self.type == "int":
+            ok = _is_integral(value) and self._in_range(value)
+        elif self.type == "number":
+            ok = _is_finite_number(value) and self._in_range(value)
+        else:  # precision
+            ok = _precision_ok(value, self._in_range)
+        if ok:
+            return None
+        for_kind = f" for {'an' if kind_name[:1] in 'aeiou' else 'a'} {kind_name}" if kind_name else ""
+        return f"expected {self.expected()}{for_kind}, got {_short(value)}"
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One primitive kind (FORMATS.md section 2).
+
+    Attributes
+    ----------
+    name : str
+        The session's ``primitives[].kind``.
+    family : {"surface", "curve"}
+        ``surface``: a whole-surface kind fitted to one group's points;
+        ``curve``: a surface built from one curve per group.
+    roles : tuple of str
+        What each group means, in the order of ``primitives[].groups``; its
+        length is the number of groups.
+    label : str
+        The GUI's name for it (the kind box).
+    fitter_ref, mesher_ref, distance_ref : str or None
+        ``"module:function"``, imported on first use (:attr:`fitter`, ...).
+        Surface fitters are called ``f(points, normals, **params)``, curve
+        fitters ``f(kind, points_a, points_b, normals_a, normals_b, **params)``.
+    params : tuple of Param
+        The ``primitives[].params`` keys it knows.
+    """
+
+    name: str
+    family: str
+    roles: tuple[str, ...]
+    label: str
+    fitter_ref: str
+    mesher_ref: str | None
+    distance_ref: str | None
+    params: tuple[Param, ...]
+
+    @property
+    def n_groups(self) -> int:
+        return len(self.roles)
+
+    @property
+    def whole_surface(self) -> bool:
+        return self.family == "surface"
+
+    @property
+    def curve(self) -> bool:
+        return self.family == "curve"
+
+    @property
+    def selection_mode(self) -> str:
+        """How this kind's groups are selected: ``"region"`` (surface) or ``"tube"`` (curves)."""
+        return "region" if self.whole_surface else "tube"
+
+    @property
+    def fitter(self) -> Callable:
+        return _resolve(self.fitter_ref)
+
+    @property
+    def mesher(self) -> Callable | None:
+        """The function that meshes the fitted params (signature per kind; None: built inside the fitter)."""
+        return None if self.mesher_ref is None else _resolve(self.mesher_ref)
+
+    @property
+    def distance(self) -> Callable | None:
+        """The kind's distance function, or None while its fitter module does not define it yet."""
+        return None if self.distance_ref is None else _resolve(self.distance_ref, missing_ok=True)
+
+    def param(self, key: str) -> Param | None:
+        return next((p for p in self.params if p.name == key), None)
+
+    def param_names(self, stage: str | None = None) -> tuple[str, ...]:
+        """The known ``params`` keys (``stage="fit"``: only the fitter's keywords)."""
+        return tuple(p.name for p in self.params if stage is None or p.stage == stage)
+
+
+def _resolve(ref: str, missing_ok: bool = False):
+    module, _, attr = ref.partition(":")
+    mod = importlib.import_module(module)
+    if missing_ok:
+        return getattr(mod, attr, None)
+    return getattr(mod, attr)
+
+
+# -- the schemas: each fitter's keyword arguments (its docstring documents them) ----------
+
+_POSITIVE = {"type": "number", "low": 0.0, "low_open": True}
+_SEED = Param("seed", "int", low=0)
+#: Mesh resolutions are capped: a cylinder's mesh has up to 4 x resolution^2 vertices.
+_MAX_RESOLUTION = 1024
+
+_ELLIPSOID = (
+    Param("sigma", nullable=True, **_POSITIVE),
+    Param("prior_precision", "precision", low=0.0, nullable=True),
+    Param("resolution", "int", low=8, high=_MAX_RESOLUTION),
+    Param("trim", "bool"),
+    Param("refine", "bool"),
+)
+_CYLINDER = (
+    Param("elliptic", "bool"),
+    Param("angular_trim", "bool"),
+    Param("loss", "choice", choices=("soft_l1", "huber", "cauchy", "arctan", "linear")),
+    Param("resolution", "int", low=8, high=_MAX_RESOLUTION),
+    Param("f_scale", nullable=True, **_POSITIVE),
+    Param("inlier_threshold", **_POSITIVE),
+    Param("max_points", "int", low=1),
+    Param("refine_points", "int", low=1),
+    Param("max_radius_ratio", **_POSITIVE),
+    _SEED,
+)
+_PLANE = (
+    Param("outline", "choice", choices=("concave", "convex")),
+    Param("alpha", nullable=True, **_POSITIVE),
+    Param("alpha_factor", **_POSITIVE),
+    Param("resolution", "int", low=1, high=_MAX_RESOLUTION),
+    Param("inlier_threshold", **_POSITIVE),
+    Param("max_outline_points", "int", low=1),
+    _SEED,
+)
+#: Both curve kinds: sketchfit.fitting.gtm.fit_gtm's keys (applied to both curves; degree < n_latent
+#: is checked by the fit), n_across (interpolate's grid columns) and the pipeline's stroke tracing.
+_CURVES = (
+    Param("n_latent", "int", low=2),
+    Param("degree", "int", low=1),
+    Param("ridge", "number", low=0.0),
+    Param("max_iter", "int", low=0),
+    Param("tol", "number", low=0.0),
+    Param("trim_threshold", "number", low=0.0),
+    Param("n_samples", "int", low=2),
+    Param("outlier_fraction", "number", low=0.0, high=1.0, high_open=True),
+    Param("init", "choice", choices=("auto", "pca", "graph")),
+    Param("rng", "int", low=0, nullable=True),
+    Param("n_across", "int", low=2, nullable=True),
+    Param("trace", "bool", stage="pipeline"),
+)
+
+_F = "sketchfit.fitting."
+#: The kinds sketchfit implements, in the GUI's order (the first is the kind box's default).
+KINDS: Mapping[str, Kind] = MappingProxyType({k.name: k for k in (
+    Kind("ellipsoid", "surface", ("surface",), "Ellipsoid", _F + "ellipsoid:fit_ellipsoid",
+         _F + "ellipsoid:ellipsoid_mesh", _F + "ellipsoid:distance", _ELLIPSOID),
+    Kind("cylinder", "surface", ("surface",), "Cylinder", _F + "cylinder:fit_cylinder",
+         _F + "cylinder:cylinder_mesh", _F + "cylinder:distance", _CYLINDER),
+    # The plane's mesh is triangulated from its inliers' outline inside fit_plane.
+    Kind("plane", "surface", ("surface",), "Plane", _F + "plane:fit_plane", None, _F + "plane:distance", _PLANE),
+    Kind("interpolate", "curve", ("first edge curve", "second edge curve"), "Interpolate (2 curves)",
+         _F + "surfaces:fit_curve_surface", _F + "surfaces:grid_mesh", _F + "surfaces:distance", _CURVES),
+    Kind("extrude", "curve", ("profile curve", "path curve"), "Extrude (profile, path)",
+         _F + "surfaces:fit_curve_surface", _F + "surfaces:grid_mesh", _F + "surfaces:distance", _CURVES),
+)})
+
+# Views of KINDS under the names the rest of sketchfit has always used.
+WHOLE_SURFACE_KINDS: tuple[str, ...] = tuple(n for n, k in KINDS.items() if k.whole_surface)
+CURVE_KINDS: tuple[str, ...] = tuple(n for n, k in KINDS.items() if k.curve)
+#: kind -> number of stroke groups it takes
+KIND_GROUPS: Mapping[str, int] = MappingProxyType({n: k.n_groups for n, k in KINDS.items()})
+KIND_LABELS: Mapping[str, str] = MappingProxyType({n: k.label for n, k in KINDS.items()})
+GROUP_ROLES: Mapping[str, tuple[str, ...]] = MappingProxyType({n: k.roles for n, k in KINDS.items()})
+
+
+def kind(name: str) -> Kind:
+    """The registered kind ``name`` (KeyError naming the known kinds otherwise)."""
+    try:
+        return KINDS[name]
+    except (KeyError, TypeError):
+        raise KeyError(f"unknown primitive kind {name!r} (known: {', '.join(KINDS)})") from None
+
+
+def selection_mode(kinds: Iterable[str]) -> str:
+    """How a group is selected, from the kinds of the primitives that use it.
+
+    ``"tube"`` (the paper's selection along the strokes) if any of them is a
+    curve kind, else ``"region"`` (the surface under the scribbles), also for
+    a group no primitive uses yet: the GUI's default kind is a surface.  A
+    group shared by a surface and a curve kind gets the tube: a curve fitted
+    to a region's points runs through the whole patch, while a surface fitted
+    to a tube's points is only fitted to fewer of its own points.
+    """
+    return "tube" if any(k in KINDS and KINDS[k].curve for k in kinds) else "region"
+
+
+def refine_kind(kinds: Iterable[str]) -> str | None:
+    """The whole-surface kind a group's selection may be refined against, or None.
+
+    The first whole-surface kind among ``kinds``, unless the group is selected
+    as a tube (:func:`selection_mode`): refining grows the selection over the
+    whole surface, which a curve kind sharing the group must not get.
+    """
+    kinds = list(kinds)
+    if selection_mode(kinds) != "region":
+        return None
+    return next((k for k in kinds if k in KINDS and KINDS[k].whole_surface), None)
+
+
+def params_error(kind_name: str, params: Mapping) -> tuple[str, str] | None:
+    """``(key, message)`` for the first known ``params`` key with a bad value, or None.
+
+    Unknown keys are not errors here: a session keeps them (FORMATS.md), and
+    the fit refuses them with the keys it knows.
+    """
+    k = KINDS[kind_name]
+    for key, value in params.items():
+        p = k.param(key)
+        if p is not None:
+            msg = p.error(value, kind_name)
+            if msg:
+                return key, msg
+    return None
+
+
+def validate_params(kind_name: str, params: Mapping, where: str = "params") -> None:
+    """Raise :class:`~sketchfit.errors.InputError` (field ``{where}.KEY``) for a bad known key."""
+    bad = params_error(kind_name, params)
+    if bad:
+        raise InputError(None, bad[1], f"{where}.{bad[0]}")
+
+
+# -- value checks (JSON-like values: numpy scalars are numbers.Real too) --------------------
+
+def _is_finite_number(v: Any) -> bool:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return False
+    return isinstance(v, numbers.Integral) or math.isfinite(v)
+
+
+def _is_integral(v: Any) -> bool:
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, numbers.Integral):
+        return True
+    return isinstance(v, float) and math.isfinite(v) and v.is_integer()
+
+
+def _precision_ok(v: Any, in_range: Callable) -> bool:
+    if _is_finite_number(v):
+        return in_range(v)
+    if not isinstance(v, (list, tuple)) or len(v) != 6:
+        return False
+    if all(_is_finite_number(x) for x in v):
+        return all(in_range(x) for x in v)
+    return all(isinstance(r, (list, tuple)) and len(r) == 6 and all(_is_finite_number(x) for x in r) for r in v)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    try:
+        text = json.dumps(value, ensure_ascii=False)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
