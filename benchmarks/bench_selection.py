@@ -36,8 +36,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sketchfit.kinds import KINDS  # noqa: E402
 from sketchfit.selection import SelectionContext, log_mixture_direct, select_group  # noqa: E402
-from sketchfit.selection.select import tube_scores  # noqa: E402
 from sketchfit.selection.strokes import stroke_gaussians  # noqa: E402
 
 WHOLE = {"ellipsoid", "cylinder", "plane"}
@@ -76,7 +76,8 @@ def group_table(scene_dir: Path):
         lab = label_of.get(g)
         n_true = int((labels == lab).sum())
         res = {}
-        ours = dict(mode="region", kind=kind) if kind in WHOLE else dict(mode="tube")
+        ours = (dict(mode="region", kind=kind, fit=KINDS[kind].fitter, distance=KINDS[kind].distance)
+                if kind in WHOLE else dict(mode="tube"))
         for name, kw in (("paper", dict(mode="tube", visibility=False)), ("ours", dict(visibility=True, **ours))):
             t = time.perf_counter()
             r = select_group(ctx, sts, estimate_normals=False, **kw)
@@ -149,7 +150,7 @@ def speed_scene(n_points, seed=0):
     """A cloud on a box-and-cylinder scene with 3 cameras (Scene objects built in memory)."""
     from sketchfit.scene.camera import Camera, View
     from sketchfit.scene.scene import Scene
-    from sketchfit.synth.render import look_at
+    from sketchfit.geometry import look_at
 
     rng = np.random.default_rng(seed)
     # ground plane + a cylinder + a wall, points uniform on each.

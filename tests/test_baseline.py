@@ -8,18 +8,9 @@ import trimesh
 
 from sketchfit.closure import estimate_oriented_normals, run_baseline, run_baseline_cli
 from sketchfit.errors import InputError
+from sketchfit.geometry import look_at
 from sketchfit.scene.camera import Camera, View
 from sketchfit.scene.scene import Scene
-
-
-def look_at(c, target):
-    z = target - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ c
 
 
 def ring_views(n=8, radius=4.0):

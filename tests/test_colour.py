@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from sketchfit.closure import bilinear, colour_mesh
+from sketchfit.geometry import look_at
 from sketchfit.scene.camera import Camera, View
 from sketchfit.scene.scene import Scene
 
@@ -16,16 +17,6 @@ def albedo(p):
 
 
 OCCLUDER = np.array([20.0, 230.0, 40.0])
-
-
-def look_at(c, target):
-    z = target - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ c
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ import pytest
 from sketchfit.errors import InputError
 from sketchfit.scene.camera import Camera, View
 from sketchfit.scene.scene import Scene
-from sketchfit.selection import (SelectionContext, estimate_normals, log_mixture_direct, log_mixture_fast,
-                                 log_mixture_near, orient_normals_to_cameras, project_points, resample_stroke,
-                                 select_group, select_groups, stroke_gaussians, visible_mask)
+from sketchfit.geometry import estimate_normals, look_at, orient_normals_to_cameras, project_points, visible_mask
+from sketchfit.selection import (SelectionContext, log_mixture_direct, log_mixture_fast, log_mixture_near,
+                                 resample_stroke, select_group, select_groups, stroke_gaussians)
 
 
 @dataclass
@@ -25,17 +25,6 @@ class S:
     width: float
     points: np.ndarray
     pressure: np.ndarray | None = None
-
-
-def look_at(c, target, up=(0, 0, 1)):
-    c, target = np.asarray(c, float), np.asarray(target, float)
-    z = target - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ c
 
 
 def two_planes(seed=0, n=40000):
@@ -151,6 +140,35 @@ def test_select_fast_equals_direct(visibility):
     np.testing.assert_allclose(rf.probability[sel], rd.probability[sel], rtol=1e-3)
     assert abs(rd.probability.sum() - 1) < 1e-4
     assert np.all(rd.probability[sel] > 1 / len(labels))
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+@pytest.mark.parametrize("rule", [dict(visibility=False, hidden="one", agree=0),
+                                  dict(visibility=True, hidden="density", agree=2),
+                                  dict(visibility=True, hidden="reference", agree=1),
+                                  dict(visibility=True, hidden="one", agree=1)])
+def test_fast_scores_equal_the_papers_formula(seed, rule):
+    """The scoring's two algorithms on seeded data: the same selection, the same threshold and the
+    same scores where it matters (above the threshold and in the band below it) to float tolerance."""
+    from sketchfit.selection.scoring import REFINE_MARGIN, fast_scores, paper_scores
+
+    scene, _ = two_planes(seed)
+    ctx = SelectionContext(scene)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    strokes[1].pressure = 0.5 + 0.45 * np.sin(np.linspace(0, 7, len(strokes[1].points)))
+    gauss = {s.image: stroke_gaussians([s]) for s in strokes}
+    sp, tp, ip = paper_scores(ctx, gauss, **rule)
+    sf, tf, inf = fast_scores(ctx, gauss, **rule)
+    assert sp.dtype == sf.dtype == np.float32 and sp.shape == sf.shape == (ctx.n,)
+    assert abs(tp - tf) < 1e-4 and abs(ip["lse"] - inf["lse"]) < 1e-4
+    assert np.array_equal(sp > tp, sf > tf) and (sp > tp).sum() > 1000
+    # The fast path recomputes exactly every point whose grid score is within REFINE_MARGIN per view
+    # of the threshold; half that band is beyond the grid's error, so there the scores are exact.
+    band = sp > tp - 0.5 * REFINE_MARGIN * len(gauss)
+    assert band.sum() > (sp > tp).sum()
+    np.testing.assert_allclose(sf[band], sp[band], rtol=0, atol=1e-4)
+    # What the fast path leaves approximate (grid values, a grid-decided agreement) lies below the band.
+    assert np.all(sf[~band] <= tp - 0.5 * REFINE_MARGIN * len(gauss) + 0.17 * len(gauss))   # (grid error < 0.17 a view)
 
 
 # ---------------------------------------------------------------- visibility, modes, normals
@@ -273,9 +291,39 @@ def test_cli_select(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     ply = read_ply(out)
     assert info["n_selected"] == len(ply.points) > 0 and ply.normals is not None and ply.colors is not None
+    # The command refines a whole-surface group against its kind (given the kind's fitter and distance).
+    from sketchfit.kinds import KINDS
+    from sketchfit.scene import load_scene
+
+    refined = select_group(load_scene(root), strokes, mode="region", estimate_normals=False, kind="plane",
+                           fit=KINDS["plane"].fitter, distance=KINDS["plane"].distance)
+    assert refined.refinement.get("ok") and info["n_selected"] == refined.n_selected
     with pytest.raises(InputError, match="group 5 has no strokes"):
         run_select(SimpleNamespace(**{**vars(args), "group": 5}))
 
+
+
+def test_refinement_uses_the_fit_and_distance_it_is_given():
+    """The selection imports no fitter: the refinement calls the fit and distance it is given, falls
+    back to the unrefined selection (with the reason) when the fit raises, and needs both."""
+    scene, labels = two_planes(2)
+    ctx = SelectionContext(scene)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    plain = select_group(ctx, strokes, mode="region", estimate_normals=False)
+    calls = []
+
+    def fit(points, normals, **options):
+        calls.append(options)
+        raise RuntimeError("boom")
+
+    r = select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane", fit=fit,
+                     distance=lambda params, points: None)
+    assert calls == [{"outline": "convex"}] and not r.refinement["ok"]
+    assert r.refinement["reason"] == "the plane fit failed: plane: boom" and "not refined" in r.reason
+    assert np.array_equal(r.mask, plain.mask)
+    assert not select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane").refinement
+    with pytest.raises(ValueError, match="fit and distance"):
+        select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane", refine=True)
 
 
 def test_select_fast_equals_direct_pressure():
@@ -322,7 +370,8 @@ def test_subsample_borrowing_depth_buffers_matches_the_full_selection(mode):
 def test_view_arrays_hold_every_projection_to_a_quarter_millipixel():
     """The view's uint16 tile offsets decode to the projection within 1 / (2 SUB_SCALE) px, by
     every accessor (all seen / hidden, a box, arbitrary entries), and the states partition the cloud."""
-    from sketchfit.selection.select import OUTSIDE, SUB_SCALE, TILE
+    from sketchfit.geometry.visibility import OUTSIDE
+    from sketchfit.selection.storage import SUB_SCALE, TILE
 
     scene, _ = two_planes(3)
     ctx = SelectionContext(scene)
@@ -405,7 +454,7 @@ def test_run_shared_keeps_order_propagates_errors_and_never_deadlocks():
     (it must not wait on work queued behind itself)."""
     import threading
 
-    from sketchfit.selection.mixture import run_shared
+    from sketchfit.parallel import run_shared
 
     names = []
 

@@ -50,6 +50,13 @@ def _load(folder):
     return SelectionContext(scene), labels, label_of, strokes, kinds
 
 
+def _refine(kind):
+    """select_group's refinement arguments for a whole-surface kind: its fitter and distance."""
+    from sketchfit.kinds import KINDS
+
+    return {"kind": kind, "fit": KINDS[kind].fitter, "distance": KINDS[kind].distance}
+
+
 def _pr(mask, labels, lab):
     sel = labels[mask]
     return float((sel == lab).mean()) if len(sel) else 0.0, float((sel == lab).sum() / max(1, (labels == lab).sum()))
@@ -66,7 +73,7 @@ def test_portico_whole_surface_targets(portico):
         sts = [s for s in strokes if s.group == g]
         kind = kinds[g]
         assert kind in WHOLE
-        r = select_group(ctx, sts, mode="region", kind=kind, estimate_normals=False)
+        r = select_group(ctx, sts, mode="region", estimate_normals=False, **_refine(kind))
         assert r and r.refinement.get("ok"), r.reason
         prec, rec = _pr(r.mask, labels, label_of[g])
         assert prec >= 0.95, (g, kind, prec)
@@ -79,9 +86,9 @@ def test_portico_whole_surface_targets(portico):
         assert np.all(r.probability[~r.mask] < np.float32(p_t))
     # refine=False is the plain region selection (no fit).
     sts = [s for s in strokes if s.group == 3]
-    plain = select_group(ctx, sts, mode="region", kind="plane", refine=False, estimate_normals=False)
-    assert not plain.refinement and plain.n_selected < select_group(ctx, sts, mode="region", kind="plane",
-                                                                   estimate_normals=False).n_selected
+    plain = select_group(ctx, sts, mode="region", refine=False, estimate_normals=False, **_refine("plane"))
+    assert not plain.refinement and plain.n_selected < select_group(ctx, sts, mode="region", estimate_normals=False,
+                                                                   **_refine("plane")).n_selected
 
 
 @pytest.mark.slow
@@ -95,7 +102,7 @@ def test_portico_single_view_scribble_on_occluding_column(portico):
         first = sts[0].image
         one = [s for s in sts if s.image == first]
         plain = select_group(ctx, one, mode="tube", visibility=False, estimate_normals=False)
-        for kw in (dict(mode="tube"), dict(mode="region"), dict(mode="region", kind="cylinder")):
+        for kw in (dict(mode="tube"), dict(mode="region"), dict(mode="region", **_refine("cylinder"))):
             r = select_group(ctx, one, estimate_normals=False, **kw)
             assert r, (g, kw, r.reason)
             prec, _ = _pr(r.mask, labels, label_of[g])

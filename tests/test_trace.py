@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from sketchfit.geometry import look_at
 from sketchfit.scene.camera import Camera, View
 from sketchfit.selection.trace import trace_curve_on_strokes
-from sketchfit.synth.render import look_at
 
 
 def arc(u):

@@ -7,7 +7,7 @@ Results).  So the baseline is, on the raw cloud and with no user input:
 1. PCA normals over the k nearest neighbours (k = 16), each oriented towards
    the most frontal camera that sees its point (visibility: the cloud's own
    splatted z-buffer per view), as the selection helper does for strokes
-   (:mod:`sketchfit.selection.normals`, reused, not duplicated);
+   (:mod:`sketchfit.geometry.normals`, reused, not duplicated);
 2. the same screened Poisson as the closure (same depth, point weight,
    samples per node);
 3. the same long-edge trimming (same factor).
@@ -48,8 +48,8 @@ def estimate_oriented_normals(points: np.ndarray, views, k: int = 16, *, occlusi
     -------
     (n, 3) float32 unit normals.
     """
-    from sketchfit.selection.normals import estimate_normals, orient_normals_to_cameras
-    from sketchfit.selection.visibility import cloud_spacing, visible_mask
+    from sketchfit.geometry.normals import estimate_normals, orient_normals_to_cameras
+    from sketchfit.geometry.visibility import cloud_spacing, visible_mask
 
     pts = np.asarray(points, np.float64)
     report(progress, 0.0, "normals: PCA")

@@ -8,7 +8,7 @@ What is done, and why:
   camera above ``min_cos``) and the segment camera -> vertex hits the mesh no
   nearer than the vertex itself (a ray cast against the mesh with trimesh,
   Embree when available).  Vertices given without faces use a splatted
-  z-buffer of the vertices themselves instead (:mod:`sketchfit.selection.visibility`).
+  z-buffer of the vertices themselves instead (:mod:`sketchfit.geometry.visibility`).
 - Weight of a view: cos(angle) x (focal / distance)^2, i.e. image pixels per
   unit of surface area: frontal, near views show the texture sharpest.
 - ``mode="frontal"``: the colour of the single best-weighted view.
@@ -188,7 +188,7 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
     occ = _MeshOcclusion(mesh_or_vertices) if (is_mesh and occlusion and len(mesh_or_vertices.faces)) else None
     spacing = None
     if not is_mesh and occlusion:
-        from sketchfit.selection.visibility import cloud_spacing
+        from sketchfit.geometry.visibility import cloud_spacing
 
         spacing = cloud_spacing(pts)
     # Pass 1: weights of every view (no photo needed).
@@ -202,7 +202,7 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
             if occ is not None:
                 vis = occ.visible(view.center, pts[idx])
             else:
-                from sketchfit.selection.visibility import visible_mask
+                from sketchfit.geometry.visibility import visible_mask
 
                 vis = visible_mask(view, pts, spacing=spacing)[idx]
             idx = idx[vis]

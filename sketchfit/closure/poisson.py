@@ -852,7 +852,7 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
         if cloud_normals is not None:
             cn = np.asarray(cloud_normals, np.float64)[near]
         else:
-            from sketchfit.selection.normals import estimate_normals
+            from sketchfit.geometry.normals import estimate_normals
 
             cn = estimate_normals(cp).astype(np.float64) if len(cp) >= 3 else np.zeros((0, 3))
         if len(cp) and len(cn):

@@ -34,14 +34,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from sketchfit.fitting.meshing import (angular_range, check_points, clean_mesh, grid_faces,
-                                       reject_unknown, seen_from_inside)
+from sketchfit.fitting.meshing import (angular_range, check_points, clean_mesh, reject_unknown,
+                                       seen_from_inside)
 from sketchfit.fitting.guards import ADVICE_CYLINDER_FLAT, ADVICE_FEW, ADVICE_LINE, refuse
 from sketchfit.fitting.result import FitResult
+from sketchfit.geometry.grid import grid_faces
+from sketchfit.kinds import KINDS
 
-_KNOWN = ("elliptic", "angular_trim", "loss", "resolution", "f_scale", "inlier_threshold",
-          "max_points", "refine_points", "max_radius_ratio", "seed")
-_LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+_KNOWN = KINDS["cylinder"].param_names("fit")
+_LOSSES = KINDS["cylinder"].param("loss").choices
 _MAD = 1.4826
 
 
@@ -596,3 +597,46 @@ def cylinder_mesh(point, axis, radius, extent, resolution: int = 64, frame=None,
     if inward:
         normals = -normals
     return clean_mesh(vertices, grid_faces(n_rows, n_cols, wrap), normals)
+
+
+def distance(params: dict, points: np.ndarray):
+    """Signed distance of points to a fitted cylinder, its normal there and the points' axial coordinate.
+
+    Parameters
+    ----------
+    params : dict
+        :func:`fit_cylinder`'s ``params``, world frame: ``point`` (3,) and unit ``axis`` (3,),
+        then ``radius``, or for an elliptic cross-section ``axes`` (2, 3) and ``radii`` (2,).
+    points : (m, 3) float
+        World frame.
+
+    Returns
+    -------
+    d : (m,) float64
+        Signed orthogonal distance to the (infinite) surface, positive outside, scene units
+        (elliptic: the exact distance to the cross-section's ellipse).
+    normal : (m, 3) float64
+        The surface's unit outward normal at the foot of each point.
+    coord : (m, 3) float64
+        ``(t, 0, 0)``: ``t`` the position along ``axis`` from ``point``.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    p0, a = np.asarray(params["point"], float), np.asarray(params["axis"], float)
+    D = P - p0
+    t = D @ a
+    radial = D - np.outer(t, a)
+    rho = np.linalg.norm(radial, axis=1)
+    nrm = radial / np.maximum(rho, 1e-300)[:, None]
+    if "radius" in params:
+        d = rho - float(params["radius"])
+    else:
+        from sketchfit.fitting.ellipsoid import ellipsoid_distance
+
+        ax = np.asarray(params["axes"], float)
+        y = np.column_stack([D @ ax[0], D @ ax[1]])
+        rr = np.asarray(params["radii"], float)
+        d = ellipsoid_distance(y, rr)
+        g = y / rr ** 2
+        nrm = g[:, :1] * ax[0] + g[:, 1:] * ax[1]
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return d, nrm, np.column_stack([t, np.zeros(len(P)), np.zeros(len(P))])

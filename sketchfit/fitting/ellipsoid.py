@@ -24,8 +24,9 @@ from sketchfit.fitting.guards import (ADVICE_FEW, ADVICE_FLAT, ADVICE_LINE, ADVI
                                       refuse)
 from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
 from sketchfit.fitting.result import FitResult
+from sketchfit.kinds import KINDS
 
-_KNOWN = ("sigma", "prior_precision", "resolution", "trim", "refine")
+_KNOWN = KINDS["ellipsoid"].param_names("fit")
 
 
 def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 80
@@ -481,3 +482,33 @@ def _check_params(**values) -> None:
         if not ok:
             raise InputError(None, f"{key} must be a positive number{' (integer >= 8)' if key == 'resolution' else ''}, "
                              f"not {v!r}", field=f"primitives[].params.{key}")
+
+
+def distance(params: dict, points: np.ndarray):
+    """Signed distance of points to a fitted ellipsoid, its normal there and the points' principal coordinates.
+
+    Parameters
+    ----------
+    params : dict
+        :func:`fit_ellipsoid`'s ``params``, world frame: ``center`` (3,), ``axes`` (3, 3) (rows:
+        the principal directions), ``radii`` (3,).
+    points : (m, 3) float
+        World frame.
+
+    Returns
+    -------
+    d : (m,) float64
+        Signed orthogonal distance, positive outside, scene units (:func:`ellipsoid_distance`).
+    normal : (m, 3) float64
+        The unit gradient of the ellipsoid's implicit function at each point (on the
+        surface: its outward normal).
+    coord : (m, 3) float64
+        The point in the principal frame (centre at the origin).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    c, ax, rr = (np.asarray(params[k], float) for k in ("center", "axes", "radii"))
+    y = (P - c) @ ax.T
+    d = ellipsoid_distance(y, rr)
+    nrm = (y / rr ** 2) @ ax
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return d, nrm, y

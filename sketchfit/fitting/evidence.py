@@ -97,7 +97,7 @@ def classify_faces(mesh, views, cloud_points, *, tol: float, support_points=None
         default ``cloud_points``.
     depth_buffers : sequence of DepthBuffer or None, optional
         One per view: the depth buffers of the *occluders*
-        (:func:`sketchfit.selection.visibility.depth_buffer`), reused when
+        (:func:`sketchfit.geometry.visibility.depth_buffer`), reused when
         given; a None entry is built.
     grazing_deg : float
         A view counts as facing a face only when its ray is within this angle
@@ -118,7 +118,8 @@ def classify_faces(mesh, views, cloud_points, *, tol: float, support_points=None
     """
     from scipy.spatial import cKDTree
 
-    from sketchfit.selection.visibility import cloud_spacing, depth_buffer, project_points
+    from sketchfit.geometry.projection import project_points
+    from sketchfit.geometry.visibility import cloud_spacing, depth_buffer
 
     cloud = np.asarray(cloud_points, dtype=float).reshape(-1, 3)
     sup_pts = cloud if support_points is None else np.asarray(support_points, dtype=float).reshape(-1, 3)
@@ -295,7 +296,7 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
         ``kept``, and ``paper_mesh`` (the mesh it replaced).
     """
     from sketchfit.fitting.ellipsoid import ellipsoid_mesh
-    from sketchfit.selection.visibility import cloud_spacing
+    from sketchfit.geometry.visibility import cloud_spacing
 
     if not result or result.kind != "ellipsoid":
         return result

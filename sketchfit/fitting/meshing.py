@@ -17,39 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def grid_faces(n_rows: int, n_cols: int, wrap: bool) -> np.ndarray:
-    """Triangles of a structured ``n_rows x n_cols`` vertex grid.
-
-    Vertex ``(i, j)`` has index ``i * n_cols + j``.  Each quad
-    ``(i, j), (i, j+1), (i+1, j+1), (i+1, j)`` becomes two triangles wound so
-    that the normal is ``d(row) x d(col)`` reversed, i.e. ``d(col) x d(row)``:
-    with columns running counter-clockwise around an axis and rows running
-    along it, that normal points outward.
-
-    Parameters
-    ----------
-    n_rows, n_cols : int
-        Grid size (``n_rows >= 2``, ``n_cols >= 2``).
-    wrap : bool
-        Connect the last column back to the first (a closed tube).
-
-    Returns
-    -------
-    faces : (2 * (n_rows - 1) * n_quads_per_row, 3) int
-    """
-    cols = n_cols if wrap else n_cols - 1
-    i, j = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
-    i, j = i.ravel(), j.ravel()
-    jn = (j + 1) % n_cols
-    a = i * n_cols + j
-    b = i * n_cols + jn
-    c = (i + 1) * n_cols + jn
-    d = (i + 1) * n_cols + j
-    # (a, b, c): edge a->b along the column direction, b->c along rows, so the
-    # normal is col x row: outward for columns counter-clockwise about the axis
-    # and rows going along +axis.
-    return np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]).astype(np.int64)
+from sketchfit.geometry.grid import grid_faces
 
 
 def sphere_cap_grid(resolution: int, theta_max: float = np.pi) -> tuple[np.ndarray, np.ndarray]:

@@ -19,8 +19,9 @@ import numpy as np
 from sketchfit.fitting.guards import ADVICE_FEW, ADVICE_LINE, refuse
 from sketchfit.fitting.meshing import check_points, clean_mesh, outline_polygon, reject_unknown, triangulate_polygon
 from sketchfit.fitting.result import FitResult
+from sketchfit.kinds import KINDS
 
-_KNOWN = ("outline", "alpha", "alpha_factor", "resolution", "inlier_threshold", "max_outline_points", "seed")
+_KNOWN = KINDS["plane"].param_names("fit")
 _MAD = 1.4826
 
 
@@ -209,3 +210,29 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
                             "n_inliers": int(np.count_nonzero(inliers)),
                             "outline": shapely.affinity.scale(poly, s, s, origin=(0, 0)),
                             "outline_area": float(poly.area) * s * s, "iterations": iterations})
+
+
+def distance(params: dict, points: np.ndarray):
+    """Signed distance of points to a fitted plane, its normal and the points' plane coordinates.
+
+    Parameters
+    ----------
+    params : dict
+        :func:`fit_plane`'s ``params``: ``point`` (3,), ``normal`` (3,), ``axes`` (2, 3), world frame.
+    points : (m, 3) float
+        World frame.
+
+    Returns
+    -------
+    d : (m,) float64
+        Signed distance along ``normal``, scene units.
+    normal : (3,) float64
+        The plane's unit normal (the same at every point).
+    coord : (m, 3) float64
+        ``(u, v, 0)``: coordinates along ``axes`` from ``point``.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    p0, nrm = np.asarray(params["point"], float), np.asarray(params["normal"], float)
+    D = P - p0
+    ax = np.asarray(params["axes"], float)
+    return D @ nrm, nrm, np.column_stack([D @ ax[0], D @ ax[1], np.zeros(len(P))])

@@ -55,20 +55,19 @@ from __future__ import annotations
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.fitting.gtm import (GTM_PARAMS, distances_to_polyline, fit_gtm, polyline_length,
-                                   resample_polyline)
+from sketchfit.geometry.grid import grid_faces
+from sketchfit.fitting.gtm import distances_to_polyline, fit_gtm, polyline_length, resample_polyline
 from sketchfit.fitting.guards import ADVICE_MORE_STROKES, refuse
 from sketchfit.fitting.result import FitResult
+from sketchfit.kinds import CURVE_KINDS, KINDS
 from sketchfit.progress import Progress, report
 
 #: Override keys :func:`fit_curve_surface` accepts (a session's ``primitives[].params``):
 #: the curve keys of :func:`sketchfit.fitting.gtm.fit_gtm` (``n_latent``, ``degree``,
 #: ``ridge``, ``max_iter``, ``tol``, ``trim_threshold``, ``n_samples``,
 #: ``outlier_fraction``, ``rng``), applied to both curves, plus ``n_across``
-#: (interpolate: number of grid columns between the two edges).
-SURFACE_PARAMS = GTM_PARAMS + ("n_across",)
-
-KINDS = ("interpolate", "extrude")
+#: (interpolate: number of grid columns between the two edges); registered in :mod:`sketchfit.kinds`.
+SURFACE_PARAMS = KINDS["interpolate"].param_names("fit")
 
 # A sweep's area is about length(profile) x length(path) x the mean sine of
 # the angle between their tangents; below 0.05 (about 3 degrees) the copies of
@@ -189,18 +188,6 @@ def extrude_surface(profile, path, *, anchor: int | None = None) -> tuple[np.nda
     return grid, anchor
 
 
-def grid_faces(n_rows: int, n_cols: int) -> np.ndarray:
-    """Two triangles per cell of an ``(n_rows, n_cols)`` vertex grid, all wound the same way.
-
-    Vertex ``(k, j)`` has index ``k * n_cols + j``.  Returns ``(2 (n_rows-1) (n_cols-1), 3)`` int.
-    """
-    k, j = np.meshgrid(np.arange(n_rows - 1), np.arange(n_cols - 1), indexing="ij")
-    v00 = (k * n_cols + j).ravel()
-    v10, v01 = v00 + n_cols, v00 + 1
-    v11 = v10 + 1
-    return np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
-
-
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted vertex normals and the face cross products (2 x area x normal)."""
     cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
@@ -248,13 +235,13 @@ def grid_mesh(grid, normals_hint=None, points=None):
         raise ValueError(f"grid must have shape (k, j, 3) with k, j >= 2, got {grid.shape}")
     rows, cols = grid.shape[:2]
     vertices = grid.reshape(-1, 3)
-    faces = grid_faces(rows, cols)
+    faces = grid_faces(rows, cols, reverse=True)
     scale = max(float(np.ptp(vertices, axis=0).max()), 1e-300)
     cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
                      vertices[faces[:, 2]] - vertices[faces[:, 0]])
     faces = faces[np.linalg.norm(cross, axis=1) > 1e-12 * scale * scale]
     if len(faces) == 0:
-        faces = grid_faces(rows, cols)
+        faces = grid_faces(rows, cols, reverse=True)
     vn, cross = _vertex_normals(vertices, faces)
 
     flip = False
@@ -285,7 +272,7 @@ def surface_area(grid) -> float:
     """Area of the triangulated grid ``(k, j, 3)``, scene units squared."""
     grid = np.asarray(grid, float)
     v = grid.reshape(-1, 3)
-    f = grid_faces(*grid.shape[:2])
+    f = grid_faces(*grid.shape[:2], reverse=True)
     return 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
 
 
@@ -463,8 +450,8 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         ``grid`` and, by kind, ``reversed`` or ``anchor``.  Falsy with a
         ``reason`` when a curve cannot be fitted or the surface is degenerate.
     """
-    if kind not in KINDS:
-        raise InputError(None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(KINDS)}",
+    if kind not in CURVE_KINDS:
+        raise InputError(None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(CURVE_KINDS)}",
                          field="kind")
     gparams, sparams, progress = _split_params(kind, params)
     hook = params.get("curve_hook")

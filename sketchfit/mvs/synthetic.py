@@ -23,19 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sketchfit.geometry.projection import look_at
 from sketchfit.scene.camera import Camera, View
 from sketchfit.scene.scene import Tracks
-
-
-def _look_at(center: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) cam_from_world of a COLMAP camera (x right, y down, z forward) at ``center``."""
-    z = target - center
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ center
 
 
 def scene_mesh():
@@ -137,7 +127,7 @@ def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int
         a = np.deg2rad(arc * k / n_views) + 0.3
         # a little height variation, so that the views are not all coplanar
         C = np.array([radius * np.cos(a), radius * np.sin(a), height + 0.25 * np.sin(3 * a)])
-        R, t = _look_at(C, target)
+        R, t = look_at(C, target)
         v = View(f"{k:04d}.png", cam, R, t, image_id=k + 1, camera_id=1)
         origin, dirs = v.rays(pix)
         locs, ray_idx, tri = caster.intersects_location(np.broadcast_to(origin, dirs.shape), dirs,

@@ -2,8 +2,8 @@
 
 The lead's ``sketchfit.pipeline.run_select`` calls :func:`run_select`.  The
 session is read with :func:`sketchfit.session.load_session` (the full
-validator); if that module is missing, a minimal parser of FORMATS.md
-section 2 is used instead.
+validator); ``--mode auto`` is :func:`sketchfit.kinds.selection_mode`, the
+rule ``sketchfit fit`` and the GUI use.
 """
 
 from __future__ import annotations
@@ -11,65 +11,32 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 from sketchfit.errors import InputError
-
-WHOLE_SURFACE_KINDS = ("ellipsoid", "cylinder", "plane")
-
-
-class _Stroke:
-    """Minimal stroke record (used only when sketchfit.session is unavailable)."""
-
-    def __init__(self, image, group, width, points, pressure=None):
-        self.image, self.group, self.width, self.points, self.pressure = image, group, width, points, pressure
-
-
-def _minimal_read(path: Path):
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8-sig"))
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(path, f"cannot read the session: {e}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("strokes", []), list):
-        raise InputError(path, "expected a sketchfit session object with a list of strokes", "strokes")
-    strokes = []
-    for i, s in enumerate(data.get("strokes", [])):
-        try:
-            pts = np.asarray(s["points"], dtype=np.float64)
-            if pts.ndim != 2 or pts.shape[1] not in (2, 3) or len(pts) == 0:
-                raise ValueError("shape")
-            strokes.append(_Stroke(str(s["image"]), int(s["group"]), float(s["width"]), pts[:, :2],
-                                   pts[:, 2] if pts.shape[1] == 3 else None))
-        except (KeyError, TypeError, ValueError) as e:
-            raise InputError(path, f"malformed stroke ({e})", f"strokes[{i}]") from None
-    kinds = {}
-    for p in data.get("primitives", []):
-        for g in p.get("groups", []):
-            kinds.setdefault(int(g), p.get("kind"))
-    return strokes, kinds
+from sketchfit.kinds import KINDS, refine_kind, selection_mode
 
 
 def read_strokes(path) -> tuple[list, dict]:
     """The session's strokes and, per group id, the kind of the first primitive using it."""
-    try:
-        from sketchfit.session import load_session
-    except ImportError:
-        return _minimal_read(Path(path))
+    strokes, kinds = _read(path)
+    return strokes, {g: ks[0] for g, ks in kinds.items()}
+
+
+def _read(path) -> tuple[list, dict[int, list[str]]]:
+    """The session's strokes and, per group id, the kinds of every primitive using it (in order)."""
+    from sketchfit.session import load_session
+
     s = load_session(path)
-    kinds = {}
+    kinds: dict[int, list[str]] = {}
     for p in s.primitives:
         for g in p.groups:
-            kinds.setdefault(int(g), p.kind)
+            kinds.setdefault(int(g), []).append(p.kind)
     return list(s.strokes), kinds
 
 
-def auto_mode(kind: str | None) -> str:
-    """Region for whole-surface kinds, tube for curve kinds (and groups no primitive uses)."""
-    return "region" if kind in WHOLE_SURFACE_KINDS else "tube"
+def photo_sizes(scene) -> dict[str, tuple[int, int]]:
+    """Image name -> (width, height) from the cameras (the photos on disk are checked against them)."""
+    return {v.name: (int(v.camera.width), int(v.camera.height)) for v in scene.views}
 
 
 def run_select(args) -> int:
@@ -77,7 +44,7 @@ def run_select(args) -> int:
     from sketchfit.io.outdir import OutputFile
 
     # Before any work: --out is a folder, its parent a file, a read-only or full disk, another run's lock.
-    out = OutputFile(args.out)
+    out = OutputFile(args.out, inputs=[args.scene, args.session])
     with out:  # open: checked and locked before any work; committed (moved into place) at the end
         code = _run_select(args, out)
     return code
@@ -89,7 +56,7 @@ def _run_select(args, out) -> int:
     from sketchfit.selection.select import select_group
 
     scene = load_scene(args.scene)
-    strokes, kinds = read_strokes(args.session)
+    strokes, kinds_of = _read(args.session)
     group = int(args.group)
     idx_all = [i for i, s in enumerate(strokes) if s.group == group]
     if not idx_all:
@@ -98,14 +65,18 @@ def _run_select(args, out) -> int:
         if not scene.has_image(strokes[i].image):
             raise InputError(args.session, f"the scene {args.scene} has no image named {strokes[i].image!r}",
                              f"strokes[{i}].image")
+    from sketchfit.session import Session, validate_against_images
+
+    validate_against_images(Session(strokes), scene.image_names, args.session, sizes=photo_sizes(scene))
+    kinds = kinds_of.get(group, [])
     mode = getattr(args, "mode", "auto") or "auto"
     if mode == "auto":
-        mode = auto_mode(kinds.get(group))
+        mode = selection_mode(kinds)
     t = time.perf_counter()
     try:
-        kind = kinds.get(group)
+        spec = KINDS.get(refine_kind(kinds))   # (the refinement is given the kind's fitter and distance)
         res = select_group(scene, [strokes[i] for i in idx_all], mode=mode, estimate_normals=False,
-                           kind=kind if kind in WHOLE_SURFACE_KINDS else None)
+                           kind=refine_kind(kinds), fit=spec and spec.fitter, distance=spec and spec.distance)
     except InputError as e:
         raise InputError(args.session, e.message, e.field) from None
     select_s = time.perf_counter() - t

@@ -1,58 +1,25 @@
-"""The stroke mixture p(y | f_i) of one view, evaluated at many pixels.
+"""The stroke mixture p(y | f_i) of one view, evaluated at many pixels (natural log).
 
-The paper (section 4, eq. 1) models the marks on image i as
+The paper's eq. 1: p(y | f_i) = (1 / K_i) sum_j N(y | mu_ij, sigma_ij^2 I), N the normalised
+2-D isotropic Gaussian, evaluated at each point's continuous projection.  Evaluators:
 
-    p(y | f_i) = (1 / K_i) sum_j N(y | mu_ij, sigma_ij^2 I)
+- :func:`log_mixture_direct`: every Gaussian at every pixel, O(N K): the reference;
+- :func:`log_mixture_near`: the samples within ``REACH`` (6) sigma_max of each pixel (< 1e-3
+  relative off the direct value wherever the density is above 1e-5 of its peak; -inf beyond);
+- :func:`grid_density` / :func:`log_mixture_fast`: a blurred grid of the sample weights,
+  O(N + cells), a few percent off (``log_mixture_fast`` then recomputes the pixels near the
+  strokes with the near sum);
+- :func:`log_mixture_tiled`: the near sum as dense float32 blocks per tile, the selection's
+  exact pass.
 
-with N the normalised 2-D isotropic Gaussian, 1 / (2 pi sigma^2) exp(-|y - mu|^2 / (2 sigma^2)).
-(The paper says y in N^2, a pixel; we evaluate it at the continuous projection
-of each point, which is what "the pixel the point falls in" means to sub-pixel
-accuracy.)  Everything here returns the natural log of that density.
-
-Three evaluators, one answer
-----------------------------
-:func:`log_mixture_direct`
-    The formula, literally: all K Gaussians at every pixel, logsumexp, in
-    chunks so no (N, K) array is ever held.  O(N K).  The reference.
-:func:`log_mixture_near`
-    The same sum over the samples within ``reach`` (6) sigma_max of each pixel,
-    found with a uniform cell hash.  Samples farther away contribute less than
-    exp(-18) = 1.5e-8 of a single Gaussian's peak, so wherever the density is
-    above 1e-5 of its peak the relative difference to the direct formula is
-    below 1e-3 (in practice 1e-12 near the strokes); pixels with no sample
-    within reach get -inf.  O(pixels near the strokes x samples within reach).
-:func:`log_mixture_fast`
-    A grid pass for every pixel (splat the sample weights bilinearly into a
-    grid of cell sigma / 4 around the strokes, blur with a Gaussian of the
-    remaining variance, gather bilinearly with ``cv2.remap``): O(N + grid
-    cells), but only approximate (a few percent near the strokes, more in
-    the far tails, measured in the tests).  Pixels whose grid density is at
-    least ``refine_rel`` (1e-4) of the grid's peak are then recomputed with
-    :func:`log_mixture_near`, so the answer equals the direct formula to
-    < 1e-3 relative (measured: ~1e-12) wherever the density is above
-    ``refine_rel`` x peak; below that it is the grid value (a few percent, or
-    -inf beyond 6 sigma of every sample: true value < 1.5e-8 of the peak).
-    One grid and blur per distinct sigma in the view (pressure is rounded to
-    eight levels for this reason, see :mod:`sketchfit.selection.strokes`).
-
-:func:`log_mixture_tiled`
-    The near sum's value (at least every sample within reach, so between
-    the near and the direct value) computed tile by tile as dense float32
-    blocks; the exact evaluator of the selection's fast path (3-10x faster
-    than :func:`log_mixture_near`, which stays as the public reference).
-
-:func:`grid_density` (the grid pass alone) is what :func:`select_group
-<sketchfit.selection.select.select_group>` uses first; it then refines
-(:func:`log_mixture_tiled`) only the points whose score can reach the
-selection threshold, which is how the whole selection stays exact and fast.
+Accuracy and speed measurements: ``docs/design/selection.md``.
 """
 
 from __future__ import annotations
 
-import os
-import threading
-
 import numpy as np
+
+from sketchfit.parallel import EXACT_THREADS, one_blas_thread, run_shared
 
 #: Samples farther than REACH * sigma_max from a pixel are ignored by the near and grid evaluators.
 REACH = 6.0
@@ -116,7 +83,7 @@ def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     """The mixture summed over the Gaussians near each pixel (all within ``reach * max(sigma)``).
 
     Same parameters and result as :func:`log_mixture_direct`; pixels with no
-    Gaussian within reach get -inf.  See the module docstring for the error.
+    Gaussian within reach get -inf.  Error bound: the module docstring.
     The samples are hashed into square cells of ``reach * max(sigma) / 2``;
     a pixel sums the 5 x 5 cells around its own, which is five contiguous
     runs of the sorted samples (one per cell row), so the pair expansion is cheap.
@@ -193,7 +160,7 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     pixel ignores the Gaussians farther than ``R = reach * max(sigma)`` from the
     square tile (side ``TILE_FRACTION * R``) it falls in, so the sum holds
     at least every Gaussian :func:`log_mixture_near` sums (it is between the
-    near and the direct value: same error bound, see the module docstring).
+    near and the direct value: the same error bound).
     Pixels whose tile has no Gaussian within reach get -inf.
 
     Why not :func:`log_mixture_near`: its pair expansion (repeat, gather,
@@ -246,7 +213,7 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     A_all[:, 3] = 1.0
     del y
     res = np.empty(len(q))
-    with _one_blas_thread():
+    with one_blas_thread():
         threads = min(EXACT_THREADS, len(starts) // 8)
         # Halves of the tiles (equal rows) on two threads: the product, exp and row sums release
         # the GIL, the per-tile Python steps interleave.  Same values: each row is written once.
@@ -261,76 +228,6 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     else:
         out[finite.take(order)] = res
     return out
-
-
-_CONTROLLER = None
-_POOL = None
-_POOL_PREFIX = "sketchfit-mixture"
-#: Threads of log_mixture_tiled's exact pass (the selection's largest cost): measured on this
-#: 2-core machine, 1M points, 3 views' strokes new: 145 ms with one, 125 ms with two.  The GUI
-#: runs selections in a worker, so the second core is busy for tens of milliseconds at most.
-EXACT_THREADS = max(1, min(2, os.cpu_count() or 1))
-
-
-def run_shared(calls: list, threads: int = EXACT_THREADS) -> list:
-    """Run the zero-argument ``calls`` on up to ``threads`` threads (this one included), each
-    taking the next call when it finishes one; returns their results in order.  Exceptions
-    propagate (the first one, after every started call has ended)."""
-    import itertools
-
-    calls = list(calls)
-    # (serial inside a pool thread: a call there must not wait on work queued behind itself)
-    if threads <= 1 or len(calls) <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
-        return [c() for c in calls]
-    results: list = [None] * len(calls)
-    errors: list = []
-    counter = itertools.count()
-    lock = threading.Lock()
-
-    def worker():
-        while not errors:
-            with lock:
-                i = next(counter)
-            if i >= len(calls):
-                return
-            try:
-                results[i] = calls[i]()
-            except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
-                errors.append(e)
-
-    futs = [_pool(threads).submit(worker) for _ in range(min(threads, len(calls)) - 1)]
-    worker()
-    for f in futs:
-        if not f.cancel():   # (one still queued behind other work has nothing left to do)
-            f.result()
-    if errors:
-        raise errors[0]
-    return results
-
-
-def _pool(threads: int):
-    global _POOL
-    if _POOL is None or _POOL._max_workers < threads - 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(max(1, threads - 1), thread_name_prefix=_POOL_PREFIX)
-    return _POOL
-
-
-def _one_blas_thread():
-    """OpenBLAS threads on these thin (rows x 4) products gain no time and spin the second core
-    (measured: same wall time, twice the CPU), which the GUI needs.  One ThreadpoolController is
-    kept: finding the BLAS libraries costs ~3 ms a call, setting the limit microseconds."""
-    global _CONTROLLER
-    try:
-        from threadpoolctl import ThreadpoolController
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        import contextlib
-
-        return contextlib.nullcontext()
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 def _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, chunk_pairs):

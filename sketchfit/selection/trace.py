@@ -1,68 +1,13 @@
-"""A fitted edge curve checked and extended against the strokes that traced it (beyond the paper).
+"""A fitted edge curve checked and extended against the strokes that traced it.
 
-The paper fits a curve to the points a stroke group selects, so a curve ends
-where the selected points end.  On real and synthetic clouds the points stop
-well short of the edge the user traced: the stretch of an edge that lies
-in a hole of the cloud (under a canopy, near the ground, behind glass) has
-no points at all, and edge points seen at grazing angles fail the depth
-test.  Measured on the synthetic scenes (issue 6): the ramp's edges were
-covered over 23 % and 69 % of their length, the canopy's profile over 12 %,
-although the strokes cover the whole edges in two or three views.
-
-The strokes themselves say where the edge runs.  Each view's mixture (the
-paper's eq. 1) back-projects to a thin sheet of rays around the stroke; two
-views' sheets meet along the 3D edge, a third confirms it.  So:
-
-1. **Trim.**  Cut each end back (at most ``max_trim`` of the length) to the
-   first curve point that lies *under the tube* (log density at least the
-   view's reference minus ``TUBE_K^2 / 2``, :func:`sketchfit.selection.select.view_reference`)
-   in ``agree`` marked views: a GTM end that drifted off the strokes goes.
-2. **Snap** (``snap=True``; off by default, see below).  Move each curve point across the curve to the
-   best score within one tube radius (the tube radius in 3D is sigma x depth
-   / focal in the marked views), less 0.5 nats per squared radius moved, so
-   where the views do not decide (a common line of sight) the point stays on
-   the points' fit.  The score is the sum over the marked views of the log
-   mixture, each clamped below at ``TUBE_K^2 / 2 + 3`` nats under its
-   reference so a view that does not show this stretch (occluded there, or
-   not traced) does not pull.  Why: a tube selection along an edge takes a
-   strip of the surface beside it, and on a surface seen at a grazing angle
-   that strip is wide in depth, so the points' curve runs inside the edge
-   (measured on the ramp's outer edge: 51 % of the fitted curve within 1 % of
-   the scene diagonal of the true edge, 98 % after snapping).  But the stroke
-   ridge is only as sharp as the tube radius, which grows as the photos get
-   smaller: on the closed meshes (benchmarks/quality.py, full size) snapping
-   changed F by -0.005 / -0.001 (ramp / canopy), and at half the image size it
-   cut the ramp surface's precision from 0.917 to 0.827.  So it is off by default.
-3. **Track** from each end (predictor-corrector along the ridge of the
-   score): step ``h`` (half the tube radius) along the current direction
-   (the chord over the last few points), then move the predicted point
-   across the direction to the best of a grid of offsets spanning +-20
-   degrees of turn.  A view *supports* the step if the new point is under its
-   tube, on the same stroke as the last point, not within half a sigma of that
-   stroke's ends, and moved along the stroke by at least a quarter of the
-   step's length in that image, in the direction the track has been moving;
-   the step is kept if ``agree`` views support it.  Why each condition (all measured on
-   the canopy, where the track otherwise ran 1.7 m past a 1.7 m path): near a
-   stroke's end the views' tubes still overlap in a blob that is long along
-   the common line of sight, and a track that only has to stay under the
-   tubes circles in it or walks along a ray; progress along the strokes is
-   what says it still follows the edge.  When no candidate passes, try steps
-   of 2h ... (patience + 1) h from the same last kept point (a short gap in
-   the strokes), then stop; stop also at ``max_extend`` of the fitted length.
-4. **Smooth** the tracked stretches (a running mean over 5 points, below the
-   tube radius) and resample the whole curve by arc length.
-
-Tracked points come from the strokes, not the cloud, so they are only as
-accurate as the user's tracing and the views' baseline: about one tube
-radius, and up to about 2.5 radii over the last few steps before a
-stroke's end, where the views' tubes overlap in a blob (tests/test_trace.py).  ``agree`` defaults to ``min(2, marked views)``, the selection's own
-rule: a stretch traced in one view only cannot be placed in depth, and is
-not added.  Where a view's stroke has a gap (an occluder in front of the
-edge) only the other views can carry the track across it.
-
-Measured (``benchmarks/quality.py``, full-size scenes, seed 0, closed mesh
-at tau = 1 % of the diagonal, defaults): ramp F 0.787 -> 0.980 and hole
-recall 0.000 -> 1.000; canopy F 0.960 -> 0.981 and hole recall 0.324 -> 0.961.
+The points a tube selects stop short of a traced edge wherever the cloud has a hole or sees
+the edge at a grazing angle; the strokes in two or more views still say where it runs.
+:func:`trace_curve_on_strokes` trims each end back to where ``agree`` marked views see the
+curve under their tube, optionally snaps it to the strokes' ridge (``snap``, off by default),
+tracks it on from each end along the ridge of the views' summed log mixtures while ``agree``
+views support each step (progress along the same stroke, away from its ends), then smooths
+the tracked stretches and resamples the curve by arc length.  The algorithm's reasons and
+measurements: ``docs/design/selection.md``.
 """
 
 from __future__ import annotations
@@ -108,7 +53,7 @@ class _Tube:
     def __init__(self, views, strokes_of: dict, agree: int | None):
         from scipy.spatial import cKDTree
 
-        from sketchfit.selection.select import TUBE_K, view_reference
+        from sketchfit.selection.scoring import TUBE_K, view_reference
         from sketchfit.selection.strokes import stroke_gaussians
 
         self.views = list(views)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sketchfit.geometry.projection import look_at
 from sketchfit.scene.camera import Camera, View
 
 SKY = -4  # label-map value of pixels that hit nothing (never written to labels.npy)
@@ -223,17 +224,6 @@ def in_regions(points: np.ndarray, labels: np.ndarray, regions: list[dict]) -> n
 
 # ---------------------------------------------------------------------------------------
 # Cameras
-def look_at(center, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) cam_from_world of a camera at ``center`` looking at ``target`` (x right, y down, z forward)."""
-    c, f = np.asarray(center, float), np.asarray(target, float) - np.asarray(center, float)
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    down = np.cross(f, r)
-    R = np.stack([r, down, f])
-    return R, -R @ c
-
-
 def camera_rig(rng: np.random.Generator, target, radius: float, arc_deg: float, heights: tuple[float, float],
                n_views: int, width: int, height: int, focal: float, azimuth0: float = -90.0,
                target_jitter: float = 0.05) -> list[View]:

@@ -1,15 +1,11 @@
-"""Which cloud points a view actually sees: a splatted depth buffer of the cloud.
+"""Which cloud points a view sees: splatted depth buffers and the point states per view.
 
-Not in the paper (its selection sees through walls); needed so that a
-scribble picks the visible surface and not the ground or wall behind it.
-
-The buffer is a z-buffer of the projected cloud at reduced resolution: cells
-of about the cloud's median projected spacing (so most cells of a surface
-hold several points), each keeping the smallest camera depth; then a 3 x 3 min
-filter closes the remaining holes (the "splat").  A point is visible when its
-depth is at most the buffer's minimum around its cell plus a tolerance
-``tol = 3 * spacing + slope * depth`` (spacing: the cloud's world spacing;
-``slope`` admits surfaces up to ~65 degrees from frontal across the splat).
+A :class:`DepthBuffer` is a z-buffer of the projected cloud at reduced resolution (cells of
+about three projected point spacings, each keeping the smallest depth), median-filtered
+against stray points and min-filtered (the "splat") to close holes.  A point is visible when
+its depth is at most the buffer's plus ``tol_abs + tol_slope * depth``.  :func:`view_states`
+sorts a cloud's points into OUTSIDE (behind the camera or out of frame), HIDDEN (behind the
+buffer) and SEEN for one view.
 """
 
 from __future__ import annotations
@@ -19,103 +15,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Points per chunk in the depth buffer's passes (bounds their temporaries).
-_CHUNK = 1 << 16   # (64k: temporaries in the cache; 1M-point chunks were slower and 16 MB each)
+from sketchfit.geometry.projection import project_points
+from sketchfit.parallel import chunked, flatnonzero32
 
+#: A point's state in one view (:func:`view_states`).
+OUTSIDE, HIDDEN, SEEN = 0, 1, 2
 
-def project_points(view, points: np.ndarray, chunk: int = 65536):
-    """Project world points into a view, memory-light, with the lens distortion.
-
-    The same maths as :meth:`sketchfit.scene.camera.View.project` (which it
-    matches to 1e-6 px, tested), written as column sums instead of an (n, 3)
-    matrix product (BLAS is slow and thread-hungry on such thin products) and
-    in chunks: of 64k points, whose float64 temporaries stay in the cache (1M
-    points measured 20 ms against 51 ms in chunks of 1M, and 50 MB less peak memory).
-
-    Returns
-    -------
-    pixels : (n, 2) float32
-        NaN where the point is behind the camera.
-    depth : (n,) float32
-        Camera-frame z.
-    in_image : (n,) bool
-        In front and inside [0, width) x [0, height).
-    """
-    pts = np.asarray(points)
-    n = len(pts)
-    R, t = view.R, view.t
-    cam = view.camera
-    fx, fy = cam.focal
-    cx, cy = cam.principal_point
-    pix = np.empty((n, 2), dtype=np.float32)
-    depth = np.empty(n, dtype=np.float32)
-    in_image = np.empty(n, dtype=bool)
-
-    def one(a):
-        p = pts[a:a + chunk].astype(np.float64, copy=False)
-        X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
-        zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
-        front = zc > 1e-9
-        inv = 1.0 / np.where(front, zc, 1.0)
-        u = (R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]) * inv
-        v = (R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]) * inv
-        u, v = cam.distort(u, v)
-        x = fx * u + cx
-        y = fy * v + cy
-        x[~front] = np.nan
-        y[~front] = np.nan
-        pix[a:a + chunk, 0] = x
-        pix[a:a + chunk, 1] = y
-        depth[a:a + chunk] = zc
-        in_image[a:a + chunk] = front & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
-
-    _chunks(n, chunk, one)
-    return pix, depth, in_image
-
-
-def _chunks(n: int, chunk: int, fn, per_call: int = 16) -> None:
-    """``fn(a)`` for every chunk start ``a`` in [0, n), on two threads (each call takes ``per_call``
-    chunks): numpy's passes over 64k-element chunks release the GIL.  The chunks write disjoint
-    slices of the outputs."""
-    from sketchfit.selection.mixture import run_shared
-
-    starts = list(range(0, n, chunk))
-    groups = [starts[k:k + per_call] for k in range(0, len(starts), per_call)]
-    run_shared([lambda g=g: [fn(a) for a in g] for g in groups])
-
-
-def flatnonzero32(mask: np.ndarray, chunk: int = 1 << 18) -> np.ndarray:
-    """``np.flatnonzero(mask)`` as int32 (int64 from 2^31 elements), in chunks on two threads.
-
-    numpy's int64 result is 8 bytes per hit: at 10M points that transient alone
-    was 76 MiB of the selection's peak memory.  Counted per chunk first, so each
-    chunk writes its own slice of the result.
-    """
-    from sketchfit.selection.mixture import run_shared
-
-    mask = np.asarray(mask).reshape(-1)
-    n = len(mask)
-    if n >= 2 ** 31:
-        return np.flatnonzero(mask)
-    starts = list(range(0, n, chunk))
-    counts = run_shared([lambda a=a: int(np.count_nonzero(mask[a:a + chunk])) for a in starts])
-    offs = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    out = np.empty(int(offs[-1]), np.int32)
-
-    def fill(c):
-        a, k0, k1 = starts[c], int(offs[c]), int(offs[c + 1])
-        if k1 > k0:
-            out[k0:k1] = np.flatnonzero(mask[a:a + chunk])
-            out[k0:k1] += a
-
-    run_shared([lambda c=c: fill(c) for c in range(len(starts))])
-    return out
+#: Points per chunk in the depth buffer's passes (64k: temporaries in the cache; 1M-point chunks
+#: were slower and 16 MB each).
+_CHUNK = 1 << 16
 
 
 def cloud_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:
     """Median nearest-neighbour distance of the cloud, scene units.
 
-    Estimated on a random subsample and scaled by sqrt(sample / n), which is
+    Estimated on a seeded random subsample and scaled by sqrt(sample / n), which is
     right for points on surfaces (2-D density).
     """
     from scipy.spatial import cKDTree
@@ -169,7 +83,7 @@ class DepthBuffer:
             z = depth[q]
             out[a:a + _CHUNK] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
 
-        _chunks(len(idx), _CHUNK, one)
+        chunked(len(idx), _CHUNK, one)
         return out
 
     def visible(self, pixels: np.ndarray, depth: np.ndarray, in_image: np.ndarray) -> np.ndarray:
@@ -178,6 +92,7 @@ class DepthBuffer:
         out = np.zeros(len(depth), dtype=bool)
         zflat = self.zmin.reshape(-1)
         inv = np.float32(1.0 / self.cell)
+
         # In chunks of points, int32 cells: the temporaries stay small whatever the cloud's size.
         def one(a):
             idx = np.flatnonzero(in_image[a:a + _CHUNK]) + a
@@ -188,7 +103,7 @@ class DepthBuffer:
             z = depth[idx]
             out[idx] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
 
-        _chunks(len(depth), _CHUNK, one)
+        chunked(len(depth), _CHUNK, one)
         return out
 
 
@@ -203,7 +118,7 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     points : (n, 3) float, optional if ``projection`` is given
         The cloud, world frame.
     projection : (pixels, depth, in_image), optional
-        From :func:`project_points`, to avoid projecting twice.
+        From :func:`~sketchfit.geometry.projection.project_points`, to avoid projecting twice.
     spacing : float, optional
         The cloud's world spacing (:func:`cloud_spacing`); estimated if None.
     cell : float, optional
@@ -247,7 +162,7 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
         i = np.minimum((pix[q, 1] * inv).astype(np.int32), h - 1)
         np.minimum.at(zbuf, i * w + j, depth[q])
 
-    _chunks(len(idx), _CHUNK, one)
+    chunked(len(idx), _CHUNK, one)
     parts = list(bufs.values()) or [np.full(h * w, np.inf, dtype=np.float32)]
     zb = parts[0]
     for other in parts[1:]:
@@ -290,3 +205,55 @@ def visible_mask(view, points: np.ndarray, *, projection=None, spacing: float | 
         buffer = depth_buffer(view, points, projection=projection, spacing=spacing)
     pix, depth, in_image = projection
     return buffer.visible(pix, depth, in_image)
+
+
+def view_states(view, points: np.ndarray, *, visibility: bool = True, buffer: DepthBuffer | None = None,
+                spacing: float | None = None):
+    """Project a cloud into a view and sort its points into OUTSIDE, HIDDEN and SEEN.
+
+    Parameters
+    ----------
+    view : View
+    points : (n, 3) float
+        The whole cloud, world frame (its own points are the occluders).
+    visibility : bool
+        Depth-test the points in the image; without, every one of them is SEEN.
+    buffer : DepthBuffer, optional
+        The view's depth buffer, built (with ``spacing``) when None.
+    spacing : float, optional
+        The cloud's spacing (:func:`cloud_spacing`), for the buffer.
+
+    Returns
+    -------
+    pixels : (n, 2) float32
+        Projections (NaN behind the camera).
+    state : (n,) uint8
+        OUTSIDE, HIDDEN or SEEN.
+    seen, hidden : (m,) int32, (h,) int32
+        The SEEN and the HIDDEN points, ascending.
+    buffer : DepthBuffer or None
+        The buffer used (None without visibility).
+    """
+    pix, depth, inimg = project_points(view, points)
+    in_idx = flatnonzero32(inimg)
+    if visibility:
+        if buffer is None:
+            buffer = depth_buffer(view, points, projection=(pix, depth, inimg), spacing=spacing, in_idx=in_idx)
+        # The depth test on the points in the image only, and their split into seen and hidden
+        # from that (not two passes over the whole cloud).
+        seen_in = buffer.visible_at(pix, depth, in_idx)
+    else:
+        buffer = None
+        seen_in = np.ones(len(in_idx), bool)
+    del depth
+    k = flatnonzero32(seen_in)
+    seen_idx = in_idx.take(k)
+    # OUTSIDE 0, HIDDEN 1, SEEN 2: the in-image mask as bytes, plus one at the seen points.
+    state = inimg.view(np.uint8).copy()
+    del inimg
+    state[seen_idx] = SEEN
+    del k
+    np.logical_not(seen_in, out=seen_in)   # (now: hidden)
+    hid_idx = in_idx.take(flatnonzero32(seen_in))
+    del seen_in, in_idx
+    return pix, state, seen_idx, hid_idx, buffer

@@ -1,12 +1,9 @@
-"""Normals of selected points: PCA over nearest neighbours, oriented towards a camera that sees them.
+"""Point normals: PCA over nearest neighbours, oriented towards a camera that sees the point.
 
-The paper (end of section 4): "The interior of the surface is set so that all
-of the normals are pointing towards a candidate camera."  A candidate camera
-of a point is one that sees it (in image, not occluded, when visibility is
-known); among them we use the most frontal one (largest |n . d|) because the
-sign is least ambiguous there.  Points no candidate camera sees (the back of
-a column, grown over by region mode) take the sign of their nearest oriented
-neighbour.
+Among the cameras that see a point, the most frontal one (largest |n . d|) sets the sign, where
+it is least ambiguous (the paper, end of section 4: all normals point towards a candidate
+camera).  Points no such camera sees (the back of a column) take the sign of their nearest
+oriented neighbour.
 """
 
 from __future__ import annotations
@@ -95,7 +92,7 @@ def orient_normals_to_cameras(points: np.ndarray, normals: np.ndarray, views, vi
         if visible is not None:
             sees = np.asarray(visible[:, vi], bool)
         else:
-            from sketchfit.selection.visibility import project_points
+            from sketchfit.geometry.projection import project_points
 
             sees = project_points(view, pts)[2]
         d = view.center[None, :] - pts
