@@ -182,9 +182,10 @@ def main() -> int:
         w.preview_shown.disconnect()
         latencies.append(shown[0])
         preview_lat.append(previews[0] if previews else float("nan"))
-        select_s.append(getattr(w, "last_selection_s", float("nan")))
+        sel = w.workspace.selection
+        select_s.append(sel.seconds)
         if os.environ.get("SKETCHFIT_BENCH_VERBOSE"):
-            res = w._sel_cache.get(w._sel_key, (None, None, None))[2]
+            res = sel.cache.get(sel.key, (None, None, None))[2]
             print("  selection timings (ms):", {k: round(v * 1e3) for k, v in getattr(res, "timings", {}).items()},
                   f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms, "
                   f"preview {preview_lat[-1] * 1e3:.0f} ms", flush=True)

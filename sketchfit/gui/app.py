@@ -35,7 +35,8 @@ def run_gui(scene_path: str | os.PathLike | None = None,
     from PySide6.QtCore import QCoreApplication, Qt
     from PySide6.QtWidgets import QApplication
 
-    from sketchfit.gui.main_window import MainWindow, apply_theme
+    from sketchfit.gui.main_window import MainWindow
+    from sketchfit.gui.theme import apply_theme
 
     QCoreApplication.setOrganizationName("sketchfit")
     QCoreApplication.setApplicationName("sketchfit")

@@ -1,25 +1,30 @@
 """Side panels: the pen palette (groups), the primitives list and the frame strip.
 
-Panels read the session and emit user intents; the window turns intents into
-session commands.  Every panel rebuilds itself from the session on demand
-(``refresh``), which the window calls from session events.
+Each panel is bound to a session (``bind(session, workspace=None)``) and subscribes to the events
+of what it shows: the session's groups, strokes and primitives, and, given a workspace, the
+current pen, the fits running or stale, the scene's photos and the current photo.  It redraws
+itself (on the next event-loop turn, once however many events one command brings) and emits
+user intents as signals; the window turns intents into session or workspace commands.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QSize, Qt, Signal
+from PySide6.QtCore import QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QColor, QIcon, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QHBoxLayout, QLabel, QListWidget,
                                QListWidgetItem, QPushButton, QSlider, QToolButton, QVBoxLayout,
                                QWidget)
 
+from sketchfit.app.messages import KIND_LABELS, describe_result
 from sketchfit.gui.canvas import qimage_from_rgb
 
-KIND_LABELS = {
-    "ellipsoid": "Ellipsoid", "cylinder": "Cylinder", "plane": "Plane",
-    "interpolate": "Interpolate (2 curves)", "extrude": "Extrude (profile, path)",
-}
+__all__ = ["GroupPanel", "PrimitivePanel", "FrameStrip", "KIND_LABELS", "describe_result", "swatch"]
+
+#: the session events that change what the pen palette shows
+GROUP_EVENTS = ("group_added", "group_changed", "group_removed", "strokes_changed", "reset")
+#: ... and the primitives list (the pens' colours and names, stale marks after stroke changes)
+PRIMITIVE_EVENTS = ("primitive_added", "primitive_changed", "primitive_removed") + GROUP_EVENTS
 
 
 def swatch(color: str, size: int = 16, ring: bool = False) -> QIcon:
@@ -34,27 +39,29 @@ def swatch(color: str, size: int = 16, ring: bool = False) -> QIcon:
     return QIcon(pm)
 
 
-def describe_result(prim) -> tuple[str, bool]:
-    """One line about a primitive's fit, and whether it failed."""
-    r = prim.result
-    if r is None:
-        return "not fitted yet", False
-    if not r.ok:
-        return f"failed: {r.reason}", True
-    p = r.params or {}
-    bits = []
-    if "radius" in p:
-        bits.append(f"r = {float(p['radius']):.4g}")
-    elif "radii" in p:
-        bits.append("radii " + ", ".join(f"{float(x):.3g}" for x in np.ravel(p["radii"])))
-    bits.append(f"{int(r.n_points):,} pts")
-    if r.rms is not None and np.isfinite(r.rms):
-        bits.append(f"rms {float(r.rms):.3g}")
-    return " · ".join(bits), False
+class _Bound:
+    """A panel's session and workspace, and its redraw on the next event-loop turn."""
+
+    session = None
+    workspace = None
+
+    def _init_refresh(self) -> None:
+        self._timer = QTimer(self)
+        self._timer.setSingleShot(True)
+        self._timer.setInterval(0)
+        self._timer.timeout.connect(self.refresh)
+
+    def refresh_soon(self, *_event) -> None:
+        self._timer.start()
+
+    @property
+    def refresh_pending(self) -> bool:
+        return self._timer.isActive()
 
 
-class GroupPanel(QWidget):
-    """The pen palette: one row per group (colour, name, visibility, stroke count).
+class GroupPanel(QWidget, _Bound):
+    """The pen palette: one row per group (colour, name, visibility, stroke count); the
+    current pen has a ring.
 
     Signals: ``current_changed(int)``, ``add_requested()``, ``rename_requested(int, str)``,
     ``visible_requested(int, bool)``, ``clear_requested(int)``, ``color_requested(int)``.
@@ -67,8 +74,9 @@ class GroupPanel(QWidget):
     clear_requested = Signal(int)
     color_requested = Signal(int)
 
-    def __init__(self, parent: QWidget | None = None):
+    def __init__(self, parent: QWidget | None = None, session=None, workspace=None):
         super().__init__(parent)
+        self._init_refresh()
         self.list = QListWidget(self)
         self.list.setIconSize(QSize(18, 18))
         self.list.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
@@ -98,12 +106,31 @@ class GroupPanel(QWidget):
         self.add_btn.clicked.connect(self.add_requested)
         self.clear_btn.clicked.connect(lambda: self._current is not None and self.clear_requested.emit(self._current))
         self.color_btn.clicked.connect(lambda: self._current is not None and self.color_requested.emit(self._current))
+        if session is not None:
+            self.bind(session, workspace)
+
+    def bind(self, session, workspace=None) -> None:
+        """Show ``session``'s pens (and ``workspace``'s current pen) from now on."""
+        self.session, self.workspace = session, workspace
+        session.events.connect(self.refresh_soon, types=GROUP_EVENTS)
+        if workspace is not None:
+            workspace.events.connect(self._pen_changed, types="pen_changed")
+        self.refresh_soon()
+
+    def _pen_changed(self, ev) -> None:
+        self._current = ev.group
+        self.refresh_soon()
 
     @property
     def current(self) -> int | None:
         return self._current
 
-    def refresh(self, session, current: int | None) -> None:
+    def refresh(self) -> None:
+        """Rebuild the list from the session now."""
+        session, current = self.session, self._current
+        if session is None:
+            return
+        self._timer.stop()
         self._building = True
         try:
             self.list.clear()
@@ -143,8 +170,9 @@ class GroupPanel(QWidget):
             self.rename_requested.emit(gid, name)
 
 
-class PrimitivePanel(QWidget):
-    """Choose a kind, fit; the list of primitives with their residuals.
+class PrimitivePanel(QWidget, _Bound):
+    """Choose a kind, fit; the list of primitives with their residuals (and, given a workspace,
+    which are being fitted or stale).
 
     Signals: ``fit_requested(str kind, int second_group or -1)``,
     ``refit_requested(int)``, ``delete_requested(int)``, ``rename_requested(int, str)``,
@@ -158,8 +186,10 @@ class PrimitivePanel(QWidget):
     visible_requested = Signal(int, bool)
     selected = Signal(int)
 
-    def __init__(self, parent: QWidget | None = None):
+    def __init__(self, parent: QWidget | None = None, session=None, workspace=None):
         super().__init__(parent)
+        self._init_refresh()
+        self._want_row: int | None = None
         self.kind = QComboBox(self)
         for k, label in KIND_LABELS.items():
             self.kind.addItem(label, k)
@@ -208,6 +238,23 @@ class PrimitivePanel(QWidget):
         self.list.currentRowChanged.connect(lambda r: None if self._building else self.selected.emit(r))
         self.list.itemChanged.connect(self._item_changed)
         self._kind_changed()
+        if session is not None:
+            self.bind(session, workspace)
+
+    def bind(self, session, workspace=None) -> None:
+        """Show ``session``'s primitives (and ``workspace``'s fit states and current pen)."""
+        self.session, self.workspace = session, workspace
+        session.events.connect(self.refresh_soon, types=PRIMITIVE_EVENTS)
+        if workspace is not None:
+            workspace.events.connect(self.refresh_soon, types=("fit_state_changed", "pen_changed"))
+        self.refresh_soon()
+
+    def select(self, row: int) -> None:
+        """Make ``row`` the selected primitive (after the pending redraw, if there is one)."""
+        if self.refresh_pending or row >= self.list.count():
+            self._want_row = row
+        else:
+            self.list.setCurrentRow(row)
 
     @property
     def current_kind(self) -> str:
@@ -229,7 +276,17 @@ class PrimitivePanel(QWidget):
         g2 = self.second.currentData()
         self.fit_requested.emit(self.current_kind, -1 if g2 is None else int(g2))
 
-    def refresh_groups(self, session, current: int | None) -> None:
+    def refresh(self) -> None:
+        """Rebuild the pens box and the list from the session (and the workspace) now."""
+        if self.session is None:
+            return
+        self._timer.stop()
+        ws = self.workspace
+        self._refresh_groups(self.session, ws.current_group if ws is not None else None)
+        self._refresh_list(self.session, ws.stale() if ws is not None else set(),
+                           set(ws.fitting) if ws is not None else set())
+
+    def _refresh_groups(self, session, current: int | None) -> None:
         keep = self.second.currentData()
         self.second.blockSignals(True)
         self.second.clear()
@@ -245,8 +302,9 @@ class PrimitivePanel(QWidget):
                 self.second.setCurrentIndex(ids.index(others[0]))
         self.second.blockSignals(False)
 
-    def refresh(self, session, stale: set[int] = frozenset(), running: set[int] = frozenset()) -> None:
-        row = self.list.currentRow()
+    def _refresh_list(self, session, stale: set[int], running: set[int]) -> None:
+        row = self.list.currentRow() if self._want_row is None else self._want_row
+        self._want_row = None
         self._building = True
         try:
             self.list.clear()
@@ -284,14 +342,16 @@ class PrimitivePanel(QWidget):
 class FrameStrip(QWidget):
     """A frame slider over a strip of thumbnails; frames with strokes carry their pens' colours.
 
-    Signals: ``frame_changed(int)``.
+    Bound to a session it keeps the pens' marks; given a workspace, also the scene's photos and
+    the current one.  Signals: ``frame_changed(int)`` (the user turned to another photo).
     """
 
     frame_changed = Signal(int)
     THUMB = 112
 
-    def __init__(self, parent: QWidget | None = None):
+    def __init__(self, parent: QWidget | None = None, session=None, workspace=None):
         super().__init__(parent)
+        self.session = self.workspace = None
         self.slider = QSlider(Qt.Orientation.Horizontal, self)
         self.slider.setMinimum(0)
         self.slider.setMaximum(0)
@@ -332,6 +392,37 @@ class FrameStrip(QWidget):
         self.list.currentRowChanged.connect(self._row)
         self.prev_btn.clicked.connect(lambda: self.slider.setValue(self.slider.value() - 1))
         self.next_btn.clicked.connect(lambda: self.slider.setValue(self.slider.value() + 1))
+        if session is not None:
+            self.bind(session, workspace)
+
+    def bind(self, session, workspace=None) -> None:
+        """Mark the photos with ``session``'s strokes; follow ``workspace``'s scene and photo."""
+        self.session, self.workspace = session, workspace
+        session.events.connect(self._update_marks, types=("strokes_changed", "group_added", "group_changed",
+                                                          "group_removed", "reset"))
+        if workspace is not None:
+            workspace.events.connect(self._on_workspace, types=("scene_changed", "frame_changed"))
+        self._update_marks()
+
+    def _on_workspace(self, ev) -> None:
+        if ev.type == "frame_changed":
+            self.set_current(ev.index)
+        elif not ev.value:      # a new scene (not only a new cloud for the same photos)
+            self.set_frames(self.workspace.scene.image_names)
+            self._update_marks()
+
+    def _update_marks(self, *_event) -> None:
+        s = self.session
+        colors: dict[str, list[str]] = {}
+        for st in s.strokes:
+            g = s.groups.get(st.group)
+            if g is not None and g.color not in colors.setdefault(st.image, []):
+                colors[st.image].append(g.color)
+        self.set_marks(colors)
+
+    def thumbnail(self, name: str) -> np.ndarray | None:
+        """The thumbnail of photo ``name``, once it has arrived."""
+        return self._thumbs.get(name)
 
     def set_frames(self, names: list[str]) -> None:
         self._names = list(names)

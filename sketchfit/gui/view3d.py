@@ -7,8 +7,9 @@ Built on pyvistaqt's :class:`QtInteractor`.  Software OpenGL (llvmpipe) takes
   single-shot timer: many changes in one event-loop turn cost one render;
 - level of detail: while the camera moves, and right after a pen lift, a
   subsample of at most :data:`LOD_POINTS` points is drawn instead of the full
-  cloud; the window previews the selection on exactly those points
-  (:meth:`show_preview`) before the whole cloud's is ready;
+  cloud (chosen by :func:`sketchfit.app.lod.display_subsets`); the workspace
+  previews the selection on exactly those points (:meth:`show_preview`) before
+  the whole cloud's is ready;
 - a highlight change writes the colour array of the existing actors in place
   (``Modified()``) and renders once; the cloud is never re-uploaded for it.
 """
@@ -21,16 +22,11 @@ import time
 import numpy as np
 import pyvista as pv
 from PySide6.QtCore import QTimer, Signal
-from PySide6.QtGui import QColor
+from PySide6.QtGui import QColor, QPainter
 from PySide6.QtWidgets import QFrame, QVBoxLayout, QWidget
 from pyvistaqt import QtInteractor
 
-#: Most points drawn while the camera moves (and selected for the pen-lift preview).  40k, not
-#: 60k: on llvmpipe the LOD render took 24 ms against 41, and the preview 91 ms against 111 ms
-#: from the pen lift (benchmarks/bench_gui.py, 1M points).
-LOD_POINTS = 40_000
-#: Most points drawn at rest (bigger clouds are subsampled once, evenly).
-MAX_POINTS = 2_000_000
+from sketchfit.app.lod import LOD_POINTS, MAX_POINTS, display_subsets  # noqa: F401 - re-exported
 
 BG_TOP, BG_BOTTOM = "#30343a", "#17191c"
 FRUSTUM_COLOR, CAMERAS_COLOR = "#ffd166", "#8a9099"
@@ -209,19 +205,20 @@ class View3D(QWidget):
 
     # ------------------------------------------------------------------ the cloud
 
-    def set_scene(self, scene, rng_seed: int = 0) -> None:
-        """Show ``scene``'s cloud and cameras; resets the camera to see everything."""
+    def set_scene(self, scene, subsets: tuple | None = None) -> None:
+        """Show ``scene``'s cloud and cameras; resets the camera to see everything.
+
+        ``subsets``: the points drawn at rest and at the level of detail, as
+        :func:`~sketchfit.app.lod.display_subsets` gives them (the workspace's, so that its
+        preview selects exactly the level-of-detail points); default: chosen here the same way.
+        """
         self.plotter.clear_actors()
         self._mesh_actors.clear()
         self._closed_actor = self._cams_actor = self._frustum_actor = None
         self.scene = scene
         pts = np.asarray(scene.points, dtype=np.float32)
         n = len(pts)
-        rng = np.random.default_rng(rng_seed)
-        self._full_idx = (np.sort(rng.choice(n, MAX_POINTS, replace=False)) if n > MAX_POINTS
-                          else np.arange(n))
-        self._lod_idx = (np.sort(rng.choice(n, LOD_POINTS, replace=False)) if n > LOD_POINTS
-                         else None)
+        self._full_idx, self._lod_idx = subsets if subsets is not None else display_subsets(n)
         self._scene_rgb = np.asarray(scene.colors, dtype=np.uint8).reshape(-1, 3)
         self._base_rgb = self._scene_rgb
         self._last_highlight = (None, None)
@@ -539,6 +536,27 @@ class View3D(QWidget):
     @property
     def mesh_keys(self) -> list:
         return list(self._mesh_actors)
+
+    def grab_with(self, window):
+        """``window`` grabbed as a QImage with this view's render composited in (Qt's grab
+        leaves the OpenGL area blank); the full cloud, not the level of detail."""
+        self._refine_timer.stop()
+        self._refine()
+        img = window.grab().toImage()
+        try:
+            shot = self.screenshot()
+        except Exception:  # noqa: BLE001 - a screenshot without 3D is still useful
+            return img
+        from sketchfit.gui.canvas import qimage_from_rgb
+
+        w = self.plotter.interactor
+        pos = w.mapTo(window, w.rect().topLeft())
+        q = qimage_from_rgb(np.ascontiguousarray(shot[:, :, :3]))
+        p = QPainter(img)
+        dpr = img.devicePixelRatio()
+        p.drawImage(pos, q.scaled(int(w.width() * dpr), int(w.height() * dpr)))
+        p.end()
+        return img
 
     def screenshot(self) -> np.ndarray:
         """(h, w, 3) uint8 of the current 3D view (rendered now)."""

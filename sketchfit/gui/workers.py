@@ -1,11 +1,11 @@
-"""Background work for the GUI: nothing heavy runs on the GUI thread.
+"""Background work for the window: nothing heavy runs on the GUI thread.
 
-:class:`TaskRunner` runs a callable in a :class:`QThreadPool` and delivers its
-result (or exception) back to the GUI thread through Qt signals (queued
-connections, so slots always run on the GUI thread).  :class:`LatestOnly`
-coalesces a stream of requests (live re-selection while the artist draws):
-at most one job runs, and while it runs only the newest request is kept, so
-the view never lags behind a backlog of stale selections.
+:class:`TaskRunner` is the window's :class:`sketchfit.app.runner.Runner`: it
+runs a callable in a :class:`QThreadPool` (or, for the fitting stack, in
+process-lifetime daemon threads) and delivers its result (or exception) back
+to the GUI thread through the :class:`Task`'s Qt signals (queued connections,
+so slots always run on the GUI thread).  Coalescing a stream of requests (the
+live selection) is :class:`sketchfit.app.runner.Latest`, on top of any runner.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from typing import Any, Callable
 
 from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
 
-from sketchfit.errors import Cancelled
 from sketchfit.progress import Progress
 
 
@@ -180,55 +179,3 @@ class TaskRunner(QObject):
         while not self.heavy.idle() and time.perf_counter() < t_end:
             time.sleep(0.01)
         return ok and self.heavy.idle()
-
-
-class LatestOnly(QObject):
-    """Coalesce requests: one job at a time, only the newest waiting request kept.
-
-    ``request(key, fn, *args)`` starts at once when idle; otherwise it replaces
-    the waiting request.  ``result`` is emitted with ``(key, value, seconds)``
-    for every job that ran, ``error`` with ``(key, exception)``.
-    """
-
-    result = Signal(object, object, float)
-    error = Signal(object, object)
-    idle = Signal()
-
-    def __init__(self, runner: TaskRunner, name: str, parent: QObject | None = None):
-        super().__init__(parent)
-        self.runner, self.name = runner, name
-        self._running: Task | None = None
-        self._pending: tuple | None = None
-        self.requested = 0
-        self.ran = 0
-
-    @property
-    def busy(self) -> bool:
-        return self._running is not None or self._pending is not None
-
-    def request(self, key: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        self.requested += 1
-        self._pending = (key, fn, args, kwargs, time.perf_counter())
-        if self._running is None:
-            self._start_pending()
-
-    def clear(self) -> None:
-        """Forget the waiting request (the running one still reports)."""
-        self._pending = None
-
-    def _start_pending(self) -> None:
-        key, fn, args, kwargs, t0 = self._pending
-        self._pending = None
-        self.ran += 1
-        task = self.runner.submit(self.name, fn, *args, **kwargs)
-        self._running = task
-        task.finished.connect(lambda v, k=key, t=t0: self.result.emit(k, v, time.perf_counter() - t))
-        task.failed.connect(lambda e, tb, k=key: self.error.emit(k, e) if not isinstance(e, Cancelled) else None)
-        task.done.connect(self._on_done)
-
-    def _on_done(self) -> None:
-        self._running = None
-        if self._pending is not None:
-            self._start_pending()
-        else:
-            self.idle.emit()

@@ -71,7 +71,7 @@ def main() -> None:
     def settle():
         """Wait past the autosave delay after the last change, as an artist pausing would."""
         t = time.time()
-        wait_until(app, lambda: w.last_autosave_time is not None and w.last_autosave_time > t)
+        wait_until(app, lambda: w.workspace.last_autosave_time is not None and w.workspace.last_autosave_time > t)
         end = time.monotonic() + 2 * delay_ms / 1000
         wait_until(app, lambda: time.monotonic() > end)
 
@@ -92,8 +92,8 @@ def main() -> None:
         "primitives": [{"kind": p.kind, "groups": list(p.groups), "params": p.result.report_params(),
                         "rms": p.result.rms, "n_points": p.result.n_points}
                        for p in w.session.primitives],
-        "stale": sorted(w._stale()),
-        "autosave": str(w.last_autosave),
+        "stale": sorted(w.workspace.stale()),
+        "autosave": str(w.workspace.last_autosave),
     }
     print(json.dumps(state), flush=True)
     while True:                                               # until SIGKILL

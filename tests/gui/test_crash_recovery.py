@@ -62,6 +62,6 @@ def test_sigkill_after_save_loses_nothing(qtbot, window, scene_dir, tmp_path):
         r = p.result
         assert r is not None and r.ok and r.mesh is not None
         assert r.report_params() == want["params"] and r.rms == want["rms"] and r.n_points == want["n_points"]
-    assert sorted(w._stale()) == [0]                  # the cylinder is still marked stale
+    assert sorted(w.workspace.stale()) == [0]                  # the cylinder is still marked stale
     assert w.notice.showing and "Recovered" in w.notice.text and "2 fits as they were" in w.notice.text
     shoot(w, "30_recovered_after_sigkill")

@@ -45,7 +45,7 @@ def test_two_curve_primitive(qtbot, window, tmp_path, name, kind):
             with qtbot.waitSignal(w.selection_shown, timeout=120_000):
                 draw_mouse(w.canvas, np.asarray(st["points"], float))
             wait_idle(qtbot, w)
-        assert w.last_selection_count > 20
+        assert w.workspace.selection.count > 20
     shoot(w, f"curves_{name}_strokes")
     assert {s.group for s in w.session.strokes} == set(pens)
 

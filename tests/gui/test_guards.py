@@ -109,7 +109,7 @@ def test_other_pens_meshes_are_see_through_while_a_pen_is_worked_on(qtbot, windo
             w.fit()
         assert sig.args[0] >= 0, sig.args[1].reason
         wait_idle(qtbot, w)
-        return next(k for k, r in w._mesh_keys.items() if r is sig.args[1])
+        return next(k for k, r in w.meshes.keys.items() if r is sig.args[1])
 
     scribble("cylinder", body["params"])
     k_body = fit("cylinder")
@@ -156,7 +156,7 @@ def test_export_dialog_can_make_a_new_folder(qtbot, window, scene_dir, tmp_path)
     dlg2 = w.prompts.export_dialog(str(scene_dir / "a_file"))
     qtbot.addWidget(dlg2)
     shown = []
-    import sketchfit.gui.main_window as mw
+    import sketchfit.gui.prompts as mw
 
     orig = mw.QMessageBox.warning
     mw.QMessageBox.warning = staticmethod(lambda *a, **k: shown.append(a[2]))

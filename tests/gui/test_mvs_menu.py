@@ -69,13 +69,13 @@ def test_densify_from_the_menu_shows_the_dense_cloud(qtbot, window, mvs_scene):
     assert w.scene.dense is False
     n_sparse = len(w.scene.points)
     assert w.act_densify.isEnabled()
-    w.densify_resolution = 320
+    w.workspace.densify_resolution = 320
     fractions = []
     with qtbot.waitSignal(w.densify_done, timeout=120_000) as sig:
         w.act_densify.trigger()
         assert w.progress_bar.isVisible() and w.cancel_btn.isVisible()
         assert not w.act_densify.isEnabled()  # one densification at a time
-        w._tasks["densify"].progress_changed.connect(lambda f, m: fractions.append(f))
+        w.workspace.tasks["densify"].progress_changed.connect(lambda f, m: fractions.append(f))
     wait_idle(qtbot, w)
     result = sig.args[0]
     assert result is not None, w.prompts.errors
@@ -95,7 +95,7 @@ def test_cancelled_densify_keeps_the_old_scene(qtbot, window, mvs_scene):
     open_and_wait(qtbot, w, mvs_scene)
     old = w.scene
     old_points = np.array(old.points)
-    w.densify_resolution = 320
+    w.workspace.densify_resolution = 320
     with qtbot.waitSignal(w.densify_done, timeout=120_000) as sig:
         w.act_densify.trigger()
         w.cancel_btn.click()
@@ -116,7 +116,7 @@ def test_failed_densify_and_reconstruct_report_and_keep_the_window(qtbot, window
     w.prompts = _Recorder({"photos_dir": str(empty), "reconstruct_out_dir": str(tmp_path / "new_scene")})
     open_and_wait(qtbot, w, mvs_scene)
     old = w.scene
-    w.densify_resolution = 10  # under densify_scene's minimum: an InputError
+    w.workspace.densify_resolution = 10  # under densify_scene's minimum: an InputError
     with qtbot.waitSignal(w.densify_done, timeout=60_000) as sig:
         w.act_densify.trigger()
     wait_idle(qtbot, w)

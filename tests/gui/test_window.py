@@ -238,8 +238,8 @@ def test_title_dirty_save_and_autosave_recovery(qtbot, window, scene_dir, tmp_pa
     assert not w.isWindowModified()
     draw_mouse(w.canvas, _centre_stroke(w))
     assert w.isWindowModified()
-    qtbot.waitUntil(lambda: getattr(w, "last_autosave", None) is not None, timeout=10_000)
-    auto = w.last_autosave
+    qtbot.waitUntil(lambda: w.workspace.last_autosave is not None, timeout=10_000)
+    auto = w.workspace.last_autosave
     assert auto.is_file()
     # "Crash": a new window on the same scene offers the autosave back.
     from PySide6.QtCore import QSettings
@@ -347,15 +347,15 @@ def test_pen_lift_previews_on_the_lod_cloud_then_selects_all(qtbot, window, scen
     w.preview_shown.connect(lambda lat: shots.append(shoot(w, f"13_lod_preview_{len(shots) + 1}")))
     for st in strokes:
         w.set_frame(names.index(st["image"]))
-        qtbot.waitUntil(lambda: not w.warmer.busy, timeout=60_000)   # the frame's depth buffers
+        qtbot.waitUntil(lambda: not w.workspace.selection.warmer.busy, timeout=60_000)   # the frame's depth buffers
         w.last_preview_latency = None
         with qtbot.waitSignal(w.preview_shown, timeout=60_000):
             with qtbot.waitSignal(w.selection_shown, timeout=120_000):
                 draw_mouse(w.canvas, np.asarray(st["points"], float))
         wait_idle(qtbot, w)
         assert w.last_preview_latency is not None
-        key, preview = w.last_preview
-        full = w._sel_cache[key][2]
+        key, preview = w.workspace.selection.last_preview
+        full = w.workspace.selection.cache[key][2]
         assert full.n_selected > 100 and preview.n_selected > 10
         assert (preview.mask == full.mask[lod]).mean() >= 0.99
     assert len(shots) == len(strokes)

@@ -49,7 +49,7 @@ def test_full_workflow(qtbot, window, scene_dir, truth, tmp_path):
     _scribble_group(qtbot, w, scene_dir, "cylinder", body["params"], rng, "02_body")
     assert len(w.session.strokes) == 2
     assert {s.group for s in w.session.strokes} == {w.current_group}
-    assert w.last_selection_count > 50
+    assert w.workspace.selection.count > 50
     assert w.isWindowModified()
 
     # --- fit a cylinder (F)
@@ -154,7 +154,7 @@ def test_failed_fit_on_sky_leaves_window_working(qtbot, window, scene_dir):
     assert index == -1
     assert not w.session.primitives, "a failed fit adds nothing"
     assert "failed" in w.statusBar().currentMessage()
-    assert w.last_fit_error
+    assert w.workspace.last_fit_error
     shoot(w, "07_failed_fit")
     # Still working: undo the sky stroke, draw another.
     w.act_undo.trigger()

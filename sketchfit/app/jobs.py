@@ -1,4 +1,4 @@
-"""The work the GUI runs in worker threads: thin calls into the pipeline.
+"""The work the workspace runs through its runner: thin calls into the pipeline.
 
 Each function takes plain values (a scene, a *snapshot* session built on the
 GUI thread, indices) so the worker never reads the live session while the
