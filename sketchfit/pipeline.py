@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import Cancelled, InputError
-from sketchfit.fitting import CURVE_KINDS, KIND_GROUPS, WHOLE_SURFACE_KINDS, FitResult, fit_curves, fit_surface
+from sketchfit.fitting import FitResult, fit_curves, fit_surface
+from sketchfit.kinds import KINDS, WHOLE_SURFACE_KINDS, selection_mode
 from sketchfit.progress import Progress, report
 
 #: fewer selected points than this and a whole-surface fit is refused (10 quadric parameters, with margin)
@@ -25,27 +26,20 @@ MIN_POINTS = 10
 
 
 def selection_mode_for(session, group: int) -> str:
-    """``"region"`` when a whole-surface primitive uses the group, else the paper's ``"tube"``.
-
-    Curve groups trace edges: the tube around the stroke is what is meant.  A
-    group no primitive uses yet is treated as a surface scribble (the GUI's
-    default kind is a surface).
-    """
-    kinds = [p.kind for p in session.primitives if group in p.groups]
-    if kinds and all(k in CURVE_KINDS for k in kinds):
-        return "tube"
-    return "region"
+    """``"tube"`` when a curve kind uses the group, else ``"region"`` (:func:`sketchfit.kinds.selection_mode`)."""
+    return selection_mode(p.kind for p in session.primitives if group in p.groups)
 
 
 def select_for_group(scene, session, group: int, *, mode: str | None = None, context=None, progress=None):
     """Select the cloud points under one group's strokes.
 
+    A group a whole-surface primitive uses is refined against that primitive: the
+    selection is given the kind's fitter and distance function (it imports no fitter).
+
     Returns
     -------
     sketchfit.selection.SelectionResult
     """
-    import inspect
-
     from sketchfit.selection import select_group
 
     strokes = session.strokes_of_group(group)
@@ -53,10 +47,10 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
     kw = {"mode": mode, "progress": progress}
     if context is not None:
         kw["context"] = context
-    # The surface kind lets the selection refine itself against the primitive it is for.
     kinds = [p.kind for p in session.primitives if group in p.groups and p.kind in WHOLE_SURFACE_KINDS]
-    if kinds and "kind" in inspect.signature(select_group).parameters:
-        kw["kind"] = kinds[0]
+    if kinds:
+        spec = KINDS[kinds[0]]
+        kw.update(kind=spec.name, fit=spec.fitter, distance=spec.distance)
     return select_group(scene, strokes, **kw)
 
 
@@ -81,12 +75,12 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
     prim = session.primitives[index]
     kind = prim.kind
     where = f"primitives[{index}]"
-    if kind not in KIND_GROUPS:
+    spec = KINDS.get(kind)
+    if spec is None:
         return guards.refuse(kind, f"{where}: unknown kind {kind!r}", "Pick a kind in the kind box.")
-    if len(prim.groups) != KIND_GROUPS[kind]:
-        return guards.refuse(kind, f"{where}: {kind} takes {KIND_GROUPS[kind]} group(s), got {len(prim.groups)}",
-                             "Ellipsoid, cylinder and plane take one pen; interpolate and extrude take two, "
-                             "one per curve.")
+    if len(prim.groups) != spec.n_groups:
+        return guards.refuse(kind, f"{where}: {kind} takes {spec.n_groups} group(s) ({', '.join(spec.roles)}), "
+                                   f"got {len(prim.groups)}", _PENS_ADVICE)
     sels = []
     for g in prim.groups:
         if not session.strokes_of_group(g):
@@ -109,7 +103,7 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
     report(progress, 0.5, f"fitting {kind}")
     params = dict(prim.params or {})
     try:
-        if kind in WHOLE_SURFACE_KINDS:
+        if spec.whole_surface:
             s = sels[0]
             result = fit_surface(kind, scene.points[s.indices], s.normals, **params)
             if kind == "ellipsoid" and params.get("trim", True):
@@ -126,7 +120,7 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
             result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,
                                 **params)
     except InputError as e:  # a bad params value: only the session file sets them
-        result = guards.refuse(kind, f"{where}: {e}", guards.ADVICE_PARAMS)
+        result = guards.refuse(kind, f"{_param_field(where, e.field)}: {e.message}", guards.ADVICE_PARAMS)
     except Exception as e:  # a fitter bug must not take the session down: report it as a failed fit
         result = guards.refuse(kind, f"{where}: {type(e).__name__}: {e}",
                                "Fit again; if it fails again, save the session and report the error.")
@@ -141,6 +135,24 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
         result.reason = f"{where}: {result.reason}"
     result.extra["selections"] = [s.indices for s in sels]
     return result
+
+
+def _kind_list(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+
+
+_PENS_ADVICE = (f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 1).capitalize()} take one pen; "
+                f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 2)} take two, one per curve.")
+
+
+def _param_field(where: str, field: str | None) -> str:
+    """A fitter's ``primitives[].params.KEY`` (or ``params.KEY``) as ``primitives[i].params.KEY``."""
+    if not field:
+        return where
+    if field.startswith("primitives[]"):
+        return where + field[len("primitives[]"):]
+    return f"{where}.{field}"
 
 
 def _stroke_tracer(scene, session, groups):
@@ -325,7 +337,8 @@ def load_inputs(scene_path, session_path):
 
     scene = load_scene(scene_path)
     session = load_session(session_path)
-    validate_against_images(session, scene.image_names, session_path)
+    sizes = {v.name: (int(v.camera.width), int(v.camera.height)) for v in scene.views}
+    validate_against_images(session, scene.image_names, session_path, sizes=sizes)
     for i, p in enumerate(session.primitives):
         for g in p.groups:
             if not session.strokes_of_group(g):

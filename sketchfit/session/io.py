@@ -37,10 +37,11 @@ from typing import IO, Any, Iterable, Mapping
 
 import numpy as np
 
+from sketchfit import kinds
 from sketchfit.errors import InputError
 from sketchfit.io.atomic import atomic_path
 from sketchfit.session.model import (
-    DEFAULT_PALETTE, MAX_STROKE_WIDTH, MIN_STROKE_WIDTH, PRIMITIVE_KINDS, Group, Primitive, Session, Stroke,
+    DEFAULT_PALETTE, MAX_STROKE_WIDTH, MIN_STROKE_WIDTH, Group, Primitive, Session, Stroke,
     _COLOR_RE, _is_int, _short,
     groups_error, kind_error,
 )
@@ -56,6 +57,12 @@ FORMAT_NAME = "sketchfit-session"
 FORMAT_VERSION = 1
 
 _TOP_KEYS = ("format", "version", "strokes", "primitives", "groups")
+#: |x| or |y| of a stroke point beyond this (pixels) is refused on reading: a gigapixel panorama is
+#: 1e5 px wide, and a stroke resampled along 1e12 px would ask for terabytes.  The photo's own size
+#: is checked later (:func:`validate_against_images` with ``sizes``).
+MAX_PIXEL_COORDINATE = 1e7
+#: FORMATS.md section 2's relation kinds (fitted by a later version; checked and kept now)
+RELATION_KINDS = ("parallel", "orthogonal", "coaxial", "coplanar", "equal_radius", "same_shape")
 _STROKE_KEYS = ("image", "group", "width", "points")
 _PRIMITIVE_KEYS = ("kind", "groups", "params", "name", "visible")
 _GROUP_KEYS = ("id", "name", "color", "visible")
@@ -150,6 +157,11 @@ class _Reader:
         if bad.any():
             j = int(np.argmax(bad))
             raise self.error(f"{where}[{j}]", f"coordinates must be finite numbers, got {_short(pts[j])}")
+        far = np.abs(arr[:, :2]).max(axis=1) > MAX_PIXEL_COORDINATE
+        if far.any():
+            j = int(np.argmax(far))
+            raise self.error(f"{where}[{j}]", f"a pixel coordinate beyond {MAX_PIXEL_COORDINATE:g} "
+                                              f"(no photo is that large), got {_short(pts[j])}")
         if ncol == 2:
             return arr, None
         pr = arr[:, 2]
@@ -211,7 +223,7 @@ class _Reader:
                                     f"got {_short(p)}")
         kind = p.get("kind", _MISSING)
         if kind is _MISSING:
-            raise self.error(f"{where}.kind", f"missing; expected one of {', '.join(sorted(PRIMITIVE_KINDS))}")
+            raise self.error(f"{where}.kind", f"missing; expected one of {', '.join(sorted(kinds.KINDS))}")
         msg = kind_error(kind)
         if msg:
             raise self.error(f"{where}.kind", msg)
@@ -226,6 +238,9 @@ class _Reader:
         if not isinstance(params, dict):
             raise self.error(f"{where}.params", f'expected an object {{"key": value, ...}}, got {_short(params)}')
         self.strict_json(params, f"{where}.params")
+        bad_param = kinds.params_error(kind, params)
+        if bad_param:
+            raise self.error(f"{where}.params.{bad_param[0]}", bad_param[1])
         name = p.get("name", "")
         if not isinstance(name, str):
             raise self.error(f"{where}.name", f"expected a string, got {_short(name)}")
@@ -234,6 +249,30 @@ class _Reader:
             raise self.error(f"{where}.visible", f"expected true or false, got {_short(visible)}")
         return Primitive(kind=kind, groups=tuple(groups), params=params, name=name, visible=visible,
                          extra=self.extras(p, _PRIMITIVE_KEYS, where))
+
+    def relations(self, items: Any, n_primitives: int) -> None:
+        """Check FORMATS.md's ``relations`` (kept as they are; this version does not fit them yet)."""
+        if not isinstance(items, list):
+            raise self.error("relations", f'expected a list of {{"kind": ..., "primitives": [i, j, ...]}}, '
+                                          f"got {_short(items)}")
+        for k, rel in enumerate(items):
+            where = f"relations[{k}]"
+            if not isinstance(rel, dict):
+                raise self.error(where, f'expected {{"kind": ..., "primitives": [i, j, ...]}}, got {_short(rel)}')
+            kind = rel.get("kind", _MISSING)
+            if kind not in RELATION_KINDS:
+                raise self.error(f"{where}.kind", f"expected one of {', '.join(RELATION_KINDS)}, "
+                                                  f"got {'nothing' if kind is _MISSING else _short(kind)}")
+            idx = rel.get("primitives", _MISSING)
+            if not isinstance(idx, list) or len(idx) < 2 or not all(_is_int(i) for i in idx):
+                raise self.error(f"{where}.primitives", "expected a list of two or more primitive indices, "
+                                                        f"got {'nothing' if idx is _MISSING else _short(idx)}")
+            for j, i in enumerate(idx):
+                if not 0 <= i < n_primitives:
+                    raise self.error(f"{where}.primitives[{j}]", f"no primitive {i}: the session has "
+                                                                 f"{n_primitives} (0..{n_primitives - 1})")
+            if len(set(idx)) != len(idx):
+                raise self.error(f"{where}.primitives", f"a primitive is listed twice in {_short(idx)}")
 
     def groups(self, items: Any) -> list[Group]:
         if not isinstance(items, list):
@@ -325,6 +364,8 @@ def session_from_dict(data: Any, path: str | PathLike | None = None) -> Session:
         raise r.error("primitives", f"expected a list of primitives, got {_short(prims_data)}")
     primitives = [r.primitive(p, i) for i, p in enumerate(prims_data)]
     groups = r.groups(data.get("groups", []))
+    if "relations" in data:
+        r.relations(data["relations"], len(primitives))
     extra = r.extras(data, _TOP_KEYS, "")
     return Session(strokes, primitives, groups, path=path, extra=extra)
 
@@ -386,6 +427,8 @@ def load_session(path: str | PathLike) -> Session:
         raise InputError(shown, f"not valid JSON: {e.msg}", f"line {e.lineno} column {e.colno}") from None
     except RecursionError:
         raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels") from None
+    except ValueError as e:  # an integer of thousands of digits (Python's int_max_str_digits)
+        raise InputError(shown, f"not a usable JSON number ({str(e).split(';')[0]})") from None
     where = _too_deep(data)
     if where is not None:
         raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels (a session is a few levels deep)",
