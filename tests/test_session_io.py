@@ -490,7 +490,7 @@ def test_autosave_of_unsaved_session_goes_to_cache(tmp_path, cache):
 
 
 def test_autosave_falls_back_to_cache_when_folder_is_not_writable(tmp_path, cache, monkeypatch):
-    import sketchfit.session.io as sio
+    import sketchfit.session.autosave as sio
 
     path = tmp_path / "s.json"
     s = rich_session()

@@ -3,13 +3,14 @@
 Pure Python + numpy; views subscribe to ``session.events``.  See
 :mod:`sketchfit.session.model` (the model and its undoable commands),
 :mod:`sketchfit.session.events` (the event types) and
-:mod:`sketchfit.session.io` (the JSON file of FORMATS.md section 2, autosaves).
+:mod:`sketchfit.session.io` (the JSON file of FORMATS.md section 2) and
+:mod:`sketchfit.session.autosave` (autosaves, with the fits in :mod:`sketchfit.session.fits`).
 """
 
 from sketchfit.session.events import EVENT_TYPES, Event, EventEmitter
+from sketchfit.session.autosave import autosave_path, discard_autosave, find_autosave, load_autosave, save_autosave
 from sketchfit.session.io import (
-    FORMAT_NAME, FORMAT_VERSION, autosave_path, discard_autosave, find_autosave, load_autosave,
-    load_session, save_autosave, save_session, session_from_dict, session_to_dict,
+    FORMAT_NAME, FORMAT_VERSION, load_session, save_session, session_from_dict, session_to_dict,
     validate_against_images,
 )
 from sketchfit.session.model import (
