@@ -16,14 +16,45 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from sketchfit.closure.baseline import estimate_oriented_normals, run_baseline, run_baseline_cli
 from sketchfit.closure.colour import bilinear, colour_mesh
-from sketchfit.closure.poisson import (DEFAULT_DEPTH, DEFAULT_EDGE_FACTOR, DEFAULT_N_SAMPLES, DEFAULT_POINT_WEIGHT,
-                                       DEFAULT_SAMPLES_PER_NODE, ClosureResult, PoissonOutput, close_primitives,
-                                       drop_interior_components, fill_enclosed_holes, poisson_reconstruct,
-                                       sample_primitives, trim_by_density, trim_long_edges, trim_unsupported,
-                                       winding_number)
+from sketchfit.closure.poisson import (
+    DEFAULT_DEPTH,
+    DEFAULT_EDGE_FACTOR,
+    DEFAULT_N_SAMPLES,
+    DEFAULT_POINT_WEIGHT,
+    DEFAULT_SAMPLES_PER_NODE,
+    ClosureResult,
+    PoissonOutput,
+    close_primitives,
+    drop_interior_components,
+    fill_enclosed_holes,
+    poisson_reconstruct,
+    sample_primitives,
+    trim_by_density,
+    trim_long_edges,
+    trim_unsupported,
+    winding_number,
+)
 
-__all__ = ["close_primitives", "poisson_reconstruct", "trim_long_edges", "trim_by_density", "sample_primitives",
-           "trim_unsupported", "fill_enclosed_holes", "drop_interior_components", "winding_number",
-           "colour_mesh", "bilinear", "run_baseline", "run_baseline_cli", "estimate_oriented_normals",
-           "ClosureResult", "PoissonOutput", "DEFAULT_DEPTH", "DEFAULT_POINT_WEIGHT", "DEFAULT_SAMPLES_PER_NODE",
-           "DEFAULT_EDGE_FACTOR", "DEFAULT_N_SAMPLES"]
+__all__ = [
+    "close_primitives",
+    "poisson_reconstruct",
+    "trim_long_edges",
+    "trim_by_density",
+    "sample_primitives",
+    "trim_unsupported",
+    "fill_enclosed_holes",
+    "drop_interior_components",
+    "winding_number",
+    "colour_mesh",
+    "bilinear",
+    "run_baseline",
+    "run_baseline_cli",
+    "estimate_oriented_normals",
+    "ClosureResult",
+    "PoissonOutput",
+    "DEFAULT_DEPTH",
+    "DEFAULT_POINT_WEIGHT",
+    "DEFAULT_SAMPLES_PER_NODE",
+    "DEFAULT_EDGE_FACTOR",
+    "DEFAULT_N_SAMPLES",
+]

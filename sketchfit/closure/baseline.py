@@ -23,14 +23,21 @@ from pathlib import Path
 
 import numpy as np
 
+from sketchfit.closure.poisson import (
+    DEFAULT_DEPTH,
+    DEFAULT_EDGE_FACTOR,
+    DEFAULT_POINT_WEIGHT,
+    DEFAULT_SAMPLES_PER_NODE,
+    poisson_reconstruct,
+    trim_long_edges,
+)
 from sketchfit.errors import InputError
 from sketchfit.progress import Progress, report
-from sketchfit.closure.poisson import (DEFAULT_DEPTH, DEFAULT_EDGE_FACTOR, DEFAULT_POINT_WEIGHT,
-                                       DEFAULT_SAMPLES_PER_NODE, poisson_reconstruct, trim_long_edges)
 
 
-def estimate_oriented_normals(points: np.ndarray, views, k: int = 16, *, occlusion: bool = True,
-                              progress: Progress | None = None) -> np.ndarray:
+def estimate_oriented_normals(
+    points: np.ndarray, views, k: int = 16, *, occlusion: bool = True, progress: Progress | None = None
+) -> np.ndarray:
     """PCA normals oriented towards a camera that sees each point.
 
     Parameters
@@ -66,10 +73,19 @@ def estimate_oriented_normals(points: np.ndarray, views, k: int = 16, *, occlusi
     return out
 
 
-def run_baseline(scene, *, depth: int = DEFAULT_DEPTH, point_weight: float = DEFAULT_POINT_WEIGHT,
-                 samples_per_node: float = DEFAULT_SAMPLES_PER_NODE, edge_factor: float | None = DEFAULT_EDGE_FACTOR,
-                 k: int = 16, colour: bool = True, threads: int = 1, cancellable: bool = False,
-                 progress: Progress | None = None):
+def run_baseline(
+    scene,
+    *,
+    depth: int = DEFAULT_DEPTH,
+    point_weight: float = DEFAULT_POINT_WEIGHT,
+    samples_per_node: float = DEFAULT_SAMPLES_PER_NODE,
+    edge_factor: float | None = DEFAULT_EDGE_FACTOR,
+    k: int = 16,
+    colour: bool = True,
+    threads: int = 1,
+    cancellable: bool = False,
+    progress: Progress | None = None,
+):
     """The autonomous pipeline on the scene's cloud (see the module docstring).
 
     Parameters
@@ -104,9 +120,16 @@ def run_baseline(scene, *, depth: int = DEFAULT_DEPTH, point_weight: float = DEF
     sub = progress.sub if progress is not None else (lambda a, b: None)
     normals = estimate_oriented_normals(pts, scene.views, k=k, progress=sub(0.0, 0.2))
     try:
-        out = poisson_reconstruct(pts, normals, depth=depth, point_weight=point_weight,
-                                  samples_per_node=samples_per_node, threads=threads,
-                                  cancellable=cancellable, progress=sub(0.2, 0.8))
+        out = poisson_reconstruct(
+            pts,
+            normals,
+            depth=depth,
+            point_weight=point_weight,
+            samples_per_node=samples_per_node,
+            threads=threads,
+            cancellable=cancellable,
+            progress=sub(0.2, 0.8),
+        )
     except (ValueError, RuntimeError) as e:
         raise InputError(root, f"Poisson reconstruction failed: {e}") from None
     mesh = out.mesh
@@ -144,7 +167,7 @@ def run_baseline_cli(args) -> int:
     from sketchfit.scene import load_scene
 
     depth = DEFAULT_DEPTH if getattr(args, "depth", None) is None else int(args.depth)
-    if not 1 <= depth <= 12:   # as sketchfit.closure.poisson.MIN_DEPTH, MAX_DEPTH
+    if not 1 <= depth <= 12:  # as sketchfit.closure.poisson.MIN_DEPTH, MAX_DEPTH
         raise InputError(None, f"must be an integer from 1 to 12, got {depth}", "--depth")
     # Before any work: DIR a file, its parent a file, a read-only or full disk, another run's lock.
     # DIR/poisson.ply is replaced; other files in DIR are left alone (a merge, not a whole-folder swap).
@@ -161,6 +184,7 @@ def run_baseline_cli(args) -> int:
         try:
             write_mesh_ply(out.tmp / "poisson.ply", mesh, colours)
         except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output
-            raise InputError(args.out, f"cannot write poisson.ply: {e.strerror or e}; nothing was changed there",
-                             "--out") from None
+            raise InputError(
+                args.out, f"cannot write poisson.ply: {e.strerror or e}; nothing was changed there", "--out"
+            ) from None
     return 0

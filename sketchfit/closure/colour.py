@@ -66,8 +66,7 @@ class _MeshOcclusion:
         import trimesh
 
         self.centre = np.asarray(mesh.vertices, np.float64).mean(axis=0)
-        m = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64) - self.centre, np.asarray(mesh.faces),
-                            process=False)
+        m = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64) - self.centre, np.asarray(mesh.faces), process=False)
         try:
             from trimesh.ray.ray_pyembree import RayMeshIntersector
 
@@ -118,10 +117,21 @@ def view_weights(view, points: np.ndarray, normals: np.ndarray | None, min_cos: 
     return pr.pixels, w, cos
 
 
-def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, mode: str = "blend",
-                max_views: int | None = None, min_cos: float = 0.1, outlier: float = 30.0,
-                occlusion: bool = True, progress: Progress | None = None, points: np.ndarray | None = None,
-                return_seen: bool = False, fill_unseen: bool = True):
+def colour_mesh(
+    mesh_or_vertices,
+    scene,
+    *,
+    normals: np.ndarray | None = None,
+    mode: str = "blend",
+    max_views: int | None = None,
+    min_cos: float = 0.1,
+    outlier: float = 30.0,
+    occlusion: bool = True,
+    progress: Progress | None = None,
+    points: np.ndarray | None = None,
+    return_seen: bool = False,
+    fill_unseen: bool = True,
+):
     """Per-vertex colours from the photos that see each vertex.
 
     Parameters
@@ -231,7 +241,7 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
     elif seen.any():
         import warnings
 
-        s = samples[seen]                     # (m, K, 3), NaN where not sampled
+        s = samples[seen]  # (m, K, 3), NaN where not sampled
         w = np.where(np.isnan(s[..., 0]), 0.0, bw[seen])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: vertices seen once
@@ -254,10 +264,12 @@ def colour_mesh(mesh_or_vertices, scene, *, normals: np.ndarray | None = None, m
 
         e = np.asarray(mesh_or_vertices.edges_unique)
         length = np.linalg.norm(pts[e[:, 0]] - pts[e[:, 1]], axis=1)
-        graph = coo_matrix((np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                           shape=(n, n)).tocsr()
-        _, _, source = dijkstra(graph, directed=False, indices=np.flatnonzero(seen), min_only=True,
-                                return_predecessors=True)
+        graph = coo_matrix(
+            (np.r_[length, length], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)
+        ).tocsr()
+        _, _, source = dijkstra(
+            graph, directed=False, indices=np.flatnonzero(seen), min_only=True, return_predecessors=True
+        )
         reached = unseen & (source >= 0)
         out[reached] = out[source[reached]]
         unseen = unseen & ~reached

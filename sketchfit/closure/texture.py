@@ -54,9 +54,19 @@ import numpy as np
 from sketchfit.errors import InputError
 from sketchfit.progress import Progress, SubProgress, report
 
-__all__ = ["Atlas", "atlas", "rasterise", "bake_texture", "export_textured", "sample_texture", "render_textured",
-           "DEFAULT_TEXTURE_SIZE", "DEFAULT_PADDING", "DEFAULT_CHART_AREA",
-           "DEFAULT_PIECE_FACES"]
+__all__ = [
+    "Atlas",
+    "atlas",
+    "rasterise",
+    "bake_texture",
+    "export_textured",
+    "sample_texture",
+    "render_textured",
+    "DEFAULT_TEXTURE_SIZE",
+    "DEFAULT_PADDING",
+    "DEFAULT_CHART_AREA",
+    "DEFAULT_PIECE_FACES",
+]
 
 DEFAULT_TEXTURE_SIZE = 2048
 DEFAULT_PADDING = 4
@@ -64,7 +74,7 @@ DEFAULT_PADDING = 4
 # 2-core machine, CPU s): 47k faces 0.8 s, 192k faces 3.1 s with 762 charts and 71 % of the image used; without
 # the cap 28 s and 270 s.
 DEFAULT_CHART_AREA = 1e-3
-CHART_CAP_FACES = 8000          # below this xatlas's uncapped charts take under a second
+CHART_CAP_FACES = 8000  # below this xatlas's uncapped charts take under a second
 # Pieces given to xatlas as separate meshes: the 792k-face postbox mesh took 30 s in one piece, 8.7 s in 16.
 DEFAULT_PIECE_FACES = 50_000
 # Texels whose centre is this close (in texels) to a triangle are covered by it: half a texel's diagonal plus a
@@ -147,9 +157,16 @@ def _split_faces(centres: np.ndarray, ids: np.ndarray, max_faces: int) -> list:
     return _split_faces(centres, o[:h], max_faces) + _split_faces(centres, o[h:], max_faces)
 
 
-def atlas(mesh, *, texture_size: int = DEFAULT_TEXTURE_SIZE, padding: int = DEFAULT_PADDING,
-          resolution: int | None = None, chart_area: float | str | None = "auto",
-          max_piece_faces: int = DEFAULT_PIECE_FACES, progress: Progress | None = None) -> Atlas:
+def atlas(
+    mesh,
+    *,
+    texture_size: int = DEFAULT_TEXTURE_SIZE,
+    padding: int = DEFAULT_PADDING,
+    resolution: int | None = None,
+    chart_area: float | str | None = "auto",
+    max_piece_faces: int = DEFAULT_PIECE_FACES,
+    progress: Progress | None = None,
+) -> Atlas:
     """A UV atlas of ``mesh`` with xatlas, packed into one square texture.
 
     Parameters
@@ -183,8 +200,9 @@ def atlas(mesh, *, texture_size: int = DEFAULT_TEXTURE_SIZE, padding: int = DEFA
         Empty mesh, zero area, non-finite vertices, or a bad size.
     """
     if int(texture_size) < 8 or int(padding) < 0:
-        raise InputError(None, f"texture_size must be >= 8 and padding >= 0, got {texture_size}, {padding}",
-                         field="texture_size")
+        raise InputError(
+            None, f"texture_size must be >= 8 and padding >= 0, got {texture_size}, {padding}", field="texture_size"
+        )
     try:
         import xatlas
     except ImportError:  # pragma: no cover - xatlas is a dependency
@@ -221,8 +239,9 @@ def atlas(mesh, *, texture_size: int = DEFAULT_TEXTURE_SIZE, padding: int = DEFA
     a.generate(co, po)
     dt = time.perf_counter() - t0
     if a.atlas_count != 1:
-        raise InputError(None, f"xatlas made {a.atlas_count} atlas pages, expected 1 (try a larger texture_size)",
-                         field="mesh")
+        raise InputError(
+            None, f"xatlas made {a.atlas_count} atlas pages, expected 1 (try a larger texture_size)", field="mesh"
+        )
     vmaps, uvs, faces = [], [], np.zeros((len(f), 3), np.int64)
     k = 0
     for i, (ids, u) in enumerate(zip(pieces, used)):
@@ -244,15 +263,27 @@ def atlas(mesh, *, texture_size: int = DEFAULT_TEXTURE_SIZE, padding: int = DEFA
     uv = uv * np.array([w, h], np.float64) * (s / T)
     uv = np.clip(np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]), 0.0, 1.0)
     report(progress, 1.0, f"atlas: {a.chart_count} charts in {dt:.1f} s")
-    return Atlas(vertices=v[vmap], faces=faces, uv=uv, vmapping=vmap, texture_size=T,
-                 padding_texels=float(po.padding * s), n_charts=int(a.chart_count),
-                 utilization=float(a.utilization) * (w * h * s * s) / (T * T), time_s=dt,
-                 stats={"xatlas_size": [w, h], "xatlas_padding": int(po.padding), "scale": s,
-                        "pieces": len(pieces), "chart_area": chart_area})
+    return Atlas(
+        vertices=v[vmap],
+        faces=faces,
+        uv=uv,
+        vmapping=vmap,
+        texture_size=T,
+        padding_texels=float(po.padding * s),
+        n_charts=int(a.chart_count),
+        utilization=float(a.utilization) * (w * h * s * s) / (T * T),
+        time_s=dt,
+        stats={
+            "xatlas_size": [w, h],
+            "xatlas_padding": int(po.padding),
+            "scale": s,
+            "pieces": len(pieces),
+            "chart_area": chart_area,
+        },
+    )
 
 
-def rasterise(texel_xy: np.ndarray, faces: np.ndarray, size: int, *, tolerance: float = 0.0,
-              chunk: int = 4_000_000):
+def rasterise(texel_xy: np.ndarray, faces: np.ndarray, size: int, *, tolerance: float = 0.0, chunk: int = 4_000_000):
     """Which triangle covers each texel of a ``size`` x ``size`` image, with barycentrics.
 
     Parameters
@@ -288,11 +319,12 @@ def rasterise(texel_xy: np.ndarray, faces: np.ndarray, size: int, *, tolerance: 
         return face_img.reshape(size, size), bary_img.reshape(size, size, 3), count.reshape(size, size)
     p0, p1, p2 = xy[F[:, 0]], xy[F[:, 1]], xy[F[:, 2]]
     e1, e2 = p1 - p0, p2 - p0
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]          # twice the signed area
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the signed area
     ok = np.abs(det) > 1e-12
     # Edge lengths opposite each vertex: lambda_i * height_i is the signed distance to edge i.
-    L = np.stack([np.linalg.norm(p2 - p1, axis=1), np.linalg.norm(p2 - p0, axis=1),
-                  np.linalg.norm(p1 - p0, axis=1)], axis=1)
+    L = np.stack(
+        [np.linalg.norm(p2 - p1, axis=1), np.linalg.norm(p2 - p0, axis=1), np.linalg.norm(p1 - p0, axis=1)], axis=1
+    )
     height = np.abs(det)[:, None] / np.maximum(L, 1e-300)
     # Texel columns j with centre j + 0.5 in [min - tolerance, max + tolerance] (rows alike).
     lo = np.ceil(np.minimum(np.minimum(p0, p1), p2) - 0.5 - tolerance).astype(np.int64)
@@ -322,7 +354,7 @@ def rasterise(texel_xy: np.ndarray, faces: np.ndarray, size: int, *, tolerance: 
         l1 = (px * e2[cf, 1] - py * e2[cf, 0]) / d
         l2 = (e1[cf, 0] * py - e1[cf, 1] * px) / d
         lam = np.stack([1.0 - l1 - l2, l1, l2], axis=1)
-        depth = (lam * height[cf]).min(axis=1)                  # signed distance inside, texels
+        depth = (lam * height[cf]).min(axis=1)  # signed distance inside, texels
         keep = depth >= -tolerance - 1e-9
         if not keep.any():
             continue
@@ -374,10 +406,22 @@ def _dilate(image: np.ndarray, mask: np.ndarray, padding: int) -> np.ndarray:
     return out
 
 
-def bake_texture(mesh, atlas_: Atlas, scene, *, mode: str = "blend", padding: int | None = None,
-                 vertex_colours: np.ndarray | None = None, max_views: int | None = None, min_cos: float = 0.1,
-                 outlier: float = 30.0, occlusion: bool = True, chunk: int = 1_000_000,
-                 progress: Progress | None = None, return_coverage: bool = False):
+def bake_texture(
+    mesh,
+    atlas_: Atlas,
+    scene,
+    *,
+    mode: str = "blend",
+    padding: int | None = None,
+    vertex_colours: np.ndarray | None = None,
+    max_views: int | None = None,
+    min_cos: float = 0.1,
+    outlier: float = 30.0,
+    occlusion: bool = True,
+    chunk: int = 1_000_000,
+    progress: Progress | None = None,
+    return_coverage: bool = False,
+):
     """Bake the photos into the atlas's texture image.
 
     Parameters
@@ -422,7 +466,7 @@ def bake_texture(mesh, atlas_: Atlas, scene, *, mode: str = "blend", padding: in
     ti = np.flatnonzero(mask.ravel())
     fi = face_img.ravel()[ti]
     lam = bary_img.reshape(-1, 3)[ti].astype(np.float64)
-    corner = atlas_.vmapping[atlas_.faces[fi]]             # (t, 3) input vertex of each corner
+    corner = atlas_.vmapping[atlas_.faces[fi]]  # (t, 3) input vertex of each corner
     pts = np.einsum("tk,tkc->tc", lam, v[corner])
     vn = _vertex_normals(mesh, v, f)
     nrm = np.einsum("tk,tkc->tc", lam, vn[corner])
@@ -439,16 +483,30 @@ def bake_texture(mesh, atlas_: Atlas, scene, *, mode: str = "blend", padding: in
     n_chunks = max(1, -(-len(ti) // int(chunk)))
     for c in range(n_chunks):
         sl = slice(c * int(chunk), min((c + 1) * int(chunk), len(ti)))
-        sub = SubProgress(progress, 0.05 + 0.85 * c / n_chunks, 0.05 + 0.85 * (c + 1) / n_chunks) \
-            if progress is not None else None
-        col[sl], seen[sl] = colour_mesh(mesh, scene, points=pts[sl], normals=nrm[sl], mode=mode,
-                                        max_views=max_views, min_cos=min_cos, outlier=outlier,
-                                        occlusion=occlusion, progress=sub, return_seen=True,
-                                        fill_unseen=False)
+        sub = (
+            SubProgress(progress, 0.05 + 0.85 * c / n_chunks, 0.05 + 0.85 * (c + 1) / n_chunks)
+            if progress is not None
+            else None
+        )
+        col[sl], seen[sl] = colour_mesh(
+            mesh,
+            scene,
+            points=pts[sl],
+            normals=nrm[sl],
+            mode=mode,
+            max_views=max_views,
+            min_cos=min_cos,
+            outlier=outlier,
+            occlusion=occlusion,
+            progress=sub,
+            return_seen=True,
+            fill_unseen=False,
+        )
     if (~seen).any():
         if vertex_colours is None:
-            vertex_colours = colour_mesh(mesh, scene, mode=mode, max_views=max_views, min_cos=min_cos,
-                                         outlier=outlier, occlusion=occlusion)
+            vertex_colours = colour_mesh(
+                mesh, scene, mode=mode, max_views=max_views, min_cos=min_cos, outlier=outlier, occlusion=occlusion
+            )
         vc = np.asarray(vertex_colours, np.float64)[:, :3]
         un = ~seen
         col[un] = np.clip(np.rint(np.einsum("tk,tkc->tc", lam[un], vc[corner[un]])), 0, 255).astype(np.uint8)
@@ -511,8 +569,9 @@ def render_textured(view, atlas_: Atlas, image: np.ndarray, background=(255, 255
     W, H = int(view.camera.width), int(view.camera.height)
     jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     o, d = view.rays(np.column_stack([jj.ravel(), ii.ravel()]))
-    tri, idx, loc = RayMeshIntersector(m).intersects_id(np.broadcast_to(o - centre, d.shape).copy(), d,
-                                                        multiple_hits=False, return_locations=True)
+    tri, idx, loc = RayMeshIntersector(m).intersects_id(
+        np.broadcast_to(o - centre, d.shape).copy(), d, multiple_hits=False, return_locations=True
+    )
     out = np.empty((H * W, 3), np.uint8)
     out[:] = background
     if len(idx):
@@ -540,15 +599,25 @@ def _obj_text(mesh_v, mesh_n, atlas_: Atlas, mtl_name: str) -> str:
     parts.append(("v %.7g %.7g %.7g\n" * len(mesh_v)) % tuple(mesh_v.ravel()))
     parts.append(("vt %.7f %.7f\n" * len(atlas_.uv)) % tuple(atlas_.uv.ravel()))
     parts.append(("vn %.5f %.5f %.5f\n" * len(mesh_n)) % tuple(mesh_n.ravel()))
-    tri = np.stack([fv, ft, fv], axis=2).reshape(-1, 9)     # per face: v/vt/vn x 3 corners
+    tri = np.stack([fv, ft, fv], axis=2).reshape(-1, 9)  # per face: v/vt/vn x 3 corners
     parts.append(("f %d/%d/%d %d/%d/%d %d/%d/%d\n" * len(tri)) % tuple(tri.ravel()))
     return "".join(parts)
 
 
-def export_textured(path: str | PathLike, mesh, scene=None, *, texture_size: int = DEFAULT_TEXTURE_SIZE,
-                    padding: int = DEFAULT_PADDING, mode: str = "blend", chart_area: float | str | None = "auto",
-                    vertex_colours: np.ndarray | None = None, atlas_: Atlas | None = None,
-                    texture: np.ndarray | None = None, progress: Progress | None = None) -> list[Path]:
+def export_textured(
+    path: str | PathLike,
+    mesh,
+    scene=None,
+    *,
+    texture_size: int = DEFAULT_TEXTURE_SIZE,
+    padding: int = DEFAULT_PADDING,
+    mode: str = "blend",
+    chart_area: float | str | None = "auto",
+    vertex_colours: np.ndarray | None = None,
+    atlas_: Atlas | None = None,
+    texture: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> list[Path]:
     """Write ``mesh`` with a texture baked from the photos; the format from the suffix.
 
     - ``name.obj``: writes ``name.obj`` (v, vt, vn, f v/vt/vn), ``name.mtl`` (``map_Kd name.png``) and
@@ -586,8 +655,11 @@ def export_textured(path: str | PathLike, mesh, scene=None, *, texture_size: int
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".obj", ".glb"):
-        raise InputError(path, f"unknown textured-mesh format {path.suffix or '(no suffix)'!r}: "
-                               "expected .obj (with .mtl and .png) or .glb")
+        raise InputError(
+            path,
+            f"unknown textured-mesh format {path.suffix or '(no suffix)'!r}: "
+            "expected .obj (with .mtl and .png) or .glb",
+        )
     if not path.parent.is_dir():
         raise InputError(path, "the output folder does not exist")
     try:
@@ -598,15 +670,27 @@ def export_textured(path: str | PathLike, mesh, scene=None, *, texture_size: int
         raise ValueError("texture= needs the atlas_ it was baked for")
     if atlas_ is None:
         try:
-            atlas_ = atlas(mesh, texture_size=texture_size, padding=padding, chart_area=chart_area,
-                           progress=progress.sub(0.0, 0.3) if progress is not None else None)
+            atlas_ = atlas(
+                mesh,
+                texture_size=texture_size,
+                padding=padding,
+                chart_area=chart_area,
+                progress=progress.sub(0.0, 0.3) if progress is not None else None,
+            )
         except InputError as e:
             raise InputError(path, e.message, e.field) from None
     if texture is None:
         if scene is None:
             raise ValueError("export_textured needs the scene (photos) to bake the texture")
-        texture = bake_texture(mesh, atlas_, scene, mode=mode, padding=padding, vertex_colours=vertex_colours,
-                               progress=progress.sub(0.3, 0.9) if progress is not None else None)
+        texture = bake_texture(
+            mesh,
+            atlas_,
+            scene,
+            mode=mode,
+            padding=padding,
+            vertex_colours=vertex_colours,
+            progress=progress.sub(0.3, 0.9) if progress is not None else None,
+        )
     texture = np.ascontiguousarray(np.asarray(texture, np.uint8)[:, :, :3])
     report(progress, 0.9, f"texture: writing {path.name}")
     vn = _vertex_normals(mesh, v, f)
@@ -619,8 +703,11 @@ def export_textured(path: str | PathLike, mesh, scene=None, *, texture_size: int
             mtl, png = path.with_suffix(".mtl"), path.with_suffix(".png")
             t_obj, t_mtl, t_png = (stack.enter_context(atomic_path(p)) for p in (path, mtl, png))
             t_obj.write_text(_obj_text(v, vn, atlas_, mtl.name), encoding="utf-8")
-            t_mtl.write_text("# sketchfit\nnewmtl material0\nKa 1.000 1.000 1.000\nKd 1.000 1.000 1.000\n"
-                             f"Ks 0.000 0.000 0.000\nd 1.0\nillum 1\nmap_Kd {png.name}\n", encoding="utf-8")
+            t_mtl.write_text(
+                "# sketchfit\nnewmtl material0\nKa 1.000 1.000 1.000\nKd 1.000 1.000 1.000\n"
+                f"Ks 0.000 0.000 0.000\nd 1.0\nillum 1\nmap_Kd {png.name}\n",
+                encoding="utf-8",
+            )
             t_png.write_bytes(_png_bytes(texture))
             written = [path, mtl, png]
         else:
@@ -644,6 +731,11 @@ def _glb_bytes(atlas_: Atlas, normals: np.ndarray, texture: np.ndarray) -> bytes
     img = Image.open(io.BytesIO(_png_bytes(texture)))
     img.load()
     mat = PBRMaterial(baseColorTexture=img, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=False)
-    m = trimesh.Trimesh(atlas_.vertices, atlas_.faces, vertex_normals=normals,
-                        visual=TextureVisuals(uv=atlas_.uv, material=mat), process=False)
+    m = trimesh.Trimesh(
+        atlas_.vertices,
+        atlas_.faces,
+        vertex_normals=normals,
+        visual=TextureVisuals(uv=atlas_.uv, material=mat),
+        process=False,
+    )
     return m.export(file_type="glb")
