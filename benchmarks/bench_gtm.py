@@ -76,7 +76,7 @@ def ugtm_fit(points, n_nodes=51, n_rbf=10, s=0.3, regul=0.1, n_iter=100):
     mat_y = core.createYMatrixInit(data, mat_w, phi)
     beta_inv = core.evalBetaInv(mat_y, pca.explained_variance_[2])
     mat_d = core.createDistanceMatrix(mat_y, data)
-    for _ in range(n_iter):                       # ugtm_gtm.optimize, without its early stop
+    for _ in range(n_iter):  # ugtm_gtm.optimize, without its early stop
         mat_p = core.createPMatrix(mat_d, beta_inv, 3)
         mat_r = core.createRMatrix(mat_p)
         mat_g = core.createGMatrix(mat_r)
@@ -102,11 +102,15 @@ def main(argv=None):
     n = 500 if args.quick else 2000
     n_big = 10_000 if args.quick else 50_000
     seeds = [0] if args.quick else [0, 1]
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {n} points per curve, "
-          f"noise 2 % of the length, 100 EM iterations, 51 latent points")
-    head = (f"{'curve':14s} {'outl':>4s} {'seed':>4s} | {'loglik/pt ugtm':>14s} {'ours':>8s} | "
-            f"{'RMS% ugtm':>9s} {'ours':>6s} {'robust':>6s} | {'end% ugtm':>9s} {'ours':>6s} {'robust':>6s} | "
-            f"{'t ugtm':>7s} {'t ours':>7s} {'ratio':>6s}")
+    print(
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {n} points per curve, "
+        f"noise 2 % of the length, 100 EM iterations, 51 latent points"
+    )
+    head = (
+        f"{'curve':14s} {'outl':>4s} {'seed':>4s} | {'loglik/pt ugtm':>14s} {'ours':>8s} | "
+        f"{'RMS% ugtm':>9s} {'ours':>6s} {'robust':>6s} | {'end% ugtm':>9s} {'ours':>6s} {'robust':>6s} | "
+        f"{'t ugtm':>7s} {'t ours':>7s} {'ratio':>6s}"
+    )
     print(head)
     print("-" * len(head))
     for outliers in (0.0, 0.05):
@@ -119,13 +123,16 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 ours = fit_gtm(pts, outlier_fraction=0.0, init="pca", tol=0, max_iter=100, trim_threshold=0)
                 t_o = time.perf_counter() - t0
-                ll_o = log_likelihood(pts, ours.centres, ours.sigma2) / len(pts)
+                ll_o = log_likelihood(pts, ours.centres, ours.beta_inv) / len(pts)
                 e_o = curve_errors(ours.curve, true, length)
                 robust = fit_gtm(pts)
                 e_r = curve_errors(robust.curve, true, length)
-                print(f"{name:14s} {outliers:4.2f} {seed:4d} | {ll_u:14.3f} {ll_o:8.3f} | "
-                      f"{e_u[0]:9.2f} {e_o[0]:6.2f} {e_r[0]:6.2f} | {e_u[1]:9.1f} {e_o[1]:6.1f} {e_r[1]:6.1f} | "
-                      f"{t_u:6.3f}s {t_o:6.3f}s {t_u / t_o:5.1f}x", flush=True)
+                print(
+                    f"{name:14s} {outliers:4.2f} {seed:4d} | {ll_u:14.3f} {ll_o:8.3f} | "
+                    f"{e_u[0]:9.2f} {e_o[0]:6.2f} {e_r[0]:6.2f} | {e_u[1]:9.1f} {e_o[1]:6.1f} {e_r[1]:6.1f} | "
+                    f"{t_u:6.3f}s {t_o:6.3f}s {t_u / t_o:5.1f}x",
+                    flush=True,
+                )
 
     print(f"\n{n_big} points, D = 50, 100 EM iterations (arc 270, 5 % outliers); target (issue 5): < 1 s")
     pts, true, length = make("arc 270", n_big, 0, 0.05)
@@ -134,11 +141,13 @@ def main(argv=None):
     time.sleep(1.0)
     rows = []
     n_runs = 1 if args.quick else 3
-    for label, kw in [("ours, 1 start, 2 threads", {"init": "pca"}),
-                      ("ours, 1 start, 1 thread", {"init": "pca", "threads": 1}),
-                      ("ours, default (2 starts)", {})]:
+    for label, kw in [
+        ("ours, 1 start, 2 threads", {"init": "pca"}),
+        ("ours, 1 start, 1 thread", {"init": "pca", "threads": 1}),
+        ("ours, default (2 starts)", {}),
+    ]:
         best = None
-        for _ in range(n_runs):                                  # best of 3: the machine is shared
+        for _ in range(n_runs):  # best of 3: the machine is shared
             w0, c0 = time.perf_counter(), time.process_time()
             fit = fit_gtm(pts, tol=0, max_iter=100, **kw)
             run = (time.perf_counter() - w0, time.process_time() - c0)
@@ -147,11 +156,15 @@ def main(argv=None):
     _, _, t_u = ugtm_fit(pts)
     # The reference's CPU time is this thread's alone (the exp is single-threaded).
     ref_wall, ref_cpu = _reference_exp(n_big)
-    print(f"  reference: one float64 exp of a (51, {n_big}) array: {1e3 * ref_wall:.1f} ms wall, "
-          f"{1e3 * ref_cpu:.1f} ms CPU (median of 5)")
+    print(
+        f"  reference: one float64 exp of a (51, {n_big}) array: {1e3 * ref_wall:.1f} ms wall, "
+        f"{1e3 * ref_cpu:.1f} ms CPU (median of 5)"
+    )
     print(f"  ugtm (ugtm_core EM)          {t_u:7.3f} s")
-    print(f"  {'':28s} {'wall':>7s}   {'CPU':>7s}  {'CPU/ref':>7s}  {'dense CPU/ref':>13s}  {'banded CPU/ref':>14s}"
-          f"  {'vs banded':>9s}")
+    print(
+        f"  {'':28s} {'wall':>7s}   {'CPU':>7s}  {'CPU/ref':>7s}  {'dense CPU/ref':>13s}  {'banded CPU/ref':>14s}"
+        f"  {'vs banded':>9s}"
+    )
     for label, t, c, it in rows:
         now = c / ref_cpu
         extra = ""
@@ -160,21 +173,28 @@ def main(argv=None):
             extra += f"  {before:13.0f}" if before else f"  {'-':>13s}"
         banded = BANDED_CPU_IN_REF.get(label) if n_big == 50_000 else None
         extra += f"  {banded / now:8.1f}x" if banded else f"  {'-':>9s}"
-        print(f"  {label:28s} {t:6.3f}s   {c:6.3f}s  {now:7.0f}{extra}   ugtm / ours (wall) = {t_u / t:5.1f}x  "
-              f"({it} iterations)")
-    print("  'dense' = the E-step of commit 06e45cc (dense float64 exp); 'banded' = the banded E-step before the\n"
-          "  speed work of issue 5 (numpy exp, float32 far rows, fixed thread split); both as CPU time in units of\n"
-          "  the reference exp, measured on this machine.  CPU time is the process total (both threads), so with\n"
-          "  2 threads it exceeds the wall time when both cores are free.  Our rows: best wall of "
-          f"{n_runs} run(s).\n"
-          "  Target (issue 5): 1 start, 2 threads under 1 s wall on an idle machine.")
+        print(
+            f"  {label:28s} {t:6.3f}s   {c:6.3f}s  {now:7.0f}{extra}   ugtm / ours (wall) = {t_u / t:5.1f}x  "
+            f"({it} iterations)"
+        )
+    print(
+        "  'dense' = the E-step of commit 06e45cc (dense float64 exp); 'banded' = the banded E-step before the\n"
+        "  speed work of issue 5 (numpy exp, float32 far rows, fixed thread split); both as CPU time in units of\n"
+        "  the reference exp, measured on this machine.  CPU time is the process total (both threads), so with\n"
+        "  2 threads it exceeds the wall time when both cores are free.  Our rows: best wall of "
+        f"{n_runs} run(s).\n"
+        "  Target (issue 5): 1 start, 2 threads under 1 s wall on an idle machine."
+    )
 
 
 #: CPU time of the 50,000-point rows before the banded E-step (commit 06e45cc),
 #: in units of the reference exp's CPU time measured in the same run
 #: (3.91 s, 3.76 s and 8.13 s against 19.2 ms, measured on this 2-core machine).
-BEFORE_CPU_IN_REF = {"ours, 1 start, 2 threads": 204.0, "ours, 1 start, 1 thread": 196.0,
-                     "ours, default (2 starts)": 423.0}
+BEFORE_CPU_IN_REF = {
+    "ours, 1 start, 2 threads": 204.0,
+    "ours, 1 start, 1 thread": 196.0,
+    "ours, default (2 starts)": 423.0,
+}
 
 
 #: The same rows for the banded E-step before the issue-5 speed work, measured
@@ -182,8 +202,11 @@ BEFORE_CPU_IN_REF = {"ours, 1 start, 2 threads": 204.0, "ours, 1 start, 1 thread
 #: 2.505 s CPU, 2.281 s / 2.280 s with one thread, 1.837 s / 2.772 s default,
 #: against a 16.6 ms reference exp; the current code took 0.717 s / 1.216 s,
 #: 1.109 s / 1.108 s and 0.896 s / 1.389 s in that run).
-BANDED_CPU_IN_REF = {"ours, 1 start, 2 threads": 151.0, "ours, 1 start, 1 thread": 137.0,
-                     "ours, default (2 starts)": 167.0}
+BANDED_CPU_IN_REF = {
+    "ours, 1 start, 2 threads": 151.0,
+    "ours, 1 start, 1 thread": 137.0,
+    "ours, default (2 starts)": 167.0,
+}
 
 
 def _reference_exp(n):

@@ -55,10 +55,10 @@ from __future__ import annotations
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.geometry.grid import grid_faces
 from sketchfit.fitting.gtm import distances_to_polyline, fit_gtm, polyline_length, resample_polyline
 from sketchfit.fitting.guards import ADVICE_MORE_STROKES, refuse
 from sketchfit.fitting.result import FitResult
+from sketchfit.geometry.grid import grid_faces
 from sketchfit.kinds import CURVE_KINDS, KINDS
 from sketchfit.progress import Progress, report
 
@@ -150,7 +150,7 @@ def interpolate_surface(q, p, n_across: int | None = None, *, orient: bool = Tru
     n_across = int(n_across)
     if n_across < 2:
         raise ValueError(f"n_across must be at least 2, got {n_across}")
-    f = np.linspace(0.0, 1.0, n_across)[None, :, None]       # j / D
+    f = np.linspace(0.0, 1.0, n_across)[None, :, None]  # j / D
     return f * q[:, None, :] + (1.0 - f) * p[:, None, :]
 
 
@@ -190,8 +190,7 @@ def extrude_surface(profile, path, *, anchor: int | None = None) -> tuple[np.nda
 
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted vertex normals and the face cross products (2 x area x normal)."""
-    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
-                     vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
     vn = np.zeros_like(vertices)
     for c in range(3):
         np.add.at(vn, faces[:, c], cross)
@@ -237,8 +236,7 @@ def grid_mesh(grid, normals_hint=None, points=None):
     vertices = grid.reshape(-1, 3)
     faces = grid_faces(rows, cols, reverse=True)
     scale = max(float(np.ptp(vertices, axis=0).max()), 1e-300)
-    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
-                     vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
     faces = faces[np.linalg.norm(cross, axis=1) > 1e-12 * scale * scale]
     if len(faces) == 0:
         faces = grid_faces(rows, cols, reverse=True)
@@ -272,7 +270,7 @@ def surface_area(grid) -> float:
     """Area of the triangulated grid ``(k, j, 3)``, scene units squared."""
     grid = np.asarray(grid, float)
     v = grid.reshape(-1, 3)
-    f = grid_faces(*grid.shape[:2], reverse=True)
+    f = grid_faces(grid.shape[0], grid.shape[1], reverse=True)
     return 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
 
 
@@ -324,9 +322,17 @@ def _continues(points: np.ndarray, curve: np.ndarray, noise: float) -> bool:
     from scipy.spatial import cKDTree
 
     dense = resample_polyline(curve, 400)
-    d, idx = cKDTree(dense).query(points)
-    beyond = (idx <= 1) | (idx >= len(dense) - 2)
+    d, _ = cKDTree(dense).query(points)
     on = d <= _REFIT_SIGMAS * noise
+    # Beyond an end means ahead of it, within 30 degrees of its tangent (or the noise of its
+    # line), not off to the side of it: a wall strand beside a path's end is no continuation.
+    beyond = np.zeros(len(points), bool)
+    for end, nxt in ((dense[0], dense[5]), (dense[-1], dense[-6])):
+        t = (end - nxt) / max(float(np.linalg.norm(end - nxt)), 1e-300)
+        v = points - end
+        along = v @ t
+        side = np.linalg.norm(v - along[:, None] * t, axis=1)
+        beyond |= (along > 0) & (side <= np.maximum(np.tan(np.radians(30.0)) * along, _REFIT_SIGMAS * noise))
     return bool(np.mean(beyond | on) > 0.5)
 
 
@@ -391,8 +397,11 @@ def _split_params(kind: str, params: dict) -> tuple[dict, dict, Progress | None]
     params.pop("curve_hook", None)
     unknown = sorted(set(params) - set(SURFACE_PARAMS))
     if unknown:
-        raise InputError(None, f"unknown parameter {unknown[0]!r} for a {kind} primitive; "
-                               f"known: {', '.join(SURFACE_PARAMS)}", field=f"params.{unknown[0]}")
+        raise InputError(
+            None,
+            f"unknown parameter {unknown[0]!r} for a {kind} primitive; known: {', '.join(SURFACE_PARAMS)}",
+            field=f"params.{unknown[0]}",
+        )
     surf = {k: params.pop(k) for k in ("n_across",) if k in params}
     return params, surf, progress
 
@@ -451,8 +460,9 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         ``reason`` when a curve cannot be fitted or the surface is degenerate.
     """
     if kind not in CURVE_KINDS:
-        raise InputError(None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(CURVE_KINDS)}",
-                         field="kind")
+        raise InputError(
+            None, f"unknown curve surface kind {kind!r}; expected one of {', '.join(CURVE_KINDS)}", field="kind"
+        )
     gparams, sparams, progress = _split_params(kind, params)
     hook = params.get("curve_hook")
     if kind == "extrude" and "n_across" in sparams:
@@ -472,13 +482,17 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         sub = None if progress is None else progress.sub(0.45 * i, 0.45 * (i + 1))
         fit, keep = robust_curve_fit(pts, progress=sub, **gparams)
         if not fit:
-            return refuse(kind, f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}",
-                          f"Trace the {roles[i]} again along its whole length, with its own pen, on two or "
-                          "three photos.", n_total, "a lower params.degree" if "degree" in fit.reason else None)
+            return refuse(
+                kind,
+                f"{('first', 'second')[i]} group ({roles[i]}): {fit.reason}",
+                f"Trace the {roles[i]} again along its whole length, with its own pen, on two or three photos.",
+                n_total,
+                "a lower params.degree" if "degree" in fit.reason else None,
+            )
         fits.append(fit)
         kept.append(keep)
     fa, fb = fits
-    curve_info = [{}, {}]
+    curve_info: list[dict] = [{}, {}]
     if hook is not None:
         # The caller's second look at each fitted curve (the pipeline trims and extends it along the
         # strokes, sketchfit.selection.trace): the surface is built on what it returns.
@@ -494,17 +508,19 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
     report(progress, 0.9, "building the surface")
 
     # The same curve twice: within the noise of the points of each other.
-    noise = float(np.sqrt(2.0 * max(fa.sigma2, fb.sigma2)))   # RMS distance off a curve, 2 of 3 axes
+    noise = float(np.sqrt(2.0 * max(fa.sigma2, fb.sigma2)))  # RMS distance off a curve, 2 of 3 axes
     size = max(polyline_length(qa), polyline_length(qb))
     sep = curve_separation(qa, qb)
     if sep <= max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
-        return refuse(kind, f"the two groups give the same curve (mean separation {sep:.3g} is within the "
-                            f"points' noise {noise:.3g})",
-                      "Trace the second curve elsewhere with the second pen: "
-                      + ("along the opposite edge." if kind == "interpolate" else "the path, along the surface."),
-                      n_total)
+        return refuse(
+            kind,
+            f"the two groups give the same curve (mean separation {sep:.3g} is within the points' noise {noise:.3g})",
+            "Trace the second curve elsewhere with the second pen: "
+            + ("along the opposite edge." if kind == "interpolate" else "the path, along the surface."),
+            n_total,
+        )
 
-    extra = {}
+    extra: dict = {}
     if kind == "interpolate":
         q, p = orient_curves(qa, qb)
         extra["reversed"] = bool(np.linalg.norm(qa[0] - qb[-1]) < np.linalg.norm(qa[0] - qb[0]))
@@ -516,16 +532,23 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         curves = [qa, qb]
     area = surface_area(grid)
     if kind == "interpolate" and area <= size * max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
-        return refuse(kind, f"the surface has (almost) zero area ({area:.3g}): it is no wider than the points' "
-                            f"noise, the two edges coincide",
-                      "Trace the two opposite edges of the surface, one pen each.", n_total)
+        return refuse(
+            kind,
+            f"the surface has (almost) zero area ({area:.3g}): it is no wider than the points' "
+            f"noise, the two edges coincide",
+            "Trace the two opposite edges of the surface, one pen each.",
+            n_total,
+        )
     if kind == "extrude":
         mean_sin = area / max(polyline_length(qa) * polyline_length(qb), 1e-300)
         if mean_sin < _SWEEP_MIN_SIN:
-            return refuse(kind, f"the surface has (almost) zero area ({area:.3g}): the profile and the path "
-                                f"are (nearly) parallel, so the sweep folds onto itself",
-                          "Trace the profile across the surface with the first pen and the path along it "
-                          "with the second.", n_total)
+            return refuse(
+                kind,
+                f"the surface has (almost) zero area ({area:.3g}): the profile and the path "
+                f"are (nearly) parallel, so the sweep folds onto itself",
+                "Trace the profile across the surface with the first pen and the path along it with the second.",
+                n_total,
+            )
 
     # Only the points the curves were fitted to vote (a stray strand's normals say nothing of this surface).
     hint_pts = [x[k] for x, nn, k in ((pa, na, kept[0]), (pb, nb, kept[1])) if nn is not None]
@@ -536,14 +559,27 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         mesh = grid_mesh(grid)
     n_a, n_b = int(np.isfinite(pa).all(axis=1).sum()), int(np.isfinite(pb).all(axis=1).sum())
     rms = float(np.sqrt((n_a * rms_ab[0] ** 2 + n_b * rms_ab[1] ** 2) / max(n_a + n_b, 1)))
-    extra.update({"rms_a": rms_ab[0], "rms_b": rms_ab[1],
-                  "n_dropped_a": int(n_a - kept[0].sum()), "n_dropped_b": int(n_b - kept[1].sum()),
-                  "sigma2_a": fa.sigma2, "sigma2_b": fb.sigma2,
-                  "log_likelihood_a": fa.log_likelihood, "log_likelihood_b": fb.log_likelihood,
-                  "n_iter_a": fa.n_iter, "n_iter_b": fb.n_iter,
-                  "converged_a": fa.converged, "converged_b": fb.converged,
-                  "outlier_fraction_a": fa.outlier_fraction, "outlier_fraction_b": fb.outlier_fraction,
-                  "grid": grid, "area": area, "curve_hook_a": curve_info[0], "curve_hook_b": curve_info[1]})
+    extra.update(
+        {
+            "rms_a": rms_ab[0],
+            "rms_b": rms_ab[1],
+            "n_dropped_a": int(n_a - kept[0].sum()),
+            "n_dropped_b": int(n_b - kept[1].sum()),
+            "sigma2_a": fa.sigma2,
+            "sigma2_b": fb.sigma2,
+            "log_likelihood_a": fa.log_likelihood,
+            "log_likelihood_b": fb.log_likelihood,
+            "n_iter_a": fa.n_iter,
+            "n_iter_b": fb.n_iter,
+            "converged_a": fa.converged,
+            "converged_b": fb.converged,
+            "outlier_fraction_a": fa.outlier_fraction,
+            "outlier_fraction_b": fb.outlier_fraction,
+            "grid": grid,
+            "area": area,
+            "curve_hook_a": curve_info[0],
+            "curve_hook_b": curve_info[1],
+        }
+    )
     report(progress, 1.0, "done")
-    return FitResult(kind=kind, ok=True, params={"curves": curves}, n_points=n_total, rms=rms,
-                     mesh=mesh, extra=extra)
+    return FitResult(kind=kind, ok=True, params={"curves": curves}, n_points=n_total, rms=rms, mesh=mesh, extra=extra)
