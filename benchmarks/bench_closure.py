@@ -19,8 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 
 def _cpu() -> float:
     """CPU seconds of this process (all threads) and of its finished children (a spawned Poisson)."""
@@ -50,8 +48,10 @@ def main(argv=None) -> int:
     names = args.scenes.split(",") if args.scenes else list(SCENES)
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_closure_"))
     print(f"depth {depth}, edge factor {ef}, image scale {scale}, closure samples {n_samples}")
-    print(f"{'scene':10s} {'method':9s} {'F@1%':>6s} {'prec':>6s} {'rec':>6s} {'holeR':>6s} {'faces':>8s} "
-          f"{'wtight':>6s} {'time_s':>7s}")
+    print(
+        f"{'scene':10s} {'method':9s} {'F@1%':>6s} {'prec':>6s} {'rec':>6s} {'holeR':>6s} {'faces':>8s} "
+        f"{'wtight':>6s} {'time_s':>7s}"
+    )
     rows = []
     for name in names:
         d = root / name
@@ -70,9 +70,12 @@ def main(argv=None) -> int:
             m = surface_metrics(mesh, truth, tau, cloud=scene.points)
             hr = m["hole_recall"]
             wt = bool(mesh.is_watertight) if mesh is not None else False
-            print(f"{name:10s} {method:9s} {m['fscore']:6.3f} {m['precision']:6.3f} {m['recall']:6.3f} "
-                  f"{'   n/a' if hr is None else f'{hr:6.3f}'} {len(mesh.faces) if mesh is not None else 0:8d} "
-                  f"{str(wt):>6s} {dt:7.1f}", flush=True)
+            print(
+                f"{name:10s} {method:9s} {m['fscore']:6.3f} {m['precision']:6.3f} {m['recall']:6.3f} "
+                f"{'   n/a' if hr is None else f'{hr:6.3f}'} {len(mesh.faces) if mesh is not None else 0:8d} "
+                f"{str(wt):>6s} {dt:7.1f}",
+                flush=True,
+            )
             rows.append((name, method, m["fscore"], hr))
             if args.keep and mesh is not None:
                 write_mesh_ply(d / f"bench_{method}.ply", mesh)
@@ -93,10 +96,12 @@ def main(argv=None) -> int:
     t, c = time.perf_counter(), _cpu()
     base = run_baseline(scene, depth=dsp, edge_factor=ef, colour=False)
     tb, cb = time.perf_counter() - t, _cpu() - c
-    print(f"\nspeed ({name}): closure of {res.stats.get('primitive_samples')} samples at depth {dsp}: {tc:.1f} s wall, "
-          f"{cc:.1f} s CPU (Poisson {res.stats.get('poisson_s')} s wall, {res.stats.get('poisson_faces')} faces); "
-          f"baseline on the {len(scene.points)}-point cloud at depth {dsp}: {tb:.1f} s wall, {cb:.1f} s CPU; "
-          f"ratio closure/baseline {tc / tb:.2f} wall, {cc / cb:.2f} CPU")
+    print(
+        f"\nspeed ({name}): closure of {res.stats.get('primitive_samples')} samples at depth {dsp}: {tc:.1f} s wall, "
+        f"{cc:.1f} s CPU (Poisson {res.stats.get('poisson_s')} s wall, {res.stats.get('poisson_faces')} faces); "
+        f"baseline on the {len(scene.points)}-point cloud at depth {dsp}: {tb:.1f} s wall, {cb:.1f} s CPU; "
+        f"ratio closure/baseline {tc / tb:.2f} wall, {cc / cb:.2f} CPU"
+    )
     # The command line's setting: the solver on every core (the GUI keeps one thread).
     import os
 
@@ -104,8 +109,10 @@ def main(argv=None) -> int:
     t, c = time.perf_counter(), _cpu()
     res_t = close_primitives(truth.meshes, depth=dsp, n_samples=ns, edge_factor=ef, threads=nt)
     tt, ct = time.perf_counter() - t, _cpu() - c
-    print(f"speed ({name}): the same closure with {nt} solver threads (sketchfit fit): {tt:.1f} s wall, {ct:.1f} s "
-          f"CPU (Poisson {res_t.stats.get('poisson_s')} s); ratio to one thread {tt / tc:.2f} wall")
+    print(
+        f"speed ({name}): the same closure with {nt} solver threads (sketchfit fit): {tt:.1f} s wall, {ct:.1f} s "
+        f"CPU (Poisson {res_t.stats.get('poisson_s')} s); ratio to one thread {tt / tc:.2f} wall"
+    )
     return 0
 
 

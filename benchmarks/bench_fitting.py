@@ -25,18 +25,13 @@ from __future__ import annotations
 
 import argparse
 import random
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sketchfit.fitting.cylinder import fit_cylinder  # noqa: E402
-from sketchfit.fitting.quadric import (fit_quadric_lstsq, fit_quadric_map, fit_quadric_map_direct,  # noqa: E402
-                                       quadric_monomials)
+from sketchfit.fitting.cylinder import fit_cylinder
+from sketchfit.fitting.quadric import fit_quadric_lstsq, fit_quadric_map, fit_quadric_map_direct, quadric_monomials
 
 
 def cylinder_points(seed, arc_deg, noise, outliers=0.1, n=2000, r=2.0, length=4.0):
@@ -65,7 +60,7 @@ def plain_lstsq_cylinder(P):
     c0 = xy.mean(axis=0)
     xy = xy - c0
     # Kasa: x^2 + y^2 = a x + b y + c
-    sol, *_ = np.linalg.lstsq(np.column_stack([xy, np.ones(len(xy))]), (xy ** 2).sum(axis=1), rcond=None)
+    sol, *_ = np.linalg.lstsq(np.column_stack([xy, np.ones(len(xy))]), (xy**2).sum(axis=1), rcond=None)
     r = np.sqrt(max(sol[2] + 0.25 * (sol[0] ** 2 + sol[1] ** 2), 0.0))
     return d, r
 
@@ -86,8 +81,10 @@ def axis_err(a, b):
 
 
 def accuracy(arcs, noises, seeds, max_iter):
-    print(f"\n== Cylinder accuracy: 2000 points, 10 % outliers, {len(seeds)} seeds, "
-          f"pyRANSAC-3D maxIteration={max_iter}, thresh=2*noise ==")
+    print(
+        f"\n== Cylinder accuracy: 2000 points, 10 % outliers, {len(seeds)} seeds, "
+        f"pyRANSAC-3D maxIteration={max_iter}, thresh=2*noise =="
+    )
     rows = []
     t_sk = t_rs = 0.0
     for arc in arcs:
@@ -122,27 +119,37 @@ def accuracy(arcs, noises, seeds, max_iter):
                 a["ls"].append(axis_err(d, axis))
             med = {k: (float(np.median(e[k])), float(np.median(a[k]))) for k in e}
             rows.append((arc, noise, med, fails))
-    hdr = (f"{'arc':>4} {'noise':>6} | {'radius err: sketchfit':>21} {'pyRANSAC':>9} {'plainLS':>9} | "
-           f"{'axis deg: sketchfit':>19} {'pyRANSAC':>9} {'plainLS':>9} | "
-           f"{'ratio r: RS/sk':>14} {'LS/sk':>8} | {'ratio ax: RS/sk':>15} {'LS/sk':>8}")
+    hdr = (
+        f"{'arc':>4} {'noise':>6} | {'radius err: sketchfit':>21} {'pyRANSAC':>9} {'plainLS':>9} | "
+        f"{'axis deg: sketchfit':>19} {'pyRANSAC':>9} {'plainLS':>9} | "
+        f"{'ratio r: RS/sk':>14} {'LS/sk':>8} | {'ratio ax: RS/sk':>15} {'LS/sk':>8}"
+    )
     print(hdr)
     print("-" * len(hdr))
     ratios_120 = []
     for arc, noise, med, fails in rows:
         sk_r, sk_a = med["sk"]
-        rr = lambda k: med[k][0] / max(sk_r, 1e-12)
-        ra = lambda k: med[k][1] / max(sk_a, 1e-12)
+        rr = {k: m[0] / max(sk_r, 1e-12) for k, m in med.items()}  # radius error ratios to sketchfit's
+        ra = {k: m[1] / max(sk_a, 1e-12) for k, m in med.items()}  # axis error ratios
         if arc <= 120:
-            ratios_120.append(rr("rs"))
-        flag = "" if not (fails["sk"] or fails["rs"]) else f"  (failures: sketchfit {fails['sk']}, pyRANSAC {fails['rs']})"
-        print(f"{arc:>4} {noise * 100:>5.1f}% | {sk_r * 100:>20.2f}% {med['rs'][0] * 100:>8.2f}% {med['ls'][0] * 100:>8.2f}% | "
-              f"{sk_a:>19.3f} {med['rs'][1]:>9.3f} {med['ls'][1]:>9.3f} | "
-              f"{rr('rs'):>14.1f} {rr('ls'):>8.1f} | {ra('rs'):>15.1f} {ra('ls'):>8.1f}{flag}")
+            ratios_120.append(rr["rs"])
+        flag = (
+            "" if not (fails["sk"] or fails["rs"]) else f"  (failures: sketchfit {fails['sk']}, pyRANSAC {fails['rs']})"
+        )
+        print(
+            f"{arc:>4} {noise * 100:>5.1f}% | {sk_r * 100:>20.2f}% {med['rs'][0] * 100:>8.2f}% {med['ls'][0] * 100:>8.2f}% | "
+            f"{sk_a:>19.3f} {med['rs'][1]:>9.3f} {med['ls'][1]:>9.3f} | "
+            f"{rr['rs']:>14.1f} {rr['ls']:>8.1f} | {ra['rs']:>15.1f} {ra['ls']:>8.1f}{flag}"
+        )
     n_fits = len(rows) * len(seeds)
-    print(f"\nmean time per fit: sketchfit {1e3 * t_sk / n_fits:.1f} ms, pyRANSAC-3D {1e3 * t_rs / n_fits:.1f} ms "
-          f"(ratio pyRANSAC/sketchfit {t_rs / max(t_sk, 1e-12):.2f})")
-    print(f"radius-error ratio pyRANSAC/sketchfit over arcs <= 120 deg: median {np.median(ratios_120):.1f}, "
-          f"min {np.min(ratios_120):.1f} (target >= 5)")
+    print(
+        f"\nmean time per fit: sketchfit {1e3 * t_sk / n_fits:.1f} ms, pyRANSAC-3D {1e3 * t_rs / n_fits:.1f} ms "
+        f"(ratio pyRANSAC/sketchfit {t_rs / max(t_sk, 1e-12):.2f})"
+    )
+    print(
+        f"radius-error ratio pyRANSAC/sketchfit over arcs <= 120 deg: median {np.median(ratios_120):.1f}, "
+        f"min {np.min(ratios_120):.1f} (target >= 5)"
+    )
 
 
 def _best(f, repeat):
@@ -162,22 +169,30 @@ def speed(n, repeat):
     t_direct = _best(lambda: fit_quadric_map_direct(P, 1e-3), repeat)
     X = quadric_monomials(P)
     t_xtx = _best(lambda: X.T @ X, repeat)
-    print(f"quadric MAP solve (normalised, with monomials): {1e3 * t_map:8.2f} ms   "
-          f"direct formula np.linalg.inv: {1e3 * t_direct:8.2f} ms   ratio {t_map / t_direct:.2f}   "
-          f"(X^T X alone {1e3 * t_xtx:.2f} ms)   target < 20 ms")
+    print(
+        f"quadric MAP solve (normalised, with monomials): {1e3 * t_map:8.2f} ms   "
+        f"direct formula np.linalg.inv: {1e3 * t_direct:8.2f} ms   ratio {t_map / t_direct:.2f}   "
+        f"(X^T X alone {1e3 * t_xtx:.2f} ms)   target < 20 ms"
+    )
     fit_cylinder(P[:2000])
     t_cyl = _best(lambda: fit_cylinder(P), max(3, repeat // 3))
     res = fit_cylinder(P)
     t_rs = _best(lambda: ransac_cylinder(P, 0.04, 20, 0), 1)
-    print(f"cylinder fit with refinement + mesh:            {1e3 * t_cyl:8.2f} ms   "
-          f"pyRANSAC-3D, 20 iterations only: {1e3 * t_rs:8.2f} ms   ratio {t_cyl / t_rs:.2f}   target < 200 ms")
-    print(f"   (radius error {abs(res.params['radius'] - r) / r * 100:.2f} %, axis error "
-          f"{axis_err(res.params['axis'], axis):.3f} deg, {res.extra['n_inliers']} inliers)")
+    print(
+        f"cylinder fit with refinement + mesh:            {1e3 * t_cyl:8.2f} ms   "
+        f"pyRANSAC-3D, 20 iterations only: {1e3 * t_rs:8.2f} ms   ratio {t_cyl / t_rs:.2f}   target < 200 ms"
+    )
+    print(
+        f"   (radius error {abs(res.params['radius'] - r) / r * 100:.2f} %, axis error "
+        f"{axis_err(res.params['axis'], axis):.3f} deg, {res.extra['n_inliers']} inliers)"
+    )
 
 
 def sigma_sweep(seeds):
-    print("\n== sigma sweep (fit_quadric_map, normalised units); median max radius error, "
-          "n ellipsoid / n seeds; 'LS' = plain least squares ==")
+    print(
+        "\n== sigma sweep (fit_quadric_map, normalised units); median max radius error, "
+        "n ellipsoid / n seeds; 'LS' = plain least squares =="
+    )
 
     def sample(rng, radii, region, n=2000, noise=0.01):
         u = rng.normal(size=(40 * n, 3))

@@ -27,9 +27,8 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("QT_API", "pyside6")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def example_scene(tmp: Path, quick: bool) -> Path:
@@ -41,8 +40,7 @@ def example_scene(tmp: Path, quick: bool) -> Path:
     from sketchfit.synth import make_scene
 
     print("(the bundled example is missing: using a synthetic postbox)", file=sys.stderr)
-    return make_scene("postbox", tmp / "postbox", seed=0, scale=0.5 if quick else 1.0,
-                      n_views=8 if quick else 12)
+    return make_scene("postbox", tmp / "postbox", seed=0, scale=0.5 if quick else 1.0, n_views=8 if quick else 12)
 
 
 def wait(app, cond, timeout=300.0):
@@ -149,8 +147,9 @@ def main() -> int:
     canvas = w.canvas
 
     def send(etype, p, button, buttons):
-        e = QMouseEvent(etype, p, QPointF(canvas.mapToGlobal(p.toPoint())), button, buttons,
-                        Qt.KeyboardModifier.NoModifier)
+        e = QMouseEvent(
+            etype, p, QPointF(canvas.mapToGlobal(p.toPoint())), button, buttons, Qt.KeyboardModifier.NoModifier
+        )
         QApplication.sendEvent(canvas, e)
 
     latencies, frame_times, select_s, preview_lat = [], [], [], []
@@ -174,10 +173,10 @@ def main() -> int:
             app.processEvents()  # the repaint the move scheduled
             frame_times.append(time.perf_counter() - t0)
         shown, previews = [], []
-        w.selection_shown.connect(lambda lat: shown.append(lat))
-        w.preview_shown.connect(lambda lat: previews.append(lat))
+        w.selection_shown.connect(shown.append)
+        w.preview_shown.connect(previews.append)
         send(QEvent.Type.MouseButtonRelease, pts[-1], left, Qt.MouseButton.NoButton)
-        wait(app, lambda: shown)
+        wait(app, lambda shown=shown: shown)
         w.selection_shown.disconnect()
         w.preview_shown.disconnect()
         latencies.append(shown[0])
@@ -186,9 +185,13 @@ def main() -> int:
         select_s.append(sel.seconds)
         if os.environ.get("SKETCHFIT_BENCH_VERBOSE"):
             res = sel.cache.get(sel.key, (None, None, None))[2]
-            print("  selection timings (ms):", {k: round(v * 1e3) for k, v in getattr(res, "timings", {}).items()},
-                  f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms, "
-                  f"preview {preview_lat[-1] * 1e3:.0f} ms", flush=True)
+            print(
+                "  selection timings (ms):",
+                {k: round(v * 1e3) for k, v in getattr(res, "timings", {}).items()},
+                f"job {select_s[-1] * 1e3:.0f} ms, shown {latencies[-1] * 1e3:.0f} ms, "
+                f"preview {preview_lat[-1] * 1e3:.0f} ms",
+                flush=True,
+            )
         wait(app, lambda: not w.busy)
 
     ft = np.array(frame_times)
@@ -203,8 +206,10 @@ def main() -> int:
         (f"pen move frame, median of {len(ft)}", float(np.median(ft)), "full render", t_render),
         ("pen move frame, 95th percentile", float(np.percentile(ft, 95)), "full render", t_render),
     ]
-    print(f"\nbench_gui  cloud {n_big:,} points, {len(big.views)} photos, "
-          f"scene {src.name}{' (quick)' if args.quick else ''}")
+    print(
+        f"\nbench_gui  cloud {n_big:,} points, {len(big.views)} photos, "
+        f"scene {src.name}{' (quick)' if args.quick else ''}"
+    )
     print(f"{'figure':<38}{'time':>11}   {'ratio':>8}  reference")
     for name, t, ref_name, ref in rows:
         print(f"{name:<38}{t * 1000:>9.1f} ms {t / ref:>8.3f}  {ref_name} ({ref * 1000:.1f} ms)")

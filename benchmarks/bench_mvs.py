@@ -52,7 +52,7 @@ def reference_sgbm(w: int = 1024, h: int = 768) -> float:
 
     rng = np.random.default_rng(0)
     base = cv2.GaussianBlur((rng.random((h, w + 64)) * 255).astype(np.uint8), (3, 3), 0)
-    left, right = base[:, 64:].copy(), base[:, 32:w + 32].copy()
+    left, right = base[:, 64:].copy(), base[:, 32 : w + 32].copy()
     sgbm = cv2.StereoSGBM_create(0, 128, 5, P1=200, P2=800, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     sgbm.compute(left, right)  # warm-up
     t = time.perf_counter()
@@ -68,7 +68,7 @@ def umeyama(A: np.ndarray, B: np.ndarray):
     D = np.eye(3)
     D[2, 2] = np.sign(np.linalg.det(U @ Vt))
     R = U @ D @ Vt
-    s = np.trace(np.diag(S) @ D) / (Ac ** 2).sum(1).mean()
+    s = np.trace(np.diag(S) @ D) / (Ac**2).sum(1).mean()
     return s, R, mb - s * R @ ma
 
 
@@ -79,8 +79,10 @@ def surface_distance(meshes, points):
 
 
 def cloud_stats(d: np.ndarray, diag: float) -> str:
-    return (f"median {100 * np.median(d) / diag:.3f} % diag, > 2 % diag: {100 * np.mean(d > 0.02 * diag):.2f} %, "
-            f"> 0.5 % diag: {100 * np.mean(d > 0.005 * diag):.1f} %")
+    return (
+        f"median {100 * np.median(d) / diag:.3f} % diag, > 2 % diag: {100 * np.mean(d > 0.02 * diag):.2f} %, "
+        f"> 0.5 % diag: {100 * np.mean(d > 0.005 * diag):.1f} %"
+    )
 
 
 def row(label: str, seconds: float, ref: float, extra: str = "") -> None:
@@ -110,12 +112,18 @@ def part_textured(tmp: Path, quick: bool, ref: float) -> None:
     B = np.array([true_c[v.name] for v in scene.views])
     s, R, tt = umeyama(A, B)
     cerr = np.linalg.norm(s * A @ R.T + tt - B, axis=1)
-    row("reconstruct", t_sfm, ref,
+    row(
+        "reconstruct",
+        t_sfm,
+        ref,
         f"{len(res.registered)}/{n_views} registered, {res.n_points} points, reprojection "
         f"{res.mean_reprojection_error:.3f} px, camera centres max {100 * cerr.max() / diag:.3f} % / "
-        f"mean {100 * cerr.mean() / diag:.3f} % diag")
-    for label, root, sim in (("densify (reconstructed cameras)", tmp / "tex_sfm", (s, R, tt)),
-                             ("densify (true cameras)", truth, None)):
+        f"mean {100 * cerr.mean() / diag:.3f} % diag",
+    )
+    for label, root, sim in (
+        ("densify (reconstructed cameras)", tmp / "tex_sfm", (s, R, tt)),
+        ("densify (true cameras)", truth, None),
+    ):
         t = time.perf_counter()
         r = densify_scene(root)
         el = time.perf_counter() - t
@@ -141,8 +149,9 @@ def part_synth(tmp: Path, quick: bool, ref: float) -> None:
         t = time.perf_counter()
         r = densify_scene(root)
         el = time.perf_counter() - t
-        d = surface_distance(list(truth.meshes) + [truth.ground_mesh] + list(truth.occluder_meshes),
-                             read_ply(r.path).points)
+        d = surface_distance(
+            list(truth.meshes) + [truth.ground_mesh] + list(truth.occluder_meshes), read_ply(r.path).points
+        )
         row(f"densify {name}", el, ref, f"{r.n_points} points, {cloud_stats(d, truth.diagonal)}")
         if name == names[0]:
             t = time.perf_counter()
@@ -164,8 +173,10 @@ def part_synth_detail(tmp: Path, quick: bool, ref: float, names=None) -> None:
 
     names = names or (["postbox"] if quick else ["postbox", "portico", "ramp"])
     scale = 0.5 if quick else 1.0
-    print(f"\n[2b] sketchfit.synth scenes with detail=True, scale {scale}: reconstruct from the photos "
-          f"only, then densify the reconstructed scene (cloud mapped to the truth by the cameras' similarity)")
+    print(
+        f"\n[2b] sketchfit.synth scenes with detail=True, scale {scale}: reconstruct from the photos "
+        f"only, then densify the reconstructed scene (cloud mapped to the truth by the cameras' similarity)"
+    )
     for name in names:
         root = make_scene(name, tmp / f"detail_{name}", seed=0, scale=scale, detail=True)
         truth = load_truth(root)
@@ -185,13 +196,19 @@ def part_synth_detail(tmp: Path, quick: bool, ref: float, names=None) -> None:
         B = np.array([true_c[v.name] for v in scene.views])
         sim = umeyama(A, B)
         cerr = np.linalg.norm(sim[0] * A @ sim[1].T + sim[2] - B, axis=1)
-        row(f"reconstruct {name} (detail)", el, ref,
+        row(
+            f"reconstruct {name} (detail)",
+            el,
+            ref,
             f"{len(rr.registered)}/{n_views} registered, {rr.n_points} points, reprojection "
             f"{rr.mean_reprojection_error:.3f} px, camera centres max {100 * cerr.max() / size:.3f} % / "
-            f"mean {100 * cerr.mean() / size:.3f} % diag; CPU {cpu:.1f} s")
+            f"mean {100 * cerr.mean() / size:.3f} % diag; CPU {cpu:.1f} s",
+        )
         meshes = list(truth.meshes) + [truth.ground_mesh] + list(truth.occluder_meshes)
-        for label, sroot, s_ in ((f"densify {name} (detail, SfM cams)", sfm, sim),
-                                 (f"densify {name} (detail, true cams)", root, None)):
+        for label, sroot, s_ in (
+            (f"densify {name} (detail, SfM cams)", sfm, sim),
+            (f"densify {name} (detail, true cams)", root, None),
+        ):
             t, c = time.perf_counter(), time.process_time()
             r = densify_scene(sroot)
             el, cpu = time.perf_counter() - t, time.process_time() - c
@@ -202,8 +219,9 @@ def part_synth_detail(tmp: Path, quick: bool, ref: float, names=None) -> None:
             row(label, el, ref, f"{r.n_points} points, {cloud_stats(d, truth.diagonal)}; CPU {cpu:.1f} s")
 
 
-def sparse_agreement(dense: np.ndarray, sparse: np.ndarray, k: int = 10, tol: float = 0.02,
-                     support: float = 0.3, n: int = 200_000) -> tuple[float, float, float]:
+def sparse_agreement(
+    dense: np.ndarray, sparse: np.ndarray, k: int = 10, tol: float = 0.02, support: float = 0.3, n: int = 200_000
+) -> tuple[float, float, float]:
     """Share of dense points within ``tol`` of the plane of their ``k`` nearest sparse points.
 
     Returns (share over all sampled points, share over supported points, supported share),
@@ -286,12 +304,19 @@ def part_herzjesu(tmp: Path, quick: bool, ref: float, out_dir: Path) -> None:
     el, cpu = time.perf_counter() - t, time.process_time() - c
     ply = read_ply(r.path)
     tm = r.timings_s
-    row("densify", el, ref, f"{r.n_points} points; CPU {cpu:.1f} s (2 cores); stereo {tm['depth']:.1f} s, "
-                            f"fusion {tm['fuse']:.1f} s; budget 300 s: {'met' if el < 300 else 'NOT met'}")
+    row(
+        "densify",
+        el,
+        ref,
+        f"{r.n_points} points; CPU {cpu:.1f} s (2 cores); stereo {tm['depth']:.1f} s, "
+        f"fusion {tm['fuse']:.1f} s; budget 300 s: {'met' if el < 300 else 'NOT met'}",
+    )
     all_, sup, share = sparse_agreement(ply.points, sparse.points)
-    print(f"  agreement with the sparse surface (10 nearest sparse points' plane within 2 cm): "
-          f"{100 * all_:.1f} % of points; {100 * sup:.1f} % of the {100 * share:.0f} % with sparse "
-          f"support within 0.3 m")
+    print(
+        f"  agreement with the sparse surface (10 nearest sparse points' plane within 2 cm): "
+        f"{100 * all_:.1f} % of points; {100 * sup:.1f} % of the {100 * share:.0f} % with sparse "
+        f"support within 0.3 m"
+    )
 
     # Picture: the photo, the cloud in the same view with its colours, the cloud from a
     # displaced virtual camera, shaded by its normals.
@@ -318,20 +343,24 @@ def part_herzjesu(tmp: Path, quick: bool, ref: float, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "herzjesu_cloud.png"
     cv2.imwrite(str(path), pic[:, :, ::-1])
-    print(f"  picture: {path} (photo 0004 | cloud in view 0004, its colours | cloud from 30 deg aside, "
-          f"normal shading)")
+    print(f"  picture: {path} (photo 0004 | cloud in view 0004, its colours | cloud from 30 deg aside, normal shading)")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller scenes and resolution")
-    ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "sketchfit-bench-mvs"),
-                    help="where the picture goes")
+    ap.add_argument(
+        "--out", default=str(Path(tempfile.gettempdir()) / "sketchfit-bench-mvs"), help="where the picture goes"
+    )
     ap.add_argument("--skip-synth", action="store_true")
     ap.add_argument("--skip-herzjesu", action="store_true")
     ap.add_argument("--only-detail", action="store_true", help="run only part 2b (scenes with detail=True)")
-    ap.add_argument("--detail-scenes", nargs="*", default=None, help="part 2b scene names (default: "
-                    "postbox portico ramp; postbox with --quick)")
+    ap.add_argument(
+        "--detail-scenes",
+        nargs="*",
+        default=None,
+        help="part 2b scene names (default: postbox portico ramp; postbox with --quick)",
+    )
     args = ap.parse_args()
     ref = reference_sgbm()
     print(f"reference: one StereoSGBM pass 1024x768, 128 disparities = {ref:.3f} s (ref)")

@@ -11,16 +11,14 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from sketchfit.pipeline import load_inputs, run_session
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from sketchfit.pipeline import load_inputs, run_session  # noqa: E402
-
 EXAMPLE = ROOT / "examples" / "postbox"
 
 
@@ -45,8 +43,10 @@ def main() -> int:
         rows.setdefault(f"select + fit + close (depth {depth or 'default'})", []).append(time.perf_counter() - t0)
         rows.setdefault("  of which closure", []).append(run.timings.get("close", float("nan")))
     ref = statistics.median(rows["load scene + session (reference)"])
-    print(f"bundled example {EXAMPLE.name}: {len(scene.points)} points, {len(scene.views)} views, "
-          f"{len(session.primitives)} primitives; median of {repeat}")
+    print(
+        f"bundled example {EXAMPLE.name}: {len(scene.points)} points, {len(scene.views)} views, "
+        f"{len(session.primitives)} primitives; median of {repeat}"
+    )
     for name, ts in rows.items():
         m = statistics.median(ts)
         print(f"  {name:<42} {m:8.2f} s   {m / ref:6.1f} x load")

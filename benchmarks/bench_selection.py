@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 import tracemalloc
@@ -34,11 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sketchfit.kinds import KINDS  # noqa: E402
-from sketchfit.selection import SelectionContext, log_mixture_direct, select_group  # noqa: E402
-from sketchfit.selection.strokes import stroke_gaussians  # noqa: E402
+from sketchfit.kinds import KINDS
+from sketchfit.selection import SelectionContext, log_mixture_direct, select_group
+from sketchfit.selection.strokes import stroke_gaussians
 
 WHOLE = {"ellipsoid", "cylinder", "plane"}
 
@@ -56,11 +53,10 @@ def group_table(scene_dir: Path):
     scene = load_scene(scene_dir)
     labels = np.load(scene_dir / "truth" / "labels.npy")
     truth = json.loads((scene_dir / "truth" / "truth.json").read_text())
-    session = json.loads((scene_dir / "session.json").read_text())
     strokes, kinds = load_strokes(scene_dir / "session.json")
     label_of = {}
     for p in truth["primitives"]:
-        for g in (p.get("groups") or [p.get("group")]):
+        for g in p.get("groups") or [p.get("group")]:
             label_of[int(g)] = int(p["label"])
     curves = {}
     for p in truth["primitives"]:
@@ -76,8 +72,11 @@ def group_table(scene_dir: Path):
         lab = label_of.get(g)
         n_true = int((labels == lab).sum())
         res = {}
-        ours = (dict(mode="region", kind=kind, fit=KINDS[kind].fitter, distance=KINDS[kind].distance)
-                if kind in WHOLE else dict(mode="tube"))
+        ours = (
+            dict(mode="region", kind=kind, fit=KINDS[kind].fitter, distance=KINDS[kind].distance)
+            if kind in WHOLE
+            else dict(mode="tube")
+        )
         for name, kw in (("paper", dict(mode="tube", visibility=False)), ("ours", dict(visibility=True, **ours))):
             t = time.perf_counter()
             r = select_group(ctx, sts, estimate_normals=False, **kw)
@@ -110,8 +109,10 @@ def quality(args):
 
     base = Path(args.scenes) if args.scenes else Path(tempfile.mkdtemp(prefix="sketchfit-bench-sel-"))
     print("\n== quality on the synthetic scenes (simulated user's strokes) ==")
-    print(f"{'scene':9s} {'grp':>3s} {'kind':11s} {'views':>5s} | {'paper P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} | "
-          f"{'ours P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} {'refine':>6s} | targets; curves: paper / ours Pe, cov")
+    print(
+        f"{'scene':9s} {'grp':>3s} {'kind':11s} {'views':>5s} | {'paper P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} | "
+        f"{'ours P':>7s} {'R':>6s} {'n':>7s} {'s':>6s} {'refine':>6s} | targets; curves: paper / ours Pe, cov"
+    )
     fails = 0
     names = list(SCENES)[:2] if args.quick else list(SCENES)
     for nm in names:
@@ -134,10 +135,15 @@ def quality(args):
                 if pedge and oedge:
                     tgt.append(f"Pe {pedge[0]:.2f}/{oedge[0]:.2f} cov {pedge[1]:.2f}/{oedge[1]:.2f}")
             ref = f"{oref:6.2f}" if oref is not None else "     -"
-            print(f"{scene:9s} {g:3d} {kind:11s} {nv:5d} | {pp:7.3f} {pr:6.3f} {pn:7d} {pdt:6.2f} | "
-                  f"{op:7.3f} {orc:6.3f} {on:7d} {odt:6.2f} {ref} | {', '.join(tgt)}", flush=True)
-    print(f"targets missed: {fails}  (times in s on this machine; 'refine' is the part of 'ours' spent "
-          f"in the surface refinement; the paper's tube is the reference)")
+            print(
+                f"{scene:9s} {g:3d} {kind:11s} {nv:5d} | {pp:7.3f} {pr:6.3f} {pn:7d} {pdt:6.2f} | "
+                f"{op:7.3f} {orc:6.3f} {on:7d} {odt:6.2f} {ref} | {', '.join(tgt)}",
+                flush=True,
+            )
+    print(
+        f"targets missed: {fails}  (times in s on this machine; 'refine' is the part of 'ours' spent "
+        f"in the surface refinement; the paper's tube is the reference)"
+    )
 
 
 class _S:
@@ -148,9 +154,9 @@ class _S:
 
 def speed_scene(n_points, seed=0):
     """A cloud on a box-and-cylinder scene with 3 cameras (Scene objects built in memory)."""
+    from sketchfit.geometry import look_at
     from sketchfit.scene.camera import Camera, View
     from sketchfit.scene.scene import Scene
-    from sketchfit.geometry import look_at
 
     rng = np.random.default_rng(seed)
     # ground plane + a cylinder + a wall, points uniform on each.
@@ -223,15 +229,23 @@ def speed(args):
     direct_cpu = (time.process_time() - c) * (n_eval / len(strokes))
     fast_cpu = float(np.median(cpus))
     print(f"projection + depth buffers (once per view, cached): {t_cold * 1e3:8.1f} ms")
-    print(f"select_group fast, warm context, all 3 views' mixtures new (median of {len(reps)}): "
-          f"{fast * 1e3:8.1f} ms wall, {fast_cpu * 1e3:8.1f} ms CPU ({r.n_selected} selected, "
-          f"{ {k: round(v * 1e3, 1) for k, v in r.timings.items()} } ms)")
-    print(f"select_group fast, warm context, one view's mixture new (the GUI, median): "
-          f"{float(np.median(reps1)) * 1e3:8.1f} ms wall")
-    print(f"direct formula (timed on {m} points, scaled to {n}): {direct * 1e3:8.0f} ms wall, "
-          f"{direct_cpu * 1e3:8.0f} ms CPU")
-    print(f"ratio direct / fast: {direct / fast:8.0f}x wall, {direct_cpu / fast_cpu:8.0f}x CPU   "
-          f"(target >= 100x, fast <= 100 ms)")
+    print(
+        f"select_group fast, warm context, all 3 views' mixtures new (median of {len(reps)}): "
+        f"{fast * 1e3:8.1f} ms wall, {fast_cpu * 1e3:8.1f} ms CPU ({r.n_selected} selected, "
+        f"{ {k: round(v * 1e3, 1) for k, v in r.timings.items()} } ms)"
+    )
+    print(
+        f"select_group fast, warm context, one view's mixture new (the GUI, median): "
+        f"{float(np.median(reps1)) * 1e3:8.1f} ms wall"
+    )
+    print(
+        f"direct formula (timed on {m} points, scaled to {n}): {direct * 1e3:8.0f} ms wall, "
+        f"{direct_cpu * 1e3:8.0f} ms CPU"
+    )
+    print(
+        f"ratio direct / fast: {direct / fast:8.0f}x wall, {direct_cpu / fast_cpu:8.0f}x CPU   "
+        f"(target >= 100x, fast <= 100 ms)"
+    )
     # Exactness of this run.
     rd = select_group(ctx, strokes, method="direct", estimate_normals=False) if args.quick else None
     if rd is not None:
@@ -254,9 +268,11 @@ def speed(args):
     t = time.perf_counter()
     r2 = select_group(ctx, strokes, estimate_normals=False)
     warm = time.perf_counter() - t
-    print(f"{n10} points: cold select (projection, depth buffers, mixture, threshold) {cold:6.2f} s, "
-          f"warm {warm:6.2f} s; peak extra memory {peak / 2**20:7.1f} MiB = "
-          f"{peak / cloud_bytes:4.2f} x the cloud ({cloud_bytes / 2**20:.0f} MiB); {r2.n_selected} selected")
+    print(
+        f"{n10} points: cold select (projection, depth buffers, mixture, threshold) {cold:6.2f} s, "
+        f"warm {warm:6.2f} s; peak extra memory {peak / 2**20:7.1f} MiB = "
+        f"{peak / cloud_bytes:4.2f} x the cloud ({cloud_bytes / 2**20:.0f} MiB); {r2.n_selected} selected"
+    )
 
 
 def main():

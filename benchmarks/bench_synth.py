@@ -11,16 +11,13 @@ view-casts a scene costs".  Nothing is gated on time.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sketchfit.synth import SCENES, make_scene  # noqa: E402
+from sketchfit.synth import SCENES, make_scene
 
 
 def reference_cast() -> tuple[float, float]:
@@ -52,8 +49,10 @@ def main(argv=None) -> int:
     kw = dict(scale=0.4, n_views=8) if args.quick else {}
     ref_wall, ref_cpu = reference_cast()
     print(f"reference: one 800x600 view cast (480k rays): wall {ref_wall:.3f} s, cpu {ref_cpu:.3f} s")
-    print(f"{'scene':<9} {'wall s':>7} {'x ref':>6} {'cpu s':>7} {'x ref':>6} {'views':>5} {'size':>9} "
-          f"{'points':>8} {'sparse':>6} {'strokes':>7} {'MB':>6}")
+    print(
+        f"{'scene':<9} {'wall s':>7} {'x ref':>6} {'cpu s':>7} {'x ref':>6} {'views':>5} {'size':>9} "
+        f"{'points':>8} {'sparse':>6} {'strokes':>7} {'MB':>6}"
+    )
     import json
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -65,9 +64,11 @@ def main(argv=None) -> int:
             truth = json.loads((out / "truth" / "truth.json").read_text())
             sz = truth["sizes"]
             n_strokes = len(json.loads((out / "session.json").read_text())["strokes"])
-            print(f"{name:<9} {wall:7.2f} {wall / ref_wall:6.0f} {cpu:7.2f} {cpu / ref_cpu:6.0f} {sz['views']:5d} "
-                  f"{sz['width']:>4}x{sz['height']:<4} {sz['points']:8d} {sz['sparse_points']:6d} {n_strokes:7d} "
-                  f"{folder_size(out) / 1e6:6.2f}")
+            print(
+                f"{name:<9} {wall:7.2f} {wall / ref_wall:6.0f} {cpu:7.2f} {cpu / ref_cpu:6.0f} {sz['views']:5d} "
+                f"{sz['width']:>4}x{sz['height']:<4} {sz['points']:8d} {sz['sparse_points']:6d} {n_strokes:7d} "
+                f"{folder_size(out) / 1e6:6.2f}"
+            )
     return 0
 
 

@@ -68,7 +68,7 @@ def colour_errors(truth, mesh, at, img, vcol, n=20000, seed=0):
         labels.append(np.full(len(s), p["label"]))
     samples, normals, labels = map(np.concatenate, (samples, normals, labels))
     d, nb = cKDTree(samples).query(pts)
-    near = d < 0.005 * truth.diagonal                 # on a true surface (not Poisson's membrane)
+    near = d < 0.005 * truth.diagonal  # on a true surface (not Poisson's membrane)
     # The renderer shades viewer-facing normals: orient the true normal like the closed mesh's (outward).
     nrm = normals[nb]
     outward = mesh.face_normals[fi]
@@ -104,34 +104,45 @@ def main(argv=None) -> int:
         print("closure failed:", res.reason)
         return 1
     mesh = res.mesh
-    print(f"postbox closed mesh: depth {depth}, {len(mesh.faces)} faces, {len(mesh.vertices)} vertices "
-          f"(closure {time.perf_counter() - t:.1f} s); {len(scene.views)} views "
-          f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; texture {size}^2; best of {rep}")
+    print(
+        f"postbox closed mesh: depth {depth}, {len(mesh.faces)} faces, {len(mesh.vertices)} vertices "
+        f"(closure {time.perf_counter() - t:.1f} s); {len(scene.views)} views "
+        f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; texture {size}^2; best of {rep}"
+    )
     _ = mesh.vertex_normals  # cached once, outside every timing
 
     vcol, ref_w, ref_c = best_of(rep, lambda: colour_mesh(mesh, scene))
     at, a_w, a_c = best_of(rep, lambda: tx.atlas(mesh, texture_size=size))
-    _, r_w, r_c = best_of(rep, lambda: tx.rasterise(at.texel_coords(), at.faces, size,
-                                                    tolerance=tx.COVER_TOLERANCE))
-    (img, cov), b_w, b_c = best_of(rep, lambda: tx.bake_texture(mesh, at, scene, vertex_colours=vcol,
-                                                                return_coverage=True))
+    _, r_w, r_c = best_of(rep, lambda: tx.rasterise(at.texel_coords(), at.faces, size, tolerance=tx.COVER_TOLERANCE))
+    (img, cov), b_w, b_c = best_of(
+        rep, lambda: tx.bake_texture(mesh, at, scene, vertex_colours=vcol, return_coverage=True)
+    )
     out = Path(tempfile.mkdtemp(prefix="bench_texture_"))
     _, o_w, o_c = best_of(rep, lambda: tx.export_textured(out / "postbox.obj", mesh, atlas_=at, texture=img))
     _, g_w, g_c = best_of(rep, lambda: tx.export_textured(out / "postbox.glb", mesh, atlas_=at, texture=img))
     sizes = {p.name: p.stat().st_size for p in out.iterdir()}
 
-    print(f"atlas: {at.n_charts} charts, {at.stats['pieces']} pieces, xatlas {at.stats['xatlas_size']} scaled "
-          f"{at.stats['scale']:.2f}, padding {at.padding_texels:.1f} texels, "
-          f"texels covered {(cov > 0).mean():.1%}, seen by a photo {(cov == 1).sum() / max((cov > 0).sum(), 1):.1%}")
+    print(
+        f"atlas: {at.n_charts} charts, {at.stats['pieces']} pieces, xatlas {at.stats['xatlas_size']} scaled "
+        f"{at.stats['scale']:.2f}, padding {at.padding_texels:.1f} texels, "
+        f"texels covered {(cov > 0).mean():.1%}, seen by a photo {(cov == 1).sum() / max((cov > 0).sum(), 1):.1%}"
+    )
     print(f"{'step':24s} {'wall_s':>8s} {'cpu_s':>8s} {'wall / colour_mesh':>19s}")
-    for name, w, c in (("colour_mesh (reference)", ref_w, ref_c), ("atlas (xatlas)", a_w, a_c),
-                       ("rasterise", r_w, r_c), ("bake (incl. rasterise)", b_w, b_c),
-                       ("export .obj+.mtl+.png", o_w, o_c), ("export .glb", g_w, g_c)):
+    for name, w, c in (
+        ("colour_mesh (reference)", ref_w, ref_c),
+        ("atlas (xatlas)", a_w, a_c),
+        ("rasterise", r_w, r_c),
+        ("bake (incl. rasterise)", b_w, b_c),
+        ("export .obj+.mtl+.png", o_w, o_c),
+        ("export .glb", g_w, g_c),
+    ):
         print(f"{name:24s} {w:8.2f} {c:8.2f} {w / ref_w:18.2f}x")
     print("files:", ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in sorted(sizes.items())))
     et, ev, frac = colour_errors(truth, mesh, at, img, vcol)
-    print(f"colour error vs shaded truth (0..255, {frac:.0%} of samples on a true surface): "
-          f"texture {et:.2f}, per-vertex {ev:.2f}")
+    print(
+        f"colour error vs shaded truth (0..255, {frac:.0%} of samples on a true surface): "
+        f"texture {et:.2f}, per-vertex {ev:.2f}"
+    )
 
     if args.screenshots:
         import cv2

@@ -28,10 +28,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sketchfit.pipeline import load_inputs, run_session  # noqa: E402
-from sketchfit.synth import SCENES, load_truth, make_scene, surface_metrics  # noqa: E402
+from sketchfit.pipeline import load_inputs, run_session
+from sketchfit.synth import SCENES, load_truth, make_scene, surface_metrics
 
 
 def angle_deg(a, b) -> float:
@@ -47,8 +45,10 @@ def param_errors(kind: str, fit: dict, true: dict, diag: float) -> str:
         d = np.asarray(fit["point"]) - np.asarray(true["point"])
         off = np.linalg.norm(d - (d @ ax) * ax)
         r = fit.get("radius", np.mean(fit.get("radii", [np.nan])))
-        return (f"radius {100 * abs(r - true['radius']) / true['radius']:5.2f}%  axis {angle_deg(fit['axis'], ax):5.2f}deg  "
-                f"axis offset {100 * off / diag:5.2f}%")
+        return (
+            f"radius {100 * abs(r - true['radius']) / true['radius']:5.2f}%  axis {angle_deg(fit['axis'], ax):5.2f}deg  "
+            f"axis offset {100 * off / diag:5.2f}%"
+        )
     if kind == "ellipsoid":
         c = np.linalg.norm(np.asarray(fit["center"]) - np.asarray(true["center"]))
         rf, rt = np.sort(fit["radii"]), np.sort(true["radii"])
@@ -103,8 +103,9 @@ def main() -> int:
                 if tp is not None and tp.get("trimesh") is not None:
                     m = surface_metrics(r.mesh, [tp["trimesh"]], tau, exclude_ground=False)
                     acc = f"acc {m['precision']:.3f} compl {m['recall']:.3f}"
-                rows_p.append(f"{name:<8} {i:>2} {p.kind:<11} n {r.n_points:>6} rms {100 * r.rms / diag:5.2f}%  "
-                              f"{errs:<52} {acc}")
+                rows_p.append(
+                    f"{name:<8} {i:>2} {p.kind:<11} n {r.n_points:>6} rms {100 * r.rms / diag:5.2f}%  {errs:<52} {acc}"
+                )
             closed = surface_metrics(run.closed.mesh, truth, tau, cloud=scene.points) if run.closed else None
             base, t_base = None, float("nan")
             if not args.no_baseline:
@@ -118,11 +119,15 @@ def main() -> int:
                     return "   -     -     -     -  "
                 return f"{m['precision']:.3f} {m['recall']:.3f} {m['fscore']:.3f} {m['hole_recall']:.3f}"
 
-            rows_s.append(f"{name:<8} {fmt(closed)} | {fmt(base)} | fit+close {t_fit:6.1f}s  baseline {t_base:6.1f}s"
-                          f"  (scene generated in {t_gen:.0f}s)")
+            rows_s.append(
+                f"{name:<8} {fmt(closed)} | {fmt(base)} | fit+close {t_fit:6.1f}s  baseline {t_base:6.1f}s"
+                f"  (scene generated in {t_gen:.0f}s)"
+            )
             print(f"[{name} done]", file=sys.stderr, flush=True)
-    print("\nPrimitives (errors against the truth; rms, centre and offsets as % of the scene diagonal; "
-          "acc/compl = precision/recall of the primitive mesh against its true surface at tau = 1% of the diagonal)")
+    print(
+        "\nPrimitives (errors against the truth; rms, centre and offsets as % of the scene diagonal; "
+        "acc/compl = precision/recall of the primitive mesh against its true surface at tau = 1% of the diagonal)"
+    )
     print("\n".join(rows_p))
     print("\nClosed mesh vs the autonomous baseline (tau = 1% of the diagonal, ground excluded)")
     print(f"{'scene':<8} {'sketchfit: P     R     F     holeR':<24} | {'baseline: P     R     F     holeR':<24} |")

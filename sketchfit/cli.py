@@ -31,18 +31,26 @@ from sketchfit.errors import Cancelled, InputError
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 #: the accepted ranges of the numeric options (inclusive; None: unbounded)
-DEPTH_RANGE = (1, 12)            # screened Poisson octree depth: < 1 crashes it, 12 is 4096^3 cells already
+DEPTH_RANGE = (1, 12)  # screened Poisson octree depth: < 1 crashes it, 12 is 4096^3 cells already
 TEXTURE_SIZE_RANGE = (64, 16384)
-RESOLUTION_RANGE = (64, 16384)   # densify: longest image side used for matching
-NEIGHBOURS_RANGE = (1, 32)       # densify: stereo partners per view
+RESOLUTION_RANGE = (64, 16384)  # densify: longest image side used for matching
+NEIGHBOURS_RANGE = (1, 32)  # densify: stereo partners per view
 SEED_RANGE = (0, 2**32 - 1)
 
 
 def int_in(lo: int | None, hi: int | None):
     """An argparse ``type=``: an integer in [lo, hi], else a usage error naming the option."""
+
     def parse(text: str) -> int:
-        span = (f"from {lo} to {hi}" if lo is not None and hi is not None
-                else f"at least {lo}" if lo is not None else f"at most {hi}" if hi is not None else "")
+        span = (
+            f"from {lo} to {hi}"
+            if lo is not None and hi is not None
+            else f"at least {lo}"
+            if lo is not None
+            else f"at most {hi}"
+            if hi is not None
+            else ""
+        )
         try:
             v = int(str(text).strip(), 10)
         except ValueError:
@@ -129,9 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sketchfit",
         description="Sketch on calibrated photos; get trimmed primitive meshes and one closed mesh. "
-                    "With no command: the GUI (no arguments: the bundled example).",
+        "With no command: the GUI (no arguments: the bundled example).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="sketchfit [SCENE [SESSION.json]] opens the GUI.  See FORMATS.md for files.")
+        epilog="sketchfit [SCENE [SESSION.json]] opens the GUI.  See FORMATS.md for files.",
+    )
     p.add_argument("--version", action="version", version=f"sketchfit {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -146,8 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--group", type=int_in(None, None), required=True, help="the group (pen) number")
     s.add_argument("--out", required=True, help="POINTS.ply")
     s.add_argument("--json", action="store_true")
-    s.add_argument("--mode", choices=["auto", "tube", "region"], default="auto",
-                   help="selection mode (default auto: tube for a group a curve kind uses, else region)")
+    s.add_argument(
+        "--mode",
+        choices=["auto", "tube", "region"],
+        default="auto",
+        help="selection mode (default auto: tube for a group a curve kind uses, else region)",
+    )
     s.set_defaults(func=_cmd_select)
 
     s = sub.add_parser("fit", help="replay a session headlessly and write every mesh")
@@ -155,21 +168,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("session")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--no-close", action="store_true", help="skip the closure (no closed.ply)")
-    s.add_argument("--depth", type=int_in(*DEPTH_RANGE), default=None,
-                   help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]} (default 8)")
-    s.add_argument("--texture", choices=["obj", "glb"], default=None,
-                   help="also write the closed mesh with a texture baked from the photos: "
-                        "closed.obj + closed.mtl + closed.png, or closed.glb")
-    s.add_argument("--texture-size", type=int_in(*TEXTURE_SIZE_RANGE), default=None,
-                   help=f"texture side in pixels, {TEXTURE_SIZE_RANGE[0]}..{TEXTURE_SIZE_RANGE[1]} (default 2048)")
+    s.add_argument(
+        "--depth",
+        type=int_in(*DEPTH_RANGE),
+        default=None,
+        help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]} (default 8)",
+    )
+    s.add_argument(
+        "--texture",
+        choices=["obj", "glb"],
+        default=None,
+        help="also write the closed mesh with a texture baked from the photos: "
+        "closed.obj + closed.mtl + closed.png, or closed.glb",
+    )
+    s.add_argument(
+        "--texture-size",
+        type=int_in(*TEXTURE_SIZE_RANGE),
+        default=None,
+        help=f"texture side in pixels, {TEXTURE_SIZE_RANGE[0]}..{TEXTURE_SIZE_RANGE[1]} (default 2048)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_fit)
 
     s = sub.add_parser("baseline", help="the autonomous pipeline (normals + screened Poisson)")
     s.add_argument("scene")
     s.add_argument("--out", required=True)
-    s.add_argument("--depth", type=int_in(*DEPTH_RANGE), default=None,
-                   help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]}")
+    s.add_argument(
+        "--depth", type=int_in(*DEPTH_RANGE), default=None, help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]}"
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_baseline)
 
@@ -177,8 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name")
     s.add_argument("out", nargs="?", default=".")
     s.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
-    s.add_argument("--detail", action="store_true",
-                   help="fine seeded texture detail, so that 'sketchfit reconstruct' can match the photos")
+    s.add_argument(
+        "--detail",
+        action="store_true",
+        help="fine seeded texture detail, so that 'sketchfit reconstruct' can match the photos",
+    )
     s.set_defaults(func=_cmd_synth)
 
     s = sub.add_parser("reconstruct", help="structure from motion on the CPU (pycolmap)")
@@ -188,10 +217,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("densify", help="CPU multi-view stereo: writes SCENE/dense/fused.ply")
     s.add_argument("scene")
-    s.add_argument("--resolution", type=int_in(*RESOLUTION_RANGE), default=None,
-                   help=f"longest image side used for matching, {RESOLUTION_RANGE[0]}..{RESOLUTION_RANGE[1]}")
-    s.add_argument("--neighbours", type=int_in(*NEIGHBOURS_RANGE), default=None,
-                   help=f"stereo partners per view, {NEIGHBOURS_RANGE[0]}..{NEIGHBOURS_RANGE[1]}")
+    s.add_argument(
+        "--resolution",
+        type=int_in(*RESOLUTION_RANGE),
+        default=None,
+        help=f"longest image side used for matching, {RESOLUTION_RANGE[0]}..{RESOLUTION_RANGE[1]}",
+    )
+    s.add_argument(
+        "--neighbours",
+        type=int_in(*NEIGHBOURS_RANGE),
+        default=None,
+        help=f"stereo partners per view, {NEIGHBOURS_RANGE[0]}..{NEIGHBOURS_RANGE[1]}",
+    )
     s.set_defaults(func=_cmd_densify)
     return p
 

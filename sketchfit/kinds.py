@@ -24,16 +24,27 @@ import importlib
 import json
 import math
 import numbers
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 from sketchfit.errors import InputError
 
 __all__ = [
-    "Param", "Kind", "KINDS", "kind",
-    "WHOLE_SURFACE_KINDS", "CURVE_KINDS", "KIND_GROUPS", "KIND_LABELS", "GROUP_ROLES",
-    "selection_mode", "refine_kind", "params_error", "validate_params",
+    "Param",
+    "Kind",
+    "KINDS",
+    "kind",
+    "WHOLE_SURFACE_KINDS",
+    "CURVE_KINDS",
+    "KIND_GROUPS",
+    "KIND_LABELS",
+    "GROUP_ROLES",
+    "selection_mode",
+    "refine_kind",
+    "params_error",
+    "validate_params",
 ]
 
 
@@ -78,8 +89,11 @@ class Param:
             text = "one of " + ", ".join(f'"{c}"' for c in self.choices)
         else:
             r = self._range_text()
-            text = {"int": "an integer" + r, "number": "a number" + r,
-                    "precision": f"a number{r}, a list of 6 numbers{r} or a 6 x 6 list of lists"}[self.type]
+            text = {
+                "int": "an integer" + r,
+                "number": "a number" + r,
+                "precision": f"a number{r}, a list of 6 numbers{r} or a 6 x 6 list of lists",
+            }[self.type]
         return text + (" or null" if self.nullable else "")
 
     def _range_text(self) -> str:
@@ -201,7 +215,7 @@ def _resolve(ref: str, missing_ok: bool = False):
 
 # -- the schemas: each fitter's keyword arguments (its docstring documents them) ----------
 
-_POSITIVE = {"type": "number", "low": 0.0, "low_open": True}
+_POSITIVE: dict[str, Any] = {"type": "number", "low": 0.0, "low_open": True}
 _SEED = Param("seed", "int", low=0)
 #: Mesh resolutions are capped: a cylinder's mesh has up to 4 x resolution^2 vertices.
 _MAX_RESOLUTION = 1024
@@ -253,18 +267,57 @@ _CURVES = (
 
 _F = "sketchfit.fitting."
 #: The kinds sketchfit implements, in the GUI's order (the first is the kind box's default).
-KINDS: Mapping[str, Kind] = MappingProxyType({k.name: k for k in (
-    Kind("ellipsoid", "surface", ("surface",), "Ellipsoid", _F + "ellipsoid:fit_ellipsoid",
-         _F + "ellipsoid:ellipsoid_mesh", _F + "ellipsoid:distance", _ELLIPSOID),
-    Kind("cylinder", "surface", ("surface",), "Cylinder", _F + "cylinder:fit_cylinder",
-         _F + "cylinder:cylinder_mesh", _F + "cylinder:distance", _CYLINDER),
-    # The plane's mesh is triangulated from its inliers' outline inside fit_plane.
-    Kind("plane", "surface", ("surface",), "Plane", _F + "plane:fit_plane", None, _F + "plane:distance", _PLANE),
-    Kind("interpolate", "curve", ("first edge curve", "second edge curve"), "Interpolate (2 curves)",
-         _F + "surfaces:fit_curve_surface", _F + "surfaces:grid_mesh", _F + "surfaces:distance", _CURVES),
-    Kind("extrude", "curve", ("profile curve", "path curve"), "Extrude (profile, path)",
-         _F + "surfaces:fit_curve_surface", _F + "surfaces:grid_mesh", _F + "surfaces:distance", _CURVES),
-)})
+KINDS: Mapping[str, Kind] = MappingProxyType(
+    {
+        k.name: k
+        for k in (
+            Kind(
+                "ellipsoid",
+                "surface",
+                ("surface",),
+                "Ellipsoid",
+                _F + "ellipsoid:fit_ellipsoid",
+                _F + "ellipsoid:ellipsoid_mesh",
+                _F + "ellipsoid:distance",
+                _ELLIPSOID,
+            ),
+            Kind(
+                "cylinder",
+                "surface",
+                ("surface",),
+                "Cylinder",
+                _F + "cylinder:fit_cylinder",
+                _F + "cylinder:cylinder_mesh",
+                _F + "cylinder:distance",
+                _CYLINDER,
+            ),
+            # The plane's mesh is triangulated from its inliers' outline inside fit_plane.
+            Kind(
+                "plane", "surface", ("surface",), "Plane", _F + "plane:fit_plane", None, _F + "plane:distance", _PLANE
+            ),
+            Kind(
+                "interpolate",
+                "curve",
+                ("first edge curve", "second edge curve"),
+                "Interpolate (2 curves)",
+                _F + "surfaces:fit_curve_surface",
+                _F + "surfaces:grid_mesh",
+                _F + "surfaces:distance",
+                _CURVES,
+            ),
+            Kind(
+                "extrude",
+                "curve",
+                ("profile curve", "path curve"),
+                "Extrude (profile, path)",
+                _F + "surfaces:fit_curve_surface",
+                _F + "surfaces:grid_mesh",
+                _F + "surfaces:distance",
+                _CURVES,
+            ),
+        )
+    }
+)
 
 # Views of KINDS under the names the rest of sketchfit has always used.
 WHOLE_SURFACE_KINDS: tuple[str, ...] = tuple(n for n, k in KINDS.items() if k.whole_surface)
@@ -333,6 +386,7 @@ def validate_params(kind_name: str, params: Mapping, where: str = "params") -> N
 
 
 # -- value checks (JSON-like values: numpy scalars are numbers.Real too) --------------------
+
 
 def _is_finite_number(v: Any) -> bool:
     if isinstance(v, bool) or not isinstance(v, numbers.Real):

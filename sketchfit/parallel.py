@@ -44,13 +44,13 @@ def run_shared(calls: list, threads: int = EXACT_THREADS) -> list:
                 return
             try:
                 results[i] = calls[i]()
-            except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            except BaseException as e:  # re-raised in the caller's thread
                 errors.append(e)
 
     futs = [_pool(threads).submit(worker) for _ in range(min(threads, len(calls)) - 1)]
     worker()
     for f in futs:
-        if not f.cancel():   # (one still queued behind other work has nothing left to do)
+        if not f.cancel():  # (one still queued behind other work has nothing left to do)
             f.result()
     if errors:
         raise errors[0]
@@ -89,7 +89,7 @@ def chunked(n: int, chunk: int, fn, per_call: int = 16) -> None:
     """``fn(a)`` for every chunk start ``a`` in [0, n), on two threads (each call takes ``per_call``
     chunks).  The chunks must write disjoint slices of their outputs."""
     starts = list(range(0, n, chunk))
-    groups = [starts[k:k + per_call] for k in range(0, len(starts), per_call)]
+    groups = [starts[k : k + per_call] for k in range(0, len(starts), per_call)]
     run_shared([lambda g=g: [fn(a) for a in g] for g in groups])
 
 
@@ -102,17 +102,17 @@ def flatnonzero32(mask: np.ndarray, chunk: int = 1 << 18) -> np.ndarray:
     """
     mask = np.asarray(mask).reshape(-1)
     n = len(mask)
-    if n >= 2 ** 31:
+    if n >= 2**31:
         return np.flatnonzero(mask)
     starts = list(range(0, n, chunk))
-    counts = run_shared([lambda a=a: int(np.count_nonzero(mask[a:a + chunk])) for a in starts])
+    counts = run_shared([lambda a=a: int(np.count_nonzero(mask[a : a + chunk])) for a in starts])
     offs = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     out = np.empty(int(offs[-1]), np.int32)
 
     def fill(c):
         a, k0, k1 = starts[c], int(offs[c]), int(offs[c + 1])
         if k1 > k0:
-            out[k0:k1] = np.flatnonzero(mask[a:a + chunk])
+            out[k0:k1] = np.flatnonzero(mask[a : a + chunk])
             out[k0:k1] += a
 
     run_shared([lambda c=c: fill(c) for c in range(len(starts))])

@@ -13,6 +13,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from sketchfit.errors import Cancelled, InputError
 from sketchfit.fitting import FitResult, fit_curves, fit_surface
 from sketchfit.kinds import KINDS, WHOLE_SURFACE_KINDS, selection_mode
 from sketchfit.progress import Progress, report
+
+if TYPE_CHECKING:
+    from sketchfit.closure import ClosureResult
 
 #: fewer selected points than this and a whole-surface fit is refused (10 quadric parameters, with margin)
 MIN_POINTS = 10
@@ -54,8 +58,9 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
     return select_group(scene, strokes, **kw)
 
 
-def fit_primitive(scene, session, index: int, *, context=None, progress: Progress | None = None,
-                  selections: dict | None = None) -> FitResult:
+def fit_primitive(
+    scene, session, index: int, *, context=None, progress: Progress | None = None, selections: dict | None = None
+) -> FitResult:
     """Select the points of primitive ``index``'s groups, fit it, and check that the fit is plausible.
 
     Never raises on a failed fit: returns a falsy FitResult whose reason
@@ -79,13 +84,17 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
     if spec is None:
         return guards.refuse(kind, f"{where}: unknown kind {kind!r}", "Pick a kind in the kind box.")
     if len(prim.groups) != spec.n_groups:
-        return guards.refuse(kind, f"{where}: {kind} takes {spec.n_groups} group(s) ({', '.join(spec.roles)}), "
-                                   f"got {len(prim.groups)}", _PENS_ADVICE)
+        return guards.refuse(
+            kind,
+            f"{where}: {kind} takes {spec.n_groups} group(s) ({', '.join(spec.roles)}), got {len(prim.groups)}",
+            _PENS_ADVICE,
+        )
     sels = []
     for g in prim.groups:
         if not session.strokes_of_group(g):
-            return guards.refuse(kind, f"{where}: group {g} has no strokes",
-                                 "Draw with this pen on two or three photos first.")
+            return guards.refuse(
+                kind, f"{where}: group {g} has no strokes", "Draw with this pen on two or three photos first."
+            )
         if selections is not None and g in selections:
             sel = selections[g]
         else:
@@ -94,9 +103,13 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
                 selections[g] = sel
         if not sel or len(sel.indices) < MIN_POINTS:
             why = getattr(sel, "reason", "") or ""
-            r = guards.refuse(kind, f"{where}: group {g}: too few selected points "
-                                    f"({len(sel.indices)}, need {MIN_POINTS}){'; ' + why if why else ''}",
-                              guards.ADVICE_FEW, len(sel.indices))
+            r = guards.refuse(
+                kind,
+                f"{where}: group {g}: too few selected points "
+                f"({len(sel.indices)}, need {MIN_POINTS}){'; ' + why if why else ''}",
+                guards.ADVICE_FEW,
+                len(sel.indices),
+            )
             r.extra["input_error"] = True
             return r
         sels.append(sel)
@@ -117,18 +130,19 @@ def fit_primitive(scene, session, index: int, *, context=None, progress: Progres
             a, b = sels
             if params.pop("trace", True):
                 params["curve_hook"] = _stroke_tracer(scene, session, prim.groups)
-            result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals,
-                                **params)
+            result = fit_curves(kind, scene.points[a.indices], scene.points[b.indices], a.normals, b.normals, **params)
     except InputError as e:  # a bad params value: only the session file sets them
         result = guards.refuse(kind, f"{_param_field(where, e.field)}: {e.message}", guards.ADVICE_PARAMS)
     except Exception as e:  # a fitter bug must not take the session down: report it as a failed fit
-        result = guards.refuse(kind, f"{where}: {type(e).__name__}: {e}",
-                               "Fit again; if it fails again, save the session and report the error.")
+        result = guards.refuse(
+            kind,
+            f"{where}: {type(e).__name__}: {e}",
+            "Fit again; if it fails again, save the session and report the error.",
+        )
     if result:
         # The fit answers the question asked; whether its points and the scene support it is a second
         # question (a flat scribble fitted as an ellipsoid is a valid, 7 m quadric).
-        result = guards.check_plausible(result, np.concatenate([scene.points[s.indices] for s in sels]),
-                                        scene.diagonal)
+        result = guards.check_plausible(result, np.concatenate([scene.points[s.indices] for s in sels]), scene.diagonal)
     if not result:
         result.extra.setdefault("advice", guards.ADVICE_MORE_STROKES.get(kind, guards.ADVICE_FEW))
     if not result and not result.reason.startswith(where):
@@ -142,8 +156,10 @@ def _kind_list(names) -> str:
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
 
 
-_PENS_ADVICE = (f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 1).capitalize()} take one pen; "
-                f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 2)} take two, one per curve.")
+_PENS_ADVICE = (
+    f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 1).capitalize()} take one pen; "
+    f"{_kind_list(k for k, s in KINDS.items() if s.n_groups == 2)} take two, one per curve."
+)
 
 
 def _param_field(where: str, field: str | None) -> str:
@@ -151,7 +167,7 @@ def _param_field(where: str, field: str | None) -> str:
     if not field:
         return where
     if field.startswith("primitives[]"):
-        return where + field[len("primitives[]"):]
+        return where + field[len("primitives[]") :]
     return f"{where}.{field}"
 
 
@@ -169,15 +185,22 @@ def _stroke_tracer(scene, session, groups):
     def hook(i, curve):
         try:
             r = trace_curve_on_strokes(curve, session.strokes_of_group(groups[i]), scene.view)
-        except Exception as e:  # noqa: BLE001 - the tracing only improves a curve: never lose the fit to it
+        except Exception as e:  # the tracing only improves a curve: never lose the fit to it
             return curve, {"error": f"{type(e).__name__}: {e}"}
         return r.curve, {"trimmed": list(r.trimmed), "extended": list(r.extended), **r.info}
 
     return hook
 
 
-def close_results(scene, results: list[FitResult], *, depth: int | None = None, colour: bool = True,
-                  progress: Progress | None = None, threads: int = 1):
+def close_results(
+    scene,
+    results: list[FitResult],
+    *,
+    depth: int | None = None,
+    colour: bool = True,
+    progress: Progress | None = None,
+    threads: int = 1,
+):
     """Close the successful primitives' meshes into one mesh, coloured from the photos.
 
     ``threads``: the Poisson solver's OpenMP threads (1 in the GUI, which needs the other core;
@@ -190,11 +213,12 @@ def close_results(scene, results: list[FitResult], *, depth: int | None = None, 
     from sketchfit.closure import close_primitives, colour_mesh
 
     meshes = [r.mesh for r in results if r and r.mesh is not None]
-    kw = {} if depth is None else {"depth": depth}
+    kw: dict = {} if depth is None else {"depth": depth}
     closed = close_primitives(meshes, progress=progress.sub(0.0, 0.8) if progress else None, threads=threads, **kw)
     if closed and colour:
-        cols = colour_mesh(closed.mesh, scene, progress=progress.sub(0.8, 1.0) if progress else None)
-        closed.mesh.visual.vertex_colors = np.column_stack([cols, np.full(len(cols), 255, np.uint8)])
+        mesh: Any = closed.mesh  # (a trimesh.Trimesh: ClosureResult types it object)
+        cols = colour_mesh(mesh, scene, progress=progress.sub(0.8, 1.0) if progress else None)
+        mesh.visual.vertex_colors = np.column_stack([cols, np.full(len(cols), 255, np.uint8)])
     return closed
 
 
@@ -211,20 +235,32 @@ def build_report(session, results: list[FitResult], closed=None, timings: dict |
         if r and r.mesh is not None:
             entry["mesh"] = f"primitives/{primitive_file_name(i, p.kind)}"
         prims.append(entry)
-    out = {"primitives": prims}
+    out: dict = {"primitives": prims}
     if closed is not None and closed:
         m = closed.mesh
-        out["closed"] = {"vertices": int(len(m.vertices)), "faces": int(len(m.faces)),
-                         "watertight": bool(m.is_watertight)}
+        out["closed"] = {
+            "vertices": int(len(m.vertices)),
+            "faces": int(len(m.faces)),
+            "watertight": bool(m.is_watertight),
+        }
     elif closed is not None:
         out["closed"] = {"vertices": 0, "faces": 0, "error": closed.reason}
     out["timings_s"] = {k: round(float(v), 4) for k, v in (timings or {}).items()}
     return out
 
 
-def export_results(out_dir, session, results: list[FitResult], closed=None, timings: dict | None = None,
-                   scene=None, colour_primitives: bool = True, texture: str | None = None,
-                   texture_size: int | None = None, progress: Progress | None = None) -> dict:
+def export_results(
+    out_dir,
+    session,
+    results: list[FitResult],
+    closed=None,
+    timings: dict | None = None,
+    scene=None,
+    colour_primitives: bool = True,
+    texture: str | None = None,
+    texture_size: int | None = None,
+    progress: Progress | None = None,
+) -> dict:
     """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then swap).
 
     ``out_dir`` is a path, or an open :class:`sketchfit.io.outdir.OutputDir` (``sketchfit fit``
@@ -274,14 +310,15 @@ def export_results(out_dir, session, results: list[FitResult], closed=None, timi
             what = "its files"
             if e.filename:
                 f = Path(os.fspath(e.filename))
-                name = re.sub(r"^\.(.+)\.[^.]+\.tmp$", r"\1", f.name)                  # io.ply's temporaries
-                name = re.sub(r"^\.(.+)\.tmp-[0-9a-f]+(\.[^.]*)?$", r"\1\2", name)     # atomic_path's
+                name = re.sub(r"^\.(.+)\.[^.]+\.tmp$", r"\1", f.name)  # io.ply's temporaries
+                name = re.sub(r"^\.(.+)\.tmp-[0-9a-f]+(\.[^.]*)?$", r"\1\2", name)  # atomic_path's
                 try:
                     what = (f.parent.relative_to(tmp) / name).as_posix()
                 except ValueError:
                     what = str(f.parent / name)
-            raise InputError(out.shown, f"cannot write {what}: {e.strerror or e}; nothing was changed there",
-                             out.option) from None
+            raise InputError(
+                out.shown, f"cannot write {what}: {e.strerror or e}; nothing was changed there", out.option
+            ) from None
 
     rep = build_report(session, results, closed, timings)
     if texture not in (None, "obj", "glb"):
@@ -303,8 +340,14 @@ def _export_texture(folder: Path, mesh, scene, fmt: str, size: int | None, rep: 
     vc = getattr(mesh.visual, "vertex_colors", None)
     vc = np.asarray(vc)[:, :3] if vc is not None and len(vc) == len(mesh.vertices) else None
     try:
-        files = export_textured(folder / f"closed.{fmt}", mesh, scene, texture_size=size or DEFAULT_TEXTURE_SIZE,
-                                vertex_colours=vc, progress=progress)
+        files = export_textured(
+            folder / f"closed.{fmt}",
+            mesh,
+            scene,
+            texture_size=size or DEFAULT_TEXTURE_SIZE,
+            vertex_colours=vc,
+            progress=progress,
+        )
         rep["closed"]["texture"] = [f.name for f in files]
     except Cancelled:
         raise
@@ -325,7 +368,7 @@ class FitRun:
     """Everything ``sketchfit fit`` produced."""
 
     results: list
-    closed: object = None
+    closed: ClosureResult | None = None
     report: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
 
@@ -351,8 +394,9 @@ def load_inputs(scene_path, session_path):
     return scene, session
 
 
-def run_session(scene, session, *, close: bool = True, depth: int | None = None,
-                progress: Progress | None = None, threads: int = 1) -> FitRun:
+def run_session(
+    scene, session, *, close: bool = True, depth: int | None = None, progress: Progress | None = None, threads: int = 1
+) -> FitRun:
     """Select, fit and (optionally) close every primitive of a session."""
     timings = {"select": 0.0, "fit": 0.0}
     results: list[FitResult] = []
@@ -391,8 +435,10 @@ def run_fit(args) -> int:
     # argparse checks these (sketchfit.cli.DEPTH_RANGE, TEXTURE_SIZE_RANGE: the same figures; the core
     # may not import the cli); again here for callers that build ``args`` themselves (a depth below 1
     # crashes the Poisson solver's octree).
-    for opt, value, (lo, hi) in (("--depth", args.depth, (1, 12)),
-                                 ("--texture-size", getattr(args, "texture_size", None), (64, 16384))):
+    for opt, value, (lo, hi) in (
+        ("--depth", args.depth, (1, 12)),
+        ("--texture-size", getattr(args, "texture_size", None), (64, 16384)),
+    ):
         if value is not None and not (isinstance(value, int) and lo <= value <= hi):
             raise InputError(None, f"must be an integer from {lo} to {hi}, got {value!r}", opt)
     out = OutputDir(args.out, replace=True, inputs=[args.scene, args.session, getattr(args, "cloud", None)])
@@ -404,8 +450,9 @@ def run_fit(args) -> int:
         watch(prog)  # SIGTERM / SIGINT cancel it (sketchfit.cli)
         try:
             # Headless: the solver may have every core.
-            run = run_session(scene, session, close=not args.no_close, depth=args.depth, progress=prog,
-                              threads=os.cpu_count() or 1)
+            run = run_session(
+                scene, session, close=not args.no_close, depth=args.depth, progress=prog, threads=os.cpu_count() or 1
+            )
         finally:
             prog.close()
         timings = {"load": t_load, **run.timings}
@@ -413,8 +460,17 @@ def run_fit(args) -> int:
         prog = TqdmProgress("texture", disable=True if getattr(args, "quiet", False) or not texture else None)
         watch(prog)
         try:
-            rep = export_results(out, session, run.results, run.closed, timings, scene=scene, texture=texture,
-                                 texture_size=getattr(args, "texture_size", None), progress=prog)
+            rep = export_results(
+                out,
+                session,
+                run.results,
+                run.closed,
+                timings,
+                scene=scene,
+                texture=texture,
+                texture_size=getattr(args, "texture_size", None),
+                progress=prog,
+            )
         finally:
             prog.close()
     failed = [(i, r) for i, r in enumerate(run.results) if not r]
@@ -432,12 +488,16 @@ def run_fit(args) -> int:
     if run.closed is not None and not run.closed:
         return 2
     if rep.get("closed", {}).get("texture_error"):
-        print(f"sketchfit: error: texture: {rep['closed']['texture_error']} (everything else was written)",
-              file=sys.stderr)
+        print(
+            f"sketchfit: error: texture: {rep['closed']['texture_error']} (everything else was written)",
+            file=sys.stderr,
+        )
         return 2
-    print(f"wrote {args.out} ({len(run.results)} primitives"
-          f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",
-          file=sys.stderr)
+    print(
+        f"wrote {args.out} ({len(run.results)} primitives"
+        f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",
+        file=sys.stderr,
+    )
     return 0
 
 

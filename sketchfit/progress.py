@@ -11,7 +11,7 @@ GUI passes a :class:`Progress` whose ``callback`` emits a Qt signal.
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from sketchfit.errors import Cancelled
 
@@ -52,7 +52,7 @@ class Progress:
         if self._callback is not None:
             self._callback(self.fraction, self.message)
 
-    def sub(self, start: float, stop: float) -> "SubProgress":
+    def sub(self, start: float, stop: float) -> SubProgress:
         """A view that maps [0, 1] onto [start, stop] of this progress."""
         return SubProgress(self, start, stop)
 
@@ -84,8 +84,14 @@ class TqdmProgress(Progress):
         super().__init__()
         from tqdm import tqdm
 
-        self._bar = tqdm(total=1000, desc=desc, unit="", leave=False,
-                         bar_format="{desc} {percentage:3.0f}%|{bar}| {postfix}", disable=disable)
+        self._bar = tqdm(
+            total=1000,
+            desc=desc,
+            unit="",
+            leave=False,
+            bar_format="{desc} {percentage:3.0f}%|{bar}| {postfix}",
+            disable=disable,
+        )
 
     def update(self, fraction: float, message: str = "") -> None:
         super().update(fraction, message)

@@ -72,8 +72,9 @@ def _package_graph(package: str):
     return g
 
 
-@pytest.mark.parametrize("package", ["sketchfit", "sketchfit.selection", "sketchfit.geometry",
-                                     "sketchfit.fitting", "sketchfit.closure"])
+@pytest.mark.parametrize(
+    "package", ["sketchfit", "sketchfit.selection", "sketchfit.geometry", "sketchfit.fitting", "sketchfit.closure"]
+)
 def test_no_import_cycle_between_subpackages(package):
     """No cycle among ``package``'s children, counting imports inside functions too (the
     layers and acyclic_siblings contracts in pyproject.toml say the same for lint-imports)."""
@@ -87,10 +88,17 @@ def test_no_import_cycle_between_subpackages(package):
 def test_selection_imports_no_fitter_and_geometry_nothing_above_it():
     grimp = pytest.importorskip("grimp")
     graph = grimp.build_graph("sketchfit", cache_dir=None)
-    rules = {"sketchfit.selection": ("sketchfit.fitting", "sketchfit.closure"),
-             "sketchfit.fitting": ("sketchfit.closure",),
-             "sketchfit.geometry": ("sketchfit.selection", "sketchfit.fitting", "sketchfit.closure",
-                                    "sketchfit.pipeline", "sketchfit.gui")}
+    rules = {
+        "sketchfit.selection": ("sketchfit.fitting", "sketchfit.closure"),
+        "sketchfit.fitting": ("sketchfit.closure",),
+        "sketchfit.geometry": (
+            "sketchfit.selection",
+            "sketchfit.fitting",
+            "sketchfit.closure",
+            "sketchfit.pipeline",
+            "sketchfit.gui",
+        ),
+    }
     for low, highs in rules.items():
         for high in highs:
             chains = graph.find_shortest_chains(importer=low, imported=high, as_packages=True)

@@ -4,7 +4,6 @@ import argparse
 
 import numpy as np
 import pytest
-import trimesh
 
 from sketchfit.closure import estimate_oriented_normals, run_baseline, run_baseline_cli
 from sketchfit.errors import InputError
@@ -41,11 +40,11 @@ def test_normals_point_outwards_towards_the_cameras():
 def test_baseline_reconstructs_a_sphere(tmp_path):
     pts = sphere_cloud()
     scene = Scene(tmp_path, ring_views(), pts, np.full((len(pts), 3), 90, np.uint8))
-    mesh = run_baseline(scene, depth=6)          # the photos are missing: colours from the cloud
+    mesh = run_baseline(scene, depth=6)  # the photos are missing: colours from the cloud
     assert len(mesh.faces) > 1000
     r = np.linalg.norm(mesh.vertices, axis=1)
     assert np.percentile(np.abs(r - 1), 99) < 0.03
-    assert mesh.is_watertight                    # a fully sampled closed object stays closed
+    assert mesh.is_watertight  # a fully sampled closed object stays closed
     assert np.all(np.asarray(mesh.visual.vertex_colors)[:, :3] == 90)
 
 

@@ -10,6 +10,7 @@ from sketchfit.closure import close_primitives, poisson_reconstruct, sample_prim
 from sketchfit.closure.poisson import trim_unsupported
 from sketchfit.errors import Cancelled
 from sketchfit.progress import Progress
+from tests.conftest import EXAMPLE
 
 
 # -- primitives built by hand: an open tube, an ellipsoid cap on top, a bottom disc --------
@@ -33,16 +34,28 @@ def _outward(m, inside):
 def tube(r=1.0, h=2.0, n=96, m=24):
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
     z = np.linspace(0, h, m)
-    P = np.stack([np.repeat(r * np.cos(th)[:, None], m, 1), np.repeat(r * np.sin(th)[:, None], m, 1),
-                  np.repeat(z[None, :], n, 0)], -1)
+    P = np.stack(
+        [
+            np.repeat(r * np.cos(th)[:, None], m, 1),
+            np.repeat(r * np.sin(th)[:, None], m, 1),
+            np.repeat(z[None, :], n, 0),
+        ],
+        -1,
+    )
     return _outward(_grid(P), np.array([0, 0, h / 2]))
 
 
 def cap(r=1.0, c=0.6, z0=2.0, gap=0.0, n=96, m=24):
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
     ph = np.linspace(0, np.pi / 2 * 0.999, m)
-    P = np.stack([r * np.cos(th)[:, None] * np.cos(ph), r * np.sin(th)[:, None] * np.cos(ph),
-                  np.repeat(z0 + gap + c * np.sin(ph)[None, :], n, 0)], -1)
+    P = np.stack(
+        [
+            r * np.cos(th)[:, None] * np.cos(ph),
+            r * np.sin(th)[:, None] * np.cos(ph),
+            np.repeat(z0 + gap + c * np.sin(ph)[None, :], n, 0),
+        ],
+        -1,
+    )
     return _outward(_grid(P), np.array([0, 0, z0]))
 
 
@@ -109,9 +122,19 @@ def test_trim_unsupported_keeps_bridges_drops_inventions():
     # (a bridge) stay, faces next to the lone third sheet beyond `near` go.
     samples = np.array([[0, 0, 0], [0, 0, 0.3], [5, 0, 0]], float)
     owner = np.array([0, 1, 2])
-    V = np.array([[0, 0, 0.15], [0.01, 0, 0.15], [0, 0.01, 0.15],      # between 0 and 1
-                  [5, 0, 0.15], [5.01, 0, 0.15], [5, 0.01, 0.15],      # near 2 only, beyond near
-                  [5, 0, 0.01], [5.01, 0, 0.01], [5, 0.01, 0.01]])     # on 2
+    V = np.array(
+        [
+            [0, 0, 0.15],
+            [0.01, 0, 0.15],
+            [0, 0.01, 0.15],  # between 0 and 1
+            [5, 0, 0.15],
+            [5.01, 0, 0.15],
+            [5, 0.01, 0.15],  # near 2 only, beyond near
+            [5, 0, 0.01],
+            [5.01, 0, 0.01],
+            [5, 0.01, 0.01],
+        ]
+    )  # on 2
     F = np.arange(9).reshape(3, 3)
     out = trim_unsupported(trimesh.Trimesh(V, F, process=False), samples, owner, near=0.05, bridge=0.2)
     assert len(out.faces) == 2
@@ -253,8 +276,9 @@ def test_open_half_tube_is_not_closed():
     # Half a tube (a canopy-like curved sheet): no volume is enclosed, nothing may close it.
     th = np.linspace(0, np.pi, 48)
     z = np.linspace(0, 2, 24)
-    P = np.stack([np.repeat(np.cos(th)[:, None], 24, 1), np.repeat(np.sin(th)[:, None], 24, 1),
-                  np.repeat(z[None], 48, 0)], -1)
+    P = np.stack(
+        [np.repeat(np.cos(th)[:, None], 24, 1), np.repeat(np.sin(th)[:, None], 24, 1), np.repeat(z[None], 48, 0)], -1
+    )
     idx = np.arange(48 * 24).reshape(48, 24)
     f = [np.stack([idx[:-1, j], idx[1:, j], idx[1:, j + 1]], 1) for j in range(23)]
     f += [np.stack([idx[:-1, j], idx[1:, j + 1], idx[:-1, j + 1]], 1) for j in range(23)]
@@ -268,21 +292,19 @@ def test_open_half_tube_is_not_closed():
 
 @pytest.mark.slow
 def test_postbox_example_closed_mesh_is_watertight_on_the_truth():
-    from pathlib import Path
 
     from sketchfit.pipeline import load_inputs, run_session
     from sketchfit.synth import load_truth
     from sketchfit.synth.metrics import SurfaceDistance
 
-    root = Path(__file__).resolve().parents[1] / "examples" / "postbox"
-    scene, session = load_inputs(root, root / "session.json")
+    scene, session = load_inputs(EXAMPLE, EXAMPLE / "session.json")
     run = run_session(scene, session, close=True, depth=7)
     assert run.closed, run.closed.reason
     m = run.closed.mesh.copy()
     m.merge_vertices()
     assert m.is_watertight
     assert len(m.split(only_watertight=False)) == 1
-    truth = load_truth(root)
+    truth = load_truth(EXAMPLE)
     tau = 0.01 * truth.diagonal
     p, _ = trimesh.sample.sample_surface(m, 20000, seed=0)
     d = SurfaceDistance(truth.meshes)(p, max_distance=20 * tau)
@@ -299,9 +321,11 @@ def test_booth_open_front_is_not_closed():
     from sketchfit.synth import primitives as pm
 
     h, s = 2.2, 0.45
-    walls = [pm.plane_mesh([0, -s, 0], [[1, 0, 0], [0, 0, 1]], [[-s, s], [0, h]]),
-             pm.plane_mesh([-s, 0, 0], [[0, -1, 0], [0, 0, 1]], [[-s, s], [0, h]]),
-             pm.plane_mesh([s, 0, 0], [[0, 1, 0], [0, 0, 1]], [[-s, s], [0, h]])]
+    walls = [
+        pm.plane_mesh([0, -s, 0], [[1, 0, 0], [0, 0, 1]], [[-s, s], [0, h]]),
+        pm.plane_mesh([-s, 0, 0], [[0, -1, 0], [0, 0, 1]], [[-s, s], [0, h]]),
+        pm.plane_mesh([s, 0, 0], [[0, 1, 0], [0, 0, 1]], [[-s, s], [0, h]]),
+    ]
     dome = pm.ellipsoid_cap_mesh([0, 0, h], [s, s, 0.35], 0.0)
     res = close_primitives(walls + [dome], depth=7, n_samples=60_000)
     assert res, res.reason

@@ -27,7 +27,7 @@ from sketchfit.errors import InputError
 from sketchfit.scene.camera import MODEL_IDS
 from sketchfit.scene.colmap import read_colmap, write_colmap_binary
 from sketchfit.scene.colmap_binary import validate_binary_model
-from tests.test_scene import MODEL_PARAMS, make_tracks, make_views
+from tests.conftest import HERZJESU, MODEL_PARAMS, make_tracks, make_views, needs_herzjesu
 
 pycolmap = pytest.importorskip("pycolmap")
 
@@ -83,8 +83,21 @@ def layout(model: Path) -> dict:
         nul = b.index(b"\0", o + 64)
         m = _u64(b, nul + 1)
         end = nul + 9 + 24 * m
-        recs.append(dict(off=o, id=struct.unpack_from("<I", b, o)[0], q=o + 4, t=o + 36, camera=o + 60,
-                         name=o + 64, name_end=nul, n2d=nul + 1, pts=nul + 9, n_points2D=m, end=end))
+        recs.append(
+            dict(
+                off=o,
+                id=struct.unpack_from("<I", b, o)[0],
+                q=o + 4,
+                t=o + 36,
+                camera=o + 60,
+                name=o + 64,
+                name_end=nul,
+                n2d=nul + 1,
+                pts=nul + 9,
+                n_points2D=m,
+                end=end,
+            )
+        )
         o = end
     out["images"] = recs
     b = (model / "points3D.bin").read_bytes()
@@ -122,7 +135,7 @@ def layout(model: Path) -> dict:
 def patch(path: Path, offset: int, data: bytes) -> None:
     b = bytearray(path.read_bytes())
     assert offset + len(data) <= len(b)
-    b[offset:offset + len(data)] = data
+    b[offset : offset + len(data)] = data
     path.write_bytes(bytes(b))
 
 
@@ -169,12 +182,15 @@ def compare_with_pycolmap(model: Path) -> None:
         np.testing.assert_allclose(by_id[iid].camera.params, rec.cameras[im.camera_id].params, rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("seed,models", [
-    (0, ("PINHOLE",)),
-    (1, ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")),
-    (2, ("OPENCV", "FULL_OPENCV")),
-    (3, tuple(MODEL_PARAMS)),
-])
+@pytest.mark.parametrize(
+    "seed,models",
+    [
+        (0, ("PINHOLE",)),
+        (1, ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")),
+        (2, ("OPENCV", "FULL_OPENCV")),
+        (3, tuple(MODEL_PARAMS)),
+    ],
+)
 def test_valid_models_load_as_before(tmp_path, seed, models):
     model = make_scene(tmp_path, seed, models, n_points=300)
     compare_with_pycolmap(model)
@@ -210,15 +226,14 @@ def test_many_points_with_tracks(tmp_path):
     compare_with_pycolmap(model)
 
 
-HERZJESU = Path(__file__).resolve().parents[2] / "shared" / "data" / "herzjesu-p8" / "sparse" / "0"
-
-
-@pytest.mark.skipif(not HERZJESU.is_dir(), reason="needs ../shared/data/herzjesu-p8")
+@pytest.mark.shared
+@needs_herzjesu
 def test_real_colmap_model_as_binary(tmp_path):
     """A model COLMAP made (points2D without a 3D point, real tracks), rewritten as binary by pycolmap."""
-    pycolmap.Reconstruction(str(HERZJESU)).write_binary(str(tmp_path))
+    model = HERZJESU / "sparse" / "0"
+    pycolmap.Reconstruction(str(model)).write_binary(str(tmp_path))
     compare_with_pycolmap(tmp_path)
-    txt = read_colmap(HERZJESU)
+    txt = read_colmap(model)
     binary = read_colmap(tmp_path)
     np.testing.assert_array_equal(txt[1], binary[1])
     assert len(txt[3].point) == len(binary[3].point)
@@ -244,7 +259,7 @@ def test_points_in_any_order_with_sparse_ids(model):
     new_id = {r["id"]: 10**12 + 7 * r["id"] for r in recs}
     out = bytearray(pb[:8])
     for r in recs:
-        rb = bytearray(pb[r["off"]:r["end"]])
+        rb = bytearray(pb[r["off"] : r["end"]])
         struct.pack_into("<Q", rb, 0, new_id[r["id"]])
         out += rb
     (model / "points3D.bin").write_bytes(bytes(out))
@@ -262,8 +277,13 @@ def test_points_in_any_order_with_sparse_ids(model):
 # ---------------------------------------------------------------------------------------
 # Truncation and trailing bytes
 FILES = ("cameras.bin", "images.bin", "points3D.bin", "rigs.bin", "frames.bin")
-KIND = {"cameras.bin": "camera", "images.bin": "image", "points3D.bin": "point", "rigs.bin": "rig",
-        "frames.bin": "frame"}
+KIND = {
+    "cameras.bin": "camera",
+    "images.bin": "image",
+    "points3D.bin": "point",
+    "rigs.bin": "rig",
+    "frames.bin": "frame",
+}
 
 
 def cut_offsets(model: Path, file: str) -> list[int]:
@@ -308,8 +328,7 @@ def test_cameras_cut_by_one_byte(model):
     lay = layout(model)["cameras"]
     p = model / "cameras.bin"
     cut(p, p.stat().st_size - 1)
-    expect_error(model, "cameras.bin", "truncated", "needs 1 more byte",
-                 field=record_field("camera", len(lay)))
+    expect_error(model, "cameras.bin", "truncated", "needs 1 more byte", field=record_field("camera", len(lay)))
 
 
 @pytest.mark.parametrize("file", FILES)
@@ -337,8 +356,9 @@ def test_absurd_record_count(model, file, count):
 def test_record_count_one_too_many(model):
     n = len(layout(model)["points3D"])
     patch(model / "points3D.bin", 0, struct.pack("<Q", n + 1))
-    expect_error(model, "points3D.bin", "truncated", f"point record {n + 1} needs 51 more bytes",
-                 field=f"point {n + 1}")
+    expect_error(
+        model, "points3D.bin", "truncated", f"point record {n + 1} needs 51 more bytes", field=f"point {n + 1}"
+    )
 
 
 @pytest.mark.parametrize("length", COUNTS + [1 << 32])
@@ -348,8 +368,7 @@ def test_absurd_track_length(model, length, which):
     r = recs[which]
     patch(model / "points3D.bin", r["length"], struct.pack("<Q", length))
     k = len(recs) if which == -1 else 1
-    expect_error(model, "points3D.bin", "truncated", f"track length {length}",
-                 field=f"point {k} (id {r['id']})")
+    expect_error(model, "points3D.bin", "truncated", f"track length {length}", field=f"point {k} (id {r['id']})")
 
 
 @pytest.mark.parametrize("count", COUNTS)
@@ -365,14 +384,17 @@ def test_absurd_rig_sensor_and_frame_data_counts(model, pristine):
     expect_error(model, "rigs.bin", "truncated", "4294967295 sensors", field=record_field("rig", 1))
     shutil.copy(pristine / "rigs.bin", model / "rigs.bin")
     patch(model / "frames.bin", lay["frames"][-1]["n_data"], struct.pack("<I", (1 << 32) - 1))
-    expect_error(model, "frames.bin", "truncated", "4294967295 data ids",
-                 field=record_field("frame", len(lay["frames"])))
+    expect_error(
+        model, "frames.bin", "truncated", "4294967295 data ids", field=record_field("frame", len(lay["frames"]))
+    )
 
 
 # ---------------------------------------------------------------------------------------
 # Values pycolmap would accept silently, or reject without naming the file
-@pytest.mark.parametrize("value,needle", [
-    (NAN, "not all finite"), (math.inf, "not all finite"), (0.0, "not positive"), (-700.0, "not positive")])
+@pytest.mark.parametrize(
+    "value,needle",
+    [(NAN, "not all finite"), (math.inf, "not all finite"), (0.0, "not positive"), (-700.0, "not positive")],
+)
 def test_bad_focal(model, value, needle):
     cam = layout(model)["cameras"][1]
     patch(model / "cameras.bin", cam["params"], struct.pack("<d", value))
@@ -402,8 +424,9 @@ def test_other_model_wrong_parameter_count(model):
     assert ei.value.path == str(model / "cameras.bin")
 
 
-@pytest.mark.parametrize("key,value", [("width", 0), ("height", 0), ("width", 100_001), ("height", 1 << 63),
-                                       ("width", U64_MAX)])
+@pytest.mark.parametrize(
+    "key,value", [("width", 0), ("height", 0), ("width", 100_001), ("height", 1 << 63), ("width", U64_MAX)]
+)
 def test_bad_image_size(model, key, value):
     cam = layout(model)["cameras"][2]
     patch(model / "cameras.bin", cam[key], struct.pack("<Q", value))
@@ -417,17 +440,22 @@ def test_duplicate_camera_id(model):
 
 
 @pytest.mark.parametrize("legacy", [False, True])
-@pytest.mark.parametrize("q,needle", [((0.0, 0.0, 0.0, 0.0), "length 0"), ((NAN, 0.0, 0.0, 1.0), "not finite"),
-                                      ((1e-9, 0.0, 0.0, 0.0), "not a rotation"),
-                                      ((math.inf, 0.0, 0.0, 0.0), "not finite")])
+@pytest.mark.parametrize(
+    "q,needle",
+    [
+        ((0.0, 0.0, 0.0, 0.0), "length 0"),
+        ((NAN, 0.0, 0.0, 1.0), "not finite"),
+        ((1e-9, 0.0, 0.0, 0.0), "not a rotation"),
+        ((math.inf, 0.0, 0.0, 0.0), "not finite"),
+    ],
+)
 def test_bad_image_quaternion(model, legacy, q, needle):
     if legacy:  # COLMAP 3.x model: pycolmap takes the pose from images.bin
         (model / "rigs.bin").unlink()
         (model / "frames.bin").unlink()
     im = layout(model)["images"][2]
     patch(model / "images.bin", im["q"], struct.pack("<4d", *q))
-    expect_error(model, "images.bin", "cam_from_world rotation quaternion", needle,
-                 field=record_field("image", 3))
+    expect_error(model, "images.bin", "cam_from_world rotation quaternion", needle, field=record_field("image", 3))
 
 
 def test_huge_but_valid_quaternion_is_accepted(model):
@@ -457,11 +485,12 @@ def test_bad_frame_pose(model, q):
 def test_duplicate_image_name(model):
     ims = layout(model)["images"]
     b = (model / "images.bin").read_bytes()
-    name0 = b[ims[0]["name"]:ims[0]["name_end"]]
+    name0 = b[ims[0]["name"] : ims[0]["name_end"]]
     assert ims[3]["name_end"] - ims[3]["name"] == len(name0)
     patch(model / "images.bin", ims[3]["name"], name0)
-    e = expect_error(model, "images.bin", f"duplicate image name {name0.decode()!r}", "also image 1",
-                     field=record_field("image", 4))
+    e = expect_error(
+        model, "images.bin", f"duplicate image name {name0.decode()!r}", "also image 1", field=record_field("image", 4)
+    )
     assert name0.decode() in e.field
 
 
@@ -502,7 +531,7 @@ def test_image_name_empty(model):
     ims = layout(model)["images"]
     p = model / "images.bin"
     b = p.read_bytes()
-    p.write_bytes(b[:ims[1]["name"]] + b[ims[1]["name_end"]:])
+    p.write_bytes(b[: ims[1]["name"]] + b[ims[1]["name_end"] :])
     expect_error(model, "images.bin", "empty image name", field=record_field("image", 2))
 
 
@@ -532,8 +561,13 @@ def test_nonfinite_point(model, which, value):
 def test_duplicate_point_id(model):
     recs = layout(model)["points3D"]
     patch(model / "points3D.bin", recs[9]["off"], struct.pack("<Q", recs[4]["id"]))
-    expect_error(model, "points3D.bin", f"duplicate point id {recs[4]['id']}", "also point 5",
-                 field=f"point 10 (id {recs[4]['id']})")
+    expect_error(
+        model,
+        "points3D.bin",
+        f"duplicate point id {recs[4]['id']}",
+        "also point 5",
+        field=f"point 10 (id {recs[4]['id']})",
+    )
 
 
 def test_track_refers_to_missing_image(model):
@@ -541,16 +575,23 @@ def test_track_refers_to_missing_image(model):
     r = next(r for r in recs if r["L"] >= 2)
     k = recs.index(r) + 1
     patch(model / "points3D.bin", r["track"] + 8, struct.pack("<I", 999))
-    expect_error(model, "points3D.bin", "track element 2", "image 999", "not in images.bin",
-                 field=f"point {k} (id {r['id']})")
+    expect_error(
+        model, "points3D.bin", "track element 2", "image 999", "not in images.bin", field=f"point {k} (id {r['id']})"
+    )
 
 
 def test_track_refers_to_missing_point2D(model):
     recs = layout(model)["points3D"]
     r = recs[-1]
     patch(model / "points3D.bin", r["track"] + 4, struct.pack("<I", 1 << 31))
-    expect_error(model, "points3D.bin", "track element 1", f"point2D {1 << 31}", "points2D in images.bin",
-                 field=f"point {len(recs)} (id {r['id']})")
+    expect_error(
+        model,
+        "points3D.bin",
+        "track element 1",
+        f"point2D {1 << 31}",
+        "points2D in images.bin",
+        field=f"point {len(recs)} (id {r['id']})",
+    )
 
 
 def test_track_disagrees_with_images(model):
@@ -573,8 +614,9 @@ def test_track_disagrees_with_images_same_sizes(model):
     image_id, idx = struct.unpack_from("<II", (model / "points3D.bin").read_bytes(), recs[7]["track"])
     im = next(i for i in lay["images"] if i["id"] == image_id)
     patch(model / "images.bin", im["pts"] + 24 * idx + 16, struct.pack("<Q", recs[2]["id"]))
-    expect_error(model, "points3D.bin", f"images.bin assigns to point {recs[2]['id']}",
-                 field=f"point 8 (id {recs[7]['id']})")
+    expect_error(
+        model, "points3D.bin", f"images.bin assigns to point {recs[2]['id']}", field=f"point 8 (id {recs[7]['id']})"
+    )
 
 
 def test_track_on_point2D_without_point_is_accepted(model):
@@ -650,8 +692,10 @@ def _worst_cases(model: Path, lay: dict) -> dict:
         "points3D.bin empty": (p, lambda: p.write_bytes(b"")),
         "points3D.bin truncated to half": (p, lambda: cut(p, p.stat().st_size // 2)),
         "points3D.bin count 2^40": (p, lambda: patch(p, 0, struct.pack("<Q", 1 << 40))),
-        "points3D.bin track length 2^50": (p, lambda: patch(p, lay["points3D"][3]["length"],
-                                                            struct.pack("<Q", 1 << 50))),
+        "points3D.bin track length 2^50": (
+            p,
+            lambda: patch(p, lay["points3D"][3]["length"], struct.pack("<Q", 1 << 50)),
+        ),
         "images.bin empty": (i, lambda: i.write_bytes(b"")),
         "images.bin truncated to half": (i, lambda: cut(i, i.stat().st_size // 2)),
         "images.bin count 2^40": (i, lambda: patch(i, 0, struct.pack("<Q", 1 << 40))),
@@ -673,8 +717,14 @@ def test_cli_worst_cases_fail_fast_and_small(pristine, tmp_path, case):
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     t = time.perf_counter()
     # Popen + wait4 (not run): the child's own peak memory; the timer is the hang guard.
-    p = subprocess.Popen([sys.executable, "-m", "sketchfit", "info", str(tmp_path / "scene"), "--json"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_limit, env=env)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "sketchfit", "info", str(tmp_path / "scene"), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_limit,
+        env=env,
+    )
     guard = threading.Timer(60, p.kill)
     guard.start()
     try:
@@ -687,8 +737,10 @@ def test_cli_worst_cases_fail_fast_and_small(pristine, tmp_path, case):
     p.stdout.close()
     p.stderr.close()
     # ru_maxrss of a forked child also counts the test process it was forked from: an upper bound
-    print(f"\n{case}: exit {p.returncode} in {dt:.2f} s, peak RSS <= {usage.ru_maxrss / 1024:.0f} MB "
-          f"(RLIMIT_AS 1 GiB): {stderr.strip()}")
+    print(
+        f"\n{case}: exit {p.returncode} in {dt:.2f} s, peak RSS <= {usage.ru_maxrss / 1024:.0f} MB "
+        f"(RLIMIT_AS 1 GiB): {stderr.strip()}"
+    )
     assert dt < 60, "hung: killed by the guard"
     assert p.returncode == 2, stderr
     lines = stderr.strip().splitlines()
@@ -720,12 +772,18 @@ def write_big_model(model: Path, n_points: int, n_images: int = 20, mean_track: 
     out = [struct.pack("<Q", n_images)]
     s = 0
     for k in range(n_images):
-        out.append(struct.pack("<I7dI", k + 1, 1, 0, 0, 0, 0, 0, 5, 1) + f"im_{k:05d}.jpg".encode() + b"\0"
-                   + struct.pack("<Q", counts[k]) + p2[order[s:s + counts[k]]].tobytes())
+        out.append(
+            struct.pack("<I7dI", k + 1, 1, 0, 0, 0, 0, 0, 5, 1)
+            + f"im_{k:05d}.jpg".encode()
+            + b"\0"
+            + struct.pack("<Q", counts[k])
+            + p2[order[s : s + counts[k]]].tobytes()
+        )
         s += counts[k]
     (model / "images.bin").write_bytes(b"".join(out))
-    head = np.zeros(n_points, np.dtype([("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)),
-                                        ("err", "<f8"), ("L", "<u8")]))
+    head = np.zeros(
+        n_points, np.dtype([("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)), ("err", "<f8"), ("L", "<u8")])
+    )
     head["id"] = np.arange(1, n_points + 1)
     head["xyz"] = rng.normal(size=(n_points, 3))
     head["L"] = L
@@ -762,6 +820,8 @@ def test_benchmark_one_million_points(tmp_path):
         t = time.perf_counter()
         cb._point_walk(f, 1_000_000)
         walk = time.perf_counter() - t
-    print(f"\nvalidate_binary_model, 1M points ({sum(p.stat().st_size for p in model.iterdir()) / 1e6:.0f} MB): "
-          f"{min(times):.3f} s (runs {', '.join(f'{x:.3f}' for x in times)}); the per-record walk alone {walk:.3f} s")
+    print(
+        f"\nvalidate_binary_model, 1M points ({sum(p.stat().st_size for p in model.iterdir()) / 1e6:.0f} MB): "
+        f"{min(times):.3f} s (runs {', '.join(f'{x:.3f}' for x in times)}); the per-record walk alone {walk:.3f} s"
+    )
     assert min(times) < 2.0

@@ -1,60 +1,11 @@
-"""Per-vertex colours from the photos (sketchfit.closure.colour) on a scene rendered in the test."""
+"""Per-vertex colours from the photos (sketchfit.closure.colour) on ``sphere_scene`` (tests/conftest.py)."""
 
 import numpy as np
 import pytest
 import trimesh
 
 from sketchfit.closure import bilinear, colour_mesh
-from sketchfit.geometry import look_at
-from sketchfit.scene.camera import Camera, View
-from sketchfit.scene.scene import Scene
-
-
-def albedo(p):
-    """Smooth known texture on the sphere, RGB 0..255."""
-    return np.stack([128 + 90 * np.sin(3 * p[:, 0]), 128 + 90 * np.sin(3 * p[:, 1] + 1),
-                     128 + 90 * np.cos(2 * p[:, 2])], axis=1)
-
-
-OCCLUDER = np.array([20.0, 230.0, 40.0])
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    import cv2
-
-    root = tmp_path_factory.mktemp("colour_scene")
-    (root / "images").mkdir()
-    sphere = trimesh.creation.icosphere(4, radius=1.0)
-    box = trimesh.creation.box([0.5, 0.2, 0.5])
-    box.apply_translation([0, -1.8, 0])          # in front of the sphere for the views on -y
-    world = trimesh.util.concatenate([sphere, box])
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
-
-    ray = RayMeshIntersector(world)
-    n_sphere_faces = len(sphere.faces)
-    W, H = 160, 120
-    views = []
-    for k, ang in enumerate(np.linspace(0, 2 * np.pi, 8, endpoint=False)):
-        c = np.array([4.0 * np.sin(ang), -4.0 * np.cos(ang), 0.8 * (-1) ** k])
-        R, t = look_at(c, np.zeros(3))
-        cam = Camera("SIMPLE_RADIAL", W, H, [150.0, W / 2, H / 2, -0.08])  # distortion must be honoured
-        v = View(f"{k:03d}.png", cam, R, t, image_id=k + 1, camera_id=1)
-        jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
-        pix = np.column_stack([jj.ravel(), ii.ravel()])
-        o, d = v.rays(pix)
-        tri, idx, loc = ray.intersects_id(np.broadcast_to(o, d.shape).copy(), d, multiple_hits=False,
-                                          return_locations=True)
-        img = np.full((H * W, 3), 255.0)
-        on_sphere = tri < n_sphere_faces
-        img[idx[on_sphere]] = albedo(loc[on_sphere])
-        img[idx[~on_sphere]] = OCCLUDER
-        img = np.clip(np.rint(img), 0, 255).astype(np.uint8).reshape(H, W, 3)
-        cv2.imwrite(str(root / "images" / v.name), img[:, :, ::-1])
-        views.append(v)
-    pts = sphere.vertices
-    return Scene(root, views, pts, np.full((len(pts), 3), 77, np.uint8), image_dir=root / "images",
-                 source="synthetic"), sphere, box
+from tests.conftest import albedo
 
 
 def test_bilinear_convention():
@@ -67,8 +18,8 @@ def test_bilinear_convention():
 
 
 @pytest.mark.parametrize("mode", ["blend", "frontal"])
-def test_colours_match_the_texture(scene, mode):
-    sc, sphere, box = scene
+def test_colours_match_the_texture(sphere_scene, mode):
+    sc, sphere, box = sphere_scene
     # The mesh the colours are for: the sphere plus the occluder (which hides parts of it).
     mesh = trimesh.util.concatenate([sphere, box])
     col = colour_mesh(mesh, sc, mode=mode)
@@ -78,8 +29,8 @@ def test_colours_match_the_texture(scene, mode):
     assert err < 10.0, err
 
 
-def test_occlusion_matters(scene):
-    sc, sphere, box = scene
+def test_occlusion_matters(sphere_scene):
+    sc, sphere, box = sphere_scene
     mesh = trimesh.util.concatenate([sphere, box])
     v = mesh.vertices[: len(sphere.vertices)]
     hidden = (v[:, 1] < -0.6) & (np.abs(v[:, 0]) < 0.25) & (np.abs(v[:, 2]) < 0.25)  # behind the box from -y
@@ -91,8 +42,8 @@ def test_occlusion_matters(scene):
     assert e_good < 15 and e_bad > 2 * e_good
 
 
-def test_unseen_vertices_take_the_nearest_coloured_vertex(scene):
-    sc, sphere, _ = scene
+def test_unseen_vertices_take_the_nearest_coloured_vertex(sphere_scene):
+    sc, sphere, _ = sphere_scene
     far = np.vstack([sphere.vertices, [[0.0, 0.0, 30.0]]])  # above every camera's field of view
     col = colour_mesh(far, sc, normals=np.vstack([sphere.vertex_normals, [[0, 0, 1.0]]]), occlusion=False)
     top = np.argmax(sphere.vertices[:, 2])
@@ -100,23 +51,23 @@ def test_unseen_vertices_take_the_nearest_coloured_vertex(scene):
     assert np.array_equal(col[-1], col[nearest_seen[0]]) or np.array_equal(col[-1], col[top])
 
 
-def test_bare_vertices_use_a_zbuffer(scene):
-    sc, sphere, _ = scene
+def test_bare_vertices_use_a_zbuffer(sphere_scene):
+    sc, sphere, _ = sphere_scene
     col = colour_mesh(sphere.vertices, sc, normals=sphere.vertex_normals)
     err = np.abs(col.astype(float) - albedo(sphere.vertices)).mean()
     assert err < 12.0, err
 
 
-def test_bad_mode(scene):
+def test_bad_mode(sphere_scene):
     with pytest.raises(ValueError, match="mode"):
-        colour_mesh(np.zeros((3, 3)), scene[0], mode="median")
+        colour_mesh(np.zeros((3, 3)), sphere_scene[0], mode="median")
 
 
-def test_unseen_part_of_a_mesh_takes_the_colour_along_the_surface(scene):
+def test_unseen_part_of_a_mesh_takes_the_colour_along_the_surface(sphere_scene):
     """A strip out of every photo's view, attached to a vertex on the sphere's side: every vertex
     of it takes that vertex's colour (the nearest seen vertex along the mesh's edges)."""
-    sc, sphere, _ = scene
-    top = int(np.argmax(sphere.vertices[:, 0]))   # (1, 0, 0), facing the camera on +x
+    sc, sphere, _ = sphere_scene
+    top = int(np.argmax(sphere.vertices[:, 0]))  # (1, 0, 0), facing the camera on +x
     p0 = sphere.vertices[top]
     k = np.arange(1, 21)
     # From 3 to 31.5 units above it: above every view (they see up to ~2.4 at the sphere).

@@ -95,7 +95,7 @@ def test_angular_trim_covers_the_arc():
     a0, a1 = res.extra["angular_range"]
     assert a1 - a0 == pytest.approx(np.radians(90), abs=np.radians(3))
     # The mesh only covers that arc: every vertex has an inlier nearby in angle.
-    m, p, d = res.mesh, res.params["point"], res.params["axis"]
+    m, p = res.mesh, res.params["point"]
     u, v = res.extra["frame"]
     ang = np.arctan2((m.vertices - p) @ v, (m.vertices - p) @ u)
     ang = np.mod(ang - a0 + 1e-9, 2 * np.pi)
@@ -126,11 +126,13 @@ def test_elliptic_cylinder():
 def test_degenerate_input_is_explained(case):
     rng = np.random.default_rng(7)
     flat = np.column_stack([rng.uniform(-1, 1, (500, 2)), np.zeros(500)])
-    pts = {"few": rng.normal(size=(9, 3)),
-           "identical": np.full((40, 3), 2.5),
-           "collinear": np.outer(np.linspace(-1, 1, 60), [0.3, -1.0, 2.0]) + 4.0,
-           "coplanar": flat,
-           "noisy_plane": flat + np.column_stack([np.zeros((500, 2)), rng.normal(0, 0.005, 500)])}[case]
+    pts = {
+        "few": rng.normal(size=(9, 3)),
+        "identical": np.full((40, 3), 2.5),
+        "collinear": np.outer(np.linspace(-1, 1, 60), [0.3, -1.0, 2.0]) + 4.0,
+        "coplanar": flat,
+        "noisy_plane": flat + np.column_stack([np.zeros((500, 2)), rng.normal(0, 0.005, 500)]),
+    }[case]
     res = fit_cylinder(pts)
     assert not res and res.reason and res.mesh is None
     if case in ("coplanar", "noisy_plane"):

@@ -7,10 +7,8 @@ from scipy.spatial.transform import Rotation
 
 import sketchfit.fitting.ellipsoid as ell_mod
 from sketchfit.errors import InputError
-from sketchfit.fitting.ellipsoid import (ellipsoid_closest_point, ellipsoid_mesh, fit_ellipsoid,
-                                         refine_ellipsoid)
+from sketchfit.fitting.ellipsoid import ellipsoid_closest_point, ellipsoid_mesh, fit_ellipsoid, refine_ellipsoid
 from sketchfit.fitting.evidence import evidence_trim_result, trim_by_evidence
-from sketchfit.fitting.quadric import fit_quadric_map
 
 DOME_RADII = np.array([0.45, 0.45, 0.35])
 DOME_CENTER = np.array([0.3, -0.2, 2.2])
@@ -25,7 +23,7 @@ def dome_band(seed, n=3000, noise=0.01, outliers=0.05, emax=50.0, radii=DOME_RAD
     el = np.degrees(np.arcsin(u[:, 2]))
     u = u[(el >= 0) & (el <= emax)][:n]
     p = u * radii
-    nrm = p / radii ** 2
+    nrm = p / radii**2
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     p = p + rng.normal(size=(len(p), 1)) * noise * radii.mean() * nrm
     k = int(outliers * len(p))
@@ -48,8 +46,8 @@ def test_dome_seen_from_below_radii_within_3_percent(seed):
     # The paper's MAP ellipsoid alone is far off on this patch: the refinement is what fixes it.
     assert radius_error(fit_ellipsoid(x, refine=False).params["radii"], DOME_RADII) > 0.10
     info = res.extra["refine"]
-    assert info["n_used"] == 3000                                    # the subsample
-    assert 0.5 * 0.01 * 0.4 < info["f_scale"] < 2 * 0.01 * 0.4   # the robust scale is the noise, not the outliers
+    assert info["n_used"] == 3000  # the subsample
+    assert 0.5 * 0.01 * 0.4 < info["f_scale"] < 2 * 0.01 * 0.4  # the robust scale is the noise, not the outliers
 
 
 def test_refinement_recovers_exact_ellipsoid_from_a_perturbed_start():
@@ -58,7 +56,7 @@ def test_refinement_recovers_exact_ellipsoid_from_a_perturbed_start():
     R = Rotation.random(random_state=5).as_matrix()
     u = rng.normal(size=(1500, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
-    u = u[u[:, 0] > -0.2]                                    # a bit over half of it
+    u = u[u[:, 0] > -0.2]  # a bit over half of it
     x = (u * radii) @ R.T + [1.0, 2.0, -3.0]
     axes0 = (Rotation.from_rotvec([0.05, -0.04, 0.03]).as_matrix() @ R).T
     out = refine_ellipsoid(x, np.array([1.05, 1.97, -3.02]), axes0, radii * [1.05, 0.96, 1.04], prior_width=np.inf)
@@ -78,10 +76,10 @@ def test_closest_point_is_on_the_surface_and_orthogonal():
     x, d = ellipsoid_closest_point(y, radii)
     assert np.allclose(np.sum((x / radii) ** 2, axis=1), 1.0, atol=1e-9)
     assert np.allclose(np.linalg.norm(y - x, axis=1), np.abs(d), atol=1e-9)
-    n = x / radii ** 2
+    n = x / radii**2
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     along = np.einsum("ij,ij->i", y - x, n)
-    assert np.allclose(along, d, atol=1e-8)                   # y - x is along the normal, signed like d
+    assert np.allclose(along, d, atol=1e-8)  # y - x is along the normal, signed like d
     inside = np.sum((y / radii) ** 2, axis=1) < 1
     assert np.all(d[inside] < 0) and np.all(d[~inside] >= 0)
 
@@ -166,19 +164,19 @@ def test_trim_by_evidence_keeps_the_unseen_top_and_drops_the_buried_and_seen_emp
     assert out is not None
     tree = cKDTree(np.asarray(out.triangles_center))
     top = center + [0, 0, radii[2]]
-    assert tree.query(top)[0] < 2 * tol                      # the unseen top: predicted
-    far = center + [0, 0.9 * radii[0], 0.3 * radii[2]]       # the far side (+y): no camera faces it
+    assert tree.query(top)[0] < 2 * tol  # the unseen top: predicted
+    far = center + [0, 0.9 * radii[0], 0.3 * radii[2]]  # the far side (+y): no camera faces it
     far = center + (far - center) / np.linalg.norm((far - center) / radii)
     assert tree.query(far)[0] < 2 * tol
     z = np.asarray(out.triangles_center)[:, 2]
-    assert z.min() > TOP - 2 * tol                            # nothing of the part inside the body
-    hole = center + [0.0, -radii[0] * np.sqrt(1 - (0.085 / radii[2]) ** 2), 0.085]   # mid-wedge, on the cap
-    assert tree.query(hole)[0] > 0.01                         # the wedge seen empty is removed
+    assert z.min() > TOP - 2 * tol  # nothing of the part inside the body
+    hole = center + [0.0, -radii[0] * np.sqrt(1 - (0.085 / radii[2]) ** 2), 0.085]  # mid-wedge, on the cap
+    assert tree.query(hole)[0] > 0.01  # the wedge seen empty is removed
     assert cls["buried"].sum() + cls["occluded"].sum() > 0 and cls["seen_empty"].sum() > 0
     # every supported face is kept, and the mesh stays outward
     assert np.all(cls["kept"][cls["supported"]])
     c = np.asarray(out.triangles_center) - center
-    assert np.all(np.einsum("ij,ij->i", np.asarray(out.face_normals), c / radii ** 2) > 0)
+    assert np.all(np.einsum("ij,ij->i", np.asarray(out.face_normals), c / radii**2) > 0)
     # keep_backfacing=False drops the prediction
     only = trim_by_evidence(mesh, views, cloud, tol=tol, support_points=cap, keep_backfacing=False)
     assert cKDTree(np.asarray(only.triangles_center)).query(top)[0] > 0.02
@@ -190,7 +188,7 @@ def test_evidence_trim_result_improves_completeness_over_the_paper_trim():
     assert res, res.reason
     paper = res.mesh
     top = center + [0, 0, radii[2]]
-    assert cKDTree(np.asarray(paper.vertices)).query(top)[0] > 0.02     # the paper trim cuts the top off
+    assert cKDTree(np.asarray(paper.vertices)).query(top)[0] > 0.02  # the paper trim cuts the top off
     out = evidence_trim_result(res, _Scene(views, cloud), cap)
     assert out is res and out.mesh is not paper
     rec = out.extra["evidence_trim"]

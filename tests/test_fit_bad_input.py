@@ -9,7 +9,7 @@ import pytest
 
 from sketchfit.cli import main
 from sketchfit.scene.colmap import write_colmap_text
-from tests.test_scene import make_views
+from tests.conftest import make_views
 
 GOOD = {
     "format": "sketchfit-session",
@@ -23,8 +23,7 @@ GOOD = {
 def scene(tmp_path):
     rng = np.random.default_rng(0)
     views = make_views(rng, ["PINHOLE"], 2)
-    write_colmap_text(tmp_path / "scene" / "sparse" / "0", views, rng.normal(size=(50, 3)),
-                      np.zeros((50, 3), np.uint8))
+    write_colmap_text(tmp_path / "scene" / "sparse" / "0", views, rng.normal(size=(50, 3)), np.zeros((50, 3), np.uint8))
     return tmp_path / "scene"
 
 

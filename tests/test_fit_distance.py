@@ -15,8 +15,11 @@ def test_the_registry_names_each_fitters_distance():
 
 
 def test_plane_distance():
-    params = {"point": np.array([0.0, 0.0, 1.0]), "normal": np.array([0.0, 0.0, 1.0]),
-              "axes": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])}
+    params = {
+        "point": np.array([0.0, 0.0, 1.0]),
+        "normal": np.array([0.0, 0.0, 1.0]),
+        "axes": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+    }
     d, n, coord = plane.distance(params, [[2.0, 3.0, 1.5], [0.0, -1.0, 0.0]])
     np.testing.assert_allclose(d, [0.5, -1.0])
     np.testing.assert_allclose(n, [0.0, 0.0, 1.0])
@@ -30,8 +33,12 @@ def test_cylinder_distance_round_and_elliptic():
     np.testing.assert_allclose(d, [1.0, -0.5])
     np.testing.assert_allclose(n, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     np.testing.assert_allclose(coord, [[5.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
-    ell = {"point": np.zeros(3), "axis": axis, "axes": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-           "radii": np.array([2.0, 1.0])}
+    ell = {
+        "point": np.zeros(3),
+        "axis": axis,
+        "axes": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        "radii": np.array([2.0, 1.0]),
+    }
     d, n, _ = cylinder.distance(ell, [[3.0, 0.0, 0.0], [0.0, 1.5, 2.0]])
     np.testing.assert_allclose(d, [1.0, 0.5], atol=1e-9)
     np.testing.assert_allclose(n, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], atol=1e-12)

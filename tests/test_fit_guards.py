@@ -24,7 +24,7 @@ def ground_patch(seed, half=(0.6, 0.4), n=3000, noise=0.005, centre=(0.5, -0.8))
     """Points of a flat, elliptic patch of the ground z = 0 (1.2 x 0.8 m), noise 5 mm: a ~1.5 m scene's."""
     rng = np.random.default_rng(seed)
     uv = rng.uniform(-1, 1, (3 * n, 2))
-    uv = uv[(uv ** 2).sum(axis=1) < 1][:n] * half
+    uv = uv[(uv**2).sum(axis=1) < 1][:n] * half
     return np.column_stack([uv + centre, rng.normal(0.0, noise, len(uv))])
 
 
@@ -36,7 +36,7 @@ def cap(seed, radii=(1.0, 1.0, 1.0), half_deg=45.0, n=3000, noise=0.005, outlier
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     u = u[np.degrees(np.arccos(u[:, 2])) <= half_deg][:n]
     p = u * radii
-    nrm = p / radii ** 2
+    nrm = p / radii**2
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     p = p + rng.normal(size=(len(p), 1)) * noise * nrm
     k = int(outliers * len(p))
@@ -95,7 +95,7 @@ def test_shallow_cap_fitted_as_a_flat_disc_is_refused():
     res = check_plausible(raw, pts, 5.0)
     advice = assert_window_advice(res)
     assert "flat disc" in res.reason and advice == guards.ADVICE_FLAT
-    assert "session file" not in res.reason         # sigma cannot round a disc out of flat points
+    assert "session file" not in res.reason  # sigma cannot round a disc out of flat points
 
 
 def test_cylinder_on_a_nearly_flat_patch_with_an_enormous_radius_is_refused():
@@ -182,7 +182,7 @@ def test_interpolate_passes_and_lies_on_the_ruled_surface():
     pts = np.vstack([pa, pb])
     fit = passes(fit_curves("interpolate", pa, pb, n_across=10), pts, 4.0)
     v = fit.mesh.vertices
-    assert np.abs(v[:, 2] - 0.5 * v[:, 1]).max() < 0.05           # the plane z = y / 2 through both edges
+    assert np.abs(v[:, 2] - 0.5 * v[:, 1]).max() < 0.05  # the plane z = y / 2 through both edges
     assert np.ptp(v[:, 0]) > 1.9
 
 
@@ -252,8 +252,9 @@ def ground_strokes(scene, labels, centre, radius, group, rng, n_views=3):
         width = float(rng.uniform(6.0, 12.0))
         region = erode(mask.astype(bool), 0.8 * width)
         for s in scribble(region, region, width, rng, 3):
-            strokes.append({"image": v.name, "group": group, "width": round(width, 2),
-                            "points": np.round(s, 2).tolist()})
+            strokes.append(
+                {"image": v.name, "group": group, "width": round(width, 2), "points": np.round(s, 2).tolist()}
+            )
     return strokes
 
 
@@ -275,10 +276,15 @@ def test_ground_scribble_fitted_as_an_ellipsoid_is_refused_by_fit_primitive(post
     ground = ground_strokes(scene, labels, np.array([-0.15, -0.88]), 0.54, 7, np.random.default_rng(0))
     assert len({s["image"] for s in ground}) >= 2
     doc["strokes"] += ground
-    doc["primitives"] += [{"kind": "ellipsoid", "groups": [7]}, {"kind": "plane", "groups": [7]},
-                          {"kind": "ellipsoid", "groups": [9]}]
-    doc["groups"] = doc.get("groups", []) + [{"id": 7, "name": "ground", "color": "#999933"},
-                                              {"id": 9, "name": "unused", "color": "#882255"}]
+    doc["primitives"] += [
+        {"kind": "ellipsoid", "groups": [7]},
+        {"kind": "plane", "groups": [7]},
+        {"kind": "ellipsoid", "groups": [9]},
+    ]
+    doc["groups"] = doc.get("groups", []) + [
+        {"id": 7, "name": "ground", "color": "#999933"},
+        {"id": 9, "name": "unused", "color": "#882255"},
+    ]
     session = session_from_dict(doc)
 
     results = [fit_primitive(scene, session, i) for i in range(len(session.primitives))]
@@ -290,7 +296,7 @@ def test_ground_scribble_fitted_as_an_ellipsoid_is_refused_by_fit_primitive(post
     # The ground scribble as an ellipsoid: the fitter gave a huge pancake, the guard refused it.
     assert not ground_ell and ground_ell.mesh is None
     raw = ground_ell.extra["refused"]
-    assert raw and max(raw.params["radii"]) > 2.0, raw.params        # metres, for a 1.5 m post box
+    assert raw and max(raw.params["radii"]) > 2.0, raw.params  # metres, for a 1.5 m post box
     assert ground_ell.reason.startswith("primitives[2]: ellipsoid: radii"), ground_ell.reason
     advice = ground_ell.extra["advice"]
     assert "draw more strokes around the object" in advice.lower() and "plane kind" in advice

@@ -72,8 +72,12 @@ def test_fuzz_reader(reader, tmp_path):
     if reader == "cli":
         import re
 
-        missing = {m for r in recs if r["status"] == "contract"
-                   for m in re.findall(r"unrecognized arguments: (--[a-z-]+)", r.get("note") or "")}
+        missing = {
+            m
+            for r in recs
+            if r["status"] == "contract"
+            for m in re.findall(r"unrecognized arguments: (--[a-z-]+)", r.get("note") or "")
+        }
         unexpected = missing - NOT_YET
         assert not unexpected, f"documented options rejected: {sorted(unexpected)}\n" + failure_text(reader, groups, 30)
         ran = {m for r in recs if r.get("desc") for m in re.findall(r"(--[a-z-]+)", r["desc"])}

@@ -15,12 +15,11 @@ import numpy as np
 import pytest
 
 from sketchfit.cli import main
+from tests.conftest import HERZJESU, needs_herzjesu
 
 HERE = Path(__file__).resolve().parent
-HERZJESU = HERE.parents[1] / "shared" / "data" / "herzjesu-p8"
 
-pytestmark = [pytest.mark.shared, pytest.mark.slow,
-              pytest.mark.skipif(not HERZJESU.is_dir(), reason="../shared/data/herzjesu-p8 not present")]
+pytestmark = [pytest.mark.shared, pytest.mark.slow, needs_herzjesu]
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +34,17 @@ def dense_scene(tmp_path_factory):
 
 def test_fit_hand_drawn_session(dense_scene, tmp_path, capsys):
     out = tmp_path / "out"
-    code = main(["fit", str(dense_scene), str(HERE / "data" / "herzjesu_session.json"), "--out", str(out),
-                 "--no-close", "--quiet"])
+    code = main(
+        [
+            "fit",
+            str(dense_scene),
+            str(HERE / "data" / "herzjesu_session.json"),
+            "--out",
+            str(out),
+            "--no-close",
+            "--quiet",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rep = json.loads((out / "report.json").read_text())
     cyl, plane = rep["primitives"]

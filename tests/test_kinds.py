@@ -38,9 +38,9 @@ def test_the_contract_s_kinds_are_registered_with_their_group_counts():
 @pytest.mark.skipif(not FORMATS_MD.exists(), reason="the shared FORMATS.md is not beside the checkout")
 def test_the_copy_of_the_contract_above_is_the_contract():
     text = FORMATS_MD.read_text("utf-8")
-    section = text[text.index("## 2."):text.index("## 3.")]
-    surf = section[section.index("whole-surface kinds, one group"):section.index("curve kinds, two groups")]
-    curve = section[section.index("curve kinds, two groups"):section.index("primitives[].params")]
+    section = text[text.index("## 2.") : text.index("## 3.")]
+    surf = section[section.index("whole-surface kinds, one group") : section.index("curve kinds, two groups")]
+    curve = section[section.index("curve kinds, two groups") : section.index("primitives[].params")]
     assert tuple(re.findall(r"`(\w+)`", surf)) == FORMATS_SURFACE_KINDS
     assert tuple(re.findall(r"`(\w+)` \(", curve)) == FORMATS_CURVE_KINDS
 
@@ -58,7 +58,7 @@ def test_every_old_name_is_a_view_of_the_registry():
     assert dict(kinds.KIND_GROUPS) == {n: k.n_groups for n, k in KINDS.items()}
     assert dict(kinds.KIND_LABELS)["extrude"] == "Extrude (profile, path)"
     with pytest.raises(TypeError):
-        kinds.KIND_GROUPS["sphere"] = 1                 # views, not lists to patch
+        kinds.KIND_GROUPS["sphere"] = 1  # views, not lists to patch
 
 
 def test_kind_errors_and_group_errors_list_the_registry():
@@ -95,25 +95,31 @@ def _doc(params, kind="cylinder"):
     prims = prims if kind == "cylinder" else prims[::-1]
     prims[0]["params"] = params
     assert prims[1]["kind"] == other
-    return {"format": "sketchfit-session", "version": 1,
-            "strokes": [{"image": "a.jpg", "group": g, "width": 5.0, "points": [[1.0, 2.0]]} for g in range(3)],
-            "primitives": prims}
+    return {
+        "format": "sketchfit-session",
+        "version": 1,
+        "strokes": [{"image": "a.jpg", "group": g, "width": 5.0, "points": [[1.0, 2.0]]} for g in range(3)],
+        "primitives": prims,
+    }
 
 
-@pytest.mark.parametrize("kind, params, fragment", [
-    ("cylinder", {"resolution": "64"}, 'expected an integer from 8 to 1024 for a cylinder, got "64"'),
-    ("cylinder", {"resolution": 4}, "got 4"),
-    ("cylinder", {"resolution": 64.5}, "integer"),
-    ("cylinder", {"resolution": 10 ** 9}, "to 1024"),
-    ("cylinder", {"elliptic": 1}, "expected true or false"),
-    ("cylinder", {"loss": "l3"}, '"soft_l1"'),
-    ("cylinder", {"f_scale": 0}, "a number > 0"),
-    ("cylinder", {"seed": -1}, ">= 0"),
-    ("extrude", {"outlier_fraction": 1.0}, "in [0, 1)"),
-    ("extrude", {"trace": "no"}, "true or false"),
-    ("extrude", {"n_latent": True}, "an integer"),
-    ("extrude", {"init": None}, '"auto", "pca", "graph"'),
-])
+@pytest.mark.parametrize(
+    "kind, params, fragment",
+    [
+        ("cylinder", {"resolution": "64"}, 'expected an integer from 8 to 1024 for a cylinder, got "64"'),
+        ("cylinder", {"resolution": 4}, "got 4"),
+        ("cylinder", {"resolution": 64.5}, "integer"),
+        ("cylinder", {"resolution": 10**9}, "to 1024"),
+        ("cylinder", {"elliptic": 1}, "expected true or false"),
+        ("cylinder", {"loss": "l3"}, '"soft_l1"'),
+        ("cylinder", {"f_scale": 0}, "a number > 0"),
+        ("cylinder", {"seed": -1}, ">= 0"),
+        ("extrude", {"outlier_fraction": 1.0}, "in [0, 1)"),
+        ("extrude", {"trace": "no"}, "true or false"),
+        ("extrude", {"n_latent": True}, "an integer"),
+        ("extrude", {"init": None}, '"auto", "pca", "graph"'),
+    ],
+)
 def test_a_bad_known_param_is_refused_at_load_naming_the_field(tmp_path, kind, params, fragment):
     from sketchfit.session import load_session
 
@@ -159,15 +165,18 @@ def _prims(*specs):
     return Session(primitives=[Primitive(k, g) for k, g in specs])
 
 
-@pytest.mark.parametrize("specs, group, mode, refine", [
-    ((), 0, "region", None),                                                    # no primitive uses it yet
-    ((("cylinder", [0]),), 0, "region", "cylinder"),
-    ((("extrude", [0, 1]),), 1, "tube", None),
-    ((("cylinder", [0]), ("interpolate", [0, 1])), 0, "tube", None),           # shared: surface first
-    ((("interpolate", [1, 0]), ("plane", [0])), 0, "tube", None),              # shared: curve first
-    ((("plane", [0]), ("ellipsoid", [0])), 0, "region", "plane"),
-    ((("extrude", [1, 2]),), 0, "region", None),                                # others' groups only
-])
+@pytest.mark.parametrize(
+    "specs, group, mode, refine",
+    [
+        ((), 0, "region", None),  # no primitive uses it yet
+        ((("cylinder", [0]),), 0, "region", "cylinder"),
+        ((("extrude", [0, 1]),), 1, "tube", None),
+        ((("cylinder", [0]), ("interpolate", [0, 1])), 0, "tube", None),  # shared: surface first
+        ((("interpolate", [1, 0]), ("plane", [0])), 0, "tube", None),  # shared: curve first
+        ((("plane", [0]), ("ellipsoid", [0])), 0, "region", "plane"),
+        ((("extrude", [1, 2]),), 0, "region", None),  # others' groups only
+    ],
+)
 def test_one_selection_mode_rule(specs, group, mode, refine):
     from sketchfit.pipeline import selection_mode_for
 
@@ -182,15 +191,24 @@ def test_the_select_command_uses_the_rule(tmp_path, monkeypatch, capsys):
     import sketchfit.selection.select as select_mod
     from sketchfit.cli import main
     from sketchfit.scene.colmap import write_colmap_text
-    from tests.test_scene import make_views
+    from tests.conftest import make_views
 
     rng = np.random.default_rng(0)
-    write_colmap_text(tmp_path / "scene" / "sparse" / "0", make_views(rng, ["PINHOLE"], 2),
-                      rng.normal(size=(50, 3)), np.zeros((50, 3), np.uint8))
-    doc = {"format": "sketchfit-session", "version": 1,
-           "strokes": [{"image": "img_000.png", "group": g, "width": 10.0, "points": [[100.0, 100.0], [120.0, 110.0]]}
-                       for g in (0, 1, 2)],
-           "primitives": [{"kind": "cylinder", "groups": [0]}, {"kind": "interpolate", "groups": [0, 1]}]}
+    write_colmap_text(
+        tmp_path / "scene" / "sparse" / "0",
+        make_views(rng, ["PINHOLE"], 2),
+        rng.normal(size=(50, 3)),
+        np.zeros((50, 3), np.uint8),
+    )
+    doc = {
+        "format": "sketchfit-session",
+        "version": 1,
+        "strokes": [
+            {"image": "img_000.png", "group": g, "width": 10.0, "points": [[100.0, 100.0], [120.0, 110.0]]}
+            for g in (0, 1, 2)
+        ],
+        "primitives": [{"kind": "cylinder", "groups": [0]}, {"kind": "interpolate", "groups": [0, 1]}],
+    }
     (tmp_path / "session.json").write_text(json.dumps(doc))
     seen = {}
 
@@ -207,8 +225,17 @@ def test_the_select_command_uses_the_rule(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(select_mod, "select_group", fake_select_group)
     for group, mode, kind in ((0, "tube", None), (2, "region", None)):
         seen.clear()
-        code = main(["select", str(tmp_path / "scene"), str(tmp_path / "session.json"), "--group", str(group),
-                     "--out", str(tmp_path / f"g{group}.ply")])
+        code = main(
+            [
+                "select",
+                str(tmp_path / "scene"),
+                str(tmp_path / "session.json"),
+                "--group",
+                str(group),
+                "--out",
+                str(tmp_path / f"g{group}.ply"),
+            ]
+        )
         assert code == 2 and "selects no point (recorded)" in capsys.readouterr().err
         assert (seen["mode"], seen["kind"]) == (mode, kind)
 
@@ -222,9 +249,11 @@ def test_fit_errors_name_the_primitive_s_params_key():
 
 
 def test_the_registry_and_the_session_import_no_fitter():
-    code = ("import sys, sketchfit.kinds; a = sorted(m for m in sys.modules if m.startswith(('sketchfit.', 'numpy')));"
-            "import sketchfit.session; b = sorted(m for m in sys.modules if m.startswith('sketchfit.fitting'));"
-            "print(a, b)")
+    code = (
+        "import sys, sketchfit.kinds; a = sorted(m for m in sys.modules if m.startswith(('sketchfit.', 'numpy')));"
+        "import sketchfit.session; b = sorted(m for m in sys.modules if m.startswith('sketchfit.fitting'));"
+        "print(a, b)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "['sketchfit.errors', 'sketchfit.kinds'] []"

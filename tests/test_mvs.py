@@ -10,18 +10,16 @@ densify targets on ``sketchfit.synth`` scenes made with the fine albedo detail
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sketchfit.errors import Cancelled, InputError
 from sketchfit.progress import Progress
+from tests.conftest import HERZJESU
 
 pytest.importorskip("embreex")
 pytest.importorskip("cv2")
-
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def _truth_distance(mesh, points, n=400_000, seed=0):
@@ -41,7 +39,7 @@ def _umeyama(A, B):
     D = np.eye(3)
     D[2, 2] = np.sign(np.linalg.det(U @ Vt))
     R = U @ D @ Vt
-    s = np.trace(np.diag(S) @ D) / (Ac ** 2).sum(1).mean()
+    s = np.trace(np.diag(S) @ D) / (Ac**2).sum(1).mean()
     return s, R, mb - s * R @ ma
 
 
@@ -82,7 +80,7 @@ def test_neighbours_are_ring_neighbours(small_scene):
 def test_pair_depth_matches_true_depth(small_scene):
     import cv2
 
-    from sketchfit.mvs.densify import _Views, _ref_rays, pair_depth
+    from sketchfit.mvs.densify import _ref_rays, _Views, pair_depth
     from sketchfit.scene.colmap import read_colmap
 
     root, info = small_scene
@@ -101,7 +99,8 @@ def test_pair_depth_matches_true_depth(small_scene):
     rays = _ref_rays(vs.cams[0]).reshape(-1, 3)
     dirs = rays @ views[0].R
     loc, idx, _ = RayMeshIntersector(info["mesh"]).intersects_location(
-        np.broadcast_to(views[0].center, dirs.shape), dirs, multiple_hits=False)
+        np.broadcast_to(views[0].center, dirs.shape), dirs, multiple_hits=False
+    )
     true = np.zeros(len(rays))
     true[idx] = views[0].cam_from_world(loc)[:, 2]
     true = true.reshape(d.shape)
@@ -166,8 +165,9 @@ def test_densify_with_lens_distortion(tmp_path):
     from sketchfit.mvs.densify import densify_scene
     from sketchfit.mvs.synthetic import render_test_scene
 
-    info = render_test_scene(tmp_path / "s", n_views=6, size=(200, 150), seed=5, n_sparse=800,
-                             arc=180.0, distortion=-0.15, supersample=1)
+    info = render_test_scene(
+        tmp_path / "s", n_views=6, size=(200, 150), seed=5, n_sparse=800, arc=180.0, distortion=-0.15, supersample=1
+    )
     res = densify_scene(tmp_path / "s", neighbours=2)
     d = _truth_distance(info["mesh"], read_ply(res.path).points)
     # without undistortion the rectification is off by pixels at the borders and this fails
@@ -268,7 +268,7 @@ def test_reconstruct_registers_and_reports_bad_photos(tmp_path):
 @pytest.mark.slow
 @pytest.mark.shared
 def test_herzjesu_densify_low_resolution(tmp_path):
-    data = SHARED / "herzjesu-p8"
+    data = HERZJESU
     if not (data / "sparse" / "0").is_dir():
         pytest.skip("../shared/data/herzjesu-p8 is not available")
     from scipy.spatial import cKDTree
@@ -305,19 +305,27 @@ def test_detail_noise_follows_its_documented_formula():
     from sketchfit.synth.render import DETAIL_FORMULA, lattice_hash, value_noise
 
     rng = np.random.default_rng(0)
-    ijk = rng.integers(-10**6, 10**6, (50, 3))
+    ijk = rng.integers(-(10**6), 10**6, (50, 3))
     m32 = 0xFFFFFFFF
-    ref = [_fmix32_reference(((int(i) % 2**32) * 73856093 & m32) ^ ((int(j) % 2**32) * 19349663 & m32)
-                             ^ ((int(k) % 2**32) * 83492791 & m32) ^ (7 * 2654435761 & m32)) / 2**32
-           for i, j, k in ijk]
+    ref = [
+        _fmix32_reference(
+            ((int(i) % 2**32) * 73856093 & m32)
+            ^ ((int(j) % 2**32) * 19349663 & m32)
+            ^ ((int(k) % 2**32) * 83492791 & m32)
+            ^ (7 * 2654435761 & m32)
+        )
+        / 2**32
+        for i, j, k in ijk
+    ]
     np.testing.assert_array_equal(lattice_hash(ijk, 7), ref)
     # value noise interpolates the hash: equal at lattice points, smoothstep-trilinear in between
     np.testing.assert_array_equal(value_noise(ijk.astype(float), 7), ref)
     q = rng.uniform(-30, 30, (200, 3))
     base = np.floor(q).astype(np.int64)
     f = (q - base) ** 2 * (3 - 2 * (q - base))
-    expect = sum(np.prod(np.where(np.array(c) == 1, f, 1 - f), axis=1) * lattice_hash(base + c, 7)
-                 for c in np.ndindex(2, 2, 2))
+    expect = sum(
+        np.prod(np.where(np.array(c) == 1, f, 1 - f), axis=1) * lattice_hash(base + c, 7) for c in np.ndindex(2, 2, 2)
+    )
     np.testing.assert_allclose(value_noise(q, 7), expect, rtol=0, atol=1e-12)
     v = value_noise(rng.uniform(-100, 100, (20_000, 3)), 3)
     assert 0 <= v.min() and v.max() <= 1 and abs(v.mean() - 0.5) < 0.02 and v.std() > 0.15
@@ -354,8 +362,12 @@ def test_detail_option_changes_only_the_texture(tmp_path):
     err = np.abs(img[hits.hit] - expected)
     assert np.median(err) < 0.03
     # and the detail is real texture: far stronger local gradients than the smooth default
-    grad = [np.abs(np.diff(cv2.imread(str(r / "images" / view.name), 0).astype(float), axis=1))
-            .reshape(-1)[hits.hit.reshape(h, w)[:, 1:].reshape(-1)].mean() for r in (plain, fine)]
+    grad = [
+        np.abs(np.diff(cv2.imread(str(r / "images" / view.name), 0).astype(float), axis=1))
+        .reshape(-1)[hits.hit.reshape(h, w)[:, 1:].reshape(-1)]
+        .mean()
+        for r in (plain, fine)
+    ]
     assert grad[1] > 3 * grad[0]
 
 
@@ -364,8 +376,15 @@ def detail_portico(tmp_path_factory):
     """portico with the fine detail at scale 0.75 (600 x 450, 12 views); cloud and sparse model kept tiny."""
     from sketchfit.synth import make_scene
 
-    return make_scene("portico", tmp_path_factory.mktemp("detail") / "portico", seed=0, scale=0.75,
-                      detail=True, n_points=5000, n_sparse=300)
+    return make_scene(
+        "portico",
+        tmp_path_factory.mktemp("detail") / "portico",
+        seed=0,
+        scale=0.75,
+        detail=True,
+        n_points=5000,
+        n_sparse=300,
+    )
 
 
 @pytest.mark.slow

@@ -25,9 +25,8 @@ import sketchfit.io.outdir as outdir
 from sketchfit.cli import main
 from sketchfit.errors import InputError
 from sketchfit.io.outdir import OutputDir, OutputFile, lock_path
+from tests.conftest import EXAMPLE, REPO
 
-REPO = Path(__file__).resolve().parents[1]
-EXAMPLE = REPO / "examples" / "postbox"
 SESSION = EXAMPLE / "session.json"
 HANG_GUARD_S = 600  # a run on a loaded 2-core machine; only a guard against hangs, never asserted on
 
@@ -35,8 +34,11 @@ HANG_GUARD_S = 600  # a run on a loaded 2-core machine; only a guard against han
 # ------------------------------------------------------------------------------------ helpers
 def leftovers(parent: Path, name: str) -> list[str]:
     """Temporaries, aside folders and lock files of output ``name`` in ``parent``."""
-    return sorted(p.name for p in parent.iterdir() if p.name.startswith(f".{name}.")
-                  or p.name.startswith(f".{Path(name).stem}.tmp-"))
+    return sorted(
+        p.name
+        for p in parent.iterdir()
+        if p.name.startswith(f".{name}.") or p.name.startswith(f".{Path(name).stem}.tmp-")
+    )
 
 
 def one_clean_line(err: str, *needles) -> str:
@@ -72,11 +74,14 @@ def fit(out, *extra, session=SESSION):
 def popen_fit(out, *extra):
     """A real ``python -m sketchfit fit`` with the closure (several seconds of work)."""
     return subprocess.Popen(
-        [sys.executable, "-m", "sketchfit", "fit", str(EXAMPLE), str(SESSION), "--out", str(out), "--quiet",
-         *extra],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [sys.executable, "-m", "sketchfit", "fit", str(EXAMPLE), str(SESSION), "--out", str(out), "--quiet", *extra],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         # Whoever runs the tests may ignore SIGINT (a background job): the child must not inherit that.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def wait_until(pred, proc, what):
@@ -189,8 +194,7 @@ def test_disk_nearly_full_refused_before_any_work(tmp_path, capsys, no_work, mon
     import shutil
 
     real = shutil.disk_usage
-    monkeypatch.setattr(outdir.shutil, "disk_usage",
-                        lambda p: real(p)._replace(free=3 * 2**20))
+    monkeypatch.setattr(outdir.shutil, "disk_usage", lambda p: real(p)._replace(free=3 * 2**20))
     assert fit(tmp_path / "out") == 2
     one_clean_line(capsys.readouterr().err, tmp_path, "MB free")
     assert leftovers(tmp_path, "out") == [] and not (tmp_path / "out").exists()
@@ -223,8 +227,8 @@ def test_disk_full_while_writing_fit(tmp_path, capsys, monkeypatch, previous):
     assert fit(out, "--no-close") == 2
     one_clean_line(capsys.readouterr().err, out, "No space left on device", "001_ellipsoid.ply")
     assert calls["n"] == 2
-    assert snapshot(out) == before                       # the previous output, untouched
-    assert leftovers(tmp_path, "out") == []              # no temporary, no lock
+    assert snapshot(out) == before  # the previous output, untouched
+    assert leftovers(tmp_path, "out") == []  # no temporary, no lock
 
 
 def test_disk_full_while_writing_select(tmp_path, capsys, monkeypatch):
@@ -286,19 +290,22 @@ def test_oserror_anywhere_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 # ------------------------------------------------------------- 2. numeric options: usage errors, no work
-@pytest.mark.parametrize("argv, option", [
-    (["fit", "S", "J", "--out", "O", "--depth", "-3"], "--depth"),
-    (["fit", "S", "J", "--out", "O", "--depth", "100"], "--depth"),
-    (["fit", "S", "J", "--out", "O", "--depth", "0"], "--depth"),
-    (["fit", "S", "J", "--out", "O", "--depth", "8.5"], "--depth"),
-    (["fit", "S", "J", "--out", "O", "--texture-size", "0"], "--texture-size"),
-    (["fit", "S", "J", "--out", "O", "--texture-size", "100000"], "--texture-size"),
-    (["baseline", "S", "--out", "O", "--depth", "-1"], "--depth"),
-    (["select", "S", "J", "--out", "O", "--group", "one"], "--group"),
-    (["densify", "S", "--resolution", "8"], "--resolution"),
-    (["densify", "S", "--neighbours", "0"], "--neighbours"),
-    (["synth", "postbox", "O", "--seed", "-1"], "--seed"),
-])
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["fit", "S", "J", "--out", "O", "--depth", "-3"], "--depth"),
+        (["fit", "S", "J", "--out", "O", "--depth", "100"], "--depth"),
+        (["fit", "S", "J", "--out", "O", "--depth", "0"], "--depth"),
+        (["fit", "S", "J", "--out", "O", "--depth", "8.5"], "--depth"),
+        (["fit", "S", "J", "--out", "O", "--texture-size", "0"], "--texture-size"),
+        (["fit", "S", "J", "--out", "O", "--texture-size", "100000"], "--texture-size"),
+        (["baseline", "S", "--out", "O", "--depth", "-1"], "--depth"),
+        (["select", "S", "J", "--out", "O", "--group", "one"], "--group"),
+        (["densify", "S", "--resolution", "8"], "--resolution"),
+        (["densify", "S", "--neighbours", "0"], "--neighbours"),
+        (["synth", "postbox", "O", "--seed", "-1"], "--seed"),
+    ],
+)
 def test_numeric_options_refused_before_any_work(argv, option, tmp_path, capsys, no_work, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as e:
@@ -306,14 +313,19 @@ def test_numeric_options_refused_before_any_work(argv, option, tmp_path, capsys,
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and f"argument {option}:" in err, err
-    assert os.listdir(tmp_path) == []                    # nothing created
+    assert os.listdir(tmp_path) == []  # nothing created
 
 
 def test_depth_minus_3_does_not_crash_a_real_run(tmp_path):
     """The fuzzed segfault, as a real process: a usage error, exit 2, nothing written."""
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "sketchfit", "fit", str(EXAMPLE), str(SESSION), "--out", str(out),
-                        "--depth", "-3"], cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    r = subprocess.run(
+        [sys.executable, "-m", "sketchfit", "fit", str(EXAMPLE), str(SESSION), "--out", str(out), "--depth", "-3"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=HANG_GUARD_S,
+    )
     assert r.returncode == 2, r.stderr
     assert "argument --depth" in r.stderr and "from 1 to 12" in r.stderr
     assert os.listdir(tmp_path) == []
@@ -340,7 +352,10 @@ def test_second_run_leaves_no_file_of_the_first(tmp_path, previous, capsys):
     sess.write_text(json.dumps(one))
     assert fit(out, "--no-close", session=sess) == 0, capsys.readouterr().err
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
-        "primitives", "primitives/000_cylinder.ply", "report.json"]
+        "primitives",
+        "primitives/000_cylinder.ply",
+        "report.json",
+    ]
     assert len(json.loads((out / "report.json").read_text())["primitives"]) == 1
     assert sorted(os.listdir(tmp_path)) == ["one.json", "out"]
 
@@ -399,7 +414,7 @@ def test_atomic_dir_replace(tmp_path, monkeypatch, exchange):
         (tmp / "a.ply").write_text("first")
     with atomic.atomic_dir(out, replace=True) as tmp:
         (tmp / "report.json").write_text('{"primitives": [1]}')
-        assert (out / "a.ply").read_text() == "first"          # the old one until the swap
+        assert (out / "a.ply").read_text() == "first"  # the old one until the swap
     assert sorted(os.listdir(out)) == ["report.json"]
     assert os.listdir(tmp_path) == ["out"]
 
@@ -432,7 +447,7 @@ def test_crash_between_the_two_renames_is_repaired(tmp_path, previous):
     od = OutputDir(out)
     od.open()
     try:
-        assert snapshot(out) == before                   # restored before anything else happens
+        assert snapshot(out) == before  # restored before anything else happens
     finally:
         od.abort()
     assert leftovers(tmp_path, "out") == [] and snapshot(out) == before
@@ -441,21 +456,24 @@ def test_crash_between_the_two_renames_is_repaired(tmp_path, previous):
 # ------------------------------------------------------------------------------- 5. one run per folder
 def test_lock_is_exclusive_across_processes_and_names_the_holder(tmp_path):
     out = tmp_path / "out"
-    code = ("import sys, time\nfrom sketchfit.io.outdir import OutputDir\n"
-            "o = OutputDir(sys.argv[1]); o.open(); print('held', flush=True); sys.stdin.read()\n")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(out)], cwd=REPO, stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, text=True)
+    code = (
+        "import sys, time\nfrom sketchfit.io.outdir import OutputDir\n"
+        "o = OutputDir(sys.argv[1]); o.open(); print('held', flush=True); sys.stdin.read()\n"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code, str(out)], cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(InputError) as e:
             OutputDir(out).open()
         assert f"pid {holder.pid}" in str(e.value) and str(out) in str(e.value)
         with pytest.raises(InputError, match=f"pid {holder.pid}"):
-            OutputFile(out).open()                       # same name, same lock
+            OutputFile(out).open()  # same name, same lock
     finally:
-        holder.kill()                                    # SIGKILL: the kernel releases the flock
+        holder.kill()  # SIGKILL: the kernel releases the flock
         holder.wait(timeout=HANG_GUARD_S)
-    assert lock_path(out).exists() and temps(tmp_path, "out")   # what the killed holder left
+    assert lock_path(out).exists() and temps(tmp_path, "out")  # what the killed holder left
     with OutputDir(out) as od:
         (od.tmp / "report.json").write_text('{"primitives": []}')
     assert leftovers(tmp_path, "out") == []
@@ -473,8 +491,8 @@ def test_concurrent_fit_refused_then_sigterm_cleans_up(tmp_path, previous, capsy
         a_temp = temps(tmp_path, "out")
         assert fit(out, "--no-close") == 2
         one_clean_line(capsys.readouterr().err, out, f"pid {a.pid}", "another sketchfit run")
-        assert temps(tmp_path, "out") == a_temp          # B touched nothing of A's
-        time.sleep(1.0)                                  # let A get into the fitting / closure
+        assert temps(tmp_path, "out") == a_temp  # B touched nothing of A's
+        time.sleep(1.0)  # let A get into the fitting / closure
         assert a.poll() is None, "A finished too soon to be stopped mid-run"
         a.send_signal(signal.SIGTERM)
         rc, a_err = finish(a)
@@ -484,7 +502,7 @@ def test_concurrent_fit_refused_then_sigterm_cleans_up(tmp_path, previous, capsy
     assert rc == 143, a_err
     one_clean_line(a_err, "SIGTERM")
     assert snapshot(out) == before
-    assert leftovers(tmp_path, "out") == []              # no temporary, no lock file
+    assert leftovers(tmp_path, "out") == []  # no temporary, no lock file
 
 
 @pytest.mark.slow
@@ -517,7 +535,7 @@ def test_sigkill_leftovers_removed_by_the_next_run(tmp_path, capsys):
         if p.poll() is None:
             p.kill()
     assert rc == -signal.SIGKILL
-    assert not out.exists()                              # never a half-written output
+    assert not out.exists()  # never a half-written output
     left = leftovers(tmp_path, "out")
     assert any(n.startswith(".out.tmp-") for n in left)  # the reproduction: SIGKILL cannot be handled
     assert fit(out, "--no-close") == 0, capsys.readouterr().err
@@ -527,14 +545,13 @@ def test_sigkill_leftovers_removed_by_the_next_run(tmp_path, capsys):
 
 def test_stale_file_temporaries_removed_by_the_next_select(tmp_path, capsys):
     out = tmp_path / "points.ply"
-    (tmp_path / ".points.tmp-dead0001.ply").write_bytes(b"ply\nhalf")       # atomic_path's
-    (tmp_path / ".points.ply.k3j2_x9.tmp").write_bytes(b"ply\nhalf")        # io.ply's
-    (tmp_path / ".points.ply.tmp-dead0002").mkdir()                         # OutputFile's
+    (tmp_path / ".points.tmp-dead0001.ply").write_bytes(b"ply\nhalf")  # atomic_path's
+    (tmp_path / ".points.ply.k3j2_x9.tmp").write_bytes(b"ply\nhalf")  # io.ply's
+    (tmp_path / ".points.ply.tmp-dead0002").mkdir()  # OutputFile's
     (tmp_path / ".points.ply.tmp-dead0002" / "points.ply").write_bytes(b"ply\nhalf")
-    (tmp_path / ".points.ply.lock").write_text('{"pid": 1}')                # unlocked: its holder died
+    (tmp_path / ".points.ply.lock").write_text('{"pid": 1}')  # unlocked: its holder died
     (tmp_path / ".other.tmp-dead0003.ply").write_bytes(b"not ours")
-    assert main(["select", str(EXAMPLE), str(SESSION), "--group", "0", "--out", str(out)]) == 0, \
-        capsys.readouterr().err
+    assert main(["select", str(EXAMPLE), str(SESSION), "--group", "0", "--out", str(out)]) == 0, capsys.readouterr().err
     assert sorted(os.listdir(tmp_path)) == [".other.tmp-dead0003.ply", "points.ply"]
     assert out.read_bytes().startswith(b"ply\n")
 
@@ -547,7 +564,7 @@ def test_sigterm_in_process_unwinds_the_output(tmp_path):
             with OutputDir(tmp_path / "out") as od:
                 (od.tmp / "report.json").write_text("{}")
                 os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(HANG_GUARD_S)                 # interrupted by the handler's exception
+                time.sleep(HANG_GUARD_S)  # interrupted by the handler's exception
         assert e.value.signum == signal.SIGTERM
     finally:
         restore()
@@ -568,7 +585,7 @@ def test_signal_during_the_swap_waits_for_it(tmp_path):
             with outdir.critical():
                 os.kill(os.getpid(), signal.SIGTERM)
                 for _ in range(1000):
-                    done.append(1)                       # bytecodes run: the handler already ran, deferred
+                    done.append(1)  # bytecodes run: the handler already ran, deferred
         assert len(done) == 1000 and prog.cancelled
     finally:
         restore()
@@ -577,17 +594,18 @@ def test_signal_during_the_swap_waits_for_it(tmp_path):
 def test_sigterm_handled_after_pycolmap_takes_it():
     """pycolmap's glog installs a C handler for SIGTERM at import (it prints a stack trace and dies by
     the signal): the stop handler must be put back after that import."""
-    code = ("import os, signal, sys, time\n"
-            "from sketchfit.io.outdir import Terminated, stop_on_signals\n"
-            "stop_on_signals()\n"
-            "import pycolmap\n"
-            "try:\n"
-            "    os.kill(os.getpid(), signal.SIGTERM)\n"
-            "    time.sleep(60)\n"
-            "except Terminated:\n"
-            "    print('stopped cleanly')\n")
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                       timeout=HANG_GUARD_S)
+    code = (
+        "import os, signal, sys, time\n"
+        "from sketchfit.io.outdir import Terminated, stop_on_signals\n"
+        "stop_on_signals()\n"
+        "import pycolmap\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(60)\n"
+        "except Terminated:\n"
+        "    print('stopped cleanly')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert r.returncode == 0 and r.stdout.strip() == "stopped cleanly", (r.returncode, r.stderr[-500:])
 
 
@@ -600,8 +618,16 @@ def test_run_fit_checks_ranges_without_argparse(field, value, tmp_path, no_work)
     from sketchfit.pipeline import run_fit
 
     assert cli.DEPTH_RANGE == (1, 12) and cli.TEXTURE_SIZE_RANGE == (64, 16384)  # run_fit's copies
-    args = argparse.Namespace(scene=str(EXAMPLE), session=str(SESSION), out=str(tmp_path / "out"),
-                              no_close=True, depth=None, texture=None, texture_size=None, quiet=True)
+    args = argparse.Namespace(
+        scene=str(EXAMPLE),
+        session=str(SESSION),
+        out=str(tmp_path / "out"),
+        no_close=True,
+        depth=None,
+        texture=None,
+        texture_size=None,
+        quiet=True,
+    )
     setattr(args, field, value)
     with pytest.raises(InputError, match="--depth|--texture-size"):
         run_fit(args)

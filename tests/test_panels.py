@@ -17,12 +17,12 @@ if not os.environ.get("DISPLAY"):
 os.environ.setdefault("QT_API", "pyside6")
 pytest.importorskip("PySide6")
 
-from PySide6.QtCore import Qt  # noqa: E402
+from PySide6.QtCore import Qt
 
-from sketchfit.app import SyncRunner, Workspace  # noqa: E402
-from sketchfit.fitting.result import FitResult  # noqa: E402
-from sketchfit.gui.panels import FrameStrip, GroupPanel, PrimitivePanel  # noqa: E402
-from sketchfit.session import Session, Stroke  # noqa: E402
+from sketchfit.app import SyncRunner, Workspace
+from sketchfit.fitting.result import FitResult
+from sketchfit.gui.panels import FrameStrip, GroupPanel, PrimitivePanel
+from sketchfit.session import Session, Stroke
 
 
 def _stroke(group: int, image: str = "a.jpg", dx: float = 0.0) -> Stroke:
@@ -63,7 +63,7 @@ def test_group_panel_follows_the_session(qtbot):
 
 
 def test_primitive_panel_follows_the_session_and_the_workspace(qtbot):
-    ws = Workspace(SyncRunner())          # no scene: the session and the fit states only
+    ws = Workspace(SyncRunner())  # no scene: the session and the fit states only
     s = ws.session
     panel = PrimitivePanel(session=s, workspace=ws)
     qtbot.addWidget(panel)

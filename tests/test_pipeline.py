@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sketchfit.cli import main
 from sketchfit.io.ply import read_ply
-
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "postbox"
+from tests.conftest import EXAMPLE
 
 
 def angle_deg(a, b) -> float:
@@ -77,8 +75,22 @@ def test_fit_texture_obj_agrees_with_the_vertex_colours(tmp_path):
     from sketchfit.closure.texture import sample_texture
 
     out = tmp_path / "out"
-    code = main(["fit", str(EXAMPLE), str(EXAMPLE / "session.json"), "--out", str(out), "--depth", "7",
-                 "--texture", "obj", "--texture-size", "512", "--quiet"])
+    code = main(
+        [
+            "fit",
+            str(EXAMPLE),
+            str(EXAMPLE / "session.json"),
+            "--out",
+            str(out),
+            "--depth",
+            "7",
+            "--texture",
+            "obj",
+            "--texture-size",
+            "512",
+            "--quiet",
+        ]
+    )
     assert code == 0
     rep = json.loads((out / "report.json").read_text())
     assert rep["closed"]["texture"] == ["closed.obj", "closed.mtl", "closed.png"]
@@ -107,8 +119,20 @@ def test_fit_texture_failure_keeps_the_rest(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(tex, "export_textured", boom)
     out = tmp_path / "out"
-    code = main(["fit", str(EXAMPLE), str(EXAMPLE / "session.json"), "--out", str(out), "--depth", "6",
-                 "--texture", "glb", "--quiet"])
+    code = main(
+        [
+            "fit",
+            str(EXAMPLE),
+            str(EXAMPLE / "session.json"),
+            "--out",
+            str(out),
+            "--depth",
+            "6",
+            "--texture",
+            "glb",
+            "--quiet",
+        ]
+    )
     assert code == 2
     assert "no atlas today" in capsys.readouterr().err
     rep = json.loads((out / "report.json").read_text())

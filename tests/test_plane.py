@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import shapely
 from scipy.spatial.transform import Rotation
 
 from sketchfit.errors import InputError
@@ -54,7 +53,6 @@ def test_extent_bounds_the_inliers_and_axes_are_a_frame():
     p, (u, v), nrm = res.params["point"], res.params["axes"], res.params["normal"]
     assert np.allclose(np.cross(u, v), nrm)
     (u0, u1), (v0, v1) = res.params["extent"]
-    inl = res.extra["inliers"]
     # Every true inlier is within the extent (outliers that happen to lie in the
     # plane far from the data are left out by the concave outline).
     du, dv = (P[:n_in] - p) @ u, (P[:n_in] - p) @ v
@@ -99,10 +97,12 @@ def test_mesh_is_clean_at_resolution():
 
 @pytest.mark.parametrize("case", ["few", "identical", "collinear", "inf"])
 def test_degenerate_input_is_explained(case):
-    pts = {"few": np.eye(3)[:2],
-           "identical": np.full((30, 3), -1.0),
-           "collinear": np.outer(np.linspace(0, 1, 30), [1.0, 1.0, 0.0]),
-           "inf": np.full((30, 3), np.inf)}[case]
+    pts = {
+        "few": np.eye(3)[:2],
+        "identical": np.full((30, 3), -1.0),
+        "collinear": np.outer(np.linspace(0, 1, 30), [1.0, 1.0, 0.0]),
+        "inf": np.full((30, 3), np.inf),
+    }[case]
     res = fit_plane(pts)
     assert not res and res.reason and res.mesh is None
 

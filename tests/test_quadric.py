@@ -6,8 +6,13 @@ from scipy.spatial.transform import Rotation
 
 from sketchfit.errors import InputError
 from sketchfit.fitting.ellipsoid import ellipsoid_distance, fit_ellipsoid
-from sketchfit.fitting.quadric import (Quadric, fit_quadric_lstsq, fit_quadric_map, fit_quadric_map_direct,
-                                       quadric_monomials)
+from sketchfit.fitting.quadric import (
+    Quadric,
+    fit_quadric_lstsq,
+    fit_quadric_map,
+    fit_quadric_map_direct,
+    quadric_monomials,
+)
 
 
 def ellipsoid_points(seed, radii, region, n=2000, noise=0.0, center=(1.0, -2.0, 3.0)):
@@ -46,10 +51,10 @@ def test_unnormalised_equals_paper_formula():
 def test_normalised_fit_is_the_formula_on_normalised_data_and_maps_back():
     x, _ = ellipsoid_points(2, np.array([1.0, 0.9, 0.7]), 60, n=800, noise=0.01)
     z = x - x.mean(axis=0)
-    z /= np.sqrt(np.mean(np.sum(z ** 2, axis=1)))        # well-scaled: centred, unit RMS radius
+    z /= np.sqrt(np.mean(np.sum(z**2, axis=1)))  # well-scaled: centred, unit RMS radius
     sigma, n = 7.0, len(z)
     q = fit_quadric_map(z, sigma=sigma)
-    ref = fit_quadric_map_direct(z, sigma=sigma / np.sqrt(n))   # mean scatter == sigma / sqrt(n) on the sum
+    ref = fit_quadric_map_direct(z, sigma=sigma / np.sqrt(n))  # mean scatter == sigma / sqrt(n) on the sum
     assert np.linalg.norm(q.psi - ref) <= 1e-10 * np.linalg.norm(ref)
     # Same zero set in other units and another origin: A_w = A / s^2 etc. make the world
     # quadric at x = s z + t take exactly the normalised quadric's value at z.
@@ -94,7 +99,7 @@ def test_small_cap_map_is_ellipsoid_lstsq_is_not(seed):
     assert fit_quadric_map(x).is_ellipsoid
     res = fit_ellipsoid(x)
     assert res, res.reason
-    assert res.rms < 2 * 0.005 * 5.0            # a closed surface through the patch
+    assert res.rms < 2 * 0.005 * 5.0  # a closed surface through the patch
     lsq = fit_quadric_lstsq(x)
     assert not lsq.is_ellipsoid, "plain least squares should not give an ellipsoid on this cap"
     assert "not an ellipsoid" in lsq.ellipsoid() or "singular" in lsq.ellipsoid()
@@ -105,10 +110,13 @@ def test_large_sigma_limit_is_trace_constrained_least_squares():
     # a11 + a22 + a33 = 1; close to (not equal to) the smallest singular vector.
     x, _ = ellipsoid_points(4, np.array([1.0, 0.9, 0.8]), "lune", n=800, noise=0.01)
     z = x - x.mean(axis=0)
-    z /= np.sqrt(np.mean(np.sum(z ** 2, axis=1)))
+    z /= np.sqrt(np.mean(np.sum(z**2, axis=1)))
     X = quadric_monomials(z)
     limit = np.linalg.solve(X.T @ X, np.r_[1.0, 1.0, 1.0, np.zeros(7)])
-    cos = lambda a, b: abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
+
+    def cos(a, b):
+        return abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
+
     assert cos(fit_quadric_map(z, sigma=1e6).psi, limit) > 1 - 1e-10
     assert cos(fit_quadric_map(z, sigma=1e6).psi, fit_quadric_lstsq(z).psi) > 1 - 1e-4
 
@@ -156,12 +164,14 @@ def test_ellipsoid_seen_from_inside_faces_inward():
 @pytest.mark.parametrize("case", ["few", "identical", "collinear", "coplanar", "nan", "shape"])
 def test_ellipsoid_degenerate_input_is_explained(case):
     rng = np.random.default_rng(8)
-    pts = {"few": rng.normal(size=(9, 3)),
-           "identical": np.ones((50, 3)),
-           "collinear": np.outer(np.linspace(0, 1, 50), [1.0, 2.0, 3.0]),
-           "coplanar": np.column_stack([rng.normal(size=(50, 2)), np.zeros(50)]),
-           "nan": np.full((50, 3), np.nan),
-           "shape": rng.normal(size=(50, 2))}[case]
+    pts = {
+        "few": rng.normal(size=(9, 3)),
+        "identical": np.ones((50, 3)),
+        "collinear": np.outer(np.linspace(0, 1, 50), [1.0, 2.0, 3.0]),
+        "coplanar": np.column_stack([rng.normal(size=(50, 2)), np.zeros(50)]),
+        "nan": np.full((50, 3), np.nan),
+        "shape": rng.normal(size=(50, 2)),
+    }[case]
     res = fit_ellipsoid(pts)
     assert not res and res.reason and res.mesh is None
     assert res.to_report()["rms"] is None
@@ -170,7 +180,7 @@ def test_ellipsoid_degenerate_input_is_explained(case):
 def test_hyperboloid_data_fails_with_reason():
     rng = np.random.default_rng(9)
     u, t = rng.uniform(0, 2 * np.pi, 2000), rng.uniform(-1.5, 1.5, 2000)
-    x = np.column_stack([np.cosh(t) * np.cos(u), np.cosh(t) * np.sin(u), np.sinh(t)])   # one sheet
+    x = np.column_stack([np.cosh(t) * np.cos(u), np.cosh(t) * np.sin(u), np.sinh(t)])  # one sheet
     res = fit_ellipsoid(x, sigma=1e4)
     assert not res and "ellipsoid" in res.reason
 

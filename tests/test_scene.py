@@ -9,51 +9,11 @@ import numpy as np
 import pytest
 
 from sketchfit.io.ply import read_ply, write_ply
-from sketchfit.scene import Camera, Tracks, View, load_scene
+from sketchfit.scene import Camera, View, load_scene
 from sketchfit.scene.camera import quat_to_rotation, rotation_to_quat
 from sketchfit.scene.colmap import write_colmap_binary, write_colmap_text
 from sketchfit.scene.nvm import read_nvm, write_nvm
-
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
-HERZJESU = SHARED / "herzjesu-p8"
-
-MODEL_PARAMS = {
-    "SIMPLE_PINHOLE": [700.0, 320.5, 240.25],
-    "PINHOLE": [700.0, 710.0, 322.0, 238.0],
-    "SIMPLE_RADIAL": [700.0, 320.0, 240.0, -0.08],
-    "RADIAL": [700.0, 320.0, 240.0, -0.1, 0.03],
-    "OPENCV": [700.0, 705.0, 321.0, 239.0, -0.12, 0.04, 0.001, -0.0015],
-    "FULL_OPENCV": [700.0, 705.0, 321.0, 239.0, -0.12, 0.04, 0.001, -0.0015, 0.01, 0.002, -0.001, 0.0005],
-}
-
-
-def random_rotation(rng) -> np.ndarray:
-    q = rng.normal(size=4)
-    return quat_to_rotation(q / np.linalg.norm(q))
-
-
-def make_views(rng, models, n_per_model=2) -> list[View]:
-    views = []
-    for m in models:
-        for _ in range(n_per_model):
-            k = len(views)
-            R = random_rotation(rng)
-            # Cameras look at the origin from ~5 units away.
-            c = R.T @ np.array([0.0, 0.0, -5.0]) + rng.normal(scale=0.1, size=3)
-            views.append(View(f"img_{k:03d}.png", Camera(m, 640, 480, MODEL_PARAMS[m]), R, -R @ c,
-                              image_id=k + 1, camera_id=k + 1))
-    return views
-
-
-def make_tracks(views, points) -> Tracks:
-    tp, tv, txy = [], [], []
-    for k, v in enumerate(views):
-        pr = v.project(points)
-        idx = np.flatnonzero(pr.in_image)
-        tp.append(idx)
-        tv.append(np.full(len(idx), k))
-        txy.append(pr.pixels[idx])
-    return Tracks(np.concatenate(tp), np.concatenate(tv), np.concatenate(txy))
+from tests.conftest import HERZJESU, MODEL_PARAMS, make_tracks, make_views, needs_herzjesu, random_rotation
 
 
 @pytest.mark.parametrize("model", list(MODEL_PARAMS))
@@ -154,8 +114,11 @@ def test_nvm_round_trip(tmp_path):
     for k in range(5):
         R = random_rotation(rng)
         c = R.T @ np.array([0.0, 0.0, -5.0])
-        model, params = (("SIMPLE_PINHOLE", [650.0 + k, 320.0, 240.0]) if k % 2
-                         else ("VSFM_RADIAL", [650.0 + k, 320.0, 240.0, 0.02 * (k - 2)]))
+        model, params = (
+            ("SIMPLE_PINHOLE", [650.0 + k, 320.0, 240.0])
+            if k % 2
+            else ("VSFM_RADIAL", [650.0 + k, 320.0, 240.0, 0.02 * (k - 2)])
+        )
         views.append(View(f"v{k}.jpg", Camera(model, 640, 480, params), R, -R @ c, image_id=k + 1, camera_id=k + 1))
     points = rng.normal(size=(200, 3))
     colors = rng.integers(0, 256, size=(200, 3), dtype=np.uint8)
@@ -215,9 +178,20 @@ def test_ply_round_trip(tmp_path):
     np.testing.assert_array_equal(d.colors, col)
     np.testing.assert_array_equal(d.faces, faces)
     # ASCII, with only positions and colours.
-    lines = ["ply", "format ascii 1.0", "element vertex 2", "property float x", "property float y",
-             "property float z", "property uchar red", "property uchar green", "property uchar blue",
-             "end_header", "0 1 2 10 20 30", "3 4 5 40 50 60"]
+    lines = [
+        "ply",
+        "format ascii 1.0",
+        "element vertex 2",
+        "property float x",
+        "property float y",
+        "property float z",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
+        "end_header",
+        "0 1 2 10 20 30",
+        "3 4 5 40 50 60",
+    ]
     (tmp_path / "b.ply").write_text("\n".join(lines) + "\n")
     d = read_ply(tmp_path / "b.ply")
     np.testing.assert_array_equal(d.points, [[0, 1, 2], [3, 4, 5]])
@@ -226,8 +200,10 @@ def test_ply_round_trip(tmp_path):
 
 
 def test_ply_binary_big_endian(tmp_path):
-    header = ("ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\n"
-              "property double z\nend_header\n").encode()
+    header = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\n"
+        b"property double z\nend_header\n"
+    )
     body = np.array([[1, 2, 3], [4, 5, 6]], dtype=">f8").tobytes()
     (tmp_path / "c.ply").write_bytes(header + body)
     np.testing.assert_array_equal(read_ply(tmp_path / "c.ply").points, [[1, 2, 3], [4, 5, 6]])
@@ -272,7 +248,8 @@ def test_images_are_lazy_and_cached(tmp_path):
         scene.image(views[1].name)
 
 
-@pytest.mark.skipif(not HERZJESU.is_dir(), reason="../shared/data/herzjesu-p8 not present")
+@pytest.mark.shared
+@needs_herzjesu
 def test_herzjesu_info_and_reprojection():
     scene = load_scene(HERZJESU)
     info = scene.info()
@@ -287,7 +264,8 @@ def test_herzjesu_info_and_reprojection():
     assert np.median(errs) < 1.0
 
 
-@pytest.mark.skipif(not HERZJESU.is_dir(), reason="../shared/data/herzjesu-p8 not present")
+@pytest.mark.shared
+@needs_herzjesu
 def test_cli_info_json_herzjesu(capsys):
     from sketchfit.cli import main
 

@@ -8,7 +8,7 @@ import pytest
 from sketchfit.cli import main
 from sketchfit.io.ply import write_ply
 from sketchfit.scene.colmap import write_colmap_binary, write_colmap_text
-from tests.test_scene import make_views
+from tests.conftest import make_tracks, make_views
 
 
 def run_info(path, capsys):
@@ -47,8 +47,10 @@ def test_model_with_no_images(scene_dir, capsys):
     p.write_text("\n".join(ln for ln in p.read_text().splitlines() if ln.startswith("#")) + "\n")
     # points3D tracks refer to images no longer there: drop them too.
     q = scene_dir / "sparse" / "0" / "points3D.txt"
-    q.write_text("\n".join(" ".join(ln.split()[:8]) if not ln.startswith("#") else ln
-                           for ln in q.read_text().splitlines()) + "\n")
+    q.write_text(
+        "\n".join(" ".join(ln.split()[:8]) if not ln.startswith("#") else ln for ln in q.read_text().splitlines())
+        + "\n"
+    )
     assert_one_line(*run_info(scene_dir, capsys), "images.txt", "no registered images")
 
 
@@ -80,7 +82,6 @@ def test_truncated_binary(tmp_path, capsys):
     rng = np.random.default_rng(0)
     views = make_views(rng, ["PINHOLE"], 3)
     pts = rng.normal(size=(500, 3))
-    from tests.test_scene import make_tracks
 
     model = tmp_path / "sparse" / "0"
     write_colmap_binary(model, views, pts, np.zeros((500, 3), np.uint8), make_tracks(views, pts))

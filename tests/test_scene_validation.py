@@ -25,7 +25,7 @@ from sketchfit.scene.camera import intrinsics_problem, pose_problem, quaternion_
 from sketchfit.scene.colmap import write_colmap_binary, write_colmap_text
 from sketchfit.scene.nvm import write_nvm
 from sketchfit.scene.scene import check_photos
-from tests.test_scene import make_tracks, make_views
+from tests.conftest import make_tracks, make_views
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -74,8 +74,9 @@ def assert_names(err: InputError, path: Path, *needles: str) -> None:
 
 def run_cli(*args):
     """The real command line in a subprocess: (exit status, stderr lines)."""
-    r = subprocess.run([sys.executable, "-m", "sketchfit", *map(str, args)], capture_output=True, text=True,
-                       cwd=REPO, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "sketchfit", *map(str, args)], capture_output=True, text=True, cwd=REPO, timeout=300
+    )
     return r.returncode, r.stderr.strip().splitlines()
 
 
@@ -211,8 +212,9 @@ def test_text_non_utf8_image_name(text_scene):
     assert_names(load_error(text_scene), imgs, "line 7", "UTF-8")
 
 
-@pytest.mark.parametrize("words,needle", [({1: "nan"}, "X Y Z"), ({3: "-inf"}, "X Y Z"), ({4: "300"}, "300"),
-                                          ({6: "-1"}, "0..255")])
+@pytest.mark.parametrize(
+    "words,needle", [({1: "nan"}, "X Y Z"), ({3: "-inf"}, "X Y Z"), ({4: "300"}, "300"), ({6: "-1"}, "0..255")]
+)
 def test_text_bad_point(words, needle, text_scene):
     pts = model_file(text_scene, "points3D.txt")
     set_words(pts, 6, words)
@@ -308,8 +310,9 @@ def test_binary_zero_focal(tmp_path, no_binary_prevalidator):
     assert_names(load_error(scene), scene / "sparse" / "0" / "cameras.bin", "camera 1", "focal")
 
 
-@pytest.mark.parametrize("width,height,needle", [(0, 480, "0x480"), (2_000_000_000, 480, "100000"),
-                                                 (640, 2**64 - 5, "out of range")])
+@pytest.mark.parametrize(
+    "width,height,needle", [(0, 480, "0x480"), (2_000_000_000, 480, "100000"), (640, 2**64 - 5, "out of range")]
+)
 def test_binary_image_size(width, height, needle, tmp_path, no_binary_prevalidator):
     def mutate(rec):
         rec.cameras[2].width, rec.cameras[2].height = width, height
@@ -377,6 +380,7 @@ def test_binary_duplicate_and_non_utf8_names(tmp_path, no_binary_prevalidator):
 
 def test_binary_bad_camera_with_prevalidator(tmp_path):
     """With whatever runs before pycolmap, a zero focal length in cameras.bin still names cameras.bin."""
+
     def mutate(rec):
         rec.cameras[1].params = [0.0, 710.0, 322.0, 238.0]
 
@@ -467,8 +471,9 @@ def test_nvm_measurement_count(value, nvm_file):
     assert_names(load_error(nvm_file), nvm_file, "line 9", "n >= 0")
 
 
-@pytest.mark.parametrize("index,value,needle", [(3, "300", "300"), (5, "-2", "0..255"), (0, "nan", "non-finite"),
-                                                (7, "7", "image 7")])
+@pytest.mark.parametrize(
+    "index,value,needle", [(3, "300", "300"), (5, "-2", "0..255"), (0, "nan", "non-finite"), (7, "7", "image 7")]
+)
 def test_nvm_bad_point(index, value, needle, nvm_file):
     lines = nvm_lines(nvm_file)
     w = lines[9].split()
@@ -479,9 +484,17 @@ def test_nvm_bad_point(index, value, needle, nvm_file):
     assert_names(load_error(nvm_file), nvm_file, "line 10", needle)
 
 
-@pytest.mark.parametrize("index,value,needle", [(1, "0", "focal"), (1, "nan", "focal"), (2, "nan", "quaternion"),
-                                                (slice(2, 6), "0", "not a rotation"), (7, "inf", "finite"),
-                                                (9, "nan", "finite")])
+@pytest.mark.parametrize(
+    "index,value,needle",
+    [
+        (1, "0", "focal"),
+        (1, "nan", "focal"),
+        (2, "nan", "quaternion"),
+        (slice(2, 6), "0", "not a rotation"),
+        (7, "inf", "finite"),
+        (9, "nan", "finite"),
+    ],
+)
 def test_nvm_bad_camera(index, value, needle, nvm_file):
     lines = nvm_lines(nvm_file)
     w = lines[4].split()
@@ -546,8 +559,10 @@ def patch_header(path: Path, old: bytes, new: bytes) -> None:
     path.write_bytes(data[:end].replace(old, new) + data[end:])
 
 
-@pytest.mark.parametrize("count,needle", [(b"-5", "negative"), (b"1000000000000", "1000000000000 vertex"),
-                                          (b"11", "holds 10"), (b"ten", "not an integer")])
+@pytest.mark.parametrize(
+    "count,needle",
+    [(b"-5", "negative"), (b"1000000000000", "1000000000000 vertex"), (b"11", "holds 10"), (b"ten", "not an integer")],
+)
 def test_ply_vertex_count(count, needle, ply_scene):
     scene, ply = ply_scene
     patch_header(ply, b"element vertex 10", b"element vertex " + count)
@@ -563,13 +578,17 @@ def test_ply_unknown_type(ply_scene):
 
 def test_ply_ascii_counts(tmp_path):
     p = tmp_path / "a.ply"
-    p.write_text("ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\n"
-                 "property float z\nend_header\n0 0 0\n1 1 1\n")
+    p.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\n"
+        "property float z\nend_header\n0 0 0\n1 1 1\n"
+    )
     with pytest.raises(InputError) as e:
         read_ply(p)
     assert_names(e.value, p, "element vertex", "line 3", "1000000000000")
-    p.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
-                 "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 1 1\n-1 0 1\n")
+    p.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 1 1\n-1 0 1\n"
+    )
     with pytest.raises(InputError) as e:
         read_ply(p)
     assert_names(e.value, p, "element face")
@@ -583,8 +602,10 @@ def test_ply_face_count_and_negative_list_length(tmp_path):
         read_ply(p)
     assert_names(e.value, p, "element face", "1000000000000")
     # A signed list count of -1 would make numpy read "everything left" as the list.
-    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-            "property float z\nelement face 2\nproperty list char int vertex_indices\nend_header\n").encode()
+    head = (
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 2\nproperty list char int vertex_indices\nend_header\n"
+    )
     body = np.zeros(9, "<f4").tobytes() + struct.pack("<b3i", 3, 0, 1, 2) + struct.pack("<b", -1) + bytes(12)
     p.write_bytes(head + body)
     with pytest.raises(InputError) as e:
@@ -610,8 +631,9 @@ def test_ply_all_nan_cloud_refused(ply_scene):
 
 def test_ply_nan_float_colours(tmp_path):
     p = tmp_path / "c.ply"
-    write_ply(p, np.zeros((4, 3)), extra={"red": np.array([0.1, np.nan, 0.2, 0.3]),
-                                          "green": np.zeros(4), "blue": np.zeros(4)})
+    write_ply(
+        p, np.zeros((4, 3)), extra={"red": np.array([0.1, np.nan, 0.2, 0.3]), "green": np.zeros(4), "blue": np.zeros(4)}
+    )
     with pytest.raises(InputError) as e:
         read_ply(p)
     assert_names(e.value, p, "vertex 1", "red")
@@ -678,9 +700,12 @@ def test_photo_that_is_a_folder_counts_as_missing(jpeg_scene):
     assert load_scene(jpeg_scene).images_missing == ["img_000.png"]
 
 
-SESSION = {"format": "sketchfit-session", "version": 1,
-           "strokes": [{"image": "img_000.png", "group": 0, "width": 10.0, "points": [[100.0, 100.0], [120.0, 110.0]]}],
-           "primitives": [{"kind": "cylinder", "groups": [0]}]}
+SESSION = {
+    "format": "sketchfit-session",
+    "version": 1,
+    "strokes": [{"image": "img_000.png", "group": 0, "width": 10.0, "points": [[100.0, 100.0], [120.0, 110.0]]}],
+    "primitives": [{"kind": "cylinder", "groups": [0]}],
+}
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage_tail"])
@@ -739,8 +764,11 @@ def test_cli_corrupt_photo_fit(jpeg_scene, tmp_path):
     sess.write_text(json.dumps(SESSION))
     code, lines = run_cli("info", jpeg_scene)
     assert code == 0, lines
-    assert_cli_error(*run_cli("fit", jpeg_scene, sess, "--out", tmp_path / "out", "--no-close", "--quiet"),
-                     "img_000.png", "cannot be decoded")
+    assert_cli_error(
+        *run_cli("fit", jpeg_scene, sess, "--out", tmp_path / "out", "--no-close", "--quiet"),
+        "img_000.png",
+        "cannot be decoded",
+    )
 
 
 def test_exif_orientation_does_not_rotate_the_calibrated_pixels(tmp_path):
@@ -753,7 +781,7 @@ def test_exif_orientation_does_not_rotate_the_calibrated_pixels(tmp_path):
     a[:, :50] = 255
     im = Image.fromarray(a)
     exif = im.getexif()
-    exif[0x0112] = 6                                   # Orientation: rotate 90 CW to display
+    exif[0x0112] = 6  # Orientation: rotate 90 CW to display
     p = tmp_path / "tagged.jpg"
     im.save(p, exif=exif, quality=95)
     img = ImageCache().full(p)

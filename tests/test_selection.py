@@ -11,11 +11,19 @@ import numpy as np
 import pytest
 
 from sketchfit.errors import InputError
+from sketchfit.geometry import estimate_normals, look_at, orient_normals_to_cameras, project_points, visible_mask
 from sketchfit.scene.camera import Camera, View
 from sketchfit.scene.scene import Scene
-from sketchfit.geometry import estimate_normals, look_at, orient_normals_to_cameras, project_points, visible_mask
-from sketchfit.selection import (SelectionContext, log_mixture_direct, log_mixture_fast, log_mixture_near,
-                                 resample_stroke, select_group, select_groups, stroke_gaussians)
+from sketchfit.selection import (
+    SelectionContext,
+    log_mixture_direct,
+    log_mixture_fast,
+    log_mixture_near,
+    resample_stroke,
+    select_group,
+    select_groups,
+    stroke_gaussians,
+)
 
 
 @dataclass
@@ -74,7 +82,7 @@ def test_mixture_is_normalised():
     sigma = rng.uniform(1.5, 3, 5)
     xs = np.arange(0, 100, 0.25) + 0.125
     g = np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2)
-    total = np.exp(log_mixture_direct(g, mu, sigma)).sum() * 0.25 ** 2
+    total = np.exp(log_mixture_direct(g, mu, sigma)).sum() * 0.25**2
     assert abs(total - 1) < 1e-6
 
 
@@ -82,7 +90,7 @@ def test_resample_spacing_and_flat_tube():
     pts = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 100.0]])
     r = resample_stroke(pts, 2.0)
     d = np.linalg.norm(np.diff(r, axis=0), axis=1)
-    assert np.all(d <= 2.0 + 1e-9) and np.median(d) > 1.9   # chords: shorter only across the corner
+    assert np.all(d <= 2.0 + 1e-9) and np.median(d) > 1.9  # chords: shorter only across the corner
     assert np.sum(~np.isclose(d, np.median(d))) <= 1
     np.testing.assert_allclose(r[[0, -1]], pts[[0, -1]])
     assert len(resample_stroke(pts[:1], 1.0)) == 1
@@ -111,15 +119,17 @@ def test_stroke_gaussians_pressure_and_dot():
 def test_fast_matches_direct(seed):
     rng = np.random.default_rng(seed)
     t = np.linspace(0, 1, 30)
-    strokes = [S("a", 0, w, np.c_[100 + 400 * t, 200 + 100 * np.sin(5 * t + seed)] + rng.normal(0, 1, (30, 2)))
-               for w in (6.0, 9.0)]
+    strokes = [
+        S("a", 0, w, np.c_[100 + 400 * t, 200 + 100 * np.sin(5 * t + seed)] + rng.normal(0, 1, (30, 2)))
+        for w in (6.0, 9.0)
+    ]
     mu, sig = stroke_gaussians(strokes)
     px = rng.uniform([0, 0], [640, 480], (40000, 2))
     d = log_mixture_direct(px, mu, sig)
     f = log_mixture_fast(px, mu, sig, (640, 480))
     top = d.max()
     rel = np.exp(d - top)
-    keep = rel > 1e-4   # above refine_rel: must be exact
+    keep = rel > 1e-4  # above refine_rel: must be exact
     assert keep.sum() > 1000
     assert np.max(np.abs(np.expm1(f[keep] - d[keep]))) < 1e-3
     # Below: the grid, within 50% down to 1e-6 of the peak, a lower bound of a sort further out.
@@ -143,10 +153,15 @@ def test_select_fast_equals_direct(visibility):
 
 
 @pytest.mark.parametrize("seed", [1, 4])
-@pytest.mark.parametrize("rule", [dict(visibility=False, hidden="one", agree=0),
-                                  dict(visibility=True, hidden="density", agree=2),
-                                  dict(visibility=True, hidden="reference", agree=1),
-                                  dict(visibility=True, hidden="one", agree=1)])
+@pytest.mark.parametrize(
+    "rule",
+    [
+        dict(visibility=False, hidden="one", agree=0),
+        dict(visibility=True, hidden="density", agree=2),
+        dict(visibility=True, hidden="reference", agree=1),
+        dict(visibility=True, hidden="one", agree=1),
+    ],
+)
 def test_fast_scores_equal_the_papers_formula(seed, rule):
     """The scoring's two algorithms on seeded data: the same selection, the same threshold and the
     same scores where it matters (above the threshold and in the band below it) to float tolerance."""
@@ -168,7 +183,7 @@ def test_fast_scores_equal_the_papers_formula(seed, rule):
     assert band.sum() > (sp > tp).sum()
     np.testing.assert_allclose(sf[band], sp[band], rtol=0, atol=1e-4)
     # What the fast path leaves approximate (grid values, a grid-decided agreement) lies below the band.
-    assert np.all(sf[~band] <= tp - 0.5 * REFINE_MARGIN * len(gauss) + 0.17 * len(gauss))   # (grid error < 0.17 a view)
+    assert np.all(sf[~band] <= tp - 0.5 * REFINE_MARGIN * len(gauss) + 0.17 * len(gauss))  # (grid error < 0.17 a view)
 
 
 # ---------------------------------------------------------------- visibility, modes, normals
@@ -205,8 +220,11 @@ def test_single_view_scribble_selects_visible_surface_only():
     plain = select_group(scene, st, visibility=False, estimate_normals=False)
     ours = select_group(scene, st, visibility=True, estimate_normals=False)
     reg = select_group(scene, st, mode="region", estimate_normals=False)
-    prec = lambda r: (labels[r.mask] == 0).mean()
-    assert prec(plain) < 0.8          # the paper's tube sees through the front square
+
+    def prec(r):
+        return (labels[r.mask] == 0).mean()
+
+    assert prec(plain) < 0.8  # the paper's tube sees through the front square
     assert prec(ours) >= 0.95 and prec(reg) >= 0.95
     assert reg.mask.sum() >= 0.95 * ours.mask.sum()  # the tube tails beyond the outline band are vetoed
 
@@ -237,8 +255,7 @@ def test_select_groups_shares_context():
     scene, labels = two_planes(6)
     ctx = SelectionContext(scene)
     a = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
-    b = [S(st.image, 1, st.width, st.points) for st in
-         (scribble(v, (1.4, 1.0, 1.2), 0.3) for v in scene.views)]
+    b = [S(st.image, 1, st.width, st.points) for st in (scribble(v, (1.4, 1.0, 1.2), 0.3) for v in scene.views)]
     out = select_groups(ctx, {0: a, 1: b}, modes={0: "tube", 1: "region"}, estimate_normals=False)
     assert set(out) == {0, 1} and out[0] and out[1]
     assert (labels[out[0].mask] == 0).mean() > 0.95 and (labels[out[1].mask] == 1).mean() > 0.95
@@ -279,10 +296,12 @@ def test_cli_select(tmp_path, capsys):
     except TypeError:
         pytest.skip("write_colmap_text has another signature")
     strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
-    sess = {"format": "sketchfit-session", "version": 1,
-            "strokes": [{"image": s.image, "group": 0, "width": s.width, "points": s.points.tolist()}
-                        for s in strokes],
-            "primitives": [{"kind": "plane", "groups": [0]}]}
+    sess = {
+        "format": "sketchfit-session",
+        "version": 1,
+        "strokes": [{"image": s.image, "group": 0, "width": s.width, "points": s.points.tolist()} for s in strokes],
+        "primitives": [{"kind": "plane", "groups": [0]}],
+    }
     sp = tmp_path / "s.json"
     sp.write_text(json.dumps(sess))
     out = tmp_path / "p.ply"
@@ -295,12 +314,18 @@ def test_cli_select(tmp_path, capsys):
     from sketchfit.kinds import KINDS
     from sketchfit.scene import load_scene
 
-    refined = select_group(load_scene(root), strokes, mode="region", estimate_normals=False, kind="plane",
-                           fit=KINDS["plane"].fitter, distance=KINDS["plane"].distance)
+    refined = select_group(
+        load_scene(root),
+        strokes,
+        mode="region",
+        estimate_normals=False,
+        kind="plane",
+        fit=KINDS["plane"].fitter,
+        distance=KINDS["plane"].distance,
+    )
     assert refined.refinement.get("ok") and info["n_selected"] == refined.n_selected
     with pytest.raises(InputError, match="group 5 has no strokes"):
         run_select(SimpleNamespace(**{**vars(args), "group": 5}))
-
 
 
 def test_refinement_uses_the_fit_and_distance_it_is_given():
@@ -316,8 +341,9 @@ def test_refinement_uses_the_fit_and_distance_it_is_given():
         calls.append(options)
         raise RuntimeError("boom")
 
-    r = select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane", fit=fit,
-                     distance=lambda params, points: None)
+    r = select_group(
+        ctx, strokes, mode="region", estimate_normals=False, kind="plane", fit=fit, distance=lambda params, points: None
+    )
     assert calls == [{"outline": "convex"}] and not r.refinement["ok"]
     assert r.refinement["reason"] == "the plane fit failed: plane: boom" and "not refined" in r.reason
     assert np.array_equal(r.mask, plain.mask)
@@ -360,8 +386,10 @@ def test_subsample_borrowing_depth_buffers_matches_the_full_selection(mode):
     assert (borrowed.mask == full.mask[idx]).mean() >= 0.995
     assert (labels[idx][borrowed.mask] == 0).mean() >= 0.95
     # Really borrowed: the subsample's context holds the full context's buffer objects.
-    assert all(SelectionContext(sub, visibility_from=full_ctx).view_data(v.name).buffer
-               is full_ctx.view_data(v.name).buffer for v in scene.views)
+    assert all(
+        SelectionContext(sub, visibility_from=full_ctx).view_data(v.name).buffer is full_ctx.view_data(v.name).buffer
+        for v in scene.views
+    )
 
 
 # ---------------------------------------------------------------- the fast path's storage and evaluator
@@ -378,20 +406,20 @@ def test_view_arrays_hold_every_projection_to_a_quarter_millipixel():
     view = scene.views[0]
     vd = ctx.view_data(view.name, True)
     pix, _, inimg = project_points(view, scene.points)
-    tol = 0.5 / SUB_SCALE + 6e-5   # (+ float32 rounding of the decoded pixel at 640 px: 3e-5)
+    tol = 0.5 / SUB_SCALE + 6e-5  # (+ float32 rounding of the decoded pixel at 640 px: 3e-5)
     assert len(vd.seen_idx) + len(vd.hidden_idx) == inimg.sum() > 20000
-    assert len(vd.hidden_idx) > 1000   # the front square hides part of the back wall
+    assert len(vd.hidden_idx) > 1000  # the front square hides part of the back wall
     assert np.array_equal(np.sort(vd.outside_idx), np.flatnonzero(~inimg))
     assert np.all(vd.state[vd.outside_idx] == OUTSIDE)
     for idx, got in ((vd.seen_idx, vd.seen_pix), (vd.hidden_idx, vd.hidden_pix)):
         assert np.abs(got - pix[idx]).max() <= tol
         true = pix[idx]
         tiles = (true[:, 1] // TILE) * vd.tw + true[:, 0] // TILE
-        assert np.all(np.diff(tiles) >= 0)   # tile order
+        assert np.all(np.diff(tiles) >= 0)  # tile order
     pos, bpix = vd.box_positions((100.0, 50.0), (300.0, 200.0))
     assert np.abs(bpix - pix[vd.idx[pos]]).max() <= tol
     inside = inimg & (pix[:, 0] >= 128) & (pix[:, 0] < 288) & (pix[:, 1] >= 64) & (pix[:, 1] < 192)
-    assert set(np.flatnonzero(inside)) <= set(vd.idx[pos].tolist())   # whole tiles around the box
+    assert set(np.flatnonzero(inside)) <= set(vd.idx[pos].tolist())  # whole tiles around the box
     rng = np.random.default_rng(0)
     k = rng.choice(len(vd.idx), 5000, replace=False)
     assert np.abs(vd.pixels_at(k) - pix[vd.idx[k]]).max() <= tol
@@ -405,8 +433,10 @@ def test_tiled_evaluator_matches_the_direct_formula(seed):
 
     rng = np.random.default_rng(seed)
     t = np.linspace(0, 1, 40)
-    strokes = [S("a", 0, w, np.c_[80 + 450 * t, 240 + 120 * np.sin(4 * t + seed)] + rng.normal(0, 1, (40, 2)))
-               for w in (5.0, 8.0)]
+    strokes = [
+        S("a", 0, w, np.c_[80 + 450 * t, 240 + 120 * np.sin(4 * t + seed)] + rng.normal(0, 1, (40, 2)))
+        for w in (5.0, 8.0)
+    ]
     mu, sig = stroke_gaussians(strokes)
     px = rng.uniform([0, 0], [640, 480], (30000, 2))
     px[::997] = np.nan

@@ -80,15 +80,21 @@ def test_portico_whole_surface_targets(portico):
         if len({s.image for s in sts}) >= 2:
             assert rec >= 0.6, (g, kind, rec)
         # The soft output: selected points are at or above the threshold's probability.
-        p_t = np.exp(r.threshold - np.log(np.exp(r.log_score[np.isfinite(r.log_score)] - r.log_score.max()).sum())
-                     - r.log_score.max())
+        p_t = np.exp(
+            r.threshold
+            - np.log(np.exp(r.log_score[np.isfinite(r.log_score)] - r.log_score.max()).sum())
+            - r.log_score.max()
+        )
         assert np.all(r.probability[r.mask] >= np.float32(p_t) * (1 - 1e-5))
         assert np.all(r.probability[~r.mask] < np.float32(p_t))
     # refine=False is the plain region selection (no fit).
     sts = [s for s in strokes if s.group == 3]
     plain = select_group(ctx, sts, mode="region", refine=False, estimate_normals=False, **_refine("plane"))
-    assert not plain.refinement and plain.n_selected < select_group(ctx, sts, mode="region", estimate_normals=False,
-                                                                   **_refine("plane")).n_selected
+    assert (
+        not plain.refinement
+        and plain.n_selected
+        < select_group(ctx, sts, mode="region", estimate_normals=False, **_refine("plane")).n_selected
+    )
 
 
 @pytest.mark.slow

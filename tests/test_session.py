@@ -11,14 +11,26 @@ import pytest
 from sketchfit.errors import InputError
 from sketchfit.fitting.result import FitResult
 from sketchfit.session import (
-    DEFAULT_PALETTE, EVENT_TYPES, Event, EventEmitter, Group, Primitive, Session, Stroke,
+    DEFAULT_PALETTE,
+    EVENT_TYPES,
+    Event,
+    EventEmitter,
+    Group,
+    Primitive,
+    Session,
+    Stroke,
 )
 
 
 def make_stroke(rng, image="a.jpg", group=0, n=5, pressure=False, width=None):
     pts = rng.uniform(0, 640, size=(n, 2))
-    return Stroke(image=image, group=group, width=width if width is not None else float(rng.uniform(2, 20)),
-                  points=pts, pressure=rng.uniform(0, 1, n) if pressure else None)
+    return Stroke(
+        image=image,
+        group=group,
+        width=width if width is not None else float(rng.uniform(2, 20)),
+        points=pts,
+        pressure=rng.uniform(0, 1, n) if pressure else None,
+    )
 
 
 @pytest.fixture
@@ -74,18 +86,21 @@ def test_stroke_converts_and_freezes():
     assert a != b and a == Stroke("x.jpg", 0, 1.0, [[0.0, 1.0]])
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(image="", group=0, width=1.0, points=[[0, 0]]), "image"),
-    (dict(image="a", group=True, width=1.0, points=[[0, 0]]), "group"),
-    (dict(image="a", group=1.5, width=1.0, points=[[0, 0]]), "group"),
-    (dict(image="a", group=0, width=0.0, points=[[0, 0]]), "width"),
-    (dict(image="a", group=0, width=float("nan"), points=[[0, 0]]), "width"),
-    (dict(image="a", group=0, width=1.0, points=np.zeros((0, 2))), "points"),
-    (dict(image="a", group=0, width=1.0, points=[[0, np.inf]]), "points"),
-    (dict(image="a", group=0, width=1.0, points=[[0, 0, 0]]), "points"),
-    (dict(image="a", group=0, width=1.0, points=[[0, 0]], pressure=[1.5]), "pressure"),
-    (dict(image="a", group=0, width=1.0, points=[[0, 0]], pressure=[0.5, 0.5]), "pressure"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(image="", group=0, width=1.0, points=[[0, 0]]), "image"),
+        (dict(image="a", group=True, width=1.0, points=[[0, 0]]), "group"),
+        (dict(image="a", group=1.5, width=1.0, points=[[0, 0]]), "group"),
+        (dict(image="a", group=0, width=0.0, points=[[0, 0]]), "width"),
+        (dict(image="a", group=0, width=float("nan"), points=[[0, 0]]), "width"),
+        (dict(image="a", group=0, width=1.0, points=np.zeros((0, 2))), "points"),
+        (dict(image="a", group=0, width=1.0, points=[[0, np.inf]]), "points"),
+        (dict(image="a", group=0, width=1.0, points=[[0, 0, 0]]), "points"),
+        (dict(image="a", group=0, width=1.0, points=[[0, 0]], pressure=[1.5]), "pressure"),
+        (dict(image="a", group=0, width=1.0, points=[[0, 0]], pressure=[0.5, 0.5]), "pressure"),
+    ],
+)
 def test_stroke_rejects_bad_values(kwargs, field):
     with pytest.raises(InputError) as err:
         Stroke(**kwargs)
@@ -128,9 +143,9 @@ def test_group_created_on_first_use_with_distinct_palette_colours():
     colours = [s.group(g).color for g in range(len(DEFAULT_PALETTE))]
     assert colours == list(DEFAULT_PALETTE)
     assert len(set(DEFAULT_PALETTE)) == len(DEFAULT_PALETTE) == 12
-    assert s.group(3) is s.groups[3]                  # second call: the same group
+    assert s.group(3) is s.groups[3]  # second call: the same group
     assert rec.types == ["group_added"] * 12
-    assert not s.can_undo and not s.dirty             # picking a pen is not an edit
+    assert not s.can_undo and not s.dirty  # picking a pen is not an edit
     # past the palette: colours cycle instead of failing
     assert s.group(12).color in DEFAULT_PALETTE
 
@@ -146,7 +161,7 @@ def test_queries(session):
     assert s.find_strokes(lambda st: st.pressure is not None) == [1]
     assert sorted(s.groups) == [0, 1, 2]
     with pytest.raises(TypeError):
-        s.groups[5] = Group(5, "x", "#000000")        # read-only view
+        s.groups[5] = Group(5, "x", "#000000")  # read-only view
 
 
 # --------------------------------------------------------------------------- commands
@@ -158,27 +173,43 @@ def _commands():
     new_stroke = make_stroke(rng, "d.jpg", 5, pressure=True)
     result = FitResult(kind="cylinder", ok=True, params={"radius": 1.0})
     return [
-        ("add_stroke new group", lambda s: s.add_stroke(new_stroke),
-         ["group_added", "stroke_added", "strokes_changed"]),
-        ("add_stroke at index", lambda s: s.add_stroke(make_stroke(rng, "a.jpg", 0), index=1),
-         ["stroke_added", "strokes_changed"]),
-        ("erase indices", lambda s: s.erase_strokes([3, 0]),
-         ["stroke_removed", "stroke_removed", "strokes_changed"]),
-        ("erase predicate", lambda s: s.erase_strokes(lambda st: st.image == "a.jpg"),
-         ["stroke_removed", "stroke_removed", "strokes_changed"]),
-        ("clear_group", lambda s: s.clear_group(0),
-         ["stroke_removed", "stroke_removed", "strokes_changed"]),
+        (
+            "add_stroke new group",
+            lambda s: s.add_stroke(new_stroke),
+            ["group_added", "stroke_added", "strokes_changed"],
+        ),
+        (
+            "add_stroke at index",
+            lambda s: s.add_stroke(make_stroke(rng, "a.jpg", 0), index=1),
+            ["stroke_added", "strokes_changed"],
+        ),
+        ("erase indices", lambda s: s.erase_strokes([3, 0]), ["stroke_removed", "stroke_removed", "strokes_changed"]),
+        (
+            "erase predicate",
+            lambda s: s.erase_strokes(lambda st: st.image == "a.jpg"),
+            ["stroke_removed", "stroke_removed", "strokes_changed"],
+        ),
+        ("clear_group", lambda s: s.clear_group(0), ["stroke_removed", "stroke_removed", "strokes_changed"]),
         ("add_group", lambda s: s.add_group("handle"), ["group_added"]),
         ("rename_group", lambda s: s.rename_group(1, "rim"), ["group_changed"]),
         ("set_group_color", lambda s: s.set_group_color(1, "#123456"), ["group_changed"]),
         ("remove_group", lambda s: (s.delete_primitive(0), s.remove_group(0)), None),
-        ("add_primitive new groups", lambda s: s.add_primitive("interpolate", [7, 8], name="skirt"),
-         ["group_added", "group_added", "primitive_added"]),
-        ("add_primitive with its fit (one step)", lambda s: s.add_primitive("cylinder", [0], result=result),
-         ["primitive_added"]),
+        (
+            "add_primitive new groups",
+            lambda s: s.add_primitive("interpolate", [7, 8], name="skirt"),
+            ["group_added", "group_added", "primitive_added"],
+        ),
+        (
+            "add_primitive with its fit (one step)",
+            lambda s: s.add_primitive("cylinder", [0], result=result),
+            ["primitive_added"],
+        ),
         ("set_primitive_result", lambda s: s.set_primitive_result(0, result), ["primitive_changed"]),
-        ("update_primitive", lambda s: s.update_primitive(1, name="spout", params={"samples": 80}),
-         ["primitive_changed"]),
+        (
+            "update_primitive",
+            lambda s: s.update_primitive(1, name="spout", params={"samples": 80}),
+            ["primitive_changed"],
+        ),
         ("update_primitive kind", lambda s: s.update_primitive(0, kind="plane"), ["primitive_changed"]),
         ("delete_primitive", lambda s: s.delete_primitive(0), ["primitive_removed"]),
     ]
@@ -270,7 +301,7 @@ def test_validation_on_add(session):
     with pytest.raises(InputError, match="profile curve, path curve"):
         s.add_primitive("extrude", [0])
     with pytest.raises(InputError):
-        s.update_primitive(0, kind="extrude")          # one group is not enough for extrude
+        s.update_primitive(0, kind="extrude")  # one group is not enough for extrude
     with pytest.raises(TypeError):
         s.update_primitive(0, visible=False)
     with pytest.raises(ValueError, match="used by primitive"):
@@ -293,7 +324,7 @@ def test_update_primitive_kind_and_groups_together(session):
 
 def test_remove_group_brings_strokes_back_in_place(session):
     s = session
-    s.delete_primitive(1)                                # frees groups 1 and 2
+    s.delete_primitive(1)  # frees groups 1 and 2
     before = state(s)
     removed = s.remove_group(1)
     assert removed == [2] and 1 not in s.groups and s.strokes_of_group(1) == []
@@ -307,8 +338,8 @@ def test_redo_brings_back_the_same_new_group(session):
     s.add_stroke(make_stroke(rng, group=9))
     g9 = s.groups[9]
     s.undo()
-    assert s.group(20).color == g9.color   # a new pen takes the free palette colour ...
-    s.redo()                               # ... but the redone stroke's group is as it was
+    assert s.group(20).color == g9.color  # a new pen takes the free palette colour ...
+    s.redo()  # ... but the redone stroke's group is as it was
     assert s.groups[9] is g9
 
 
@@ -327,10 +358,10 @@ def test_redo_after_implicit_group_creation(session):
     rng = np.random.default_rng(1)
     s.add_stroke(make_stroke(rng, group=7))
     s.undo()
-    pen = s.group(7)                                     # the user picks pen 7 again
+    pen = s.group(7)  # the user picks pen 7 again
     s.redo()
     s.undo()
-    assert s.groups[7] == pen                            # the pen group existed before the redo
+    assert s.groups[7] == pen  # the pen group existed before the redo
 
 
 # --------------------------------------------------------------------------- dirty
@@ -343,13 +374,13 @@ def test_dirty_follows_history(session):
     s.rename_group(0, "body")
     assert s.dirty
     s.undo()
-    assert not s.dirty                                   # back at the saved state
+    assert not s.dirty  # back at the saved state
     s.redo()
     assert s.dirty
     s.mark_saved()
     assert not s.dirty
     s.undo()
-    assert s.dirty                                       # saved state is ahead, in the redo stack
+    assert s.dirty  # saved state is ahead, in the redo stack
     s.redo()
     assert not s.dirty
     assert [e.value for e in rec.events if e.type == "dirty_changed"] == [True, False, True, False, True, False]
@@ -360,10 +391,10 @@ def test_dirty_lost_branch_and_results(session):
     s.rename_group(0, "body")
     s.mark_saved()
     s.undo()
-    s.rename_group(0, "other")                           # the saved state is on a discarded branch
+    s.rename_group(0, "other")  # the saved state is on a discarded branch
     assert s.dirty
     s.undo()
-    assert s.dirty                                       # "group 0" is not what was saved ("body")
+    assert s.dirty  # "group 0" is not what was saved ("body")
     s.mark_saved()
     # a (re-)fit is undoable but results are not saved: no unsaved changes
     s.set_primitive_result(0, FitResult(kind="cylinder", ok=True))
@@ -391,8 +422,8 @@ def test_history_limit_and_dirty():
     assert len(s.groups) == 5
     while s.undo():
         pass
-    assert sorted(s.groups) == [0, 1]                    # only 3 steps were kept
-    assert s.dirty                                       # the saved (empty) state is out of reach
+    assert sorted(s.groups) == [0, 1]  # only 3 steps were kept
+    assert s.dirty  # the saved (empty) state is out of reach
     s.mark_saved()
     assert not s.dirty
 
@@ -439,7 +470,7 @@ def test_callback_cannot_reenter(session, caplog):
     s.events.connect(reenter)
     with caplog.at_level(logging.ERROR):
         s.add_stroke(make_stroke(rng))
-    assert len(s.strokes) == 5                           # the nested add was refused, not half-done
+    assert len(s.strokes) == 5  # the nested add was refused, not half-done
     assert any("event callbacks" in str(r.exc_info[1]) for r in caplog.records if r.exc_info)
     s.undo()
     assert len(s.strokes) == 4
@@ -462,7 +493,7 @@ def test_emitter_connect_filter_disconnect_weak():
     em.disconnect(f)
     del v
     gc.collect()
-    em.emit(Event("reset"))                               # the view is gone: no call, no error
+    em.emit(Event("reset"))  # the view is gone: no call, no error
     assert len(got) == 3 and len(em) == 0
     with pytest.raises(ValueError):
         em.connect(print, types="strok_added")

@@ -13,9 +13,12 @@ from sketchfit.session.erase import erase_from_stroke, erase_from_strokes
 from sketchfit.session.fits import fits_path
 from sketchfit.session.io import MAX_JSON_DEPTH
 
-BASE = {"format": "sketchfit-session", "version": 1,
-        "strokes": [{"image": "a.jpg", "group": 0, "width": 8.0, "points": [[10.0, 10.0], [50.0, 20.0]]}],
-        "primitives": [{"kind": "cylinder", "groups": [0]}]}
+BASE = {
+    "format": "sketchfit-session",
+    "version": 1,
+    "strokes": [{"image": "a.jpg", "group": 0, "width": 8.0, "points": [[10.0, 10.0], [50.0, 20.0]]}],
+    "primitives": [{"kind": "cylinder", "groups": [0]}],
+}
 
 
 def _write(path, doc):
@@ -37,17 +40,25 @@ def test_absurd_stroke_widths_are_refused_naming_the_field(tmp_path, width):
 
 @pytest.mark.parametrize("depth", [MAX_JSON_DEPTH, 900, 950, 980, 20000])
 def test_deep_json_is_refused_without_recursion(tmp_path, depth):
-    text = ('{"format": "sketchfit-session", "version": 1, "strokes": [], "primitives": [], "deep": '
-            + "[" * depth + "]" * depth + "}")
+    text = (
+        '{"format": "sketchfit-session", "version": 1, "strokes": [], "primitives": [], "deep": '
+        + "[" * depth
+        + "]" * depth
+        + "}"
+    )
     with pytest.raises(InputError, match=f"nested deeper than {MAX_JSON_DEPTH} levels") as e:
         load_session(_write(tmp_path / "s.json", text))
     assert "\n" not in str(e.value)
 
 
 def test_nesting_just_inside_the_limit_is_kept(tmp_path):
-    depth = MAX_JSON_DEPTH - 2          # the top object and the "deep" key's list make two levels
-    text = ('{"format": "sketchfit-session", "version": 1, "strokes": [], "primitives": [], "deep": '
-            + "[" * depth + "]" * depth + "}")
+    depth = MAX_JSON_DEPTH - 2  # the top object and the "deep" key's list make two levels
+    text = (
+        '{"format": "sketchfit-session", "version": 1, "strokes": [], "primitives": [], "deep": '
+        + "[" * depth
+        + "]" * depth
+        + "}"
+    )
     s = load_session(_write(tmp_path / "s.json", text))
     v, n = s.extra["deep"], 1
     while v:
@@ -56,8 +67,12 @@ def test_nesting_just_inside_the_limit_is_kept(tmp_path):
 
 
 def test_stroke_far_outside_its_photo_is_refused():
-    s = Session([Stroke("a.jpg", 0, 8.0, [[10.0, 10.0], [50.0, 20.0]]),
-                 Stroke("a.jpg", 0, 8.0, [[10.0, 10.0], [-5.0, 620.0], [4000.0, 20.0]])])
+    s = Session(
+        [
+            Stroke("a.jpg", 0, 8.0, [[10.0, 10.0], [50.0, 20.0]]),
+            Stroke("a.jpg", 0, 8.0, [[10.0, 10.0], [-5.0, 620.0], [4000.0, 20.0]]),
+        ]
+    )
     validate_against_images(s, ["a.jpg"], sizes={"a.jpg": (4000, 3000)})
     with pytest.raises(InputError) as e:
         validate_against_images(s, ["a.jpg"], "s.json", sizes={"a.jpg": (800, 600)})
@@ -66,9 +81,9 @@ def test_stroke_far_outside_its_photo_is_refused():
 
 # ----------------------------------------------------------------------------- the eraser
 
+
 def test_eraser_cuts_only_what_it_passes_over():
-    st = Stroke("a.jpg", 3, 6.0, [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]], pressure=[0.2, 0.6, 1.0],
-                extra={"note": 1})
+    st = Stroke("a.jpg", 3, 6.0, [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]], pressure=[0.2, 0.6, 1.0], extra={"note": 1})
     pieces = erase_from_stroke(st, [[100.0, -30.0], [100.0, 30.0]], 10.0)
     assert len(pieces) == 2
     a, b = pieces
@@ -116,6 +131,7 @@ def test_cut_strokes_is_one_undo_step_in_drawing_order():
 
 # ----------------------------------------------------------------------------- autosaved fits
 
+
 def _fit_result(seed=0):
     import trimesh
 
@@ -123,17 +139,27 @@ def _fit_result(seed=0):
 
     m = trimesh.creation.cylinder(radius=0.25, height=1.0, sections=24)
     rng = np.random.default_rng(seed)
-    return FitResult("cylinder", True, params={"point": rng.normal(size=3), "axis": np.array([0.0, 0.0, 1.0]),
-                                               "radius": 0.2491234567, "extent": [-0.5, 0.5]},
-                     n_points=5231, rms=0.0042, mesh=m,
-                     extra={"selections": [rng.integers(0, 10_000, 300)], "advice": "ok", "big": np.zeros(9)})
+    return FitResult(
+        "cylinder",
+        True,
+        params={
+            "point": rng.normal(size=3),
+            "axis": np.array([0.0, 0.0, 1.0]),
+            "radius": 0.2491234567,
+            "extent": [-0.5, 0.5],
+        },
+        n_points=5231,
+        rms=0.0042,
+        mesh=m,
+        extra={"selections": [rng.integers(0, 10_000, 300)], "advice": "ok", "big": np.zeros(9)},
+    )
 
 
 def test_autosave_keeps_the_fits_exactly(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     s = Session([Stroke("a.jpg", 0, 8.0, [[1.0, 2.0], [3.0, 4.0]])], path=tmp_path / "s.json")
     s.add_primitive("cylinder", [0], result=_fit_result())
-    s.add_primitive("plane", [0])                      # not fitted: no result
+    s.add_primitive("plane", [0])  # not fitted: no result
     r0 = s.primitives[0].result
     place = save_autosave(s, scene=tmp_path, stale=[0])
     assert place == tmp_path / "s.autosave.json" and fits_path(place).is_file()
@@ -157,8 +183,8 @@ def test_autosave_results_not_matching_are_ignored(tmp_path, monkeypatch):
     fp = fits_path(place)
     keep = fp.read_bytes()
     s.set_primitive_result(0, _fit_result(2))
-    save_autosave(s, scene=tmp_path)                   # a new result: a new results file and token
-    fp.write_bytes(keep)                               # as if a crash had left the older file
+    save_autosave(s, scene=tmp_path)  # a new result: a new results file and token
+    fp.write_bytes(keep)  # as if a crash had left the older file
     assert load_autosave(place).primitives[0].result is None
     fp.write_bytes(b"not an npz")
     assert load_autosave(place).primitives[0].result is None

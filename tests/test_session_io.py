@@ -12,8 +12,19 @@ import pytest
 from sketchfit.errors import InputError
 from sketchfit.io.atomic import atomic_dir, atomic_path, atomic_write_bytes, atomic_write_text
 from sketchfit.session import (
-    Group, Primitive, Session, Stroke, autosave_path, discard_autosave, find_autosave,
-    load_autosave, load_session, save_autosave, save_session, session_from_dict, session_to_dict,
+    Group,
+    Primitive,
+    Session,
+    Stroke,
+    autosave_path,
+    discard_autosave,
+    find_autosave,
+    load_autosave,
+    load_session,
+    save_autosave,
+    save_session,
+    session_from_dict,
+    session_to_dict,
     validate_against_images,
 )
 
@@ -37,31 +48,43 @@ FORMATS_EXAMPLE = """\
 def rich_session(seed=0) -> Session:
     """Strokes with and without pressure, awkward floats, unknown keys at every level."""
     rng = np.random.default_rng(seed)
-    awkward = np.array([[0.1, 1 / 3], [-0.0, 5e-324], [9999999.999999998, 2.0 ** -1074 * 3],
-                        [412.5, 300.0]])
+    awkward = np.array([[0.1, 1 / 3], [-0.0, 5e-324], [9999999.999999998, 2.0**-1074 * 3], [412.5, 300.0]])
     strokes = [
         Stroke("0003.jpg", 0, 12.0, awkward, extra={"t_ms": [0, 16, 33, 50], "tool": {"kind": "pen"}}),
-        Stroke("façade/ö.jpg", 1, float(rng.uniform(1, 30)), rng.uniform(0, 4000, (50, 2)),
-               pressure=np.r_[0.0, rng.uniform(0, 1, 48), 1.0]),
-        Stroke("0004.jpg", 1, 0.7, [[1.0, 2.0]]),                    # one point: valid in the file
+        Stroke(
+            "façade/ö.jpg",
+            1,
+            float(rng.uniform(1, 30)),
+            rng.uniform(0, 4000, (50, 2)),
+            pressure=np.r_[0.0, rng.uniform(0, 1, 48), 1.0],
+        ),
+        Stroke("0004.jpg", 1, 0.7, [[1.0, 2.0]]),  # one point: valid in the file
         Stroke("0004.jpg", 3, 3.0, rng.normal(500, 100, (7, 2)), pressure=rng.uniform(0, 1, 7)),
         Stroke("0005.jpg", 4, 3.0, rng.normal(500, 100, (7, 2))),
     ]
     primitives = [
-        Primitive("cylinder", [0], params={"prior": 0.25, "nested": {"a": [1, 2.5, None, True]}},
-                  name="body", extra={"note": "fitted twice"}),
+        Primitive(
+            "cylinder",
+            [0],
+            params={"prior": 0.25, "nested": {"a": [1, 2.5, None, True]}},
+            name="body",
+            extra={"note": "fitted twice"},
+        ),
         Primitive("extrude", [3, 4], visible=False),
         Primitive("plane", [1]),
     ]
-    groups = [Group(0, "body", "#e69f00"), Group(1, "lid rim", "#0072B2", visible=False,
-                                               extra={"hotkey": "2"}),
-              Group(3, "profile", "#332288")]
-    return Session(strokes, primitives, groups,
-                   extra={"app": {"zoom": 2.5, "list": [1, "x", None, True]}, "comment": "ünïcode"})
+    groups = [
+        Group(0, "body", "#e69f00"),
+        Group(1, "lid rim", "#0072B2", visible=False, extra={"hotkey": "2"}),
+        Group(3, "profile", "#332288"),
+    ]
+    return Session(
+        strokes, primitives, groups, extra={"app": {"zoom": 2.5, "list": [1, "x", None, True]}, "comment": "ünïcode"}
+    )
 
 
 def assert_same(a: Session, b: Session) -> None:
-    assert a.strokes == b.strokes                      # Stroke equality is bit for bit
+    assert a.strokes == b.strokes  # Stroke equality is bit for bit
     for sa, sb in zip(a.strokes, b.strokes, strict=True):
         assert sa.points.tobytes() == sb.points.tobytes()
         assert (sa.pressure is None) == (sb.pressure is None)
@@ -87,7 +110,12 @@ def test_round_trip_is_exact(tmp_path):
     save_session(loaded, path2)
     assert path2.read_bytes() == path.read_bytes()
     assert json.loads(path.read_text("utf-8"))["groups"][1] == {
-        "id": 1, "name": "lid rim", "color": "#0072B2", "visible": False, "hotkey": "2"}
+        "id": 1,
+        "name": "lid rim",
+        "color": "#0072B2",
+        "visible": False,
+        "hotkey": "2",
+    }
 
 
 def test_round_trip_of_random_floats_bitwise(tmp_path):
@@ -108,7 +136,7 @@ def test_formats_example_loads(tmp_path):
     assert st.image == "0003.jpg" and st.group == 0 and st.width == 12.0 and st.pressure is None
     np.testing.assert_array_equal(st.points, [[412.5, 300.0], [415.0, 301.2], [419.8, 305.0]])
     assert [(p.kind, p.groups) for p in s.primitives] == [("cylinder", (0,)), ("extrude", (3, 4))]
-    assert sorted(s.groups) == [0, 3, 4]               # groups referenced get default names/colours
+    assert sorted(s.groups) == [0, 3, 4]  # groups referenced get default names/colours
     assert len({g.color for g in s.groups.values()}) == 3
     # written back, the documented keys are unchanged
     save_session(s, tmp_path / "out.json")
@@ -128,7 +156,7 @@ def test_unknown_keys_survive_a_rewrite(tmp_path):
     path = tmp_path / "s.json"
     path.write_text(json.dumps(doc), "utf-8")
     s = load_session(path)
-    s.rename_group(0, "lid")                           # edit, then save over it
+    s.rename_group(0, "lid")  # edit, then save over it
     save_session(s)
     out = json.loads(path.read_text("utf-8"))
     assert out["written_by"] == doc["written_by"]
@@ -151,7 +179,7 @@ def test_file_layout_one_item_per_line(tmp_path):
 def test_session_to_dict_is_plain_json():
     s = rich_session()
     d = session_to_dict(s)
-    text = json.dumps(d, allow_nan=False)              # no numpy types, no NaN
+    text = json.dumps(d, allow_nan=False)  # no numpy types, no NaN
     assert_same(session_from_dict(json.loads(text)), s)
 
 
@@ -160,17 +188,24 @@ def test_session_to_dict_is_plain_json():
 
 def _base() -> dict:
     return {
-        "format": "sketchfit-session", "version": 1,
-        "strokes": [{"image": "0003.jpg", "group": 0, "width": 12.0,
-                     "points": [[412.5, 300.0], [415.0, 301.2], [419.8, 305.0]]},
-                    {"image": "0004.jpg", "group": 1, "width": 5,
-                     "points": [[1, 2, 0.5], [3, 4, 1.0]]}],
+        "format": "sketchfit-session",
+        "version": 1,
+        "strokes": [
+            {
+                "image": "0003.jpg",
+                "group": 0,
+                "width": 12.0,
+                "points": [[412.5, 300.0], [415.0, 301.2], [419.8, 305.0]],
+            },
+            {"image": "0004.jpg", "group": 1, "width": 5, "points": [[1, 2, 0.5], [3, 4, 1.0]]},
+        ],
         "primitives": [{"kind": "cylinder", "groups": [0]}, {"kind": "extrude", "groups": [0, 1]}],
     }
 
 
 def _set(path, value):
     """A mutation of the base document: set (or with value=DELETE, remove) one field."""
+
     def mutate(doc):
         *parents, last = path
         node = doc
@@ -180,7 +215,8 @@ def _set(path, value):
             del node[last]
         else:
             node[last] = value
-        return json.dumps(doc)                          # NaN / Infinity become JSON literals
+        return json.dumps(doc)  # NaN / Infinity become JSON literals
+
     return mutate
 
 
@@ -203,31 +239,44 @@ BAD = [
     ("no points", _set(["strokes", 1, "points"], []), "strokes[1].points", "at least one point"),
     ("points missing", _set(["strokes", 0, "points"], DELETE), "strokes[0].points", "missing"),
     ("points not list", _set(["strokes", 0, "points"], "1,2"), "strokes[0].points", "expected a list"),
-    ("point is a string", _set(["strokes", 0, "points", 2], "abc"), "strokes[0].points[2]",
-     'expected [x, y] or [x, y, pressure] numbers, got "abc"'),
+    (
+        "point is a string",
+        _set(["strokes", 0, "points", 2], "abc"),
+        "strokes[0].points[2]",
+        'expected [x, y] or [x, y, pressure] numbers, got "abc"',
+    ),
     ("point too short", _set(["strokes", 0, "points", 1], [1.0]), "strokes[0].points[1]", "got [1.0]"),
     ("point too long", _set(["strokes", 0, "points", 1], [1, 2, 0.5, 4]), "strokes[0].points[1]", "[x, y]"),
     ("coordinate bool", _set(["strokes", 0, "points", 1], [1.0, True]), "strokes[0].points[1]", "numbers"),
     ("coordinate null", _set(["strokes", 0, "points", 0], [None, 1.0]), "strokes[0].points[0]", "numbers"),
-    ("mixed pressure", _set(["strokes", 1, "points", 1], [3, 4]), "strokes[1].points[1]",
-     "pressure on every point or on none"),
-    ("NaN coordinate", _set(["strokes", 0, "points", 1], [float("nan"), 1.0]), "strokes[0].points[1]",
-     "finite"),
-    ("Infinity coordinate", _set(["strokes", 0, "points", 2], [1.0, float("inf")]), "strokes[0].points[2]",
-     "finite"),
-    ("-Infinity coordinate", _set(["strokes", 0, "points", 0], [float("-inf"), 1.0]), "strokes[0].points[0]",
-     "finite"),
-    ("huge integer", '{"format": "sketchfit-session", "version": 1, "strokes": [{"image": "a", "group": 0, '
-     '"width": 1, "points": [[1, 2], [1' + "0" * 400 + ', 2]]}]}', "strokes[0].points[1]", "finite"),
+    (
+        "mixed pressure",
+        _set(["strokes", 1, "points", 1], [3, 4]),
+        "strokes[1].points[1]",
+        "pressure on every point or on none",
+    ),
+    ("NaN coordinate", _set(["strokes", 0, "points", 1], [float("nan"), 1.0]), "strokes[0].points[1]", "finite"),
+    ("Infinity coordinate", _set(["strokes", 0, "points", 2], [1.0, float("inf")]), "strokes[0].points[2]", "finite"),
+    ("-Infinity coordinate", _set(["strokes", 0, "points", 0], [float("-inf"), 1.0]), "strokes[0].points[0]", "finite"),
+    (
+        "huge integer",
+        '{"format": "sketchfit-session", "version": 1, "strokes": [{"image": "a", "group": 0, '
+        '"width": 1, "points": [[1, 2], [1' + "0" * 400 + ", 2]]}]}",
+        "strokes[0].points[1]",
+        "finite",
+    ),
     ("width zero", _set(["strokes", 0, "width"], 0), "strokes[0].width", "positive"),
     ("width negative", _set(["strokes", 1, "width"], -3.5), "strokes[1].width", "got -3.5"),
     ("width string", _set(["strokes", 0, "width"], "12"), "strokes[0].width", 'got "12"'),
     ("width NaN", _set(["strokes", 0, "width"], float("nan")), "strokes[0].width", "got NaN"),
     ("width missing", _set(["strokes", 0, "width"], DELETE), "strokes[0].width", "missing"),
-    ("pressure above 1", _set(["strokes", 1, "points", 1], [3, 4, 1.5]), "strokes[1].points[1][2]",
-     "in [0, 1], got 1.5"),
-    ("pressure negative", _set(["strokes", 1, "points", 0], [3, 4, -0.01]), "strokes[1].points[0][2]",
-     "in [0, 1]"),
+    (
+        "pressure above 1",
+        _set(["strokes", 1, "points", 1], [3, 4, 1.5]),
+        "strokes[1].points[1][2]",
+        "in [0, 1], got 1.5",
+    ),
+    ("pressure negative", _set(["strokes", 1, "points", 0], [3, 4, -0.01]), "strokes[1].points[0][2]", "in [0, 1]"),
     ("group float", _set(["strokes", 1, "group"], 1.5), "strokes[1].group", "integer"),
     ("group string", _set(["strokes", 0, "group"], "0"), "strokes[0].group", 'got "0"'),
     ("group bool", _set(["strokes", 0, "group"], True), "strokes[0].group", "got true"),
@@ -237,29 +286,41 @@ BAD = [
     ("image missing", _set(["strokes", 0, "image"], DELETE), "strokes[0].image", "missing"),
     ("primitives not list", _set(["primitives"], "cylinder"), "primitives", "expected a list"),
     ("primitive not object", _set(["primitives", 0], "cylinder"), "primitives[0]", "primitive object"),
-    ("unknown kind", _set(["primitives", 1, "kind"], "sphere"), "primitives[1].kind",
-     'unknown primitive kind "sphere"'),
+    (
+        "unknown kind",
+        _set(["primitives", 1, "kind"], "sphere"),
+        "primitives[1].kind",
+        'unknown primitive kind "sphere"',
+    ),
     ("kind not string", _set(["primitives", 0, "kind"], 3), "primitives[0].kind", "unknown primitive kind 3"),
     ("kind missing", _set(["primitives", 0, "kind"], DELETE), "primitives[0].kind", "missing"),
-    ("one group for extrude", _set(["primitives", 1, "groups"], [0]), "primitives[1].groups",
-     "2 group numbers for extrude"),
-    ("two groups for cylinder", _set(["primitives", 0, "groups"], [0, 1]), "primitives[0].groups",
-     "1 group number for cylinder"),
+    (
+        "one group for extrude",
+        _set(["primitives", 1, "groups"], [0]),
+        "primitives[1].groups",
+        "2 group numbers for extrude",
+    ),
+    (
+        "two groups for cylinder",
+        _set(["primitives", 0, "groups"], [0, 1]),
+        "primitives[0].groups",
+        "1 group number for cylinder",
+    ),
     ("no groups", _set(["primitives", 0, "groups"], []), "primitives[0].groups", "got 0"),
-    ("group name not int", _set(["primitives", 1, "groups"], [0, "b"]), "primitives[1].groups[1]",
-     'got "b"'),
-    ("group float in primitive", _set(["primitives", 0, "groups"], [0.0]), "primitives[0].groups[0]",
-     "integer"),
+    ("group name not int", _set(["primitives", 1, "groups"], [0, "b"]), "primitives[1].groups[1]", 'got "b"'),
+    ("group float in primitive", _set(["primitives", 0, "groups"], [0.0]), "primitives[0].groups[0]", "integer"),
     ("groups not list", _set(["primitives", 0, "groups"], 0), "primitives[0].groups", "got 0"),
     ("groups missing", _set(["primitives", 0, "groups"], DELETE), "primitives[0].groups", "missing"),
-    ("params not object", _set(["primitives", 0, "params"], [1, 2]), "primitives[0].params",
-     "expected an object"),
-    ("params NaN", _set(["primitives", 0, "params"], {"prior": float("nan")}), "primitives[0].params.prior",
-     "NaN"),
+    ("params not object", _set(["primitives", 0, "params"], [1, 2]), "primitives[0].params", "expected an object"),
+    ("params NaN", _set(["primitives", 0, "params"], {"prior": float("nan")}), "primitives[0].params.prior", "NaN"),
     ("primitive name", _set(["primitives", 0, "name"], 5), "primitives[0].name", "string"),
     ("primitive visible", _set(["primitives", 0, "visible"], "no"), "primitives[0].visible", "true or false"),
-    ("NaN in unknown stroke key", _set(["strokes", 0, "meta"], {"t": [1, float("nan")]}),
-     "strokes[0].meta.t[1]", "NaN"),
+    (
+        "NaN in unknown stroke key",
+        _set(["strokes", 0, "meta"], {"t": [1, float("nan")]}),
+        "strokes[0].meta.t[1]",
+        "NaN",
+    ),
     ("NaN in unknown top key", _set(["zoom"], float("inf")), "zoom", "Infinity"),
     ("groups ext not list", _set(["groups"], {"0": "red"}), "groups", "expected a list"),
     ("groups ext colour", _set(["groups"], [{"id": 0, "color": "red"}]), "groups[0].color", "#rrggbb"),
@@ -280,20 +341,22 @@ def test_bad_input_names_file_and_field(tmp_path, bad, field, fragment):
     msg = str(e)
     assert msg.startswith(f"{path}: " + (f"{field}: " if field else ""))
     assert fragment in msg, msg
-    assert "\n" not in msg                              # one line on stderr
+    assert "\n" not in msg  # one line on stderr
 
 
 def test_error_message_format_of_the_brief(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     doc = _base()
-    doc["strokes"] = [doc["strokes"][0]] * 3 + [{"image": "a.jpg", "group": 0, "width": 2.0,
-                                                 "points": [[0, 0]] * 7 + ["abc"]}]
+    doc["strokes"] = [doc["strokes"][0]] * 3 + [
+        {"image": "a.jpg", "group": 0, "width": 2.0, "points": [[0, 0]] * 7 + ["abc"]}
+    ]
     with open("session.json", "w") as f:
         json.dump(doc, f)
     with pytest.raises(InputError) as err:
         load_session("session.json")
-    assert str(err.value) == ('session.json: strokes[3].points[7]: expected [x, y] or '
-                              '[x, y, pressure] numbers, got "abc"')
+    assert str(err.value) == (
+        'session.json: strokes[3].points[7]: expected [x, y] or [x, y, pressure] numbers, got "abc"'
+    )
 
 
 def test_unreadable_files(tmp_path):
@@ -310,9 +373,9 @@ def test_valid_edge_cases(tmp_path):
     doc = _base()
     doc["strokes"].append({"image": "x.jpg", "group": -2, "width": 0.25, "points": [[5, 6]]})
     doc["strokes"].append({"image": "x.jpg", "group": 2, "width": 1, "points": [[5, 6, 0], [7, 8, 1]]})
-    del doc["primitives"]                               # an empty session part is allowed
+    del doc["primitives"]  # an empty session part is allowed
     path = tmp_path / "s.json"
-    path.write_bytes(b"\xef\xbb\xbf" + json.dumps(doc).encode())    # with a BOM
+    path.write_bytes(b"\xef\xbb\xbf" + json.dumps(doc).encode())  # with a BOM
     s = load_session(path)
     assert s.strokes[2].points.shape == (1, 2) and s.strokes[2].group == -2
     assert s.primitives == ()
@@ -352,7 +415,7 @@ def test_failed_save_keeps_previous_file(tmp_path, monkeypatch):
     real_dumps = json.dumps
     calls = {"n": 0}
 
-    def dumps_then_fail(*a, **k):                       # fails after a few lines were written
+    def dumps_then_fail(*a, **k):  # fails after a few lines were written
         calls["n"] += 1
         if calls["n"] > 4:
             raise RuntimeError("disk on fire")
@@ -365,7 +428,7 @@ def test_failed_save_keeps_previous_file(tmp_path, monkeypatch):
     assert calls["n"] > 4
     assert path.read_bytes() == original
     assert sorted(os.listdir(tmp_path)) == ["session.json"]
-    assert s.dirty                                      # still unsaved
+    assert s.dirty  # still unsaved
 
     def no_replace(src, dst):
         raise OSError("replace refused")
@@ -387,7 +450,7 @@ def test_atomic_path_keeps_suffix_and_mode(tmp_path):
     os.chmod(target, 0o640)
     with atomic_path(target) as tmp:
         assert tmp.parent == tmp_path and tmp.suffix == ".ply" and tmp.name.startswith(".")
-        assert target.read_bytes() == b"old"            # not replaced until the block ends
+        assert target.read_bytes() == b"old"  # not replaced until the block ends
         tmp.write_bytes(b"new")
     assert target.read_bytes() == b"new"
     assert stat.S_IMODE(os.stat(target).st_mode) == 0o640
@@ -428,7 +491,7 @@ def test_atomic_dir_failure_leaves_nothing(tmp_path):
             (tmp / "primitives").mkdir()
             (tmp / "primitives" / "000_cylinder.ply").write_bytes(b"half")
             raise ValueError("fit failed")
-    assert os.listdir(tmp_path) == []                   # no out/, no temporary folder
+    assert os.listdir(tmp_path) == []  # no out/, no temporary folder
 
     out.mkdir()
     (out / "report.json").write_text("previous")
@@ -459,17 +522,17 @@ def test_autosave_beside_saved_session(tmp_path, cache):
     s.rename_group(0, "after the save")
     auto = save_autosave(s)
     assert auto == tmp_path / "teapot.autosave.json" and s.dirty
-    os.utime(path, ns=(1_000_000_000, 1_000_000_000))             # the session is older
+    os.utime(path, ns=(1_000_000_000, 1_000_000_000))  # the session is older
     assert find_autosave(path) == auto
     recovered = load_autosave(auto, path)
     assert recovered.dirty and recovered.path == path
     assert recovered.groups[0].name == "after the save"
     assert_same(recovered, s)
-    os.utime(auto, ns=(500_000_000, 500_000_000))                 # a stale autosave is not offered
+    os.utime(auto, ns=(500_000_000, 500_000_000))  # a stale autosave is not offered
     assert find_autosave(path) is None
     discard_autosave(path)
     assert not auto.exists() and not cache.exists()
-    discard_autosave(path)                                        # nothing to discard: fine
+    discard_autosave(path)  # nothing to discard: fine
 
 
 def test_autosave_of_unsaved_session_goes_to_cache(tmp_path, cache):

@@ -6,8 +6,14 @@ import trimesh
 
 from sketchfit.errors import InputError
 from sketchfit.fitting.result import FitResult
-from sketchfit.fitting.surfaces import (extrude_surface, fit_curve_surface, grid_mesh,
-                                        interpolate_surface, orient_curves, surface_area)
+from sketchfit.fitting.surfaces import (
+    extrude_surface,
+    fit_curve_surface,
+    grid_mesh,
+    interpolate_surface,
+    orient_curves,
+    surface_area,
+)
 
 ROT, _ = np.linalg.qr(np.random.default_rng(7).normal(size=(3, 3)))
 OFFSET = np.array([2.0, -1.0, 4.0])
@@ -56,7 +62,7 @@ def test_interpolation_between_two_skew_lines_is_the_hyperbolic_paraboloid():
     u = np.linspace(0, 1, 60)
     a = to_world(np.stack([u, 0 * u, 0 * u], 1))
     b = to_world(np.stack([u, 0 * u + 1, c * u], 1))
-    grid = interpolate_surface(a, b[::-1], n_across=25)          # misoriented on purpose
+    grid = interpolate_surface(a, b[::-1], n_across=25)  # misoriented on purpose
     assert grid.shape == (60, 25, 3)
     loc = to_local(grid.reshape(-1, 3))
     np.testing.assert_allclose(loc[:, 2], c * loc[:, 0] * loc[:, 1], atol=1e-12)
@@ -64,8 +70,7 @@ def test_interpolation_between_two_skew_lines_is_the_hyperbolic_paraboloid():
     np.testing.assert_allclose(grid[:, 0], b, atol=1e-12)
     np.testing.assert_allclose(grid[:, -1], a, atol=1e-12)
     vv, uu = np.meshgrid(np.linspace(1, 0, 25), u)
-    np.testing.assert_allclose(to_local(grid.reshape(-1, 3))[:, :2],
-                               np.stack([uu.ravel(), vv.ravel()], 1), atol=1e-12)
+    np.testing.assert_allclose(to_local(grid.reshape(-1, 3))[:, :2], np.stack([uu.ravel(), vv.ravel()], 1), atol=1e-12)
 
 
 def test_default_columns_keep_cells_about_square():
@@ -79,7 +84,7 @@ def test_extruding_an_arc_along_a_line_gives_a_cylinder_section():
     radius, height = 1.5, 4.0
     profile = to_world(arc_profile(radius=radius, angle=1.5 * np.pi))
     axis_local = np.array([0.0, 0.0, 1.0])
-    start = to_local(profile)[0]                                  # the path starts on the profile
+    start = to_local(profile)[0]  # the path starts on the profile
     path = to_world(line(start, start + height * axis_local))
     grid, anchor = extrude_surface(profile, path)
     assert anchor == 0
@@ -122,7 +127,7 @@ def test_grid_mesh_is_consistent_and_follows_the_hint():
         assert np.mean(m.vertex_normals @ hint) > 0
         pts = grid.reshape(-1, 3)[::7]
         normals = np.tile(hint, (len(pts), 1))
-        normals[:3] *= -1                                          # a minority disagrees
+        normals[:3] *= -1  # a minority disagrees
         m2 = grid_mesh(grid, normals, pts)
         assert np.mean(m2.vertex_normals @ hint) > 0
         assert m2.is_winding_consistent
@@ -167,10 +172,10 @@ def test_fit_extrude_from_noisy_points_is_the_cylinder_section():
     assert isinstance(res, FitResult) and res, res.reason
     assert res.kind == "extrude" and res.n_points == len(pa) + len(pb)
     assert len(res.params["curves"]) == 2 and res.params["curves"][0].shape == (80, 3)
-    size = np.sqrt((2 * radius) ** 2 + radius ** 2 + height ** 2)     # the section's box diagonal
+    size = np.sqrt((2 * radius) ** 2 + radius**2 + height**2)  # the section's box diagonal
     loc = to_local(res.mesh.vertices)
     radial = np.hypot(loc[:, 0], loc[:, 1]) - radius
-    assert np.sqrt(np.mean(radial ** 2)) < 0.005 * size
+    assert np.sqrt(np.mean(radial**2)) < 0.005 * size
     assert np.abs(radial).max() < 0.015 * size
     assert loc[:, 2].min() > -0.03 * height and loc[:, 2].max() < 1.03 * height
     assert np.ptp(loc[:, 2]) > 0.94 * height
@@ -180,8 +185,9 @@ def test_fit_extrude_from_noisy_points_is_the_cylinder_section():
     assert res.mesh.is_winding_consistent
     for key in ("rms_a", "rms_b", "log_likelihood_a", "log_likelihood_b", "n_iter_a", "n_iter_b", "anchor"):
         assert key in res.extra
-    assert res.rms == pytest.approx(np.sqrt((len(pa) * res.extra["rms_a"] ** 2 + len(pb) * res.extra["rms_b"] ** 2)
-                                            / (len(pa) + len(pb))))
+    assert res.rms == pytest.approx(
+        np.sqrt((len(pa) * res.extra["rms_a"] ** 2 + len(pb) * res.extra["rms_b"] ** 2) / (len(pa) + len(pb)))
+    )
     assert res.report_params()["curves"][0][0] == list(res.params["curves"][0][0])
 
 
@@ -198,7 +204,7 @@ def test_fit_interpolate_from_noisy_points_is_the_ruled_surface():
     # Distance to z = c x y, to first order |z - c x y| / |grad|.
     d = np.abs(loc[:, 2] - c * loc[:, 0] * loc[:, 1]) / np.sqrt(1 + c * c * (loc[:, 0] ** 2 + loc[:, 1] ** 2))
     size = np.sqrt(2 + c * c)
-    assert np.sqrt(np.mean(d ** 2)) < 0.005 * size
+    assert np.sqrt(np.mean(d**2)) < 0.005 * size
     # It spans the unit square of (x, y).
     assert loc[:, 0].min() < 0.03 and loc[:, 0].max() > 0.97
     assert loc[:, 1].min() == pytest.approx(0.0, abs=0.02) and loc[:, 1].max() == pytest.approx(1.0, abs=0.02)
@@ -258,18 +264,24 @@ def test_a_parallel_strand_behind_the_edge_does_not_fold_the_curve():
     ne, nw = 1850, 750
     edge = np.stack([rng.uniform(-0.85, 0.8, ne), np.full(ne, -0.9), np.zeros(ne)], 1)
     wall = np.stack([rng.uniform(-0.5, 1.1, nw), np.zeros(nw), np.full(nw, 0.19)], 1)
-    pts = to_world(np.vstack([edge + rng.normal(scale=0.02, size=edge.shape),
-                              wall + rng.normal(scale=0.015, size=wall.shape),
-                              rng.uniform([-0.85, -1.9, -0.3], [1.1, 0.05, 0.25], (20, 3))]))
+    pts = to_world(
+        np.vstack(
+            [
+                edge + rng.normal(scale=0.02, size=edge.shape),
+                wall + rng.normal(scale=0.015, size=wall.shape),
+                rng.uniform([-0.85, -1.9, -0.3], [1.1, 0.05, 0.25], (20, 3)),
+            ]
+        )
+    )
     true = to_world(line([-0.85, -0.9, 0], [0.8, -0.9, 0], 200))
     plain = fit_gtm(pts)
-    assert np.sqrt(np.mean(distances_to_polyline(plain.curve, true) ** 2)) > 0.3   # the failure is real
+    assert np.sqrt(np.mean(distances_to_polyline(plain.curve, true) ** 2)) > 0.3  # the failure is real
     fit, keep = robust_curve_fit(pts)
     assert fit and keep.shape == (len(pts),)
     d = distances_to_polyline(fit.curve, true)
-    assert np.sqrt(np.mean(d ** 2)) < 0.01 and d.max() < 0.04
+    assert np.sqrt(np.mean(d**2)) < 0.01 and d.max() < 0.04
     assert polyline_length(fit.curve) == pytest.approx(1.65, rel=0.05)
-    assert keep[:ne].mean() > 0.98 and keep[ne:ne + nw].mean() < 0.02
+    assert keep[:ne].mean() > 0.98 and keep[ne : ne + nw].mean() < 0.02
 
 
 def test_robust_fit_keeps_the_pieces_of_an_edge_split_by_an_occluder():
@@ -304,8 +316,10 @@ def test_extrude_with_a_stray_strand_in_the_path_group_lies_on_the_true_sweep():
 
     pa = noisy(profile_fn, 400, 0.008, 0.03, rng)
     edge = to_world(path_fn(rng.uniform(0, 1, 1700)) + rng.normal(scale=0.02, size=(1700, 3)))
-    wall = to_world(np.stack([rng.uniform(0.35, 1.95, 700), np.zeros(700), np.full(700, 0.19)], 1)
-                    + rng.normal(scale=0.015, size=(700, 3)))
+    wall = to_world(
+        np.stack([rng.uniform(0.35, 1.95, 700), np.zeros(700), np.full(700, 0.19)], 1)
+        + rng.normal(scale=0.015, size=(700, 3))
+    )
     res = fit_curve_surface("extrude", pa, np.vstack([edge, wall]))
     assert res, res.reason
     assert res.extra["n_dropped_b"] >= 0.95 * len(wall)

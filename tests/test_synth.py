@@ -20,8 +20,11 @@ SMALL = dict(scale=0.3, n_views=6)
 
 
 def _digest(folder: Path) -> dict:
-    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +38,19 @@ def canopy(tmp_path_factory):
 
 
 def test_layout(postbox):
-    for rel in ("sparse/0/cameras.txt", "sparse/0/images.txt", "sparse/0/points3D.txt", "dense/fused.ply",
-                "session.json", "truth/truth.json", "truth/labels.npy", "truth/meshes/000_cylinder.ply",
-                "truth/meshes/001_ellipsoid.ply", "truth/meshes/ground.ply", "truth/meshes/occluder_0.ply"):
+    for rel in (
+        "sparse/0/cameras.txt",
+        "sparse/0/images.txt",
+        "sparse/0/points3D.txt",
+        "dense/fused.ply",
+        "session.json",
+        "truth/truth.json",
+        "truth/labels.npy",
+        "truth/meshes/000_cylinder.ply",
+        "truth/meshes/001_ellipsoid.ply",
+        "truth/meshes/ground.ply",
+        "truth/meshes/occluder_0.ply",
+    ):
         assert (postbox / rel).is_file(), rel
     assert sorted(p.name for p in (postbox / "images").iterdir()) == [f"{k:03d}.jpg" for k in range(6)]
 

@@ -1,7 +1,7 @@
 """UV atlas, baked photo texture and OBJ / GLB export (sketchfit.closure.texture).
 
-The scene is test_colour's: a faceted sphere with a known smooth albedo, a box occluding part of it,
-eight distorted views rendered by ray casting.
+The scene is ``sphere_scene`` (tests/conftest.py): a faceted sphere with a known smooth albedo, a box
+occluding part of it, eight distorted views rendered by ray casting.
 """
 
 import numpy as np
@@ -12,14 +12,14 @@ import xatlas  # noqa: F401  (a dependency: a missing one must fail here, not sk
 from sketchfit.closure import colour_mesh
 from sketchfit.closure import texture as tx
 from sketchfit.errors import InputError
-from tests.test_colour import albedo, scene  # noqa: F401  (scene: the module-scoped fixture)
+from tests.conftest import albedo
 
 SIZE = 512
 
 
 @pytest.fixture(scope="module")
-def baked(scene):  # noqa: F811
-    sc, sphere, box = scene
+def baked(sphere_scene):
+    sc, sphere, box = sphere_scene
     mesh = trimesh.util.concatenate([sphere, box])
     at = tx.atlas(mesh, texture_size=SIZE, padding=4)
     img, cov = tx.bake_texture(mesh, at, sc, return_coverage=True)
@@ -68,11 +68,11 @@ def test_rasterise_covers_a_known_triangle():
     assert (face2 == 0).sum() > (face == 0).sum()
 
 
-def test_baked_texture_matches_the_ground_truth(scene, baked):
-    sc, sphere, _ = scene
+def test_baked_texture_matches_the_ground_truth(sphere_scene, baked):
+    sc, sphere, _ = sphere_scene
     mesh, at, img, cov = baked
     assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8
-    assert (cov == 1).sum() > 0.8 * (cov > 0).sum()        # most texels seen by a photo
+    assert (cov == 1).sum() > 0.8 * (cov > 0).sum()  # most texels seen by a photo
     fi, lam, pts = _surface_samples(mesh, np.arange(len(sphere.faces)), 4000)
     uv = np.einsum("nk,nkc->nc", lam, at.uv[at.faces[fi]])
     tex = tx.sample_texture(img, uv)
@@ -134,15 +134,15 @@ def test_export_round_trip(tmp_path, baked, suffix):
     assert np.abs(theirs - ours).max() < 1.0
 
 
-def test_export_bakes_from_the_scene(tmp_path, scene):
-    sc, sphere, _ = scene
+def test_export_bakes_from_the_scene(tmp_path, sphere_scene):
+    sc, sphere, _ = sphere_scene
     paths = tx.export_textured(tmp_path / "s.glb", sphere, sc, texture_size=128)
     loaded = trimesh.load(paths[0], process=False, force="mesh")
     assert loaded.visual.material.baseColorTexture.size == (128, 128)
 
 
-def test_bad_input(tmp_path, scene):
-    sc = scene[0]
+def test_bad_input(tmp_path, sphere_scene):
+    sc = sphere_scene[0]
     empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
     with pytest.raises(InputError, match="no faces") as e:
         tx.export_textured(tmp_path / "e.obj", empty, sc)
@@ -163,7 +163,7 @@ def test_bad_input(tmp_path, scene):
 
 def test_failed_export_leaves_no_files(tmp_path, baked, monkeypatch):
     mesh, at, img, _ = baked
-    (tmp_path / "keep.mtl").write_text("old")          # an existing file of the set stays as it was
+    (tmp_path / "keep.mtl").write_text("old")  # an existing file of the set stays as it was
 
     def boom(image):
         raise OSError("disk full")
@@ -176,8 +176,8 @@ def test_failed_export_leaves_no_files(tmp_path, baked, monkeypatch):
     assert (tmp_path / "keep.mtl").read_text() == "old"
 
 
-def test_render_matches_the_photo(scene, baked):
-    sc, sphere, _ = scene
+def test_render_matches_the_photo(sphere_scene, baked):
+    sc, sphere, _ = sphere_scene
     mesh, at, img, _ = baked
     view = sc.views[0]
     rendered = tx.render_textured(view, at, img).astype(float)
@@ -190,13 +190,13 @@ def test_render_matches_the_photo(scene, baked):
 
 
 @pytest.mark.parametrize("at", [0.02, 0.5])
-def test_cancel_stops_the_export_and_writes_nothing(tmp_path, scene, at):
+def test_cancel_stops_the_export_and_writes_nothing(tmp_path, sphere_scene, at):
     """Cancelling (the GUI's Cancel button) during the atlas or the bake raises Cancelled at the
     next checkpoint and leaves no file behind, new or partial."""
     from sketchfit.errors import Cancelled
     from sketchfit.progress import Progress
 
-    sc, sphere, _ = scene
+    sc, sphere, _ = sphere_scene
     seen = []
 
     def on(fraction, message):

@@ -52,17 +52,17 @@ def test_extends_to_the_stroke_ends_and_stays_on_the_edge(scene_views):
     vs, view_of = scene_views
     rng = np.random.default_rng(0)
     sts = strokes_for(vs, [(0.0, 1.0)] * 3, rng)
-    fitted = arc(np.linspace(0.3, 0.7, 41)) + rng.normal(0, 0.003, (41, 3))   # the points' curve: the middle
+    fitted = arc(np.linspace(0.3, 0.7, 41)) + rng.normal(0, 0.003, (41, 3))  # the points' curve: the middle
     r = trace_curve_on_strokes(fitted, sts, view_of, snap=True)
     true = arc(np.linspace(0, 1, 2001))
     radius = r.info["radius"]
-    assert 0.005 < radius < 0.05                       # 6 px at ~4 m and f = 1000: ~2.6 cm
+    assert 0.005 < radius < 0.05  # 6 px at ~4 m and f = 1000: ~2.6 cm
     d = dist_to(r.curve, true)
-    assert d.max() < 1.5 * radius                      # every point within the tube of the true edge
+    assert d.max() < 1.5 * radius  # every point within the tube of the true edge
     # Both ends reached: the true ends are within 3 tube radii of the traced curve's ends.
     assert np.linalg.norm(r.curve[0] - true[0]) < 3 * radius
     assert np.linalg.norm(r.curve[-1] - true[-1]) < 3 * radius
-    assert r.extended[0] > 0.3 and r.extended[1] > 0.3   # each end was 30% of 2.9 m short
+    assert r.extended[0] > 0.3 and r.extended[1] > 0.3  # each end was 30% of 2.9 m short
     assert len(r.curve) > len(fitted)
 
 
@@ -75,7 +75,7 @@ def test_stops_where_the_strokes_stop(scene_views):
     r = trace_curve_on_strokes(fitted, sts, view_of)
     true = arc(np.linspace(0, 1, 2001))
     u_end = np.argmin(np.linalg.norm(true - r.curve[-1], axis=1)) / 2000
-    assert 0.6 < u_end < 0.73      # within 3 tube radii (0.03 of the arc) of the strokes' end at 0.7
+    assert 0.6 < u_end < 0.73  # within 3 tube radii (0.03 of the arc) of the strokes' end at 0.7
     # Where two views' strokes end their tubes overlap in a blob, so the last points are the least certain.
     d = dist_to(r.curve, true)
     assert np.median(d) < 0.5 * r.info["radius"]
@@ -113,7 +113,7 @@ def test_one_view_is_left_unchanged(scene_views):
 def test_curve_off_every_stroke_is_left_unchanged(scene_views):
     vs, view_of = scene_views
     sts = strokes_for(vs, [(0.0, 1.0)] * 3, np.random.default_rng(4))
-    fitted = arc(np.linspace(0.3, 0.7, 41)) + [0.0, 0.0, 0.8]   # 80 cm above the traced edge
+    fitted = arc(np.linspace(0.3, 0.7, 41)) + [0.0, 0.0, 0.8]  # 80 cm above the traced edge
     r = trace_curve_on_strokes(fitted, sts, view_of)
     assert np.array_equal(r.curve, fitted)
     assert "nowhere under" in r.info["reason"]

@@ -21,8 +21,7 @@ from sketchfit.app.runner import Latest
 from sketchfit.app.staleness import FitRecords
 from sketchfit.errors import Cancelled
 from sketchfit.session.fits import fits_path
-
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "postbox"
+from tests.conftest import EXAMPLE
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +67,9 @@ class Recorder:
         return [e.type for e in self.events]
 
     def selections(self) -> list[str]:
-        return [e.type for e in self.of("selection_preview", "selection_shown", "selection_cleared",
-                                        "selection_failed")]
+        return [
+            e.type for e in self.of("selection_preview", "selection_shown", "selection_cleared", "selection_failed")
+        ]
 
 
 def make(scene_dir=None, scene=None, **kw):
@@ -119,8 +119,7 @@ def test_broken_scene_is_reported_and_the_open_one_stays(scene_dir, scene, tmp_p
 # ----------------------------------------------------------------------------- the live selection
 
 
-def test_stroke_previews_on_the_lod_cloud_then_selects_all_and_undo_hits_the_cache(scene_dir, scene,
-                                                                                    body_strokes):
+def test_stroke_previews_on_the_lod_cloud_then_selects_all_and_undo_hits_the_cache(scene_dir, scene, body_strokes):
     ws, runner, rec = make(scene_dir, scene)
     lod = ws.display[1]
     assert lod is not None and len(lod) < len(scene.points)
@@ -158,7 +157,7 @@ def test_requests_coalesce_while_a_selection_runs(scene_dir, scene, body_strokes
     runner.run_pending()
     st = body_strokes[0]
     ws.set_frame(ws.scene.image_names.index(st["image"]))
-    for dx in (0.0, 3.0, 6.0):          # three strokes while the first preview waits
+    for dx in (0.0, 3.0, 6.0):  # three strokes while the first preview waits
         ws.add_stroke(ws.current_image, np.asarray(st["points"], float) + dx, None, float(st["width"]))
     assert ws.busy and ws.running_text() == "Selecting…"
     runner.run_pending()
@@ -239,8 +238,13 @@ def test_fit_failure_names_pens_not_session_fields():
     head, text, _ = fit_failure("extrude", "group 1 and group 3 do not meet", [1, 3], names)
     assert (head, text) == ("Extrude from body and wall", "body and wall do not meet")
     # The fitter's advice, when its reason ends with it too, is said once.
-    _, text, advice = fit_failure("plane", "primitives[0]: the points are curved: try a cylinder or an ellipsoid",
-                                  [1], names, advice="try a cylinder or an ellipsoid")
+    _, text, advice = fit_failure(
+        "plane",
+        "primitives[0]: the points are curved: try a cylinder or an ellipsoid",
+        [1],
+        names,
+        advice="try a cylinder or an ellipsoid",
+    )
     assert (text, advice) == ("the points are curved", "try a cylinder or an ellipsoid")
 
 
@@ -254,7 +258,7 @@ def test_autosave_is_due_after_a_pause_or_a_few_delays_at_most(scene_dir, scene,
     pts = np.array([[100.0, 100.0], [120.0, 110.0]])
     due = []
     ws.events.connect(lambda e: due.append(e.value), "autosave_scheduled")
-    for t in (100.0, 100.4, 100.8, 101.2, 101.6):    # a change every 0.4 s: never a 0.5 s pause
+    for t in (100.0, 100.4, 100.8, 101.2, 101.6):  # a change every 0.4 s: never a 0.5 s pause
         now[0] = t
         ws.add_stroke(ws.current_image, pts + t, None, 5.0)
     # Each change puts it off by a delay, but never past 3 delays after the first change.
@@ -272,7 +276,7 @@ def test_recovery_brings_the_fits_back_without_refitting(scene_dir, scene, body_
     for st in body_strokes[:2]:
         draw(ws, st)
     ws.fit("cylinder")
-    draw(ws, body_strokes[2])                     # after the fit: stale
+    draw(ws, body_strokes[2])  # after the fit: stale
     path = ws.autosave()
     assert path is not None and ws.last_autosave == path and fits_path(path).is_file()
     saved = json.loads(path.read_text())
@@ -309,7 +313,7 @@ def test_sync_runner_reports_like_a_worker():
     r = SyncRunner()
     got = []
     h = r.submit("ok", lambda x, progress: progress.update(0.5, "half") or x * 2, 21, with_progress=True)
-    h.finished.connect(got.append)        # connected after the job ran: still called
+    h.finished.connect(got.append)  # connected after the job ran: still called
     h.done.connect(lambda: got.append("done"))
     assert got == [42, "done"]
     h = r.submit("bad", lambda: 1 / 0)

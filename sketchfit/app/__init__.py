@@ -11,6 +11,16 @@ from sketchfit.app.events import WORKSPACE_EVENT_TYPES, WorkspaceEvent, Workspac
 from sketchfit.app.runner import Handle, Latest, Runner, SyncRunner
 from sketchfit.app.workspace import AUTOSAVE_MAX_WAIT, AUTOSAVE_MS, Workspace, scene_root_for
 
-__all__ = ["Workspace", "scene_root_for", "AUTOSAVE_MS", "AUTOSAVE_MAX_WAIT",
-           "Runner", "Handle", "SyncRunner", "Latest",
-           "WorkspaceEvent", "WorkspaceEvents", "WORKSPACE_EVENT_TYPES"]
+__all__ = [
+    "Workspace",
+    "scene_root_for",
+    "AUTOSAVE_MS",
+    "AUTOSAVE_MAX_WAIT",
+    "Runner",
+    "Handle",
+    "SyncRunner",
+    "Latest",
+    "WorkspaceEvent",
+    "WorkspaceEvents",
+    "WORKSPACE_EVENT_TYPES",
+]

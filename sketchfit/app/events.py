@@ -40,20 +40,42 @@ from __future__ import annotations
 
 import logging
 import weakref
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any
 
 __all__ = ["WorkspaceEvent", "WorkspaceEvents", "WORKSPACE_EVENT_TYPES"]
 
 logger = logging.getLogger(__name__)
 
-WORKSPACE_EVENT_TYPES = frozenset({
-    "scene_changed", "scene_loaded", "load_failed", "frame_changed", "pen_changed",
-    "selection_preview", "selection_shown", "selection_cleared", "selection_failed",
-    "fit_state_changed", "fit_done", "fit_failed", "closed_changed", "closure_done",
-    "export_done", "reconstruct_done", "densify_done", "running_changed", "progress",
-    "autosave_scheduled", "saved", "status", "notice", "error",
-})
+WORKSPACE_EVENT_TYPES = frozenset(
+    {
+        "scene_changed",
+        "scene_loaded",
+        "load_failed",
+        "frame_changed",
+        "pen_changed",
+        "selection_preview",
+        "selection_shown",
+        "selection_cleared",
+        "selection_failed",
+        "fit_state_changed",
+        "fit_done",
+        "fit_failed",
+        "closed_changed",
+        "closure_done",
+        "export_done",
+        "reconstruct_done",
+        "densify_done",
+        "running_changed",
+        "progress",
+        "autosave_scheduled",
+        "saved",
+        "status",
+        "notice",
+        "error",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -87,8 +109,9 @@ class WorkspaceEvents:
         self.source = source
         self._callbacks: list[tuple[Callable[[], Callable | None], frozenset | None]] = []
 
-    def connect(self, callback: Callable[[WorkspaceEvent], Any],
-                types: str | Iterable[str] | None = None) -> Callable[[WorkspaceEvent], Any]:
+    def connect(
+        self, callback: Callable[[WorkspaceEvent], Any], types: str | Iterable[str] | None = None
+    ) -> Callable[[WorkspaceEvent], Any]:
         """Call ``callback(event)`` on every event (or only those of ``types``); returns it."""
         if types is not None:
             types = frozenset([types] if isinstance(types, str) else types)

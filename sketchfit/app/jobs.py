@@ -20,8 +20,7 @@ from sketchfit.session import PRIMITIVE_KINDS, Primitive, Session
 def snapshot(session: Session, extra_primitive: Primitive | None = None) -> Session:
     """An independent session with the same (immutable) strokes, groups and primitives."""
     prims = list(session.primitives) + ([extra_primitive] if extra_primitive is not None else [])
-    return Session(session.strokes, prims, session.groups.values(), path=session.path,
-                   extra=session.extra)
+    return Session(session.strokes, prims, session.groups.values(), path=session.path, extra=session.extra)
 
 
 def load(scene_path, session_path=None):
@@ -73,7 +72,7 @@ def make_context(scene, visibility_from=None):
         if visibility_from is not None:
             return SelectionContext(scene, visibility_from=visibility_from)
         return SelectionContext(scene)
-    except Exception:  # noqa: BLE001 - the cache is an optimisation
+    except Exception:  # the cache is an optimisation
         return None
 
 
@@ -107,8 +106,7 @@ def select_preview(lod_scene, session: Session, group: int, context=None):
     if full is not None and any((s.image, True) not in full._views for s in strokes):
         return None
     with PREVIEW_LOCK:
-        res = select_group(context if context is not None else lod_scene, strokes, mode=mode,
-                           estimate_normals=False)
+        res = select_group(context if context is not None else lod_scene, strokes, mode=mode, estimate_normals=False)
     return display_weights(res, len(lod_scene.points)) + (res,)
 
 
@@ -123,7 +121,7 @@ def warm_view(context, name: str, lod_context=None) -> str:
     if context is not None:
         with CONTEXT_LOCK:
             context.view_data(name, True)
-    if lod_context is not None:   # after the full one: it borrows its depth buffer
+    if lod_context is not None:  # after the full one: it borrows its depth buffer
         with PREVIEW_LOCK:
             lod_context.view_data(name, True)
     return name
@@ -149,8 +147,7 @@ def select(scene, session: Session, group: int, context=None):
     strokes = session.strokes_of_group(group)
     mode = selection_mode(session, group)
     with CONTEXT_LOCK:
-        res = select_group(context if context is not None else scene, strokes, mode=mode,
-                           estimate_normals=False)
+        res = select_group(context if context is not None else scene, strokes, mode=mode, estimate_normals=False)
     return display_weights(res, len(scene.points)) + (res,)
 
 
@@ -224,8 +221,9 @@ def export(out_dir, session: Session, results, closed=None, scene=None, progress
     from sketchfit.pipeline import export_results
 
     out_dir = Path(out_dir)
-    results = [r if r is not None else FitResult.failure(p.kind, "not fitted")
-               for p, r in zip(session.primitives, results)]
+    results = [
+        r if r is not None else FitResult.failure(p.kind, "not fitted") for p, r in zip(session.primitives, results)
+    ]
     export_results(out_dir, session, results, closed, scene=scene)
     return out_dir
 
@@ -238,8 +236,14 @@ def export_textured(path, mesh, scene, texture_size=None, progress=None):
 
     vc = getattr(mesh.visual, "vertex_colors", None)
     vc = np.asarray(vc)[:, :3] if vc is not None and len(vc) == len(mesh.vertices) else None
-    return _export(Path(path), mesh, scene, texture_size=int(texture_size or DEFAULT_TEXTURE_SIZE),
-                   vertex_colours=vc, progress=progress)
+    return _export(
+        Path(path),
+        mesh,
+        scene,
+        texture_size=int(texture_size or DEFAULT_TEXTURE_SIZE),
+        vertex_colours=vc,
+        progress=progress,
+    )
 
 
 def reconstruct(photos_dir, out_dir, progress=None):
@@ -263,8 +267,7 @@ def densify(scene_dir, resolution=None, neighbours=None, progress=None):
     """
     from sketchfit.mvs import densify_scene
 
-    result = densify_scene(Path(scene_dir), resolution=resolution, neighbours=neighbours,
-                           progress=progress)
+    result = densify_scene(Path(scene_dir), resolution=resolution, neighbours=neighbours, progress=progress)
     # No progress check from here on: the cloud is written, so a late Cancel
     # must not report "cancelled" for work that landed on disk.
     scene, _, _ = load(Path(scene_dir))

@@ -42,7 +42,7 @@ class LiveSelection:
         Worker time of the last full selection.
     """
 
-    def __init__(self, workspace: "Workspace"):
+    def __init__(self, workspace: Workspace):
         self.ws = workspace
         self.selector = Latest(workspace.runner, "selection")
         self.previewer = Latest(workspace.runner, "preview")
@@ -113,20 +113,21 @@ class LiveSelection:
         ws._running_changed()
 
     def _on_preview(self, key, value, seconds: float) -> None:
-        if value is None:   # the marked views' depth buffers are not built yet: no preview
+        if value is None:  # the marked views' depth buffers are not built yet: no preview
             self._start_full(key)
             return
         weights, count, res = value
         self.last_preview = (key, res)
         if key == self.key and key not in self.cache:
-            self.ws.events.emit("selection_preview", group=key[0], weights=weights, count=count,
-                                result=res, latency=self._latency())
+            self.ws.events.emit(
+                "selection_preview", group=key[0], weights=weights, count=count, result=res, latency=self._latency()
+            )
         self._start_full(key)
 
     def _start_full(self, key) -> None:
         want = self._full_wanted
         if want is None or want[0] != key:
-            return   # superseded: the newer preview starts its own full selection
+            return  # superseded: the newer preview starts its own full selection
         self._full_wanted = None
         _, snap, g = want
         self.selector.request(key, jobs.select, self.ws.scene, snap, g, self.ws.context)
@@ -144,14 +145,17 @@ class LiveSelection:
         self.count = count
         latency = self._latency()
         self._lift_t = None
-        self.ws.events.emit("selection_shown", group=key[0], weights=weights, count=count, result=res,
-                            latency=latency)
+        self.ws.events.emit("selection_shown", group=key[0], weights=weights, count=count, result=res, latency=latency)
 
     def _on_error(self, key, e: Any) -> None:
         self.ws._running_changed()
         if key != self.key:
             return
         why = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
-        self.ws.events.emit("selection_failed", group=key[0], value=str(e),
-                            text=f"The selection of {self.ws.pen_name(key[0])} failed: {why}",
-                            advice="undo the last stroke (Ctrl+Z) or draw it again, perhaps on another photo")
+        self.ws.events.emit(
+            "selection_failed",
+            group=key[0],
+            value=str(e),
+            text=f"The selection of {self.ws.pen_name(key[0])} failed: {why}",
+            advice="undo the last stroke (Ctrl+Z) or draw it again, perhaps on another photo",
+        )

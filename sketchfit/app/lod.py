@@ -16,8 +16,9 @@ LOD_POINTS = 40_000
 MAX_POINTS = 2_000_000
 
 
-def display_subsets(n: int, rng_seed: int = 0, max_points: int = MAX_POINTS,
-                    lod_points: int = LOD_POINTS) -> tuple[np.ndarray, np.ndarray | None]:
+def display_subsets(
+    n: int, rng_seed: int = 0, max_points: int = MAX_POINTS, lod_points: int = LOD_POINTS
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The points drawn at rest and at the level of detail, for a cloud of ``n`` points.
 
     Returns

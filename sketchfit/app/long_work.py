@@ -37,8 +37,9 @@ class LongWork:
         if not results:
             self.status("Fit at least one primitive before closing", 5000)
             return None
-        return self._start_long("close", "Closing", jobs.close, self.scene, results, self.closure_depth,
-                                on_result=self._on_closed)
+        return self._start_long(
+            "close", "Closing", jobs.close, self.scene, results, self.closure_depth, on_result=self._on_closed
+        )
 
     def _on_closed(self, res) -> None:
         if isinstance(res, Cancelled):
@@ -61,9 +62,16 @@ class LongWork:
         if self.scene is None:
             return None
         self._set_running("export", "Exporting…")
-        task = self.runner.submit("export", jobs.export, Path(out_dir), jobs.snapshot(self.session),
-                                  [p.result for p in self.session.primitives], self.closed_result, self.scene,
-                                  heavy=True)
+        task = self.runner.submit(
+            "export",
+            jobs.export,
+            Path(out_dir),
+            jobs.snapshot(self.session),
+            [p.result for p in self.session.primitives],
+            self.closed_result,
+            self.scene,
+            heavy=True,
+        )
 
         def finished(d) -> None:
             self.status(f"Exported to {d}", 8000)
@@ -93,8 +101,15 @@ class LongWork:
             self.status(f"Exported {', '.join(p.name for p in res)} to {path.parent}", 8000)
             self.events.emit("export_done", text=str(path))
 
-        return self._start_long("texture", "Baking the texture", jobs.export_textured, path,
-                                self.closed_result.mesh, self.scene, on_result=done)
+        return self._start_long(
+            "texture",
+            "Baking the texture",
+            jobs.export_textured,
+            path,
+            self.closed_result.mesh,
+            self.scene,
+            on_result=done,
+        )
 
     # ================================================================== photos to a scene
 
@@ -103,8 +118,14 @@ class LongWork:
         if "reconstruct" in self.tasks:
             return None
         photos_dir, out_dir = Path(photos_dir), Path(out_dir)
-        return self._start_long("reconstruct", "Reconstructing", jobs.reconstruct, photos_dir, out_dir,
-                                on_result=lambda r: self._on_reconstructed(out_dir, r))
+        return self._start_long(
+            "reconstruct",
+            "Reconstructing",
+            jobs.reconstruct,
+            photos_dir,
+            out_dir,
+            on_result=lambda r: self._on_reconstructed(out_dir, r),
+        )
 
     def _on_reconstructed(self, out_dir: Path, res) -> None:
         if isinstance(res, BaseException):
@@ -112,8 +133,12 @@ class LongWork:
             self.events.emit("reconstruct_done", text="")
             return
         left = len(getattr(res, "left_out", {}) or {})
-        self.status(f"Reconstructed {out_dir}: {len(res.registered)} photos registered"
-                    + (f", {left} left out" if left else "") + f", {res.n_points:,} points", 8000)
+        self.status(
+            f"Reconstructed {out_dir}: {len(res.registered)} photos registered"
+            + (f", {left} left out" if left else "")
+            + f", {res.n_points:,} points",
+            8000,
+        )
         self.events.emit("reconstruct_done", text=str(res.scene))
 
     def _scene_dir(self) -> Path | None:
@@ -128,8 +153,15 @@ class LongWork:
         if self.scene is None or "densify" in self.tasks:
             return None
         scene_dir = self._scene_dir()
-        return self._start_long("densify", "Densifying", jobs.densify, scene_dir, self.densify_resolution,
-                                self.densify_neighbours, on_result=lambda r: self._on_densified(scene_dir, r))
+        return self._start_long(
+            "densify",
+            "Densifying",
+            jobs.densify,
+            scene_dir,
+            self.densify_resolution,
+            self.densify_neighbours,
+            on_result=lambda r: self._on_densified(scene_dir, r),
+        )
 
     def _on_densified(self, scene_dir: Path, res) -> None:
         if isinstance(res, BaseException):
@@ -150,7 +182,7 @@ class LongWork:
 
     def _start_long(self, key: str, label: str, fn, *args, on_result) -> Handle:
         """Run ``fn(*args, progress=...)`` with progress and Cancel; ``on_result(value or exception)``."""
-        self.tasks[key] = None   # taken before submit: a synchronous runner finishes inside it
+        self.tasks[key] = None  # taken before submit: a synchronous runner finishes inside it
         self._set_running(key, f"{label}…", progress=True)
 
         def done() -> None:

@@ -8,13 +8,16 @@ no row yet.  :func:`fit_failure` rewrites a reason in those terms and adds what 
 from __future__ import annotations
 
 import re
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 KIND_LABELS = {
-    "ellipsoid": "Ellipsoid", "cylinder": "Cylinder", "plane": "Plane",
-    "interpolate": "Interpolate (2 curves)", "extrude": "Extrude (profile, path)",
+    "ellipsoid": "Ellipsoid",
+    "cylinder": "Cylinder",
+    "plane": "Plane",
+    "interpolate": "Interpolate (2 curves)",
+    "extrude": "Extrude (profile, path)",
 }
 
 
@@ -42,8 +45,9 @@ def describe_result(prim) -> tuple[str, bool]:
     return " · ".join(bits), False
 
 
-def fit_failure(kind: str, reason: str, groups: Sequence[int], pen_name: Callable[[int], str],
-                advice: str = "") -> tuple[str, str, str]:
+def fit_failure(
+    kind: str, reason: str, groups: Sequence[int], pen_name: Callable[[int], str], advice: str = ""
+) -> tuple[str, str, str]:
     """A failed fit in the window's terms: ``(head, text, advice)``.
 
     ``head`` names the kind and the pens ("Cylinder from pen 1"), ``text`` is the reason
@@ -55,12 +59,14 @@ def fit_failure(kind: str, reason: str, groups: Sequence[int], pen_name: Callabl
     pens = " and ".join(pen_name(g) for g in groups)
     head = f"{kind_label(kind)} from {pens}" if pens else kind_label(kind)
     if len(groups) == 1 and text.startswith(f"{pen_name(groups[0])}: "):
-        text = text[len(pen_name(groups[0])) + 2:]      # said in the head already
+        text = text[len(pen_name(groups[0])) + 2 :]  # said in the head already
     if not advice:
         low = text.lower()
         if "too few selected points" in low or "selects no point" in low:
-            advice = ("draw more strokes over the surface, or mark it on another photo "
-                      "(the frames strip shows which photos have strokes)")
+            advice = (
+                "draw more strokes over the surface, or mark it on another photo "
+                "(the frames strip shows which photos have strokes)"
+            )
         elif "no strokes" in low:
             advice = "draw on the photos with this pen first"
         elif "second pen" in low:

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import time
 import traceback
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from sketchfit.errors import Cancelled
 from sketchfit.progress import Progress
@@ -48,8 +49,15 @@ class Handle(Protocol):
 class Runner(Protocol):
     """Runs jobs for the workspace (see the module docstring)."""
 
-    def submit(self, name: str, fn: Callable[..., Any], *args: Any, with_progress: bool = False,
-               heavy: bool = False, **kwargs: Any) -> Handle: ...
+    def submit(
+        self,
+        name: str,
+        fn: Callable[..., Any],
+        *args: Any,
+        with_progress: bool = False,
+        heavy: bool = False,
+        **kwargs: Any,
+    ) -> Handle: ...
 
 
 class Callbacks:
@@ -100,7 +108,7 @@ class SyncHandle:
             if self.progress.cancelled:
                 raise Cancelled("cancelled")
             result = self.fn(*self.args, **self.kwargs)
-        except BaseException as e:  # noqa: BLE001 - reported to the caller like a worker's
+        except BaseException as e:  # reported to the caller like a worker's
             self.running = False
             self.failed.emit(e, traceback.format_exc())
         else:
@@ -129,8 +137,15 @@ class SyncRunner:
         self.submitted: list[str] = []
         self.pending: list[SyncHandle] = []
 
-    def submit(self, name: str, fn: Callable[..., Any], *args: Any, with_progress: bool = False,
-               heavy: bool = False, **kwargs: Any) -> SyncHandle:
+    def submit(
+        self,
+        name: str,
+        fn: Callable[..., Any],
+        *args: Any,
+        with_progress: bool = False,
+        heavy: bool = False,
+        **kwargs: Any,
+    ) -> SyncHandle:
         h = SyncHandle(name, fn, args, kwargs)
         if with_progress:
             h.kwargs["progress"] = h.progress
@@ -189,6 +204,7 @@ class Latest:
         self._pending = None
 
     def _start_pending(self) -> None:
+        assert self._pending is not None  # (the callers check)
         key, fn, args, kwargs, t0 = self._pending
         self._pending = None
         self.ran += 1

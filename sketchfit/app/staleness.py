@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import weakref
 from collections import Counter
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 __all__ = ["FitRecords"]
 

@@ -14,22 +14,32 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 
 from sketchfit.app import jobs
 from sketchfit.app.events import WorkspaceEvents
 from sketchfit.app.live_selection import LiveSelection
-from sketchfit.app.long_work import LongWork
 from sketchfit.app.lod import LOD_POINTS, display_subsets
+from sketchfit.app.long_work import LongWork
 from sketchfit.app.messages import describe_result, fit_failure, kind_label
 from sketchfit.app.runner import Handle, Runner
 from sketchfit.app.staleness import FitRecords
 from sketchfit.errors import Cancelled, InputError
-from sketchfit.session import (PRIMITIVE_KINDS, Primitive, Session, Stroke, discard_autosave,
-                               find_autosave, load_autosave, save_autosave, save_session)
+from sketchfit.session import (
+    PRIMITIVE_KINDS,
+    Primitive,
+    Session,
+    Stroke,
+    discard_autosave,
+    find_autosave,
+    load_autosave,
+    save_autosave,
+    save_session,
+)
 from sketchfit.session.erase import erase_from_strokes
 
 __all__ = ["Workspace", "scene_root_for", "AUTOSAVE_MS", "AUTOSAVE_MAX_WAIT"]
@@ -97,10 +107,17 @@ class Workspace(LongWork):
         What is running, for the status bar.
     """
 
-    def __init__(self, runner: Runner, *, ask_recovery: Callable[[Path], bool] | None = None,
-                 defer: Callable[[Callable[[], Any]], Any] | None = None, autosave_ms: int = AUTOSAVE_MS,
-                 closure_depth: int = 8, lod_points: int = LOD_POINTS,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        runner: Runner,
+        *,
+        ask_recovery: Callable[[Path], bool] | None = None,
+        defer: Callable[[Callable[[], Any]], Any] | None = None,
+        autosave_ms: int = AUTOSAVE_MS,
+        closure_depth: int = 8,
+        lod_points: int = LOD_POINTS,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.runner = runner
         self.events = WorkspaceEvents(self)
         self.session = Session()
@@ -212,8 +229,9 @@ class Workspace(LongWork):
         self.status(f"Could not open {path}", 8000)
         self.events.emit("load_failed", text=msg)
 
-    def install(self, scene_path, session_path, scene, session: Session | None = None, error=None,
-                keep_session: bool = False) -> None:
+    def install(
+        self, scene_path, session_path, scene, session: Session | None = None, error=None, keep_session: bool = False
+    ) -> None:
         """Show a loaded scene with ``session`` (None: an empty one; ``error``: why the session
         could not be read); ``keep_session`` swaps only the scene (same photos, new cloud)."""
         t0 = time.perf_counter()
@@ -235,8 +253,11 @@ class Workspace(LongWork):
             # history; the primitives are refitted on the new cloud.
             self.set_frame(max(self.frame_index, 0))
             self.selection.request()
-            self.status(f"Reloaded {self.scene_name}: {len(scene.points):,} "
-                        f"{'dense' if getattr(scene, 'dense', False) else 'sparse'} points", 8000)
+            self.status(
+                f"Reloaded {self.scene_name}: {len(scene.points):,} "
+                f"{'dense' if getattr(scene, 'dense', False) else 'sparse'} points",
+                8000,
+            )
             self.load_s = time.perf_counter() - t0
             self.fit_all()
             self.events.emit("scene_loaded")
@@ -251,8 +272,11 @@ class Workspace(LongWork):
         self.ensure_group()
         self.frame_index = -1
         self.set_frame(self._first_marked_frame())
-        self.status(f"Opened {self.scene_name}: {len(scene.image_names)} photos, {len(scene.points):,} points"
-                    + (f", {len(self.session.strokes)} strokes" if self.session.strokes else ""), 6000)
+        self.status(
+            f"Opened {self.scene_name}: {len(scene.image_names)} photos, {len(scene.points):,} points"
+            + (f", {len(self.session.strokes)} strokes" if self.session.strokes else ""),
+            6000,
+        )
         self.load_s = time.perf_counter() - t0
         self.fit_unfitted()
         self.events.emit("scene_loaded")
@@ -266,8 +290,11 @@ class Workspace(LongWork):
         self._set_running("load", f"Opening {path.name}…")
         task = self.runner.submit("load-session", jobs.load_session_for, self.scene, path)
         task.finished.connect(self.install_session)
-        task.failed.connect(lambda e, tb: self.error(
-            "Cannot open the session", str(e) if isinstance(e, (InputError, OSError)) else f"{path}: {e}"))
+        task.failed.connect(
+            lambda e, tb: self.error(
+                "Cannot open the session", str(e) if isinstance(e, (InputError, OSError)) else f"{path}: {e}"
+            )
+        )
         task.done.connect(lambda: self._set_running("load", None))
         return task
 
@@ -421,8 +448,11 @@ class Workspace(LongWork):
     def shown_strokes(self, image: str | None) -> list[tuple[int, Stroke]]:
         """``(index, stroke)`` of the strokes drawn on ``image`` by visible pens."""
         groups = self.session.groups
-        return [(i, s) for i, s in enumerate(self.session.strokes)
-                if s.image == image and groups.get(s.group) is not None and groups[s.group].visible]
+        return [
+            (i, s)
+            for i, s in enumerate(self.session.strokes)
+            if s.image == image and groups.get(s.group) is not None and groups[s.group].visible
+        ]
 
     def add_stroke(self, image: str | None, points: np.ndarray, pressure, width: float) -> Stroke | None:
         """A stroke of the current pen on ``image`` (points (n, 2) in photo pixels)."""
@@ -444,8 +474,11 @@ class Workspace(LongWork):
         self.session.cut_strokes(cuts)
         gone = sum(1 for v in cuts.values() if not v)
         cut = len(cuts) - gone
-        what = ", ".join(t for t in (f"{gone} stroke{'s' if gone > 1 else ''} erased" if gone else "",
-                                     f"{cut} cut" if cut else "") if t)
+        what = ", ".join(
+            t
+            for t in (f"{gone} stroke{'s' if gone > 1 else ''} erased" if gone else "", f"{cut} cut" if cut else "")
+            if t
+        )
         self.status(f"Eraser on {image}: {what} (Ctrl+Z undoes)", 3000)
         return gone, cut
 
@@ -457,8 +490,11 @@ class Workspace(LongWork):
 
     def stale(self) -> set[int]:
         """The primitives whose strokes changed after their fit."""
-        return {i for i, p in enumerate(self.session.primitives)
-                if p.result is not None and self.records.is_stale(p.result, self._strokes_of(p.groups))}
+        return {
+            i
+            for i, p in enumerate(self.session.primitives)
+            if p.result is not None and self.records.is_stale(p.result, self._strokes_of(p.groups))
+        }
 
     def fit(self, kind: str, second: int | None = None) -> Handle | None:
         """Fit ``kind`` to the current pen (and ``second`` for the two-curve kinds).
@@ -511,8 +547,9 @@ class Workspace(LongWork):
             self.fitting.discard(index)
             self.events.emit("fit_state_changed")
 
-        task = self.runner.submit("fit", jobs.fit, self.scene, snap, index, self.context, with_progress=True,
-                                  heavy=True)
+        task = self.runner.submit(
+            "fit", jobs.fit, self.scene, snap, index, self.context, with_progress=True, heavy=True
+        )
         task.finished.connect(lambda r: self._on_fit(kind, groups, index, existing, strokes, r))
         task.failed.connect(lambda e, tb: self._on_fit(kind, groups, index, existing, strokes, e))
         task.done.connect(done)
@@ -528,8 +565,9 @@ class Workspace(LongWork):
             self.events.emit("fit_done", index=-1, result=None)
             return
         if not result.ok:
-            self._fit_failed(kind, result.reason or "the fit failed", groups=groups,
-                             advice=(result.extra or {}).get("advice", ""))
+            self._fit_failed(
+                kind, result.reason or "the fit failed", groups=groups, advice=(result.extra or {}).get("advice", "")
+            )
             self.events.emit("fit_done", index=-1, result=result)
             return
         if existing is None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -132,7 +133,7 @@ def run_baseline(
         )
     except (ValueError, RuntimeError) as e:
         raise InputError(root, f"Poisson reconstruction failed: {e}") from None
-    mesh = out.mesh
+    mesh: Any = out.mesh  # (a trimesh.Trimesh: PoissonOutput types it object)
     if edge_factor is not None and len(mesh.faces):
         mesh = trim_long_edges(mesh, edge_factor)
     if len(mesh.faces) == 0:
@@ -181,6 +182,7 @@ def run_baseline_cli(args) -> int:
         finally:
             progress.close()
         colours = np.asarray(mesh.visual.vertex_colors)[:, :3] if mesh.visual.kind == "vertex" else None
+        assert out.tmp is not None  # (made when the output was opened)
         try:
             write_mesh_ply(out.tmp / "poisson.ply", mesh, colours)
         except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output

@@ -22,10 +22,17 @@ from sketchfit.errors import Cancelled
 # OpenMP reads its wait policy once, when its runtime loads (with pymeshlab): set before any
 # import of pymeshlab in this process, and inherited by the spawned Poisson subprocess.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-from sketchfit.progress import Progress, report
-from sketchfit.closure.defaults import (  # noqa: F401 - re-exported
-    DEFAULT_DEPTH, DEFAULT_EDGE_FACTOR, DEFAULT_ENCLOSE, DEFAULT_MAX_GAP, DEFAULT_N_SAMPLES, DEFAULT_NEAR_FACTOR,
-    DEFAULT_POINT_WEIGHT, DEFAULT_SAMPLES_PER_NODE, MAX_DEPTH, MIN_DEPTH,
+from sketchfit.closure.defaults import (
+    DEFAULT_DEPTH,
+    DEFAULT_EDGE_FACTOR,
+    DEFAULT_ENCLOSE,
+    DEFAULT_MAX_GAP,
+    DEFAULT_N_SAMPLES,
+    DEFAULT_NEAR_FACTOR,
+    DEFAULT_POINT_WEIGHT,
+    DEFAULT_SAMPLES_PER_NODE,
+    MAX_DEPTH,
+    MIN_DEPTH,
 )
 from sketchfit.closure.trim import (  # noqa: F401 - the trimming functions, also reached through here
     _edge_lengths,
@@ -39,6 +46,8 @@ from sketchfit.closure.trim import (  # noqa: F401 - the trimming functions, als
     unsupported_masks,
     winding_number,
 )
+from sketchfit.progress import Progress, report
+
 
 def _import_pymeshlab():
     # OpenMP threads that spin-wait steal the second core from everything else (and from
@@ -81,22 +90,31 @@ class ClosureResult:
         return bool(self.ok)
 
     @classmethod
-    def failure(cls, reason: str, **stats) -> "ClosureResult":
+    def failure(cls, reason: str, **stats) -> ClosureResult:
         return cls(False, None, reason, dict(stats))
 
 
 # ---------------------------------------------------------------------------------------
 # Poisson
-def _poisson_raw(points: np.ndarray, normals: np.ndarray, depth: int, point_weight: float,
-                 samples_per_node: float, threads: int):
+def _poisson_raw(
+    points: np.ndarray, normals: np.ndarray, depth: int, point_weight: float, samples_per_node: float, threads: int
+):
     """Run pymeshlab's screened Poisson on normalised data; returns (vertices, faces, density)."""
     pymeshlab = _import_pymeshlab()
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, np.float64),
-                               v_normals_matrix=np.ascontiguousarray(normals, np.float64)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.ascontiguousarray(points, np.float64),
+            v_normals_matrix=np.ascontiguousarray(normals, np.float64),
+        )
+    )
     ms.generate_surface_reconstruction_screened_poisson(
-        depth=int(depth), pointweight=float(point_weight), samplespernode=float(samples_per_node),
-        threads=int(threads), preclean=False)
+        depth=int(depth),
+        pointweight=float(point_weight),
+        samplespernode=float(samples_per_node),
+        threads=int(threads),
+        preclean=False,
+    )
     m = ms.current_mesh()
     v = np.asarray(m.vertex_matrix(), np.float64)
     f = np.asarray(m.face_matrix(), np.int64)
@@ -121,8 +139,11 @@ def _poisson_subprocess(points, normals, depth, point_weight, samples_per_node, 
 
     ctx = mp.get_context("spawn")  # fork after Qt / OpenMP threads is unsafe
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_poisson_child, daemon=True,
-                       args=(child, points, normals, depth, point_weight, samples_per_node, threads))
+    proc = ctx.Process(
+        target=_poisson_child,
+        daemon=True,
+        args=(child, points, normals, depth, point_weight, samples_per_node, threads),
+    )
     proc.start()
     child.close()
     try:
@@ -145,10 +166,17 @@ def _poisson_subprocess(points, normals, depth, point_weight, samples_per_node, 
     return payload
 
 
-def poisson_reconstruct(points: np.ndarray, normals: np.ndarray, *, depth: int = DEFAULT_DEPTH,
-                        point_weight: float = DEFAULT_POINT_WEIGHT,
-                        samples_per_node: float = DEFAULT_SAMPLES_PER_NODE, threads: int = 1,
-                        cancellable: bool = False, progress: Progress | None = None) -> PoissonOutput:
+def poisson_reconstruct(
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    depth: int = DEFAULT_DEPTH,
+    point_weight: float = DEFAULT_POINT_WEIGHT,
+    samples_per_node: float = DEFAULT_SAMPLES_PER_NODE,
+    threads: int = 1,
+    cancellable: bool = False,
+    progress: Progress | None = None,
+) -> PoissonOutput:
     """Screened Poisson surface reconstruction (Kazhdan & Hoppe 2013, MeshLab's implementation).
 
     Parameters
@@ -238,14 +266,27 @@ def sample_primitives(meshes, n_samples: int, rng: int = 0, min_per_mesh: int = 
     return np.vstack(pts), np.vstack(nrm), np.concatenate(own)
 
 
-def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float = DEFAULT_POINT_WEIGHT,
-                     samples_per_node: float = DEFAULT_SAMPLES_PER_NODE, n_samples: int = DEFAULT_N_SAMPLES,
-                     density: float | None = None, edge_factor: float | None = DEFAULT_EDGE_FACTOR,
-                     density_trim: float | None = None, cloud_points: np.ndarray | None = None,
-                     cloud_normals: np.ndarray | None = None, cloud_radius: float | None = None,
-                     near_factor: float | None = DEFAULT_NEAR_FACTOR, max_gap: float | None = DEFAULT_MAX_GAP,
-                     enclose: float | None = DEFAULT_ENCLOSE, threads: int = 1, cancellable: bool = False, seed: int = 0,
-                     progress: Progress | None = None) -> ClosureResult:
+def close_primitives(
+    meshes,
+    *,
+    depth: int = DEFAULT_DEPTH,
+    point_weight: float = DEFAULT_POINT_WEIGHT,
+    samples_per_node: float = DEFAULT_SAMPLES_PER_NODE,
+    n_samples: int = DEFAULT_N_SAMPLES,
+    density: float | None = None,
+    edge_factor: float | None = DEFAULT_EDGE_FACTOR,
+    density_trim: float | None = None,
+    cloud_points: np.ndarray | None = None,
+    cloud_normals: np.ndarray | None = None,
+    cloud_radius: float | None = None,
+    near_factor: float | None = DEFAULT_NEAR_FACTOR,
+    max_gap: float | None = DEFAULT_MAX_GAP,
+    enclose: float | None = DEFAULT_ENCLOSE,
+    threads: int = 1,
+    cancellable: bool = False,
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> ClosureResult:
     """Close the primitive meshes into one surface (screened Poisson, then long-edge trimming).
 
     Parameters
@@ -346,9 +387,16 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
     report(progress, 0.05, f"{len(pts)} samples")
     t1 = time.perf_counter()
     try:
-        out = poisson_reconstruct(pts, nrm, depth=depth, point_weight=point_weight,
-                                  samples_per_node=samples_per_node, threads=threads, cancellable=cancellable,
-                                  progress=sub(0.05, 0.85) if sub else None)
+        out = poisson_reconstruct(
+            pts,
+            nrm,
+            depth=depth,
+            point_weight=point_weight,
+            samples_per_node=samples_per_node,
+            threads=threads,
+            cancellable=cancellable,
+            progress=sub(0.05, 0.85) if sub else None,
+        )
     except Cancelled:
         raise
     except (ValueError, RuntimeError) as e:
@@ -367,10 +415,18 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
     closing = np.zeros(len(mesh.faces), bool)
     if near_factor is not None and len(mesh.faces):
         gap = (DEFAULT_MAX_GAP if max_gap is None else float(max_gap)) * diag
-        keep, closing = unsupported_masks(mesh, pts, owner, near_factor * med, gap, sample_normals=nrm,
-                                          area=total_area if enclose is not None else None,
-                                          enclose=DEFAULT_ENCLOSE if enclose is None else enclose, scale=diag,
-                                          stats=stats)
+        keep, closing = unsupported_masks(
+            mesh,
+            pts,
+            owner,
+            near_factor * med,
+            gap,
+            sample_normals=nrm,
+            area=total_area if enclose is not None else None,
+            enclose=DEFAULT_ENCLOSE if enclose is None else enclose,
+            scale=diag,
+            stats=stats,
+        )
         stats["unsupported_faces_removed"] = int((~keep).sum())
     if edge_factor is not None and len(mesh.faces):
         # The paper's rule, except on the patches that close an opening: there the large
@@ -392,9 +448,16 @@ def close_primitives(meshes, *, depth: int = DEFAULT_DEPTH, point_weight: float 
     if mesh.is_watertight and mesh.volume < 0:
         mesh.invert()
     report(progress, 1.0, f"closed mesh: {len(mesh.faces)} faces")
-    stats.update(faces=int(len(mesh.faces)), vertices=int(len(mesh.vertices)),
-                 watertight=bool(mesh.is_watertight), depth=int(depth), point_weight=float(point_weight),
-                 samples_per_node=float(samples_per_node), edge_factor=edge_factor,
-                 sample_s=round(t1 - t0, 3), poisson_s=round(t2 - t1, 3),
-                 total_s=round(time.perf_counter() - t0, 3))
+    stats.update(
+        faces=int(len(mesh.faces)),
+        vertices=int(len(mesh.vertices)),
+        watertight=bool(mesh.is_watertight),
+        depth=int(depth),
+        point_weight=float(point_weight),
+        samples_per_node=float(samples_per_node),
+        edge_factor=edge_factor,
+        sample_s=round(t1 - t0, 3),
+        poisson_s=round(t2 - t1, 3),
+        total_s=round(time.perf_counter() - t0, 3),
+    )
     return ClosureResult(True, mesh, "", stats)

@@ -565,7 +565,7 @@ def render_textured(view, atlas_: Atlas, image: np.ndarray, background=(255, 255
     try:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
     except Exception:  # pragma: no cover
-        from trimesh.ray.ray_triangle import RayMeshIntersector
+        from trimesh.ray.ray_triangle import RayMeshIntersector  # type: ignore[assignment]  # (same interface)
     W, H = int(view.camera.width), int(view.camera.height)
     jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     o, d = view.rays(np.column_stack([jj.ravel(), ii.ravel()]))
@@ -738,4 +738,6 @@ def _glb_bytes(atlas_: Atlas, normals: np.ndarray, texture: np.ndarray) -> bytes
         visual=TextureVisuals(uv=atlas_.uv, material=mat),
         process=False,
     )
-    return m.export(file_type="glb")
+    glb = m.export(file_type="glb")
+    assert isinstance(glb, bytes)  # (trimesh returns bytes for binary formats)
+    return glb

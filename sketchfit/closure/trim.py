@@ -65,11 +65,12 @@ def long_edge_mask(edges: np.ndarray, factor: float, median: float | None = None
     ``edges``: (m, 3) edge lengths per face (:func:`_edge_lengths`); ``median``: theirs, if known.
     """
     med = float(np.median(edges)) if median is None else float(median)
-    return (edges > float(factor) * med).any(axis=1)
+    return np.asarray((edges > float(factor) * med).any(axis=1))
 
 
-def winding_number(points: np.ndarray, normals: np.ndarray, weights: np.ndarray, queries: np.ndarray,
-                   chunk: int = 4_000_000) -> np.ndarray:
+def winding_number(
+    points: np.ndarray, normals: np.ndarray, weights: np.ndarray, queries: np.ndarray, chunk: int = 4_000_000
+) -> np.ndarray:
     """Generalised winding number of an oriented, area-weighted point sampling (Barill et al. 2018).
 
     ``w(q) = sum_i a_i n_i . (p_i - q) / (4 pi |p_i - q|^3)``: the solid angle the sampled
@@ -101,9 +102,9 @@ def winding_number(points: np.ndarray, normals: np.ndarray, weights: np.ndarray,
     out = np.zeros(len(q))
     step = max(1, int(chunk) // max(len(p), 1))
     for s in range(0, len(q), step):
-        d = p[None, :, :] - q[s:s + step, None, :]  # (b, s, 3)
+        d = p[None, :, :] - q[s : s + step, None, :]  # (b, s, 3)
         r3 = np.maximum(np.einsum("bsk,bsk->bs", d, d), 1e-300) ** 1.5
-        out[s:s + step] = (np.einsum("bsk,sk->bs", d, an) / r3).sum(axis=1)
+        out[s : s + step] = (np.einsum("bsk,sk->bs", d, an) / r3).sum(axis=1)
     return out / (4.0 * np.pi)
 
 
@@ -138,7 +139,9 @@ _REACH_DEPTHS = np.array([0.25, 0.5, 1.0, 1.5, 2.0])
 _SCENE_DEPTHS = np.array([0.02, 0.05, 0.1])
 
 
-def _enclosure(dipoles: tuple, centres: np.ndarray, inward: np.ndarray, depths: np.ndarray) -> float:
+def _enclosure(
+    dipoles: tuple[np.ndarray, np.ndarray, np.ndarray], centres: np.ndarray, inward: np.ndarray, depths: np.ndarray
+) -> float:
     """How much the primitives enclose the space behind a patch: the median over the patch's
     points of the largest winding number met going ``depths`` inward from them."""
     q = (centres[:, None, :] + inward[:, None, :] * depths[None, :, None]).reshape(-1, 3)
@@ -146,10 +149,22 @@ def _enclosure(dipoles: tuple, centres: np.ndarray, inward: np.ndarray, depths: 
     return float(np.median(w.max(axis=1)))
 
 
-def trim_unsupported(mesh, samples: np.ndarray, owner: np.ndarray, near: float, bridge: float, *,
-                     sample_normals: np.ndarray | None = None, area: float | None = None,
-                     enclose: float = DEFAULT_ENCLOSE, open_near: float | None = None, probe_faces: int = 24,
-                     winding_samples: int = 20_000, scale: float | None = None, stats: dict | None = None):
+def trim_unsupported(
+    mesh,
+    samples: np.ndarray,
+    owner: np.ndarray,
+    near: float,
+    bridge: float,
+    *,
+    sample_normals: np.ndarray | None = None,
+    area: float | None = None,
+    enclose: float = DEFAULT_ENCLOSE,
+    open_near: float | None = None,
+    probe_faces: int = 24,
+    winding_samples: int = 20_000,
+    scale: float | None = None,
+    stats: dict | None = None,
+):
     """Remove the faces Poisson invented away from the primitives, except where they close the primitives.
 
     A face is *supported* when its centroid lies within ``near`` of some sample, or within
@@ -200,16 +215,40 @@ def trim_unsupported(mesh, samples: np.ndarray, owner: np.ndarray, near: float, 
     stats : dict, optional
         Filled with ``regions_removed``, ``regions_kept`` and each region's enclosure.
     """
-    keep, _ = unsupported_masks(mesh, samples, owner, near, bridge, sample_normals=sample_normals, area=area,
-                                enclose=enclose, open_near=open_near, probe_faces=probe_faces,
-                                winding_samples=winding_samples, scale=scale, stats=stats)
+    keep, _ = unsupported_masks(
+        mesh,
+        samples,
+        owner,
+        near,
+        bridge,
+        sample_normals=sample_normals,
+        area=area,
+        enclose=enclose,
+        open_near=open_near,
+        probe_faces=probe_faces,
+        winding_samples=winding_samples,
+        scale=scale,
+        stats=stats,
+    )
     return _keep_faces(mesh, keep) if len(mesh.faces) else mesh
 
 
-def unsupported_masks(mesh, samples: np.ndarray, owner: np.ndarray, near: float, bridge: float, *,
-                      sample_normals: np.ndarray | None = None, area: float | None = None,
-                      enclose: float = DEFAULT_ENCLOSE, open_near: float | None = None, probe_faces: int = 24,
-                      winding_samples: int = 20_000, scale: float | None = None, stats: dict | None = None):
+def unsupported_masks(
+    mesh,
+    samples: np.ndarray,
+    owner: np.ndarray,
+    near: float,
+    bridge: float,
+    *,
+    sample_normals: np.ndarray | None = None,
+    area: float | None = None,
+    enclose: float = DEFAULT_ENCLOSE,
+    open_near: float | None = None,
+    probe_faces: int = 24,
+    winding_samples: int = 20_000,
+    scale: float | None = None,
+    stats: dict | None = None,
+):
     """The face masks of :func:`trim_unsupported`: ``(keep, closing)``, both (m,) bool.
 
     ``closing`` marks the kept faces of unsupported regions that close an opening (a
@@ -305,7 +344,9 @@ def _boundary_loops(faces: np.ndarray) -> list:
 
 def _simple_loops(loop: list) -> list:
     """Split a closed vertex loop that passes a vertex twice (a pinch) into simple loops."""
-    out, stack, where = [], [], {}
+    out: list[list] = []
+    stack: list = []
+    where: dict = {}
     for v in loop:
         if v in where:  # cut the sub-loop that closed at v
             i = where[v]
@@ -314,7 +355,7 @@ def _simple_loops(loop: list) -> list:
                 out.append(sub)
             for u in sub[1:]:
                 where.pop(u, None)
-            del stack[i + 1:]
+            del stack[i + 1 :]
         else:
             where[v] = len(stack)
             stack.append(v)
@@ -347,8 +388,15 @@ def _ring_fill(ring: np.ndarray, n_rings: int):
     return np.vstack(verts), np.vstack(faces)
 
 
-def fill_enclosed_holes(mesh, dipoles: tuple, spacing: float, *, enclose: float = DEFAULT_ENCLOSE,
-                        scale: float | None = None, stats: dict | None = None):
+def fill_enclosed_holes(
+    mesh,
+    dipoles: tuple[np.ndarray, np.ndarray, np.ndarray],
+    spacing: float,
+    *,
+    enclose: float = DEFAULT_ENCLOSE,
+    scale: float | None = None,
+    stats: dict | None = None,
+):
     """Close the openings of the trimmed surface that the primitives enclose.
 
     Used for what Poisson itself cannot close: an opening of the primitives that it
@@ -409,7 +457,7 @@ def fill_enclosed_holes(mesh, dipoles: tuple, spacing: float, *, enclose: float 
             continue
         normal /= np.linalg.norm(normal)
         if radius > spacing:
-            probe = np.vstack([c, c + 0.5 * (ring[::max(1, len(ring) // 8)] - c)])
+            probe = np.vstack([c, c + 0.5 * (ring[:: max(1, len(ring) // 8)] - c)])
             depths = np.concatenate([radius * _REACH_DEPTHS, scale * _SCENE_DEPTHS])
             score = _enclosure(dipoles, probe, np.repeat(-sign * normal[None], len(probe), 0), depths)
             scores.append(round(score, 3))
@@ -467,8 +515,12 @@ def _triangle_winding(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
     a, b, c = (tri[None, :, k, :] - q[:, None, :] for k in range(3))
     la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
     num = np.einsum("qtk,qtk->qt", a, np.cross(b, c))
-    den = (la * lb * lc + np.einsum("qtk,qtk->qt", a, b) * lc + np.einsum("qtk,qtk->qt", b, c) * la
-           + np.einsum("qtk,qtk->qt", c, a) * lb)
+    den = (
+        la * lb * lc
+        + np.einsum("qtk,qtk->qt", a, b) * lc
+        + np.einsum("qtk,qtk->qt", b, c) * la
+        + np.einsum("qtk,qtk->qt", c, a) * lb
+    )
     return 2.0 * np.arctan2(num, den).sum(axis=1) / (4.0 * np.pi)
 
 
@@ -480,5 +532,3 @@ def trim_by_density(mesh, density: np.ndarray, quantile: float):
     thr = float(np.nanquantile(d, quantile))
     low = ~(d >= thr)
     return _keep_faces(mesh, ~low[np.asarray(mesh.faces)].any(axis=1))
-
-

@@ -44,13 +44,17 @@ def fit_surface(kind: str, points: np.ndarray, normals: np.ndarray | None = None
     from sketchfit.fitting.guards import refuse
 
     if kind not in WHOLE_SURFACE_KINDS:
-        return refuse(kind, f"{kind!r} is not a whole-surface kind ({', '.join(WHOLE_SURFACE_KINDS)})",
-                      f"Pick {_one_of(WHOLE_SURFACE_KINDS)} in the kind box for one pen.")
+        return refuse(
+            kind,
+            f"{kind!r} is not a whole-surface kind ({', '.join(WHOLE_SURFACE_KINDS)})",
+            f"Pick {_one_of(WHOLE_SURFACE_KINDS)} in the kind box for one pen.",
+        )
     return KINDS[kind].fitter(np.asarray(points, dtype=np.float64), normals, **params)
 
 
-def fit_curves(kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=None, normals_b=None,
-               **params) -> FitResult:
+def fit_curves(
+    kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=None, normals_b=None, **params
+) -> FitResult:
     """Fit a surface from two groups' curves (``interpolate`` or ``extrude``).
 
     For ``extrude`` the first group is the profile and the second the path (FORMATS.md).
@@ -58,11 +62,27 @@ def fit_curves(kind: str, points_a: np.ndarray, points_b: np.ndarray, normals_a=
     from sketchfit.fitting.guards import refuse
 
     if kind not in CURVE_KINDS:
-        return refuse(kind, f"{kind!r} is not a curve kind ({', '.join(CURVE_KINDS)})",
-                      f"Pick {_one_of(CURVE_KINDS)} in the kind box for two pens.")
-    return KINDS[kind].fitter(kind, np.asarray(points_a, dtype=np.float64), np.asarray(points_b, dtype=np.float64),
-                              normals_a, normals_b, **params)
+        return refuse(
+            kind,
+            f"{kind!r} is not a curve kind ({', '.join(CURVE_KINDS)})",
+            f"Pick {_one_of(CURVE_KINDS)} in the kind box for two pens.",
+        )
+    return KINDS[kind].fitter(
+        kind,
+        np.asarray(points_a, dtype=np.float64),
+        np.asarray(points_b, dtype=np.float64),
+        normals_a,
+        normals_b,
+        **params,
+    )
 
 
-__all__ = ["FitResult", "KIND_GROUPS", "WHOLE_SURFACE_KINDS", "CURVE_KINDS", "fit_surface", "fit_curves",
-           "parameter_names"]
+__all__ = [
+    "FitResult",
+    "KIND_GROUPS",
+    "WHOLE_SURFACE_KINDS",
+    "CURVE_KINDS",
+    "fit_surface",
+    "fit_curves",
+    "parameter_names",
+]

@@ -34,15 +34,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from sketchfit.fitting.meshing import (angular_range, check_points, clean_mesh, reject_unknown,
-                                       seen_from_inside)
 from sketchfit.fitting.guards import ADVICE_CYLINDER_FLAT, ADVICE_FEW, ADVICE_LINE, refuse
+from sketchfit.fitting.meshing import angular_range, check_points, clean_mesh, reject_unknown, seen_from_inside
 from sketchfit.fitting.result import FitResult
 from sketchfit.geometry.grid import grid_faces
 from sketchfit.kinds import KINDS
 
 _KNOWN = KINDS["cylinder"].param_names("fit")
-_LOSSES = KINDS["cylinder"].param("loss").choices
+_LOSSES = next(p.choices for p in KINDS["cylinder"].params if p.name == "loss")
 _MAD = 1.4826
 
 
@@ -78,7 +77,7 @@ def taubin_circle(xy: np.ndarray) -> tuple[float, float, float] | None:
         return None
     Z0 = (Z - zm) / (2 * np.sqrt(zm))
     G = np.column_stack([Z0, X, Y])
-    _, v = np.linalg.eigh(G.T @ G)         # smallest right singular vector of G
+    _, v = np.linalg.eigh(G.T @ G)  # smallest right singular vector of G
     A = v[:, 0].copy()
     A[0] /= 2 * np.sqrt(zm)
     a, b1, b2, c = A[0], A[1], A[2], -zm * A[0]
@@ -134,7 +133,7 @@ def _axis_candidates(Q: np.ndarray, N: np.ndarray | None) -> list[np.ndarray]:
     C = Q - Q.mean(axis=0)
     _, v = np.linalg.eigh(C.T @ C)
     cands.extend(v.T[::-1])
-    out = []
+    out: list[np.ndarray] = []
     for c in cands:
         c = c / np.linalg.norm(c)
         if all(abs(c @ o) < np.cos(np.radians(3.0)) for o in out):
@@ -169,7 +168,7 @@ def _circle_rj(theta, L, jac: bool = True):
     w = L[2]
     nd = float(np.sqrt(1.0 + theta[0] * theta[0] + theta[1] * theta[1]))
     a0, a1 = theta[0] / nd, theta[1] / nd
-    t = p * a0 + q * a1 + w / nd                       # along the axis
+    t = p * a0 + q * a1 + w / nd  # along the axis
     dist = np.sqrt(np.maximum(p * p + q * q + w * w - t * t, 0.0))
     r = dist - theta[4]
     if not jac:
@@ -306,15 +305,36 @@ def _refine(fun, x0, Q, args, loss, f_scale, max_nfev=100):
         return _irls_circle(x0, Q, *args, loss, f_scale, max_nfev=max_nfev)
     from scipy.optimize import least_squares
 
-    sol = least_squares(fun, x0, jac="2-point", args=(Q, *args), loss=loss, f_scale=f_scale, method="trf",
-                        x_scale="jac", max_nfev=max_nfev)
+    sol = least_squares(
+        fun,
+        x0,
+        jac="2-point",
+        args=(Q, *args),
+        loss=loss,
+        f_scale=f_scale,
+        method="trf",
+        x_scale="jac",
+        max_nfev=max_nfev,
+    )
     return sol.x, int(sol.nfev)
 
 
-def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: bool = False,
-                 loss: str = "soft_l1", resolution: int = 64, f_scale: float | None = None,
-                 inlier_threshold: float = 3.0, max_points: int = 1000, refine_points: int = 3000,
-                 max_radius_ratio: float = 20.0, seed: int = 0, **unknown) -> FitResult:
+def fit_cylinder(
+    points,
+    normals=None,
+    *,
+    elliptic: bool = False,
+    angular_trim: bool = False,
+    loss: str = "soft_l1",
+    resolution: int = 64,
+    f_scale: float | None = None,
+    inlier_threshold: float = 3.0,
+    max_points: int = 1000,
+    refine_points: int = 3000,
+    max_radius_ratio: float = 20.0,
+    seed: int = 0,
+    **unknown,
+) -> FitResult:
     """Fit a (circular or elliptic) cylinder robustly and return its trimmed mesh.
 
     Parameters
@@ -382,13 +402,22 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
 
     reject_unknown("cylinder", unknown, _KNOWN)
     if loss not in _LOSSES:
-        raise InputError(None, f"loss must be one of {', '.join(_LOSSES)}, not {loss!r}",
-                         field="primitives[].params.loss")
-    for key, v in (("resolution", resolution), ("inlier_threshold", inlier_threshold),
-                   ("max_points", max_points), ("refine_points", refine_points),
-                   ("max_radius_ratio", max_radius_ratio)) + ((("f_scale", f_scale),) if f_scale is not None else ()):
-        if not (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-                and np.isfinite(v) and v > 0):
+        raise InputError(
+            None, f"loss must be one of {', '.join(_LOSSES)}, not {loss!r}", field="primitives[].params.loss"
+        )
+    for key, v in (
+        ("resolution", resolution),
+        ("inlier_threshold", inlier_threshold),
+        ("max_points", max_points),
+        ("refine_points", refine_points),
+        ("max_radius_ratio", max_radius_ratio),
+    ) + ((("f_scale", f_scale),) if f_scale is not None else ()):
+        if not (
+            isinstance(v, (int, float, np.integer, np.floating))
+            and not isinstance(v, bool)
+            and np.isfinite(v)
+            and v > 0
+        ):
             raise InputError(None, f"{key} must be a positive number, not {v!r}", field=f"primitives[].params.{key}")
     if int(resolution) < 8:
         raise InputError(None, f"resolution must be >= 8, not {resolution!r}", field="primitives[].params.resolution")
@@ -403,8 +432,9 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     if sv[1] <= 1e-6 * sv[0]:
         return refuse("cylinder", "cylinder: the points are collinear", ADVICE_LINE, n)
     if sv[2] <= 1e-9 * sv[0]:
-        return refuse("cylinder", "cylinder: the points are coplanar: a plane is not a cylinder",
-                      ADVICE_CYLINDER_FLAT, n)
+        return refuse(
+            "cylinder", "cylinder: the points are coplanar: a plane is not a cylinder", ADVICE_CYLINDER_FLAT, n
+        )
 
     rng = np.random.default_rng(seed)
     sub = rng.choice(n, size=max_points, replace=False) if n > max_points else np.arange(n)
@@ -426,15 +456,19 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         nfev += k
         starts.append((x, d0, u0, v0, _circle_residuals(x, Qs, d0, u0, v0)))
     if not starts:
-        return refuse("cylinder", "cylinder: no circle fits the cross-section for any axis guess "
-                      "(the points are nearly flat or collinear)", ADVICE_CYLINDER_FLAT, n)
+        return refuse(
+            "cylinder",
+            "cylinder: no circle fits the cross-section for any axis guess (the points are nearly flat or collinear)",
+            ADVICE_CYLINDER_FLAT,
+            n,
+        )
     f_common = fs_user or max(min(_robust_scale(st[4]) for st in starts), 1e-6)
     costs = [_robust_cost(st[4], f_common, loss) for st in starts]
     x, d0, u0, v0, _ = starts[int(np.argmin(costs))]
 
     # Re-score everything, refine on the inliers (the loss keeps the remaining outliers harmless).
     r_all = _circle_residuals(x, Q, d0, u0, v0)
-    probe = r_all[sub]                   # robust statistics from the subsample: medians of 1e5 values are slow
+    probe = r_all[sub]  # robust statistics from the subsample: medians of 1e5 values are slow
     noise = fs_user or max(_robust_scale(probe), 1e-9)
     inl = np.flatnonzero(np.abs(r_all - np.median(probe)) <= inlier_threshold * noise)
     if len(inl) < 10:
@@ -470,6 +504,7 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
             c = _robust_cost(_ellipse_residuals(xe, Q[few], d0, u0, v0), noise, loss)
             if best is None or c < best[0]:
                 best = (c, xe)
+        assert best is not None  # (three orientations tried)
         x, k = _refine(_ellipse_residuals, best[1], Q[sel[:3000]], (d0, u0, v0), loss, noise)
         nfev += k
         fun = _ellipse_residuals
@@ -495,10 +530,15 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     cross = Ws - np.outer(Ws @ d, d)
     span = float(np.max(np.ptp(cross @ np.column_stack(_frame(d)), axis=0)))
     if not np.isfinite(r_big) or r_big > max_radius_ratio * max(span, 1e-12):
-        return refuse("cylinder", f"cylinder: the best circle's radius ({r_big * s:.3g}) is over "
-                      f"{max_radius_ratio:g} times the cross-section's extent ({span * s:.3g}): the points are "
-                      "(nearly) coplanar, and a plane is not a cylinder", ADVICE_CYLINDER_FLAT, n,
-                      "params.max_radius_ratio")
+        return refuse(
+            "cylinder",
+            f"cylinder: the best circle's radius ({r_big * s:.3g}) is over "
+            f"{max_radius_ratio:g} times the cross-section's extent ({span * s:.3g}): the points are "
+            "(nearly) coplanar, and a plane is not a cylinder",
+            ADVICE_CYLINDER_FLAT,
+            n,
+            "params.max_radius_ratio",
+        )
 
     # World frame; canonical axis sign; point at the middle of the inliers.
     if d[int(np.argmax(np.abs(d)))] < 0:
@@ -515,7 +555,7 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     ang_range = None
     if angular_trim:
         Wa = Q[inliers] - c
-        ang = np.arctan2(Wa @ fv, Wa @ fu)          # the component along d does not change the angle
+        ang = np.arctan2(Wa @ fv, Wa @ fu)  # the component along d does not change the angle
         ang_range = angular_range(ang, min_gap=max(2 * 2 * np.pi / resolution, np.radians(10.0)))
 
     inward = False
@@ -527,8 +567,16 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
         if elliptic:
             outward = np.outer((Wi @ e1) / radii[0] ** 2, e1) + np.outer((Wi @ e2) / radii[1] ** 2, e2)
         inward = seen_from_inside(N[idx], outward)
-    mesh = cylinder_mesh(point, d, (s * radii) if elliptic else s * r_big, extent, resolution,
-                         frame=(fu, fv), angle_range=ang_range, inward=inward)
+    mesh = cylinder_mesh(
+        point,
+        d,
+        (s * radii) if elliptic else s * r_big,
+        extent,
+        resolution,
+        frame=(fu, fv),
+        angle_range=ang_range,
+        inward=inward,
+    )
     if mesh is None:
         return refuse("cylinder", "cylinder: the mesh is empty", ADVICE_FEW, n)
     params = {"point": point, "axis": d, "extent": extent}
@@ -537,17 +585,30 @@ def fit_cylinder(points, normals=None, *, elliptic: bool = False, angular_trim: 
     else:
         params["radius"] = s * r_big
     r_world = s * r_all
-    return FitResult(kind="cylinder", ok=True, params=params, n_points=n,
-                     rms=float(np.sqrt(np.mean(r_world[inliers] ** 2))) if inliers.any() else float(np.sqrt(np.mean(r_world ** 2))),
-                     mesh=mesh,
-                     extra={"inliers": inliers, "distances": r_world, "noise": s * noise,
-                            "n_inliers": int(np.count_nonzero(inliers)), "iterations": nfev,
-                            "candidates": len(starts), "angular_range": ang_range,
-                            "frame": np.vstack([fu, fv]), "seen_from_inside": inward})
+    return FitResult(
+        kind="cylinder",
+        ok=True,
+        params=params,
+        n_points=n,
+        rms=float(np.sqrt(np.mean(r_world[inliers] ** 2))) if inliers.any() else float(np.sqrt(np.mean(r_world**2))),
+        mesh=mesh,
+        extra={
+            "inliers": inliers,
+            "distances": r_world,
+            "noise": s * noise,
+            "n_inliers": int(np.count_nonzero(inliers)),
+            "iterations": nfev,
+            "candidates": len(starts),
+            "angular_range": ang_range,
+            "frame": np.vstack([fu, fv]),
+            "seen_from_inside": inward,
+        },
+    )
 
 
-def cylinder_mesh(point, axis, radius, extent, resolution: int = 64, frame=None, angle_range=None,
-                  inward: bool = False):
+def cylinder_mesh(
+    point, axis, radius, extent, resolution: int = 64, frame=None, angle_range=None, inward: bool = False
+):
     """Open tube mesh of a circular or elliptic cylinder.
 
     Parameters
@@ -590,7 +651,7 @@ def cylinder_mesh(point, axis, radius, extent, resolution: int = 64, frame=None,
     n_rows = int(np.clip(np.ceil(resolution * (t1 - t0) / circumference) + 1, 2, 4 * resolution))
     t = np.linspace(t0, t1, n_rows)
     cu, cv = radii[0] * np.cos(phi), radii[1] * np.sin(phi)
-    ring = np.outer(cu, u) + np.outer(cv, v)                                   # (n_cols, 3)
+    ring = np.outer(cu, u) + np.outer(cv, v)  # (n_cols, 3)
     vertices = (point + t[:, None, None] * axis + ring[None]).reshape(-1, 3)
     ring_n = np.outer(np.cos(phi) / radii[0], u) + np.outer(np.sin(phi) / radii[1], v)
     normals = np.broadcast_to(ring_n[None], (n_rows, n_cols, 3)).reshape(-1, 3)
@@ -636,7 +697,7 @@ def distance(params: dict, points: np.ndarray):
         y = np.column_stack([D @ ax[0], D @ ax[1]])
         rr = np.asarray(params["radii"], float)
         d = ellipsoid_distance(y, rr)
-        g = y / rr ** 2
+        g = y / rr**2
         nrm = g[:, :1] * ax[0] + g[:, 1:] * ax[1]
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
     return d, nrm, np.column_stack([t, np.zeros(len(P)), np.zeros(len(P))])

@@ -18,10 +18,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from sketchfit.fitting.meshing import (check_points, clean_mesh, reject_unknown, seen_from_inside,
-                                       slice_by_slab, sphere_cap_grid)
-from sketchfit.fitting.guards import (ADVICE_FEW, ADVICE_FLAT, ADVICE_LINE, ADVICE_MORE_STROKES, SESSION_HINT,
-                                      refuse)
+from sketchfit.fitting.guards import ADVICE_FEW, ADVICE_FLAT, ADVICE_LINE, ADVICE_MORE_STROKES, SESSION_HINT, refuse
+from sketchfit.fitting.meshing import (
+    check_points,
+    clean_mesh,
+    reject_unknown,
+    seen_from_inside,
+    slice_by_slab,
+    sphere_cap_grid,
+)
 from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
 from sketchfit.fitting.result import FitResult
 from sketchfit.kinds import KINDS
@@ -29,8 +34,7 @@ from sketchfit.kinds import KINDS
 _KNOWN = KINDS["ellipsoid"].param_names("fit")
 
 
-def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 80
-                            ) -> tuple[np.ndarray, np.ndarray]:
+def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -> tuple[np.ndarray, np.ndarray]:
     """Closest point on an axis-aligned ellipse/ellipsoid, and the signed distance to it.
 
     The closest point ``x_i = r_i^2 y_i / (t + r_i^2)`` is found by bisection
@@ -64,7 +68,7 @@ def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 
     lo = np.max(-r2 + r * ya, axis=1)
     hi = np.maximum(np.linalg.norm(ya, axis=1) * r.max(), lo)
     tiny = 1e-300
-    ry = [r[i] * ya[:, i] for i in range(len(r))]      # per-axis 1-D arrays: much faster than 2-D reductions
+    ry = [r[i] * ya[:, i] for i in range(len(r))]  # per-axis 1-D arrays: much faster than 2-D reductions
     for _ in range(iterations):
         t = 0.5 * (lo + hi)
         F = -1.0
@@ -136,14 +140,23 @@ def _rotation(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
     if th < 1e-8:
         return np.eye(3) + W, np.eye(3) + 0.5 * W
-    a, b = np.sin(th) / th, (1 - np.cos(th)) / th ** 2
+    a, b = np.sin(th) / th, (1 - np.cos(th)) / th**2
     R = np.eye(3) + a * W + b * (W @ W)
-    J = np.eye(3) + b * W + ((th - np.sin(th)) / th ** 3) * (W @ W)
+    J = np.eye(3) + b * W + ((th - np.sin(th)) / th**3) * (W @ W)
     return R, J
 
 
-def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MAX_POINTS,
-                     prior_width: float = REFINE_PRIOR_WIDTH, rng=0, max_nfev: int = 60):
+def refine_ellipsoid(
+    points,
+    center,
+    axes,
+    radii,
+    *,
+    max_points: int = REFINE_MAX_POINTS,
+    prior_width: float = REFINE_PRIOR_WIDTH,
+    rng=0,
+    max_nfev: int = 60,
+):
     """Refine an ellipsoid by minimising robust true orthogonal distances.
 
     The MAP quadric minimises an *algebraic* residual plus a sphere prior; both
@@ -222,7 +235,7 @@ def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MA
     m = P.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1)))) or 1.0
     Z = (P - m) / s
-    M0 = np.asarray(axes, dtype=float).T                 # columns: axes (world from local)
+    M0 = np.asarray(axes, dtype=float).T  # columns: axes (world from local)
     l0 = np.log(np.asarray(radii, dtype=float) / s)
     x0 = np.concatenate([(np.asarray(center, dtype=float) - m) / s, np.zeros(3), l0])
     w_prior = 0.0 if not np.isfinite(prior_width) else 1.0 / float(prior_width)
@@ -240,7 +253,7 @@ def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MA
         return geometry(theta)[4]
 
     def run(x_start, f_scale):
-        k = f_scale * w_prior          # the prior's residuals, in the units of a distance
+        k = f_scale * w_prior  # the prior's residuals, in the units of a distance
 
         def fun(theta):
             ell = theta[6:9]
@@ -262,13 +275,22 @@ def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MA
             # soft-L1 on the distances, plain squares on the prior's three residuals
             rho = np.empty((3, len(z)))
             t = 1.0 + z[:n]
-            rho[0, :n], rho[1, :n], rho[2, :n] = 2.0 * (np.sqrt(t) - 1.0), t ** -0.5, -0.5 * t ** -1.5
+            rho[0, :n], rho[1, :n], rho[2, :n] = 2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5
             rho[0, n:], rho[1, n:], rho[2, n:] = z[n:], 1.0, 0.0
             return rho
 
-        return least_squares(fun, x_start, jac=jac, loss=loss, f_scale=f_scale, method="trf",
-                             x_scale="jac", max_nfev=max_nfev,
-                             ftol=1e-6, xtol=1e-6)
+        return least_squares(
+            fun,
+            x_start,
+            jac=jac,
+            loss=loss,
+            f_scale=f_scale,
+            method="trf",
+            x_scale="jac",
+            max_nfev=max_nfev,
+            ftol=1e-6,
+            xtol=1e-6,
+        )
 
     def mad_scale(d):
         return max(1.4826 * float(np.median(np.abs(d - np.median(d)))), 1e-6)
@@ -294,20 +316,27 @@ def refine_ellipsoid(points, center, axes, radii, *, max_points: int = REFINE_MA
     # Divergence: a radius or a centre far beyond anything the data (in unit RMS radius) support.
     r_start = np.exp(l0)
     if r.max() > 1e3 or r.max() > 50.0 * r_start.max() or np.linalg.norm(c) > 1e3 or r.min() < 1e-6:
-        return (f"the geometric refinement diverged (radii {np.array2string(r * s, precision=3)} from "
-                f"{np.array2string(r_start * s, precision=3)})")
+        return (
+            f"the geometric refinement diverged (radii {np.array2string(r * s, precision=3)} from "
+            f"{np.array2string(r_start * s, precision=3)})"
+        )
     order = np.argsort(-r)
     axes_out = M.T[order]
     if np.linalg.det(axes_out) < 0:
         axes_out[2] = -axes_out[2]
-    info = {"f_scale": f_scale * s, "n_used": n, "nfev": int(nfev), "status": int(status),
-            "rms_start": float(np.sqrt(np.mean(d_start ** 2))) * s, "rms": float(np.sqrt(np.mean(d ** 2))) * s,
-            "prior_width": float(prior_width)}
+    info = {
+        "f_scale": f_scale * s,
+        "n_used": n,
+        "nfev": int(nfev),
+        "status": int(status),
+        "rms_start": float(np.sqrt(np.mean(d_start**2))) * s,
+        "rms": float(np.sqrt(np.mean(d**2))) * s,
+        "prior_width": float(prior_width),
+    }
     return m + s * c, axes_out, r[order] * s, info
 
 
-def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim: bool = True,
-                   inward: bool = False):
+def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim: bool = True, inward: bool = False):
     """Mesh of an ellipsoid, optionally trimmed to the points' extents along its axes.
 
     Parameters
@@ -335,7 +364,7 @@ def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim:
     center, axes, radii = (np.asarray(v, dtype=float) for v in (center, axes, radii))
     pole, theta_max, box = np.array([0.0, 0.0, 1.0]), np.pi, None
     if points is not None and trim:
-        local = (np.asarray(points, dtype=float) - center) @ axes.T      # principal frame
+        local = (np.asarray(points, dtype=float) - center) @ axes.T  # principal frame
         box = np.column_stack([local.min(axis=0), local.max(axis=0)])
         w = local / radii
         w /= np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
@@ -350,7 +379,7 @@ def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim:
     e1 = np.cross(helper, pole)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(pole, e1)
-    s = s @ np.vstack([e1, e2, pole])                                    # unit sphere, principal frame
+    s = s @ np.vstack([e1, e2, pole])  # unit sphere, principal frame
     local = s * radii
     vertices = center + local @ axes
     if box is not None:
@@ -359,14 +388,23 @@ def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim:
             if len(faces) == 0:
                 return None, box
     # Analytic normals: the gradient of (z - mu)^T A (z - mu), A = axes^T diag(1/r^2) axes.
-    normals = (((vertices - center) @ axes.T) / radii ** 2) @ axes
+    normals = (((vertices - center) @ axes.T) / radii**2) @ axes
     if inward:
         normals = -normals
     return clean_mesh(vertices, faces, normals), box
 
 
-def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, resolution: int = 48,
-                  trim: bool = True, refine: bool = True, **unknown) -> FitResult:
+def fit_ellipsoid(
+    points,
+    normals=None,
+    *,
+    sigma=None,
+    prior_precision=None,
+    resolution: int = 48,
+    trim: bool = True,
+    refine: bool = True,
+    **unknown,
+) -> FitResult:
     """Fit an ellipsoid with the paper's MAP quadric, refine it geometrically, return its trimmed mesh.
 
     The MAP quadric (the paper) is the start; :func:`refine_ellipsoid` then
@@ -430,8 +468,9 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
     if sv[1] <= 1e-9 * sv[0]:
         return refuse("ellipsoid", "ellipsoid: the points are collinear", ADVICE_LINE, n)
     if sv[2] <= 1e-9 * sv[0]:
-        return refuse("ellipsoid", "ellipsoid: the points are coplanar: an ellipsoid needs points off a plane",
-                      ADVICE_FLAT, n)
+        return refuse(
+            "ellipsoid", "ellipsoid: the points are coplanar: an ellipsoid needs points off a plane", ADVICE_FLAT, n
+        )
     try:
         q = fit_quadric_map(P, sigma=float(sigma), prior_precision=prior_precision)
     except ValueError as err:
@@ -440,32 +479,60 @@ def fit_ellipsoid(points, normals=None, *, sigma=None, prior_precision=None, res
         raise InputError(None, str(err), field="primitives[].params.prior_precision") from None
     ell = q.ellipsoid()
     if isinstance(ell, str):
-        return refuse("ellipsoid", f"ellipsoid: {ell}", "Draw more strokes around the object and mark it on "
-                      "another photo, or try the cylinder or plane kind.", n, SESSION_HINT["ellipsoid"])
+        return refuse(
+            "ellipsoid",
+            f"ellipsoid: {ell}",
+            "Draw more strokes around the object and mark it on another photo, or try the cylinder or plane kind.",
+            n,
+            SESSION_HINT["ellipsoid"],
+        )
     center, axes, radii = ell
     extent = float(np.linalg.norm(np.ptp(P, axis=0)))
     if radii.max() > 1e6 * extent:
-        return refuse("ellipsoid", f"ellipsoid: radius {radii.max():.3g} is over 1e6 times the data's size "
-                      f"{extent:.3g}: the points are (nearly) flat", ADVICE_FLAT, n)
+        return refuse(
+            "ellipsoid",
+            f"ellipsoid: radius {radii.max():.3g} is over 1e6 times the data's size "
+            f"{extent:.3g}: the points are (nearly) flat",
+            ADVICE_FLAT,
+            n,
+        )
     map_fit = {"center": center, "axes": axes, "radii": radii}
     info = None
     if refine:
         out = refine_ellipsoid(P, center, axes, radii)
         if isinstance(out, str):
-            return refuse("ellipsoid", f"ellipsoid: {out}", ADVICE_MORE_STROKES["ellipsoid"], n,
-                          "params.refine = false for the paper's MAP ellipsoid, or a smaller params.sigma")
+            return refuse(
+                "ellipsoid",
+                f"ellipsoid: {out}",
+                ADVICE_MORE_STROKES["ellipsoid"],
+                n,
+                "params.refine = false for the paper's MAP ellipsoid, or a smaller params.sigma",
+            )
         center, axes, radii, info = out
     d = ellipsoid_distance((P - center) @ axes.T, radii)
-    outward = (((P - center) @ axes.T) / radii ** 2) @ axes
+    outward = (((P - center) @ axes.T) / radii**2) @ axes
     inward = seen_from_inside(N, outward)
     mesh, box = ellipsoid_mesh(center, axes, radii, P, resolution=resolution, trim=trim, inward=inward)
     if mesh is None:
         return refuse("ellipsoid", "ellipsoid: the trimmed mesh is empty", ADVICE_FEW, n)
-    return FitResult(kind="ellipsoid", ok=True,
-                     params={"center": center, "axes": axes, "radii": radii},
-                     n_points=n, rms=float(np.sqrt(np.mean(d ** 2))), mesh=mesh,
-                     extra={"quadric": q, "map": map_fit, "refine": info, "sigma": float(sigma), "resolution": int(resolution),
-                            "distances": d, "trim_box": box, "seen_from_inside": inward})
+    return FitResult(
+        kind="ellipsoid",
+        ok=True,
+        params={"center": center, "axes": axes, "radii": radii},
+        n_points=n,
+        rms=float(np.sqrt(np.mean(d**2))),
+        mesh=mesh,
+        extra={
+            "quadric": q,
+            "map": map_fit,
+            "refine": info,
+            "sigma": float(sigma),
+            "resolution": int(resolution),
+            "distances": d,
+            "trim_box": box,
+            "seen_from_inside": inward,
+        },
+    )
 
 
 def _check_params(**values) -> None:
@@ -476,12 +543,20 @@ def _check_params(**values) -> None:
             if not isinstance(v, (bool, np.bool_)):
                 raise InputError(None, f"refine must be true or false, not {v!r}", field="primitives[].params.refine")
             continue
-        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v) and v > 0
+        ok = (
+            isinstance(v, (int, float, np.integer, np.floating))
+            and not isinstance(v, bool)
+            and np.isfinite(v)
+            and v > 0
+        )
         if key == "resolution":
             ok = ok and int(v) == v and v >= 8
         if not ok:
-            raise InputError(None, f"{key} must be a positive number{' (integer >= 8)' if key == 'resolution' else ''}, "
-                             f"not {v!r}", field=f"primitives[].params.{key}")
+            raise InputError(
+                None,
+                f"{key} must be a positive number{' (integer >= 8)' if key == 'resolution' else ''}, not {v!r}",
+                field=f"primitives[].params.{key}",
+            )
 
 
 def distance(params: dict, points: np.ndarray):
@@ -509,6 +584,6 @@ def distance(params: dict, points: np.ndarray):
     c, ax, rr = (np.asarray(params[k], float) for k in ("center", "axes", "radii"))
     y = (P - c) @ ax.T
     d = ellipsoid_distance(y, rr)
-    nrm = (y / rr ** 2) @ ax
+    nrm = (y / rr**2) @ ax
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
     return d, nrm, y

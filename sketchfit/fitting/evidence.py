@@ -38,8 +38,9 @@ from __future__ import annotations
 import numpy as np
 
 #: Faces are tested at a few points each (vertices, edge midpoints, centroid) for support.
-_SUPPORT_BARY = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5],
-                          [1 / 3, 1 / 3, 1 / 3]])
+_SUPPORT_BARY = np.array(
+    [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [1 / 3, 1 / 3, 1 / 3]]
+)
 
 
 def face_support(mesh, points, tol: float) -> np.ndarray:
@@ -77,8 +78,17 @@ def face_support(mesh, points, tol: float) -> np.ndarray:
 GRAZING_DEG = 70.0
 
 
-def classify_faces(mesh, views, cloud_points, *, tol: float, support_points=None, depth_buffers=None,
-                   grazing_deg: float = GRAZING_DEG, occluder_mask=None):
+def classify_faces(
+    mesh,
+    views,
+    cloud_points,
+    *,
+    tol: float,
+    support_points=None,
+    depth_buffers=None,
+    grazing_deg: float = GRAZING_DEG,
+    occluder_mask=None,
+):
     """Evidence of each face: see the module docstring.
 
     Parameters
@@ -139,10 +149,10 @@ def classify_faces(mesh, views, cloud_points, *, tol: float, support_points=None
                 d, _ = cKDTree(sup_pts).query(cloud, k=1, distance_upper_bound=1e-9 * (1 + np.abs(cloud).max()))
                 occluder_mask = ~np.isfinite(d)
         occluders = cloud[np.asarray(occluder_mask, dtype=bool)]
-    facing = np.zeros(k, dtype=bool)      # some view faces it (not grazing), in its image
-    seen_free = np.zeros(k, dtype=bool)   # ... and is not occluded there
-    in_some = np.zeros(k, dtype=bool)     # in some view's image (any orientation)
-    free_some = np.zeros(k, dtype=bool)   # ... and not occluded there
+    facing = np.zeros(k, dtype=bool)  # some view faces it (not grazing), in its image
+    seen_free = np.zeros(k, dtype=bool)  # ... and is not occluded there
+    in_some = np.zeros(k, dtype=bool)  # in some view's image (any orientation)
+    free_some = np.zeros(k, dtype=bool)  # ... and not occluded there
     spacing = None
     todo = np.flatnonzero(~support)
     cos_min = float(np.cos(np.radians(grazing_deg)))
@@ -173,8 +183,14 @@ def classify_faces(mesh, views, cloud_points, *, tol: float, support_points=None
     occluded = un & facing & ~seen_free
     buried = un & ~facing & in_some & ~free_some
     unseen = un & ~facing & ~buried
-    return {"supported": support, "seen_empty": seen_empty, "occluded": occluded, "buried": buried,
-            "unseen": unseen, "facing": facing}
+    return {
+        "supported": support,
+        "seen_empty": seen_empty,
+        "occluded": occluded,
+        "buried": buried,
+        "unseen": unseen,
+        "facing": facing,
+    }
 
 
 def _components_with(mesh, keep: np.ndarray, seeds: np.ndarray) -> np.ndarray:
@@ -192,9 +208,19 @@ def _components_with(mesh, keep: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     return keep & np.isin(label, good)
 
 
-def trim_by_evidence(mesh, views, cloud_points, *, tol: float, depth_buffers=None, keep_backfacing: bool = True,
-                     keep_occluded: bool = False, support_points=None, grazing_deg: float = GRAZING_DEG,
-                     return_classes: bool = False):
+def trim_by_evidence(
+    mesh,
+    views,
+    cloud_points,
+    *,
+    tol: float,
+    depth_buffers=None,
+    keep_backfacing: bool = True,
+    keep_occluded: bool = False,
+    support_points=None,
+    grazing_deg: float = GRAZING_DEG,
+    return_classes: bool = False,
+):
     """Trim an untrimmed primitive mesh to what the data support plus what no camera could see.
 
     Parameters
@@ -241,8 +267,15 @@ def trim_by_evidence(mesh, views, cloud_points, *, tol: float, depth_buffers=Non
 
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive number, not {tol!r}")
-    classes = classify_faces(mesh, views, cloud_points, tol=tol, support_points=support_points,
-                             depth_buffers=depth_buffers, grazing_deg=grazing_deg)
+    classes = classify_faces(
+        mesh,
+        views,
+        cloud_points,
+        tol=tol,
+        support_points=support_points,
+        depth_buffers=depth_buffers,
+        grazing_deg=grazing_deg,
+    )
     keep = classes["supported"].copy()
     if keep_backfacing:
         keep |= classes["unseen"]
@@ -257,8 +290,9 @@ def trim_by_evidence(mesh, views, cloud_points, *, tol: float, depth_buffers=Non
         remap = np.full(len(mesh.vertices), -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
         vn = np.asarray(mesh.vertex_normals)[used]
-        out = trimesh.Trimesh(vertices=np.asarray(mesh.vertices)[used], faces=remap[faces], vertex_normals=vn,
-                              process=False)
+        out = trimesh.Trimesh(
+            vertices=np.asarray(mesh.vertices)[used], faces=remap[faces], vertex_normals=vn, process=False
+        )
     return (out, classes) if return_classes else out
 
 
@@ -308,13 +342,21 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
         tol = max(3.0 * noise, 2.0 * cloud_spacing(P))
     res = int(result.extra.get("resolution", 48))
     res = int(np.clip(np.ceil(2 * np.pi * radii.max() / tol), res, 192))
-    mesh, _ = ellipsoid_mesh(center, axes, radii, resolution=res, trim=False,
-                             inward=bool(result.extra.get("seen_from_inside", False)))
-    trimmed, cls = trim_by_evidence(mesh, scene.views, scene.points, tol=tol,
-                                    keep_occluded=keep_occluded, support_points=P, return_classes=True)
-    record = {"tol": float(tol), "faces": int(len(mesh.faces)), "resolution": res,
-              **{k: int(np.count_nonzero(cls[k])) for k in ("supported", "seen_empty", "occluded", "buried", "unseen",
-                                                         "kept")}}
+    mesh, _ = ellipsoid_mesh(
+        center, axes, radii, resolution=res, trim=False, inward=bool(result.extra.get("seen_from_inside", False))
+    )
+    trimmed, cls = trim_by_evidence(
+        mesh, scene.views, scene.points, tol=tol, keep_occluded=keep_occluded, support_points=P, return_classes=True
+    )
+    record: dict = {
+        "tol": float(tol),
+        "faces": int(len(mesh.faces)),
+        "resolution": res,
+        **{
+            k: int(np.count_nonzero(cls[k]))
+            for k in ("supported", "seen_empty", "occluded", "buried", "unseen", "kept")
+        },
+    }
     if trimmed is None:
         record["reason"] = "no face is supported by the points: kept the paper's trim"
     else:

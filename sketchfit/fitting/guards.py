@@ -129,9 +129,15 @@ def plausibility(result: FitResult, points: np.ndarray, scene_diagonal: float | 
     def ratio(a, b):
         return float(a / b) if b and np.isfinite(a) and np.isfinite(b) and b > 0 else float("nan")
 
-    out = {"points_extent": ext, "size": size, "mesh_size": mesh_size,
-           "size_vs_points": ratio(size, ext), "mesh_vs_points": ratio(mesh_size, ext),
-           "size_vs_scene": ratio(size, scene_diagonal), "mesh_vs_scene": ratio(mesh_size, scene_diagonal)}
+    out = {
+        "points_extent": ext,
+        "size": size,
+        "mesh_size": mesh_size,
+        "size_vs_points": ratio(size, ext),
+        "mesh_vs_points": ratio(mesh_size, ext),
+        "size_vs_scene": ratio(size, scene_diagonal),
+        "mesh_vs_scene": ratio(mesh_size, scene_diagonal),
+    }
     d = result.extra.get("distances")
     noise = _robust_scale(d) if d is not None and len(d) else float("nan")
     out["noise"] = noise
@@ -165,13 +171,11 @@ MAX_PLANE_SCATTER = 0.1
 
 #: What to do in the window, by kind, when the points do not determine the fitted surface.
 ADVICE_MORE_STROKES = {
-    "ellipsoid": "Draw more strokes around the object, mark it on another photo, or try the cylinder or plane "
-                 "kind.",
+    "ellipsoid": "Draw more strokes around the object, mark it on another photo, or try the cylinder or plane kind.",
     "cylinder": "Draw strokes around more of the cylinder, mark it on another photo, or try the plane kind.",
     "plane": "Draw the strokes over the flat surface only, and mark it on another photo.",
     "interpolate": "Trace each edge again along its whole length on two or three photos, one pen per edge.",
-    "extrude": "Trace the profile and the path again along their whole length on two or three photos, "
-               "one pen each.",
+    "extrude": "Trace the profile and the path again along their whole length on two or three photos, one pen each.",
 }
 ADVICE_FLAT = "Try the plane kind, or draw more strokes around the object and mark it on another photo."
 ADVICE_FEW = "Draw more strokes over the surface, on two or three photos."
@@ -194,8 +198,7 @@ def with_advice(diagnosis: str, advice: str, session_hint: str | None = None) ->
     return f"{diagnosis}: {text}" + (f" (session file: {session_hint})" if session_hint else "")
 
 
-def refuse(kind: str, diagnosis: str, advice: str, n_points: int = 0, session_hint: str | None = None
-           ) -> FitResult:
+def refuse(kind: str, diagnosis: str, advice: str, n_points: int = 0, session_hint: str | None = None) -> FitResult:
     """A falsy FitResult whose reason is :func:`with_advice` and whose ``extra["advice"]`` is ``advice``."""
     r = FitResult.failure(kind, with_advice(diagnosis, advice, session_hint), n_points)
     r.extra["advice"] = advice
@@ -221,20 +224,31 @@ def _verdict(result: FitResult, m: dict, scene_diagonal) -> tuple[str, str] | No
         return np.isfinite(m.get(key, np.nan)) and m[key] > limit
 
     if over("size_vs_points", MAX_SIZE_VS_POINTS):
-        return (f"{kind}: {_describe(result)}: {m['size']:.3g} across, {m['size_vs_points']:.1f} times its "
-                f"points' {ext:.3g} (at most {MAX_SIZE_VS_POINTS:g}): the points are a small patch of it and do "
-                f"not determine it", more)
+        return (
+            f"{kind}: {_describe(result)}: {m['size']:.3g} across, {m['size_vs_points']:.1f} times its "
+            f"points' {ext:.3g} (at most {MAX_SIZE_VS_POINTS:g}): the points are a small patch of it and do "
+            f"not determine it",
+            more,
+        )
     big = max((m[k] for k in ("size_vs_scene", "mesh_vs_scene") if np.isfinite(m.get(k, np.nan))), default=np.nan)
     if np.isfinite(big) and big > MAX_SIZE_VS_SCENE:
-        return (f"{kind}: {_describe(result)}: {big:.1f} times the whole scene's {float(scene_diagonal):.3g} "
-                f"(at most {MAX_SIZE_VS_SCENE:g})", more)
+        return (
+            f"{kind}: {_describe(result)}: {big:.1f} times the whole scene's {float(scene_diagonal):.3g} "
+            f"(at most {MAX_SIZE_VS_SCENE:g})",
+            more,
+        )
     if kind == "ellipsoid" and np.isfinite(m.get("thickness", np.nan)) and m["thickness"] < MIN_ELLIPSOID_THICKNESS:
-        return (f"ellipsoid: {_describe(result)}: a flat disc, its smallest radius only {m['thickness']:.1f} "
-                f"times the points' scatter (at least {MIN_ELLIPSOID_THICKNESS:g}): the points are flat",
-                ADVICE_FLAT)
+        return (
+            f"ellipsoid: {_describe(result)}: a flat disc, its smallest radius only {m['thickness']:.1f} "
+            f"times the points' scatter (at least {MIN_ELLIPSOID_THICKNESS:g}): the points are flat",
+            ADVICE_FLAT,
+        )
     if kind == "plane" and over("scatter", MAX_PLANE_SCATTER):
-        return (f"plane: the points scatter {m['noise']:.3g} off it, {100 * m['scatter']:.0f} % of its "
-                f"size {m['size']:.3g} (at most {100 * MAX_PLANE_SCATTER:g} %): they are not flat", ADVICE_NOT_FLAT)
+        return (
+            f"plane: the points scatter {m['noise']:.3g} off it, {100 * m['scatter']:.0f} % of its "
+            f"size {m['size']:.3g} (at most {100 * MAX_PLANE_SCATTER:g} %): they are not flat",
+            ADVICE_NOT_FLAT,
+        )
     return None
 
 

@@ -47,7 +47,7 @@ def sphere_cap_grid(resolution: int, theta_max: float = np.pi) -> tuple[np.ndarr
     n_lat = max(int(np.ceil(0.5 * n_lon * theta_max / np.pi)), 4)
     theta = np.linspace(0.0, theta_max, n_lat + 1)[1:]
     if full:
-        theta = theta[:-1]                       # the south pole is a single vertex
+        theta = theta[:-1]  # the south pole is a single vertex
     phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
     ring = np.stack([st * np.cos(phi), st * np.sin(phi), np.broadcast_to(ct, (len(theta), n_lon))], axis=-1)
@@ -204,8 +204,7 @@ def angular_range(angles: np.ndarray, min_gap: float) -> tuple[float, float] | N
     return float(start), float(stop)
 
 
-def outline_polygon(uv: np.ndarray, outline: str = "concave", max_edge: float | None = None,
-                    fill_holes: bool = True):
+def outline_polygon(uv: np.ndarray, outline: str = "concave", max_edge: float | None = None, fill_holes: bool = True):
     """The outline of 2D points as a shapely (Multi)Polygon.
 
     Parameters
@@ -303,13 +302,16 @@ def triangulate_polygon(polygon, spacing: float) -> tuple[np.ndarray, np.ndarray
     cent = uv[faces].mean(axis=1)
     faces = faces[shapely.contains_xy(polygon, cent[:, 0], cent[:, 1])]
     t = uv[faces]
-    cross = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
+    cross = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (
+        t[:, 2, 0] - t[:, 0, 0]
+    )
     faces = faces.copy()
     faces[cross < 0] = faces[cross < 0][:, ::-1]
     return uv, faces.astype(np.int64)
 
 
 # -- input checks shared by the three whole-surface fits ---------------------------------
+
 
 def reject_unknown(kind: str, unknown: dict, known: tuple[str, ...]) -> None:
     """Raise :class:`sketchfit.errors.InputError` for unknown session ``params`` keys.
@@ -327,8 +329,11 @@ def reject_unknown(kind: str, unknown: dict, known: tuple[str, ...]) -> None:
         from sketchfit.errors import InputError
 
         key = sorted(unknown)[0]
-        raise InputError(None, f"unknown parameter {key!r} for a {kind} (known: {', '.join(known)})",
-                         field=f"primitives[].params.{key}")
+        raise InputError(
+            None,
+            f"unknown parameter {key!r} for a {kind} (known: {', '.join(known)})",
+            field=f"primitives[].params.{key}",
+        )
 
 
 def check_points(kind: str, points, normals=None, min_points: int = 10):

@@ -32,9 +32,19 @@ def _weighted_plane(Q, w):
     return c, v[:, 0]
 
 
-def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | None = None,
-              alpha_factor: float = 6.0, resolution: int = 32, inlier_threshold: float = 3.0,
-              max_outline_points: int = 20000, seed: int = 0, **unknown) -> FitResult:
+def fit_plane(
+    points,
+    normals=None,
+    *,
+    outline: str = "concave",
+    alpha: float | None = None,
+    alpha_factor: float = 6.0,
+    resolution: int = 32,
+    inlier_threshold: float = 3.0,
+    max_outline_points: int = 20000,
+    seed: int = 0,
+    **unknown,
+) -> FitResult:
     """Fit a plane robustly and mesh the region its inliers cover.
 
     Parameters
@@ -89,14 +99,24 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
 
     reject_unknown("plane", unknown, _KNOWN)
     if outline not in ("concave", "convex"):
-        raise InputError(None, f"outline must be 'concave' or 'convex', not {outline!r}",
-                         field="primitives[].params.outline")
-    for key, v in (("alpha_factor", alpha_factor), ("resolution", resolution),
-                   ("inlier_threshold", inlier_threshold), ("max_outline_points", max_outline_points)) + \
-            ((("alpha", alpha),) if alpha is not None else ()):
-        if not (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-                and np.isfinite(v) and v > 0):
-            raise InputError(None, f"{key} must be a positive number, not {v!r}", field=f"primitives[].params.{key}")
+        raise InputError(
+            None, f"outline must be 'concave' or 'convex', not {outline!r}", field="primitives[].params.outline"
+        )
+    for key, value in (
+        ("alpha_factor", alpha_factor),
+        ("resolution", resolution),
+        ("inlier_threshold", inlier_threshold),
+        ("max_outline_points", max_outline_points),
+    ) + ((("alpha", alpha),) if alpha is not None else ()):
+        if not (
+            isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, bool)
+            and np.isfinite(value)
+            and value > 0
+        ):
+            raise InputError(
+                None, f"{key} must be a positive number, not {value!r}", field=f"primitives[].params.{key}"
+            )
     P, N, reason = check_points("plane", points, normals, min_points=3)
     if reason:
         return refuse("plane", reason, ADVICE_FEW, 0 if P is None else len(P))
@@ -127,7 +147,7 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
     centre = np.median(Q @ nrm) * nrm
 
     iterations = 0
-    for iterations in range(1, 51):
+    for iterations in range(1, 51):  # noqa: B007 - reported after the loop
         r = (Q - centre) @ nrm
         scale = max(_MAD * np.median(np.abs(r)), 1e-12)
         z = r / (4.685 * scale)
@@ -161,7 +181,7 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
     Qi = Q[inliers]
     on_plane = centre
     centre = Qi.mean(axis=0)
-    centre = centre - ((centre - on_plane) @ nrm) * nrm         # the inliers' centroid, on the plane
+    centre = centre - ((centre - on_plane) @ nrm) * nrm  # the inliers' centroid, on the plane
     D = Qi - centre
     D = D - np.outer(D @ nrm, nrm)
     _, v2 = np.linalg.eigh(D.T @ D)
@@ -185,8 +205,13 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
             max_edge = alpha_factor * spacing if spacing > 0 else np.inf
     poly = outline_polygon(uvo, outline, max_edge=max_edge)
     if poly is None:
-        return refuse("plane", "plane: the outline of the inliers is empty (alpha too small?)", ADVICE_FEW, n,
-                      "a larger params.alpha or params.alpha_factor")
+        return refuse(
+            "plane",
+            "plane: the outline of the inliers is empty (alpha too small?)",
+            ADVICE_FEW,
+            n,
+            "a larger params.alpha or params.alpha_factor",
+        )
     # The extent is the meshed outline's: a concave outline leaves out stray
     # in-plane outliers that the distance test alone cannot reject.
     x0, y0, x1, y1 = poly.bounds
@@ -203,13 +228,23 @@ def fit_plane(points, normals=None, *, outline: str = "concave", alpha: float | 
     dist_w = s * ((Q - centre) @ nrm)
     import shapely.affinity
 
-    return FitResult(kind="plane", ok=True,
-                     params={"point": point, "normal": nrm, "axes": np.vstack([u, v]), "extent": s * extent},
-                     n_points=n, rms=float(np.sqrt(np.mean(dist_w[inliers] ** 2))), mesh=mesh,
-                     extra={"inliers": inliers, "distances": dist_w, "noise": s * noise,
-                            "n_inliers": int(np.count_nonzero(inliers)),
-                            "outline": shapely.affinity.scale(poly, s, s, origin=(0, 0)),
-                            "outline_area": float(poly.area) * s * s, "iterations": iterations})
+    return FitResult(
+        kind="plane",
+        ok=True,
+        params={"point": point, "normal": nrm, "axes": np.vstack([u, v]), "extent": s * extent},
+        n_points=n,
+        rms=float(np.sqrt(np.mean(dist_w[inliers] ** 2))),
+        mesh=mesh,
+        extra={
+            "inliers": inliers,
+            "distances": dist_w,
+            "noise": s * noise,
+            "n_inliers": int(np.count_nonzero(inliers)),
+            "outline": shapely.affinity.scale(poly, s, s, origin=(0, 0)),
+            "outline_area": float(poly.area) * s * s,
+            "iterations": iterations,
+        },
+    )
 
 
 def distance(params: dict, points: np.ndarray):

@@ -117,7 +117,7 @@ class Quadric:
     c: float
 
     @classmethod
-    def from_psi(cls, psi) -> "Quadric":
+    def from_psi(cls, psi) -> Quadric:
         """From the paper's 10-vector ``[a11, a22, a33, a12, a13, a23, b1, b2, b3, c]``."""
         A, b, c = _psi_to_abc(psi)
         return cls(A, b, c)
@@ -188,8 +188,10 @@ class Quadric:
         w = w / tau
         if np.any(w <= 0):
             signs = "".join("+" if x > 0 else "-" for x in w)
-            return (f"not an ellipsoid: the normalised A has eigenvalues of signs {signs} "
-                    "(a hyperboloid or an empty quadric)")
+            return (
+                f"not an ellipsoid: the normalised A has eigenvalues of signs {signs} "
+                "(a hyperboloid or an empty quadric)"
+            )
         radii = 1.0 / np.sqrt(w)
         if not np.all(np.isfinite(radii)):
             return "not an ellipsoid: the radii are not finite"
@@ -230,7 +232,7 @@ def monomial_scatter(points, center=None, scale: float = 1.0, chunk: int = 16384
     z = np.asarray(points, dtype=float).reshape(-1, 3)
     S = np.zeros((10, 10))
     for i in range(0, len(z), chunk):
-        block = z[i:i + chunk]
+        block = z[i : i + chunk]
         if center is not None:
             block = block - center
         if scale != 1.0:
@@ -301,11 +303,10 @@ def fit_quadric_map_direct(points, sigma: float, prior_precision=None) -> np.nda
     E[:6, :6] = J
     rhs = np.zeros(10)
     rhs[:6] = J @ SPHERE_PRIOR_MEAN
-    return np.linalg.inv(sigma ** 2 * (X.T @ X) + E) @ rhs
+    return np.linalg.inv(sigma**2 * (X.T @ X) + E) @ rhs
 
 
-def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
-                    normalise: bool = True) -> Quadric:
+def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None, normalise: bool = True) -> Quadric:
     """MAP quadric with a sphere prior (paper, Beale et al. 2016).
 
     Parameters
@@ -357,9 +358,9 @@ def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
     rhs = np.zeros(10)
     rhs[:6] = J @ SPHERE_PRIOR_MEAN
     if not normalise:
-        return Quadric.from_psi(_solve_psd(sigma ** 2 * monomial_scatter(z) + E, rhs))
+        return Quadric.from_psi(_solve_psd(sigma**2 * monomial_scatter(z) + E, rhs))
     n = len(z)
-    m = (np.ones(n) @ z) / n                # BLAS; z.mean(axis=0) is several times slower on (n, 3)
+    m = (np.ones(n) @ z) / n  # BLAS; z.mean(axis=0) is several times slower on (n, 3)
     # One pass over the centred points; the scale comes from the (z, z) block
     # (its trace is the sum of squared radii) and is applied afterwards:
     # entry (i, j) of the scatter scales as s^-(deg_i + deg_j).
@@ -369,8 +370,8 @@ def fit_quadric_map(points, sigma: float = DEFAULT_SIGMA, prior_precision=None,
         s = 1.0  # all points identical: nothing to scale; the prior decides
     deg = np.array([2, 2, 2, 2, 2, 2, 1, 1, 1, 0])
     M = S * s ** -(deg[:, None] + deg[None, :]).astype(float) / n
-    A, b, c = _psi_to_abc(_solve_psd(sigma ** 2 * M + E, rhs))
-    Aw = A / s ** 2
+    A, b, c = _psi_to_abc(_solve_psd(sigma**2 * M + E, rhs))
+    Aw = A / s**2
     bw = b / s - 2.0 * Aw @ m
     cw = c - float(b @ m) / s + float(m @ Aw @ m)
     return Quadric(Aw, bw, cw)
@@ -400,5 +401,5 @@ def fit_quadric_lstsq(points) -> Quadric:
     # LAPACK's SVD of a tall matrix is needlessly slow with some OpenBLAS builds).
     _, v = np.linalg.eigh(X.T @ X)
     A, b, c = _psi_to_abc(v[:, 0])
-    Aw = A / s ** 2
+    Aw = A / s**2
     return Quadric(Aw, b / s - 2.0 * Aw @ m, c - float(b @ m) / s + float(m @ Aw @ m))

@@ -67,7 +67,7 @@ class FitResult:
         return bool(self.ok)
 
     @classmethod
-    def failure(cls, kind: str, reason: str, n_points: int = 0) -> "FitResult":
+    def failure(cls, kind: str, reason: str, n_points: int = 0) -> FitResult:
         return cls(kind=kind, ok=False, reason=reason, n_points=int(n_points))
 
     def report_params(self) -> dict:
@@ -75,9 +75,12 @@ class FitResult:
 
     def to_report(self) -> dict:
         """The FitResult as one ``report.json`` primitive entry (without index/groups)."""
-        out = {"kind": self.kind, "n_points": int(self.n_points),
-               "rms": None if not np.isfinite(self.rms) else float(self.rms),
-               "params": self.report_params()}
+        out = {
+            "kind": self.kind,
+            "n_points": int(self.n_points),
+            "rms": None if not np.isfinite(self.rms) else float(self.rms),
+            "params": self.report_params(),
+        }
         if not self.ok:
             out["error"] = self.reason
         return out

@@ -28,8 +28,8 @@ def grid_faces(n_rows: int, n_cols: int, wrap: bool = False, reverse: bool = Fal
     faces : (2 * (n_rows - 1) * n_quads_per_row, 3) int64
     """
     cols = n_cols if wrap else n_cols - 1
-    i, j = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
-    i, j = i.ravel(), j.ravel()
+    rows, columns = np.meshgrid(np.arange(n_rows - 1), np.arange(cols), indexing="ij")
+    i, j = rows.ravel(), columns.ravel()
     jn = (j + 1) % n_cols
     a = i * n_cols + j
     b = i * n_cols + jn

@@ -37,14 +37,14 @@ def pca_normals(points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray
     variation = np.empty(n, np.float32)
     step = 200_000
     for a in range(0, n, step):
-        q = p[a:a + step]
+        q = p[a : a + step]
         _, nb = tree.query(q, k=k, workers=-1)
-        nbp = p[nb]                                  # (m, k, 3)
+        nbp = p[nb]  # (m, k, 3)
         nbp = nbp - nbp.mean(axis=1, keepdims=True)
         cov = np.einsum("mki,mkj->mij", nbp, nbp) / k
-        w, v = np.linalg.eigh(cov)                   # ascending eigenvalues
-        normals[a:a + step] = v[:, :, 0]
-        variation[a:a + step] = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300)
+        w, v = np.linalg.eigh(cov)  # ascending eigenvalues
+        normals[a : a + step] = v[:, :, 0]
+        variation[a : a + step] = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300)
     return normals, variation
 
 

@@ -48,7 +48,7 @@ def project_points(view, points: np.ndarray, chunk: int = 65536):
     in_image = np.empty(n, dtype=bool)
 
     def one(a):
-        p = pts[a:a + chunk].astype(np.float64, copy=False)
+        p = pts[a : a + chunk].astype(np.float64, copy=False)
         X, Y, Z = p[:, 0], p[:, 1], p[:, 2]
         zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
         front = zc > 1e-9
@@ -60,10 +60,10 @@ def project_points(view, points: np.ndarray, chunk: int = 65536):
         y = fy * v + cy
         x[~front] = np.nan
         y[~front] = np.nan
-        pix[a:a + chunk, 0] = x
-        pix[a:a + chunk, 1] = y
-        depth[a:a + chunk] = zc
-        in_image[a:a + chunk] = front & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+        pix[a : a + chunk, 0] = x
+        pix[a : a + chunk, 1] = y
+        depth[a : a + chunk] = zc
+        in_image[a : a + chunk] = front & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
 
     chunked(n, chunk, one)
     return pix, depth, in_image

@@ -77,11 +77,11 @@ class DepthBuffer:
         inv = np.float32(1.0 / self.cell)
 
         def one(a):
-            q = idx[a:a + _CHUNK]
+            q = idx[a : a + _CHUNK]
             j = np.minimum((pixels[q, 0] * inv).astype(np.int32), w - 1)
             i = np.minimum((pixels[q, 1] * inv).astype(np.int32), h - 1)
             z = depth[q]
-            out[a:a + _CHUNK] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
+            out[a : a + _CHUNK] = z <= zflat[i * w + j] + np.float32(self.tol_abs) + np.float32(self.tol_slope) * z
 
         chunked(len(idx), _CHUNK, one)
         return out
@@ -95,7 +95,7 @@ class DepthBuffer:
 
         # In chunks of points, int32 cells: the temporaries stay small whatever the cloud's size.
         def one(a):
-            idx = np.flatnonzero(in_image[a:a + _CHUNK]) + a
+            idx = np.flatnonzero(in_image[a : a + _CHUNK]) + a
             if len(idx) == 0:
                 return
             j = np.minimum((pixels[idx, 0] * inv).astype(np.int32), w - 1)
@@ -107,9 +107,17 @@ class DepthBuffer:
         return out
 
 
-def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spacing: float | None = None,
-                 cell: float | None = None, splat: int = 1, robust: bool = True,
-                 in_idx: np.ndarray | None = None) -> DepthBuffer:
+def depth_buffer(
+    view,
+    points: np.ndarray | None = None,
+    *,
+    projection=None,
+    spacing: float | None = None,
+    cell: float | None = None,
+    splat: int = 1,
+    robust: bool = True,
+    in_idx: np.ndarray | None = None,
+) -> DepthBuffer:
     """Build the splatted depth buffer of a cloud in a view.
 
     Parameters
@@ -134,11 +142,14 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     """
     import cv2
 
-    if projection is None:
-        projection = project_points(view, points)
+    if projection is None or spacing is None:
+        if points is None:
+            raise ValueError("depth_buffer: points are needed unless both projection and spacing are given")
+        if projection is None:
+            projection = project_points(view, points)
+        if spacing is None:
+            spacing = cloud_spacing(points)
     pix, depth, in_image = projection
-    if spacing is None:
-        spacing = cloud_spacing(points)
     idx = flatnonzero32(in_image) if in_idx is None else in_idx
     f = float(np.mean(view.camera.focal))
     W, H = view.camera.width, view.camera.height
@@ -157,7 +168,7 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
         zbuf = bufs.get(threading.get_ident())
         if zbuf is None:
             zbuf = bufs[threading.get_ident()] = np.full(h * w, np.inf, dtype=np.float32)
-        q = idx[a:a + _CHUNK]
+        q = idx[a : a + _CHUNK]
         j = np.minimum((pix[q, 0] * inv).astype(np.int32), w - 1)
         i = np.minimum((pix[q, 1] * inv).astype(np.int32), h - 1)
         np.minimum.at(zbuf, i * w + j, depth[q])
@@ -167,12 +178,13 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     zb = parts[0]
     for other in parts[1:]:
         np.minimum(zb, other, out=zb)
-    del parts, bufs
+    del parts
+    bufs.clear()  # (not `del`: the name is the closure's)
     zb = zb.reshape(h, w)
     # In place where OpenCV allows: the buffer is a few MB whatever the cloud's size, and each
     # copy of it counted (a 1M-point selection's peak memory was mostly these copies).
     big = np.float32(3e38)
-    zb[np.isinf(zb)] = big   # (OpenCV's filters want finite values)
+    zb[np.isinf(zb)] = big  # (OpenCV's filters want finite values)
     # Outliers float in front of surfaces: a 3 x 3 median drops cells that are much nearer than
     # their neighbours (a real occluder covers many cells), then the min filter splats.
     if robust:
@@ -187,8 +199,9 @@ def depth_buffer(view, points: np.ndarray | None = None, *, projection=None, spa
     return DepthBuffer(zbuf, float(cell), 3.0 * spacing, slope)
 
 
-def visible_mask(view, points: np.ndarray, *, projection=None, spacing: float | None = None,
-                 buffer: DepthBuffer | None = None) -> np.ndarray:
+def visible_mask(
+    view, points: np.ndarray, *, projection=None, spacing: float | None = None, buffer: DepthBuffer | None = None
+) -> np.ndarray:
     """(n,) bool: the points of the cloud that ``view`` sees (in image, not occluded).
 
     Parameters
@@ -207,8 +220,14 @@ def visible_mask(view, points: np.ndarray, *, projection=None, spacing: float | 
     return buffer.visible(pix, depth, in_image)
 
 
-def view_states(view, points: np.ndarray, *, visibility: bool = True, buffer: DepthBuffer | None = None,
-                spacing: float | None = None):
+def view_states(
+    view,
+    points: np.ndarray,
+    *,
+    visibility: bool = True,
+    buffer: DepthBuffer | None = None,
+    spacing: float | None = None,
+):
     """Project a cloud into a view and sort its points into OUTSIDE, HIDDEN and SEEN.
 
     Parameters
@@ -253,7 +272,7 @@ def view_states(view, points: np.ndarray, *, visibility: bool = True, buffer: De
     del inimg
     state[seen_idx] = SEEN
     del k
-    np.logical_not(seen_in, out=seen_in)   # (now: hidden)
+    np.logical_not(seen_in, out=seen_in)  # (now: hidden)
     hid_idx = in_idx.take(flatnonzero32(seen_in))
     del seen_in, in_idx
     return pix, state, seen_idx, hid_idx, buffer

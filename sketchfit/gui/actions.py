@@ -24,28 +24,43 @@ class ActionSpec:
     name: str
     text: str
     slot: str
-    shortcut: Any = None          # a string, a StandardKey, a Qt.Key, or a list of strings
+    shortcut: Any = None  # a string, a StandardKey, a Qt.Key, or a list of strings
     tip: str = ""
     checkable: bool = False
-    checked: bool = False         # the initial state of a checkable action
-    group: str = ""               # checkable actions of one group exclude each other
-    args: tuple = ()              # extra arguments for the slot
+    checked: bool = False  # the initial state of a checkable action
+    group: str = ""  # checkable actions of one group exclude each other
+    args: tuple = ()  # extra arguments for the slot
 
 
 ACTIONS: tuple[ActionSpec, ...] = (
-    ActionSpec("open", "&Open…", "open_dialog", K.Open,
-               "Open a session (.json) or a scene (.nvm, COLMAP model file)"),
-    ActionSpec("open_folder", "Open Scene &Folder…", "open_folder_dialog", "Ctrl+Shift+O",
-               "Open a COLMAP scene folder"),
+    ActionSpec("open", "&Open…", "open_dialog", K.Open, "Open a session (.json) or a scene (.nvm, COLMAP model file)"),
+    ActionSpec(
+        "open_folder", "Open Scene &Folder…", "open_folder_dialog", "Ctrl+Shift+O", "Open a COLMAP scene folder"
+    ),
     ActionSpec("save", "&Save", "save", K.Save, "Save the session"),
     ActionSpec("save_as", "Save &As…", "save_as", "Ctrl+Shift+S", "Save the session to a new file"),
     ActionSpec("export", "&Export…", "export_dialog", "Ctrl+E", "Write the meshes and report.json to a folder"),
-    ActionSpec("export_textured", "Export &Textured Mesh…", "export_textured_dialog", "Ctrl+Shift+E",
-               "The closed mesh with a texture baked from the photos (.glb or .obj)"),
-    ActionSpec("reconstruct", "&Reconstruct from Photos…", "reconstruct_dialog", None,
-               "Structure from motion: a new scene from a folder of photos"),
-    ActionSpec("densify", "&Densify Scene", "workspace.densify", None,
-               "Dense stereo on the current scene's photos (writes dense/fused.ply)"),
+    ActionSpec(
+        "export_textured",
+        "Export &Textured Mesh…",
+        "export_textured_dialog",
+        "Ctrl+Shift+E",
+        "The closed mesh with a texture baked from the photos (.glb or .obj)",
+    ),
+    ActionSpec(
+        "reconstruct",
+        "&Reconstruct from Photos…",
+        "reconstruct_dialog",
+        None,
+        "Structure from motion: a new scene from a folder of photos",
+    ),
+    ActionSpec(
+        "densify",
+        "&Densify Scene",
+        "workspace.densify",
+        None,
+        "Dense stereo on the current scene's photos (writes dense/fused.ply)",
+    ),
     ActionSpec("quit", "&Quit", "close", K.Quit),
     ActionSpec("undo", "&Undo", "session.undo", "Ctrl+Z", "Undo"),
     ActionSpec("redo", "&Redo", "session.redo", ["Ctrl+Shift+Z", "Ctrl+Y"], "Redo"),
@@ -62,11 +77,17 @@ ACTIONS: tuple[ActionSpec, ...] = (
     ActionSpec("fit", "&Fit", "fit", "F", "Fit the chosen kind to the current pen"),
     ActionSpec("fit_all", "Fit &All", "workspace.fit_all", "Ctrl+Shift+F", "Fit every primitive of the session again"),
     ActionSpec("delete", "&Delete Primitive", "delete_selected", Qt.Key.Key_Delete, "Delete the selected primitive"),
-    ActionSpec("close_mesh", "&Close Mesh", "workspace.close_mesh", "Ctrl+Shift+C",
-               "Build one closed mesh from the primitives and the cloud"),
+    ActionSpec(
+        "close_mesh",
+        "&Close Mesh",
+        "workspace.close_mesh",
+        "Ctrl+Shift+C",
+        "Build one closed mesh from the primitives and the cloud",
+    ),
     ActionSpec("look", "&Look Through Camera", "look_through", "C", "Put the 3D view at the current photo's camera"),
-    ActionSpec("cams", "Show &All Cameras", "view3d.set_show_all_cameras", "A", "Show every camera in the 3D view",
-               True),
+    ActionSpec(
+        "cams", "Show &All Cameras", "view3d.set_show_all_cameras", "A", "Show every camera in the 3D view", True
+    ),
     ActionSpec("reset3d", "&Reset 3D View", "view3d.reset_camera", "R", "Frame the cloud"),
     ActionSpec("show_cloud", "Show &Cloud", "view3d.set_cloud_visible", None, "", True, True),
     ActionSpec("show_prims", "Show &Primitives", "view3d.set_primitives_visible", None, "", True, True),
@@ -76,18 +97,70 @@ ACTIONS: tuple[ActionSpec, ...] = (
 )
 
 MENUS: tuple[tuple[str, tuple], ...] = (
-    ("&File", ("open", "open_folder", None, "reconstruct", "densify", None, "save", "save_as", None,
-               "export", "export_textured", None, "quit")),
+    (
+        "&File",
+        (
+            "open",
+            "open_folder",
+            None,
+            "reconstruct",
+            "densify",
+            None,
+            "save",
+            "save_as",
+            None,
+            "export",
+            "export_textured",
+            None,
+            "quit",
+        ),
+    ),
     ("&Edit", ("undo", "redo", None, "pen", "eraser", "thinner", "wider", None, "new_group", "clear_group")),
     ("&Model", ("fit", "fit_all", "delete", None, "close_mesh", "export")),
-    ("&View", ("prev", "next", "fit_photo", None, "look", "cams", "reset3d", "show_cloud", "show_prims",
-               "show_closed", None, "@dock_pens", "@dock_primitives")),
+    (
+        "&View",
+        (
+            "prev",
+            "next",
+            "fit_photo",
+            None,
+            "look",
+            "cams",
+            "reset3d",
+            "show_cloud",
+            "show_prims",
+            "show_closed",
+            None,
+            "@dock_pens",
+            "@dock_primitives",
+        ),
+    ),
     ("&Help", ("help",)),
 )
 
-TOOLBAR: tuple = ("open", "save", None, "undo", "redo", None, "pen", "eraser", "#width_label", "#width_spin",
-                  None, "fit", "close_mesh", "#depth_label", "#depth_spin", "export", None, "look", "cams",
-                  None, "help")
+TOOLBAR: tuple = (
+    "open",
+    "save",
+    None,
+    "undo",
+    "redo",
+    None,
+    "pen",
+    "eraser",
+    "#width_label",
+    "#width_spin",
+    None,
+    "fit",
+    "close_mesh",
+    "#depth_label",
+    "#depth_spin",
+    "export",
+    None,
+    "look",
+    "cams",
+    None,
+    "help",
+)
 
 
 def _resolve(obj, dotted: str):
@@ -121,7 +194,7 @@ def build_actions(window) -> dict[str, QAction]:
 
         def call(*signal_args, spec=spec, slot=slot):
             fn = slot if slot is not None else getattr(window, spec.slot)
-            if spec.checkable and spec.group:   # a tool: only the one switched on acts
+            if spec.checkable and spec.group:  # a tool: only the one switched on acts
                 if signal_args and signal_args[0]:
                     fn(*spec.args)
             elif spec.checkable:

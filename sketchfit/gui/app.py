@@ -16,8 +16,7 @@ def example_dir() -> Path:
     return Path(sketchfit.__file__).resolve().parents[1] / "examples" / "postbox"
 
 
-def run_gui(scene_path: str | os.PathLike | None = None,
-            session_path: str | os.PathLike | None = None) -> int:
+def run_gui(scene_path: str | os.PathLike | None = None, session_path: str | os.PathLike | None = None) -> int:
     """Open the window and run the event loop; returns the exit status.
 
     Parameters
@@ -29,8 +28,11 @@ def run_gui(scene_path: str | os.PathLike | None = None,
         A session to open on the scene.
     """
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):
-        print("sketchfit: error: the GUI needs a display (DISPLAY is not set); "
-              "use 'sketchfit fit' for headless work, or run under xvfb-run", file=sys.stderr)
+        print(
+            "sketchfit: error: the GUI needs a display (DISPLAY is not set); "
+            "use 'sketchfit fit' for headless work, or run under xvfb-run",
+            file=sys.stderr,
+        )
         return 2
     from PySide6.QtCore import QCoreApplication, Qt
     from PySide6.QtWidgets import QApplication

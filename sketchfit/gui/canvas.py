@@ -29,11 +29,10 @@ import time
 
 import numpy as np
 from PySide6.QtCore import QEvent, QPointF, QRect, QRectF, QSize, Qt, Signal
-from PySide6.QtGui import (QColor, QCursor, QImage, QPainter, QPainterPath, QPen, QPixmap,
-                           QPointingDevice, QTabletEvent)
+from PySide6.QtGui import QColor, QImage, QPainter, QPainterPath, QPen, QPixmap, QPointingDevice, QTabletEvent
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
-BACKGROUND = QColor("#1f2023")   # dark neutral: photos read true against it
+BACKGROUND = QColor("#1f2023")  # dark neutral: photos read true against it
 LIVE_OPACITY = 0.95
 INK_OPACITY = 0.62
 
@@ -78,7 +77,7 @@ def pressure_width(width: float, pressure: float | np.ndarray) -> float | np.nda
 def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(m,) distances from ``points`` (m, 2) to the polyline segments a[k] -> b[k] (k, 2): the minimum over k."""
     ab = b - a
-    L2 = np.maximum((ab ** 2).sum(1), 1e-12)
+    L2 = np.maximum((ab**2).sum(1), 1e-12)
     t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(-1) / L2[None], 0, 1)
     closest = a[None] + t[..., None] * ab[None]
     return np.sqrt(((points[:, None, :] - closest) ** 2).sum(-1)).min(1)
@@ -154,22 +153,22 @@ class PhotoCanvas(QWidget):
         self.setCursor(Qt.CursorShape.CrossCursor)
 
         self.image_name = ""
-        self.image_size = QSize(0, 0)           # the camera's size (image pixels)
+        self.image_size = QSize(0, 0)  # the camera's size (image pixels)
         self._pixmap: QPixmap | None = None
-        self._placeholder = False                # showing a blown-up thumbnail
-        self.scale = 1.0                         # widget px per image px
-        self.offset = QPointF(0.0, 0.0)          # widget position of image (0, 0)
-        self._fitted = True                      # re-fit to the widget on resize
+        self._placeholder = False  # showing a blown-up thumbnail
+        self.scale = 1.0  # widget px per image px
+        self.offset = QPointF(0.0, 0.0)  # widget position of image (0, 0)
+        self._fitted = True  # re-fit to the widget on resize
 
-        self.tool = "pen"                        # "pen" or "eraser"
-        self.brush_width = 12.0                  # image pixels
+        self.tool = "pen"  # "pen" or "eraser"
+        self.brush_width = 12.0  # image pixels
         self.pen_color = QColor("#e69f00")
         self._strokes: list[tuple[np.ndarray, np.ndarray | None, float, QColor]] = []
-        self._ink: QPixmap | None = None         # committed strokes at widget resolution
+        self._ink: QPixmap | None = None  # committed strokes at widget resolution
 
         # In-progress interaction.
-        self._mode: str | None = None            # "draw", "erase", "pan", "pinch"
-        self._device = ""                        # "mouse", "tablet", "touch"
+        self._mode: str | None = None  # "draw", "erase", "pan", "pinch"
+        self._device = ""  # "mouse", "tablet", "touch"
         self._pts: list[tuple[float, float]] = []
         self._pressure: list[float] = []
         self._last_widget: QPointF | None = None
@@ -177,13 +176,20 @@ class PhotoCanvas(QWidget):
         self._hover: QPointF | None = None
         self._pinch: tuple[QPointF, float] | None = None
         self._erase_preview: set[int] = set()
-        self.message = ""                        # drawn centred when there is no photo
+        self.message = ""  # drawn centred when there is no photo
         self.last_paint_s = 0.0
 
     # ------------------------------------------------------------------ content
 
-    def set_image(self, name: str, width: int, height: int, rgb: np.ndarray | None = None,
-                  placeholder: bool = False, keep_view: bool = False) -> None:
+    def set_image(
+        self,
+        name: str,
+        width: int,
+        height: int,
+        rgb: np.ndarray | None = None,
+        placeholder: bool = False,
+        keep_view: bool = False,
+    ) -> None:
         """Show photo ``name`` (camera size ``width`` x ``height``); ``rgb`` may come later."""
         same = name == self.image_name and self.image_size == QSize(width, height)
         self.image_name = name
@@ -210,14 +216,15 @@ class PhotoCanvas(QWidget):
 
     def set_strokes(self, strokes: list[tuple[np.ndarray, np.ndarray | None, float, str]]) -> None:
         """The strokes to draw: ``(points (n, 2), pressure (n,) or None, width, "#rrggbb")``."""
-        self._strokes = [(np.asarray(p, float), None if pr is None else np.asarray(pr, float),
-                          float(w), QColor(c)) for p, pr, w, c in strokes]
+        self._strokes = [
+            (np.asarray(p, float), None if pr is None else np.asarray(pr, float), float(w), QColor(c))
+            for p, pr, w, c in strokes
+        ]
         self._erase_preview.clear()
         self._ink = None
         self.update()
 
-    def set_pen(self, color: str | None = None, width: float | None = None,
-                tool: str | None = None) -> None:
+    def set_pen(self, color: str | None = None, width: float | None = None, tool: str | None = None) -> None:
         if color is not None:
             self.pen_color = QColor(color)
         if width is not None:
@@ -253,8 +260,9 @@ class PhotoCanvas(QWidget):
         """Zoom by ``factor`` keeping the image point under ``pos`` fixed."""
         new = float(np.clip(self.scale * factor, 0.02, 64.0))
         factor = new / self.scale
-        self.offset = QPointF(pos.x() - (pos.x() - self.offset.x()) * factor,
-                              pos.y() - (pos.y() - self.offset.y()) * factor)
+        self.offset = QPointF(
+            pos.x() - (pos.x() - self.offset.x()) * factor, pos.y() - (pos.y() - self.offset.y()) * factor
+        )
         self.scale = new
         self._fitted = False
         self._ink = None
@@ -268,7 +276,7 @@ class PhotoCanvas(QWidget):
         self.update()
         self.view_changed.emit()
 
-    def resizeEvent(self, event) -> None:  # noqa: N802
+    def resizeEvent(self, event) -> None:
         if self._fitted:
             self.fit_to_view()
         self._ink = None
@@ -287,8 +295,9 @@ class PhotoCanvas(QWidget):
             path.lineTo(x, y)
         return path
 
-    def _paint_stroke(self, painter: QPainter, pts: np.ndarray, pressure: np.ndarray | None,
-                      width: float, color: QColor) -> None:
+    def _paint_stroke(
+        self, painter: QPainter, pts: np.ndarray, pressure: np.ndarray | None, width: float, color: QColor
+    ) -> None:
         pen = QPen(color)
         pen.setCapStyle(Qt.PenCapStyle.RoundCap)
         pen.setJoinStyle(Qt.PenJoinStyle.RoundJoin)
@@ -322,7 +331,7 @@ class PhotoCanvas(QWidget):
         p.end()
         return ink
 
-    def paintEvent(self, event) -> None:  # noqa: N802
+    def paintEvent(self, event) -> None:
         t0 = time.perf_counter()
         painter = QPainter(self)
         painter.fillRect(event.rect(), BACKGROUND)
@@ -453,12 +462,11 @@ class PhotoCanvas(QWidget):
     def _draw_mode(self) -> str:
         return "erase" if self.tool == "eraser" else "draw"
 
-    def mousePressEvent(self, e) -> None:  # noqa: N802
+    def mousePressEvent(self, e) -> None:
         if self._mode is not None and self._device != "mouse":
             return  # a tablet/touch interaction is running; ignore synthesized mouse events
         pos = e.position()
-        if e.button() == Qt.MouseButton.MiddleButton or (
-                e.button() == Qt.MouseButton.LeftButton and self._space):
+        if e.button() == Qt.MouseButton.MiddleButton or (e.button() == Qt.MouseButton.LeftButton and self._space):
             self._begin("pan", "mouse", pos)
             self.setCursor(Qt.CursorShape.ClosedHandCursor)
         elif e.button() == Qt.MouseButton.LeftButton:
@@ -467,7 +475,7 @@ class PhotoCanvas(QWidget):
             self._begin("erase", "mouse", pos)
         e.accept()
 
-    def mouseMoveEvent(self, e) -> None:  # noqa: N802
+    def mouseMoveEvent(self, e) -> None:
         pos = e.position()
         if self._mode is not None and self._device == "mouse":
             self._move(pos)
@@ -477,29 +485,29 @@ class PhotoCanvas(QWidget):
             self.update(self._dirty_rect(old or pos, pos, 4))
         e.accept()
 
-    def mouseReleaseEvent(self, e) -> None:  # noqa: N802
+    def mouseReleaseEvent(self, e) -> None:
         if self._mode is not None and self._device == "mouse":
             self._move(e.position())
             self._end()
             self.setCursor(Qt.CursorShape.OpenHandCursor if self._space else Qt.CursorShape.CrossCursor)
         e.accept()
 
-    def leaveEvent(self, e) -> None:  # noqa: N802
+    def leaveEvent(self, e) -> None:
         self._hover = None
         self.update()
 
-    def wheelEvent(self, e) -> None:  # noqa: N802
+    def wheelEvent(self, e) -> None:
         dy = e.angleDelta().y()
         if dy == 0 and not e.pixelDelta().isNull():
             d = e.pixelDelta()
             self.pan_by(d.x(), d.y())
         elif dy:
-            self.zoom_at(e.position(), 1.0015 ** dy)
+            self.zoom_at(e.position(), 1.0015**dy)
         e.accept()
 
     # ------------------------------------------------------------------ keyboard
 
-    def keyPressEvent(self, e) -> None:  # noqa: N802
+    def keyPressEvent(self, e) -> None:
         if e.key() == Qt.Key.Key_Space and not e.isAutoRepeat():
             self._space = True
             self.setCursor(Qt.CursorShape.OpenHandCursor)
@@ -507,7 +515,7 @@ class PhotoCanvas(QWidget):
             return
         super().keyPressEvent(e)
 
-    def keyReleaseEvent(self, e) -> None:  # noqa: N802
+    def keyReleaseEvent(self, e) -> None:
         if e.key() == Qt.Key.Key_Space and not e.isAutoRepeat():
             self._space = False
             if self._mode == "pan" and self._device == "mouse":
@@ -517,14 +525,14 @@ class PhotoCanvas(QWidget):
             return
         super().keyReleaseEvent(e)
 
-    def focusOutEvent(self, e) -> None:  # noqa: N802
+    def focusOutEvent(self, e) -> None:
         self._space = False
         self.setCursor(Qt.CursorShape.CrossCursor)
         super().focusOutEvent(e)
 
     # ------------------------------------------------------------------ tablet, touch, gestures
 
-    def tabletEvent(self, e: QTabletEvent) -> None:  # noqa: N802
+    def tabletEvent(self, e: QTabletEvent) -> None:
         pos, pressure = e.position(), float(e.pressure())
         eraser = e.pointerType() == QPointingDevice.PointerType.Eraser
         t = e.type()
@@ -548,8 +556,7 @@ class PhotoCanvas(QWidget):
 
     def event(self, e) -> bool:
         t = e.type()
-        if t in (QEvent.Type.TouchBegin, QEvent.Type.TouchUpdate, QEvent.Type.TouchEnd,
-                 QEvent.Type.TouchCancel):
+        if t in (QEvent.Type.TouchBegin, QEvent.Type.TouchUpdate, QEvent.Type.TouchEnd, QEvent.Type.TouchCancel):
             self._touch(e)
             return True
         if t == QEvent.Type.NativeGesture:

@@ -9,8 +9,11 @@ SHORTCUTS = [
     ("Ctrl+O", "Open a scene (COLMAP folder or .nvm) or a session (.json)"),
     ("Ctrl+S / Ctrl+Shift+S", "Save the session / save it as"),
     ("Ctrl+Z / Ctrl+Shift+Z", "Undo / redo (strokes, pens, primitives, fits)"),
-    ("B / E", "Pen / eraser: it erases the ink it passes over and leaves the rest of each stroke "
-              "(the pen's eraser end and the right mouse button always erase)"),
+    (
+        "B / E",
+        "Pen / eraser: it erases the ink it passes over and leaves the rest of each stroke "
+        "(the pen's eraser end and the right mouse button always erase)",
+    ),
     ("[ / ]", "Thinner / wider brush"),
     ("N", "A new pen (group) in the next colour"),
     ("1 … 9", "Pick pen 1 … 9"),
@@ -54,10 +57,11 @@ its points) is refused; the message bar says why and what to do.</p>
 
 
 def help_html() -> str:
-    rows = "".join(f"<tr><td style='padding:2px 14px 2px 0'><b>{k}</b></td><td>{v}</td></tr>"
-                   for k, v in SHORTCUTS)
-    return (f"<h2>sketchfit</h2><p>Sketch loosely on the photos; get clean meshes.</p>"
-            f"<h3>Workflow</h3>{WORKFLOW}<h3>Shortcuts</h3><table>{rows}</table>")
+    rows = "".join(f"<tr><td style='padding:2px 14px 2px 0'><b>{k}</b></td><td>{v}</td></tr>" for k, v in SHORTCUTS)
+    return (
+        f"<h2>sketchfit</h2><p>Sketch loosely on the photos; get clean meshes.</p>"
+        f"<h3>Workflow</h3>{WORKFLOW}<h3>Shortcuts</h3><table>{rows}</table>"
+    )
 
 
 class HelpDialog(QDialog):

@@ -32,8 +32,15 @@ from sketchfit.gui.workers import TaskRunner
 from sketchfit.session import PRIMITIVE_KINDS
 
 #: workspace events passed on as the window's Qt signals of the same names: {type: the event's fields}
-SIGNALS = {"scene_loaded": (), "load_failed": ("text",), "fit_done": ("index", "result"), "closure_done": ("result",),
-           "export_done": ("text",), "densify_done": ("result",), "reconstruct_done": ("text",)}
+SIGNALS = {
+    "scene_loaded": (),
+    "load_failed": ("text",),
+    "fit_done": ("index", "result"),
+    "closure_done": ("result",),
+    "export_done": ("text",),
+    "densify_done": ("result",),
+    "reconstruct_done": ("text",),
+}
 
 
 class MainWindow(QMainWindow):
@@ -67,18 +74,21 @@ class MainWindow(QMainWindow):
     densify_done = Signal(object)
     busy_changed = Signal()
 
-    def __init__(self, settings: QSettings | None = None, confirm_close: bool = True,
-                 autosave_ms: int = AUTOSAVE_MS):
+    def __init__(self, settings: QSettings | None = None, confirm_close: bool = True, autosave_ms: int = AUTOSAVE_MS):
         super().__init__()
         apply_theme(QApplication.instance())
         self.settings = settings if settings is not None else QSettings("sketchfit", "sketchfit")
         self.confirm_close = confirm_close
         self.prompts = Prompts(self)
         self.runner = TaskRunner(threads=4, parent=self)
-        self.workspace = ws = Workspace(self.runner, ask_recovery=lambda path: self.prompts.offer_recovery(path),
-                                        defer=lambda fn: QTimer.singleShot(0, fn), autosave_ms=autosave_ms,
-                                        closure_depth=int(self.settings.value("closure/depth", 8)))
-        self.session = ws.session   # one object for the window's lifetime (opening replaces its content)
+        self.workspace = ws = Workspace(
+            self.runner,
+            ask_recovery=lambda path: self.prompts.offer_recovery(path),
+            defer=lambda fn: QTimer.singleShot(0, fn),
+            autosave_ms=autosave_ms,
+            closure_depth=int(self.settings.value("closure/depth", 8)),
+        )
+        self.session = ws.session  # one object for the window's lifetime (opening replaces its content)
         self.last_preview_latency: float | None = None
         self._closed_flag = False
         self._thumbs_pending = 0
@@ -138,13 +148,16 @@ class MainWindow(QMainWindow):
 
         self.groups_panel = GroupPanel(self, ws.session, ws)
         self.prims_panel = PrimitivePanel(self, ws.session, ws)
-        for title, w, name in (("Pens", self.groups_panel, "dock_pens"),
-                               ("Primitives", self.prims_panel, "dock_primitives")):
+        for title, w, name in (
+            ("Pens", self.groups_panel, "dock_pens"),
+            ("Primitives", self.prims_panel, "dock_primitives"),
+        ):
             dock = QDockWidget(title, self)
             dock.setObjectName(name)
             dock.setWidget(w)
-            dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
-                             | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
+            dock.setFeatures(
+                QDockWidget.DockWidgetFeature.DockWidgetMovable | QDockWidget.DockWidgetFeature.DockWidgetFloatable
+            )
             self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
             setattr(self, name, dock)
         self.resizeDocks([self.dock_pens, self.dock_primitives], [190, 420], Qt.Orientation.Vertical)
@@ -183,8 +196,10 @@ class MainWindow(QMainWindow):
         on(self._show_selection, "selection_shown")
         on(self._selection_gone, ("selection_cleared", "selection_failed"))
         on(self._closed_changed, "closed_changed")
-        on(lambda e: self._autosave_timer.stop() if e.value is None else self._autosave_timer.start(e.value),
-           "autosave_scheduled")
+        on(
+            lambda e: self._autosave_timer.stop() if e.value is None else self._autosave_timer.start(e.value),
+            "autosave_scheduled",
+        )
         on(lambda e: self.statusBar().showMessage(e.text, e.value), "status")
         on(lambda e: self.show_notice(e.text, e.kind, e.advice), "notice")
         on(lambda e: self.prompts.error(e.title, e.text), "error")
@@ -192,13 +207,16 @@ class MainWindow(QMainWindow):
         on(lambda e: self._chrome_timer.start(), ("saved", "closed_changed", "scene_changed"))
         on(lambda e: e.index >= 0 and self.prims_panel.select(e.index), "fit_done")
         for etype, fields in SIGNALS.items():
-            on(lambda e, sig=getattr(self, etype), f=fields: sig.emit(*(getattr(e, x) for x in f)), etype)
+            signal = getattr(self, etype)
+            on(lambda e, sig=signal, f=fields: sig.emit(*(getattr(e, x) for x in f)), etype)
         on(lambda e: e.text and self.open_scene(e.text), "reconstruct_done")
         ws.session.events.connect(lambda e: self._chrome_timer.start())
         # At once: Undo must be enabled the moment there is something to undo.
         ws.session.events.connect(lambda e: self._refresh_chrome(), ("undo_changed", "dirty_changed"))
-        ws.session.events.connect(lambda e: self._ink_timer.start(),
-                                  ("strokes_changed", "group_added", "group_changed", "group_removed", "reset"))
+        ws.session.events.connect(
+            lambda e: self._ink_timer.start(),
+            ("strokes_changed", "group_added", "group_changed", "group_removed", "reset"),
+        )
 
     # ================================================================== settings, title, actions
 
@@ -241,8 +259,9 @@ class MainWindow(QMainWindow):
         has_scene = ws.scene is not None
         for a in (self.act_fit, self.act_export, self.act_look):
             a.setEnabled(has_scene)
-        self.act_close_mesh.setEnabled(has_scene and "close" not in ws.tasks
-                                       and any(p.result is not None and p.result.ok for p in s.primitives))
+        self.act_close_mesh.setEnabled(
+            has_scene and "close" not in ws.tasks and any(p.result is not None and p.result.ok for p in s.primitives)
+        )
         self.act_export_textured.setEnabled(has_scene and ws.closed_result is not None and "texture" not in ws.tasks)
         self.act_reconstruct.setEnabled("reconstruct" not in ws.tasks)
         self.act_densify.setEnabled(has_scene and "densify" not in ws.tasks)
@@ -253,7 +272,7 @@ class MainWindow(QMainWindow):
         ws = self.workspace
         self.view3d.set_scene(ws.scene, subsets=ws.display)
         self.view3d.set_show_all_cameras(self.act_cams.isChecked())
-        if not ev.value:      # new photos (not only a new cloud): their thumbnails
+        if not ev.value:  # new photos (not only a new cloud): their thumbnails
             for name in ws.scene.image_names:
                 t = self.runner.submit("thumb", ws.scene.thumbnail, name, 160)
                 self._thumbs_pending += 1
@@ -265,8 +284,9 @@ class MainWindow(QMainWindow):
         scene = self.workspace.scene
         view = scene.views[ev.index]
         thumb = self.strip.thumbnail(view.name)
-        self.canvas.set_image(view.name, view.camera.width, view.camera.height, thumb,
-                              placeholder=thumb is not None, keep_view=True)
+        self.canvas.set_image(
+            view.name, view.camera.width, view.camera.height, thumb, placeholder=thumb is not None, keep_view=True
+        )
         self.photo_loader.request(view.name, scene.image, view.name)
         self.view3d.set_current_view(view)
         self._refresh_canvas()
@@ -280,8 +300,12 @@ class MainWindow(QMainWindow):
             self.canvas.set_pen(color=self._pen_color(self.workspace.current_group))
 
     def _refresh_canvas(self) -> None:
-        self.canvas.set_strokes([(s.points, s.pressure, s.width, self._pen_color(s.group))
-                                 for _, s in self.workspace.shown_strokes(self.canvas.image_name)])
+        self.canvas.set_strokes(
+            [
+                (s.points, s.pressure, s.width, self._pen_color(s.group))
+                for _, s in self.workspace.shown_strokes(self.canvas.image_name)
+            ]
+        )
 
     def _show_preview(self, ev) -> None:
         if self.view3d.show_preview(ev.weights, self._pen_color(ev.group)):
@@ -471,7 +495,7 @@ class MainWindow(QMainWindow):
 
     # ================================================================== closing
 
-    def closeEvent(self, event) -> None:  # noqa: N802
+    def closeEvent(self, event) -> None:
         if not self._closed_flag and not self._confirm_discard():
             event.ignore()
             return

@@ -12,8 +12,16 @@ import numpy as np
 from PySide6.QtCore import QTimer
 
 #: the session events after which the meshes, their colours or the focus may differ
-SESSION_EVENTS = ("primitive_added", "primitive_changed", "primitive_removed", "group_added", "group_changed",
-                  "group_removed", "strokes_changed", "reset")
+SESSION_EVENTS = (
+    "primitive_added",
+    "primitive_changed",
+    "primitive_removed",
+    "group_added",
+    "group_changed",
+    "group_removed",
+    "strokes_changed",
+    "reset",
+)
 
 
 class PrimitiveMeshes:
@@ -45,7 +53,7 @@ class PrimitiveMeshes:
         self._timer.stop()
 
     def _scene_changed(self, _event) -> None:
-        self.keys.clear()          # the view dropped every actor with the old scene
+        self.keys.clear()  # the view dropped every actor with the old scene
         self.sync_soon()
 
     def sync(self) -> None:
@@ -85,6 +93,7 @@ class PrimitiveMeshes:
         if not ws.session.strokes_of_group(g):
             self.view.set_focus(None)
             return
-        mine = {key for key, r in self.keys.items()
-                if any(p.result is r and g in p.groups for p in ws.session.primitives)}
+        mine = {
+            key for key, r in self.keys.items() if any(p.result is r and g in p.groups for p in ws.session.primitives)
+        }
         self.view.set_focus(mine)

@@ -67,8 +67,10 @@ class NoticeBar(QFrame):
         self.kind, self.text, self.advice = kind, str(text), str(advice or "")
         self.history.append((self.kind, self.text, self.advice))
         del self.history[:-20]
-        self.setStyleSheet(f"#notice_bar {{ background: {bg}; border-bottom: 2px solid {fg}; }}"
-                           f"#notice_bar QLabel {{ color: #e8e8e8; }}")
+        self.setStyleSheet(
+            f"#notice_bar {{ background: {bg}; border-bottom: 2px solid {fg}; }}"
+            f"#notice_bar QLabel {{ color: #e8e8e8; }}"
+        )
         self.icon.setText(f"<span style='color:{fg}; font-size:16px'>{icon}</span>")
         self.label.setText(self.text)
         self.advice_label.setText(f"<b>What to do:</b> {self.advice}" if self.advice else "")

@@ -12,9 +12,19 @@ from __future__ import annotations
 import numpy as np
 from PySide6.QtCore import QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QColor, QIcon, QPainter, QPen, QPixmap
-from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QHBoxLayout, QLabel, QListWidget,
-                               QListWidgetItem, QPushButton, QSlider, QToolButton, QVBoxLayout,
-                               QWidget)
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSlider,
+    QToolButton,
+    QVBoxLayout,
+    QWidget,
+)
 
 from sketchfit.app.messages import KIND_LABELS, describe_result
 from sketchfit.gui.canvas import qimage_from_rgb
@@ -79,10 +89,12 @@ class GroupPanel(QWidget, _Bound):
         self._init_refresh()
         self.list = QListWidget(self)
         self.list.setIconSize(QSize(18, 18))
-        self.list.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
-                                  | QAbstractItemView.EditTrigger.EditKeyPressed)
-        self.list.setToolTip("Pen groups: one colour per surface or curve.\n"
-                             "Double-click to rename; the tick shows or hides its strokes.")
+        self.list.setEditTriggers(
+            QAbstractItemView.EditTrigger.DoubleClicked | QAbstractItemView.EditTrigger.EditKeyPressed
+        )
+        self.list.setToolTip(
+            "Pen groups: one colour per surface or curve.\nDouble-click to rename; the tick shows or hides its strokes."
+        )
         self.add_btn = QPushButton("New pen", self)
         self.add_btn.setToolTip("A new group with the next colour (N)")
         self.color_btn = QToolButton(self)
@@ -144,8 +156,9 @@ class GroupPanel(QWidget, _Bound):
                 it.setFlags(it.flags() | Qt.ItemFlag.ItemIsEditable | Qt.ItemFlag.ItemIsUserCheckable)
                 it.setCheckState(Qt.CheckState.Checked if g.visible else Qt.CheckState.Unchecked)
                 n = counts.get(gid, 0)
-                it.setToolTip(f"{g.name}: {n} stroke{'s' if n != 1 else ''} on "
-                              f"{len(session.images_of_group(gid))} photo(s)")
+                it.setToolTip(
+                    f"{g.name}: {n} stroke{'s' if n != 1 else ''} on {len(session.images_of_group(gid))} photo(s)"
+                )
                 it.setData(Qt.ItemDataRole.UserRole, gid)
                 self.list.addItem(it)
             self._current = current if current in self._ids else (self._ids[0] if self._ids else None)
@@ -194,8 +207,9 @@ class PrimitivePanel(QWidget, _Bound):
         for k, label in KIND_LABELS.items():
             self.kind.addItem(label, k)
         self.kind.setCurrentIndex(1)
-        self.kind.setToolTip("What to fit: whole-surface kinds use the current pen;\n"
-                             "curve kinds use the current pen and a second one.")
+        self.kind.setToolTip(
+            "What to fit: whole-surface kinds use the current pen;\ncurve kinds use the current pen and a second one."
+        )
         self.second = QComboBox(self)
         self.second.setToolTip("The second pen of a two-curve kind (the path of an extrusion)")
         self.fit_btn = QPushButton("Fit", self)
@@ -204,8 +218,9 @@ class PrimitivePanel(QWidget, _Bound):
         self.list = QListWidget(self)
         self.list.setIconSize(QSize(16, 16))
         self.list.setWordWrap(True)
-        self.list.setEditTriggers(QAbstractItemView.EditTrigger.DoubleClicked
-                                  | QAbstractItemView.EditTrigger.EditKeyPressed)
+        self.list.setEditTriggers(
+            QAbstractItemView.EditTrigger.DoubleClicked | QAbstractItemView.EditTrigger.EditKeyPressed
+        )
         self.refit_btn = QToolButton(self)
         self.refit_btn.setText("Re-fit")
         self.refit_btn.setToolTip("Fit the selected primitive again (after editing its strokes)")
@@ -283,8 +298,9 @@ class PrimitivePanel(QWidget, _Bound):
         self._timer.stop()
         ws = self.workspace
         self._refresh_groups(self.session, ws.current_group if ws is not None else None)
-        self._refresh_list(self.session, ws.stale() if ws is not None else set(),
-                           set(ws.fitting) if ws is not None else set())
+        self._refresh_list(
+            self.session, ws.stale() if ws is not None else set(), set(ws.fitting) if ws is not None else set()
+        )
 
     def _refresh_groups(self, session, current: int | None) -> None:
         keep = self.second.currentData()
@@ -398,8 +414,9 @@ class FrameStrip(QWidget):
     def bind(self, session, workspace=None) -> None:
         """Mark the photos with ``session``'s strokes; follow ``workspace``'s scene and photo."""
         self.session, self.workspace = session, workspace
-        session.events.connect(self._update_marks, types=("strokes_changed", "group_added", "group_changed",
-                                                          "group_removed", "reset"))
+        session.events.connect(
+            self._update_marks, types=("strokes_changed", "group_added", "group_changed", "group_removed", "reset")
+        )
         if workspace is not None:
             workspace.events.connect(self._on_workspace, types=("scene_changed", "frame_changed"))
         self._update_marks()
@@ -407,7 +424,7 @@ class FrameStrip(QWidget):
     def _on_workspace(self, ev) -> None:
         if ev.type == "frame_changed":
             self.set_current(ev.index)
-        elif not ev.value:      # a new scene (not only a new cloud for the same photos)
+        elif not ev.value:  # a new scene (not only a new cloud for the same photos)
             self.set_frames(self.workspace.scene.image_names)
             self._update_marks()
 
@@ -466,8 +483,9 @@ class FrameStrip(QWidget):
         p = QPainter(pm)
         rgb = self._thumbs.get(name)
         if rgb is not None:
-            img = qimage_from_rgb(rgb).scaled(w, h, Qt.AspectRatioMode.KeepAspectRatio,
-                                              Qt.TransformationMode.SmoothTransformation)
+            img = qimage_from_rgb(rgb).scaled(
+                w, h, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
+            )
             p.drawImage((w - img.width()) // 2, (h - img.height()) // 2, img)
         colors = self._marks.get(name, [])
         if colors:

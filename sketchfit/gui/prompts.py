@@ -27,47 +27,53 @@ class Prompts:
         self.last_error = text
         if self.box is not None:
             self.box.close()
-        self.box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok,
-                               self.window)
+        self.box = QMessageBox(QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok, self.window)
         self.box.setWindowModality(Qt.WindowModality.NonModal)
         self.box.show()
 
     def ask_save_changes(self) -> str:
         """``"save"``, ``"discard"`` or ``"cancel"``."""
-        b = QMessageBox.question(self.window, "Unsaved changes",
-                                 "The session has unsaved changes. Save them first?",
-                                 QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard
-                                 | QMessageBox.StandardButton.Cancel, QMessageBox.StandardButton.Save)
-        return {QMessageBox.StandardButton.Save: "save",
-                QMessageBox.StandardButton.Discard: "discard"}.get(b, "cancel")
+        b = QMessageBox.question(
+            self.window,
+            "Unsaved changes",
+            "The session has unsaved changes. Save them first?",
+            QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard | QMessageBox.StandardButton.Cancel,
+            QMessageBox.StandardButton.Save,
+        )
+        return {QMessageBox.StandardButton.Save: "save", QMessageBox.StandardButton.Discard: "discard"}.get(b, "cancel")
 
     def offer_recovery(self, path: Path) -> bool:
         when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime))
-        b = QMessageBox.question(self.window, "Recover unsaved work?",
-                                 f"sketchfit found work autosaved at {when} that was never saved "
-                                 f"(the program may have stopped unexpectedly).\n\nRecover it?",
-                                 QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
-                                 QMessageBox.StandardButton.Yes)
+        b = QMessageBox.question(
+            self.window,
+            "Recover unsaved work?",
+            f"sketchfit found work autosaved at {when} that was never saved "
+            f"(the program may have stopped unexpectedly).\n\nRecover it?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+            QMessageBox.StandardButton.Yes,
+        )
         return b == QMessageBox.StandardButton.Yes
 
     def open_path(self) -> str | None:
         path, _ = QFileDialog.getOpenFileName(
-            self.window, "Open a session or a scene", "",
+            self.window,
+            "Open a session or a scene",
+            "",
             "Sessions and scenes (*.json *.nvm cameras.txt cameras.bin images.txt images.bin);;"
-            "Session (*.json);;VisualSFM scene (*.nvm);;COLMAP model (cameras.* images.* points3D.*)")
+            "Session (*.json);;VisualSFM scene (*.nvm);;COLMAP model (cameras.* images.* points3D.*)",
+        )
         return path or None
 
     def open_folder(self) -> str | None:
         return QFileDialog.getExistingDirectory(self.window, "Open a COLMAP scene folder") or None
 
     def save_path(self, suggestion: str) -> str | None:
-        path, _ = QFileDialog.getSaveFileName(self.window, "Save the session", suggestion,
-                                              "Session (*.json)")
+        path, _ = QFileDialog.getSaveFileName(self.window, "Save the session", suggestion, "Session (*.json)")
         if path and not path.lower().endswith(".json"):
             path += ".json"
         return path or None
 
-    def export_dialog(self, suggestion: str) -> "ExportFolderDialog":
+    def export_dialog(self, suggestion: str) -> ExportFolderDialog:
         """The export folder chooser (not yet shown): opens in the nearest existing folder of
         ``suggestion`` with its last part typed in, so a new folder is made by typing its name."""
         return ExportFolderDialog(self.window, suggestion)
@@ -78,8 +84,9 @@ class Prompts:
 
     def textured_path(self, suggestion: str) -> str | None:
         """Where to write the textured closed mesh (.glb, or .obj with .mtl and .png beside it)."""
-        path, flt = QFileDialog.getSaveFileName(self.window, "Export the textured mesh", suggestion,
-                                                "glTF binary (*.glb);;Wavefront OBJ (*.obj)")
+        path, flt = QFileDialog.getSaveFileName(
+            self.window, "Export the textured mesh", suggestion, "glTF binary (*.glb);;Wavefront OBJ (*.obj)"
+        )
         if path and Path(path).suffix.lower() not in (".glb", ".obj"):
             path += ".obj" if "obj" in flt else ".glb"
         return path or None
@@ -90,8 +97,7 @@ class Prompts:
 
     def reconstruct_out_dir(self, suggestion: str) -> str | None:
         """The scene folder the reconstruction writes (``images/``, ``sparse/0/``)."""
-        return QFileDialog.getExistingDirectory(self.window, "Write the new scene to a folder",
-                                                suggestion) or None
+        return QFileDialog.getExistingDirectory(self.window, "Write the new scene to a folder", suggestion) or None
 
 
 class ExportFolderDialog(QFileDialog):
@@ -125,7 +131,7 @@ class ExportFolderDialog(QFileDialog):
         self.start_dir = base
         self.chosen: str | None = None
 
-    def accept(self) -> None:  # noqa: D102 - QFileDialog would step into an existing folder instead
+    def accept(self) -> None:  # QFileDialog would step into an existing folder instead
         edit = self.findChild(QLineEdit, "fileNameEdit")
         typed = edit.text().strip() if edit is not None else ""
         here = Path(self.directory().absolutePath())

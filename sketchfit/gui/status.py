@@ -44,8 +44,9 @@ class WorkStatus:
     def _frame(self, ev) -> None:
         ws = self.workspace
         v = ws.scene.views[ev.index]
-        self.frame_label.setText(f"Photo {ev.index + 1}/{len(ws.scene.views)}  {v.name}  "
-                                 f"{v.camera.width}×{v.camera.height}")
+        self.frame_label.setText(
+            f"Photo {ev.index + 1}/{len(ws.scene.views)}  {v.name}  {v.camera.width}×{v.camera.height}"
+        )
 
     def _selection(self, ev) -> None:
         if ev.type == "selection_shown":

@@ -35,4 +35,5 @@ def apply_theme(app: QApplication) -> None:
         "QDockWidget::title { padding: 5px; background: #25272b; }"
         "QListWidget { border: 1px solid #3a3d42; }"
         "QStatusBar QLabel { padding: 0 8px; }"
-        "QSplitter::handle { background: #17191c; }")
+        "QSplitter::handle { background: #17191c; }"
+    )

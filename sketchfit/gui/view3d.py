@@ -54,9 +54,7 @@ def frustum_lines(view, scale: float) -> pv.PolyData:
     base = c + d * (scale / np.maximum(zc, 1e-6))[:, None]
     up = c + (base[0] + base[1] - 2 * c) / 2 * 1.15  # a tick on the top edge: which way is up
     pts = np.vstack([c, base, up])
-    lines = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4,
-                      2, 1, 2, 2, 2, 3, 2, 3, 4, 2, 4, 1,
-                      2, 1, 5, 2, 2, 5])
+    lines = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 2, 1, 2, 2, 2, 3, 2, 3, 4, 2, 4, 1, 2, 1, 5, 2, 2, 5])
     return pv.PolyData(pts, lines=lines)
 
 
@@ -69,13 +67,13 @@ def trimesh_to_pv(mesh) -> pv.PolyData:
     try:
         poly.point_data["Normals"] = np.asarray(mesh.vertex_normals, dtype=np.float32)
         poly.point_data.active_normals_name = "Normals"
-    except Exception:  # noqa: BLE001 - normals are a nicety
+    except Exception:  # normals are a nicety
         pass
     try:
         vc = np.asarray(mesh.visual.vertex_colors)
         if vc.shape == (len(v), 4) and mesh.visual.kind == "vertex":
             poly.point_data["rgb"] = vc[:, :3].astype(np.uint8)
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     return poly
 
@@ -120,9 +118,9 @@ class View3D(QWidget):
         self._refine_timer.timeout.connect(self._refine)
 
         self.scene = None
-        self._base_rgb: np.ndarray | None = None     # (n, 3) uint8 scene colours
-        self._full_idx = self._lod_idx = None        # display subsets (indices into the scene)
-        self._full = self._lod = None                # PolyData
+        self._base_rgb: np.ndarray | None = None  # (n, 3) uint8 scene colours
+        self._full_idx = self._lod_idx = None  # display subsets (indices into the scene)
+        self._full = self._lod = None  # PolyData
         self._full_actor = self._lod_actor = None
         self._cams_actor = self._frustum_actor = None
         self._mesh_actors: dict[object, object] = {}
@@ -225,14 +223,30 @@ class View3D(QWidget):
         self._full = pv.PolyData(pts[self._full_idx])
         self._full.point_data["rgb"] = self._base_rgb[self._full_idx].copy()
         size = 2.0 if n > 200_000 else (3.0 if n > 20_000 else 4.0)
-        self._full_actor = self.plotter.add_mesh(self._full, scalars="rgb", rgb=True, point_size=size,
-                                                 render_points_as_spheres=False, lighting=False,
-                                                 reset_camera=False, render=False, name="cloud")
+        self._full_actor = self.plotter.add_mesh(
+            self._full,
+            scalars="rgb",
+            rgb=True,
+            point_size=size,
+            render_points_as_spheres=False,
+            lighting=False,
+            reset_camera=False,
+            render=False,
+            name="cloud",
+        )
         if self._lod_idx is not None:
             self._lod = pv.PolyData(pts[self._lod_idx])
             self._lod.point_data["rgb"] = self._base_rgb[self._lod_idx].copy()
-            self._lod_actor = self.plotter.add_mesh(self._lod, scalars="rgb", rgb=True, point_size=size + 1.0,
-                                                    lighting=False, reset_camera=False, render=False, name="cloud_lod")
+            self._lod_actor = self.plotter.add_mesh(
+                self._lod,
+                scalars="rgb",
+                rgb=True,
+                point_size=size + 1.0,
+                lighting=False,
+                reset_camera=False,
+                render=False,
+                name="cloud_lod",
+            )
             self._lod_actor.SetVisibility(False)
         else:
             self._lod = self._lod_actor = None
@@ -369,15 +383,30 @@ class View3D(QWidget):
         cur = getattr(self, "_current_view", None)
         if self._cams_actor is None and self.scene.views:
             allc = pv.merge([frustum_lines(v, self._cam_scale * 0.6) for v in self.scene.views])
-            self._cams_actor = self.plotter.add_mesh(allc, color=CAMERAS_COLOR, line_width=1, opacity=0.55,
-                                                     lighting=False, reset_camera=False, render=False, name="cameras",
-                                                     pickable=False)
+            self._cams_actor = self.plotter.add_mesh(
+                allc,
+                color=CAMERAS_COLOR,
+                line_width=1,
+                opacity=0.55,
+                lighting=False,
+                reset_camera=False,
+                render=False,
+                name="cameras",
+                pickable=False,
+            )
         if self._cams_actor is not None:
             self._cams_actor.SetVisibility(self.show_all_cameras)
         if cur is not None:
             self._frustum_actor = self.plotter.add_mesh(
-                frustum_lines(cur, self._cam_scale), color=FRUSTUM_COLOR, line_width=2.5, lighting=False,
-                reset_camera=False, render=False, name="frustum", pickable=False)
+                frustum_lines(cur, self._cam_scale),
+                color=FRUSTUM_COLOR,
+                line_width=2.5,
+                lighting=False,
+                reset_camera=False,
+                render=False,
+                name="frustum",
+                pickable=False,
+            )
 
     def _camera_set(self) -> None:
         # Tell pyvista the camera was placed, or its ``camera`` property resets it on first access.
@@ -390,8 +419,11 @@ class View3D(QWidget):
         """Put the 3D camera at ``view``'s camera: centre, +z forward, -y up, its vertical field of view."""
         cam = self.plotter.renderer.GetActiveCamera()
         c = view.center
-        dist = max(float(np.linalg.norm(np.asarray(self.scene.points).mean(0) - c)), 1e-6) \
-            if self.scene is not None and len(self.scene.points) else 1.0
+        dist = (
+            max(float(np.linalg.norm(np.asarray(self.scene.points).mean(0) - c)), 1e-6)
+            if self.scene is not None and len(self.scene.points)
+            else 1.0
+        )
         cam.SetPosition(*c)
         cam.SetFocalPoint(*(c + view.R[2] * dist))
         cam.SetViewUp(*(-view.R[1]))
@@ -440,9 +472,16 @@ class View3D(QWidget):
             self.plotter.remove_actor(old, render=False)
         if mesh is not None and len(getattr(mesh, "faces", ())):
             poly = trimesh_to_pv(mesh)
-            actor = self.plotter.add_mesh(poly, color=color, smooth_shading=True, specular=0.3,
-                                          specular_power=25, reset_camera=False, render=False,
-                                          name=f"prim_{id(key)}")
+            actor = self.plotter.add_mesh(
+                poly,
+                color=color,
+                smooth_shading=True,
+                specular=0.3,
+                specular_power=25,
+                reset_camera=False,
+                render=False,
+                name=f"prim_{id(key)}",
+            )
             self._in_front(actor)
             focus = getattr(self, "_focus", None)
             if focus is not None and key not in focus:
@@ -512,8 +551,9 @@ class View3D(QWidget):
         if mesh is not None and len(getattr(mesh, "faces", ())):
             poly = trimesh_to_pv(mesh)
             kw = dict(scalars="rgb", rgb=True) if "rgb" in poly.point_data else dict(color="#d9d4cc")
-            self._closed_actor = self.plotter.add_mesh(poly, smooth_shading=True, reset_camera=False, render=False,
-                                                       name="closed", **kw)
+            self._closed_actor = self.plotter.add_mesh(
+                poly, smooth_shading=True, reset_camera=False, render=False, name="closed", **kw
+            )
             self._closed_actor.SetVisibility(bool(visible))
         self.request_render()
 
@@ -545,7 +585,7 @@ class View3D(QWidget):
         img = window.grab().toImage()
         try:
             shot = self.screenshot()
-        except Exception:  # noqa: BLE001 - a screenshot without 3D is still useful
+        except Exception:  # a screenshot without 3D is still useful
             return img
         from sketchfit.gui.canvas import qimage_from_rgb
 

@@ -14,7 +14,8 @@ import queue
 import threading
 import time
 import traceback
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
 
@@ -22,9 +23,9 @@ from sketchfit.progress import Progress
 
 
 class _Signals(QObject):
-    finished = Signal(object)          # the callable's return value
-    failed = Signal(object, str)       # the exception, its formatted traceback
-    progress = Signal(float, str)      # fraction in [0, 1], message
+    finished = Signal(object)  # the callable's return value
+    failed = Signal(object, str)  # the exception, its formatted traceback
+    progress = Signal(float, str)  # fraction in [0, 1], message
 
 
 class _Job(QRunnable):
@@ -36,7 +37,7 @@ class _Job(QRunnable):
     def run(self) -> None:
         try:
             result = self.fn(*self.args, **self.kwargs)
-        except BaseException as e:  # noqa: BLE001 - everything goes back to the GUI thread
+        except BaseException as e:  # everything goes back to the GUI thread
             self.signals.failed.emit(e, traceback.format_exc())
         else:
             self.signals.finished.emit(result)
@@ -97,19 +98,20 @@ class _DaemonPool:
     export run here.  Shared by every window of the process.
     """
 
-    _instance: "_DaemonPool | None" = None
+    _instance: _DaemonPool | None = None
     _lock = threading.Lock()
 
     def __init__(self, n: int):
         self.jobs: queue.Queue = queue.Queue()
         self.busy = 0
-        self.threads = [threading.Thread(target=self._loop, name=f"sketchfit-worker-{k}", daemon=True)
-                        for k in range(n)]
+        self.threads = [
+            threading.Thread(target=self._loop, name=f"sketchfit-worker-{k}", daemon=True) for k in range(n)
+        ]
         for t in self.threads:
             t.start()
 
     @classmethod
-    def get(cls, n: int = 2) -> "_DaemonPool":
+    def get(cls, n: int = 2) -> _DaemonPool:
         with cls._lock:
             if cls._instance is None:
                 cls._instance = _DaemonPool(n)
@@ -149,8 +151,15 @@ class TaskRunner(QObject):
         self.heavy = _DaemonPool.get(heavy_threads)
         self._live: dict[Task, _Job] = {}
 
-    def submit(self, name: str, fn: Callable[..., Any], *args: Any,
-               with_progress: bool = False, heavy: bool = False, **kwargs: Any) -> Task:
+    def submit(
+        self,
+        name: str,
+        fn: Callable[..., Any],
+        *args: Any,
+        with_progress: bool = False,
+        heavy: bool = False,
+        **kwargs: Any,
+    ) -> Task:
         """Run ``fn(*args, **kwargs)`` in a worker (``progress=task.progress`` added if asked)."""
         task = Task(name, self)
         if with_progress:

@@ -27,9 +27,9 @@ import errno
 import os
 import secrets
 import shutil
+from collections.abc import Iterator
 from os import PathLike
 from pathlib import Path
-from typing import Iterator
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_dir", "replace_dir"]
 
@@ -234,7 +234,7 @@ def replace_dir(new: str | PathLike, final: str | PathLike) -> None:
         os.rename(new, final)
     except BaseException:
         with contextlib.suppress(OSError):
-            os.rename(aside, final)   # put the old one back
+            os.rename(aside, final)  # put the old one back
         raise
     shutil.rmtree(aside, ignore_errors=True)
 

@@ -73,10 +73,19 @@ from sketchfit.errors import InputError
 try:  # pragma: no cover - always there on Linux and macOS
     import fcntl
 except ImportError:  # pragma: no cover - Windows: no lock, the rest still holds
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
-__all__ = ["MIN_FREE_BYTES", "OutputDir", "OutputFile", "Terminated", "critical", "lock_path",
-           "stop_on_signals", "stop_requested", "watch"]
+__all__ = [
+    "MIN_FREE_BYTES",
+    "OutputDir",
+    "OutputFile",
+    "Terminated",
+    "critical",
+    "lock_path",
+    "stop_on_signals",
+    "stop_requested",
+    "watch",
+]
 
 #: Refuse to start when the output's disk has less than this free (the bundled example's outputs are
 #: ~12 MB; a 10M-point selection is ~270 MB, which no fixed figure covers: ENOSPC is still caught).
@@ -99,7 +108,7 @@ def _why(e: OSError) -> str:
 
 
 # ----------------------------------------------------------------------------------------- lock
-_HELD: dict[str, list] = {}   # lock path -> [thread ident, depth, fd]
+_HELD: dict[str, list] = {}  # lock path -> [thread ident, depth, fd]
 _HELD_GUARD = threading.Lock()
 
 
@@ -138,8 +147,11 @@ class OutputLock:
                 holder = _read_holder(fd)
                 os.close(fd)
                 if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                    raise InputError(self.shown, f"another sketchfit run ({holder}) is writing this output; "
-                                                 "wait for it to finish or choose another output") from None
+                    raise InputError(
+                        self.shown,
+                        f"another sketchfit run ({holder}) is writing this output; "
+                        "wait for it to finish or choose another output",
+                    ) from None
                 raise
             try:
                 st, now = os.fstat(fd), os.stat(self.path)
@@ -151,8 +163,7 @@ class OutputLock:
             os.close(fd)  # the previous holder unlinked it after we opened it: take the new one
         else:  # pragma: no cover
             raise OSError(errno.EAGAIN, "could not take the output lock", str(self.path))
-        info = {"pid": os.getpid(), "host": socket.gethostname(),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         os.ftruncate(fd, 0)
         os.write(fd, (json.dumps(info) + "\n").encode())
         with _HELD_GUARD:
@@ -197,8 +208,9 @@ class _Output:
 
     is_dir = True
 
-    def __init__(self, target: str | PathLike, *, min_free: int = MIN_FREE_BYTES, option: str | None = "--out",
-                 inputs=()):
+    def __init__(
+        self, target: str | PathLike, *, min_free: int = MIN_FREE_BYTES, option: str | None = "--out", inputs=()
+    ):
         self.shown = os.fspath(target)
         self.final = _absolute(target)
         self.min_free = int(min_free or 0)
@@ -245,13 +257,15 @@ class _Output:
             except OSError:
                 free = None  # unknown: ENOSPC during the writes is still caught
             if free is not None and free < self.min_free:
-                raise self._error(f"only {free / 2**20:.1f} MB free on its disk, at least "
-                                  f"{self.min_free / 2**20:.0f} MB are needed", anc)
+                raise self._error(
+                    f"only {free / 2**20:.1f} MB free on its disk, at least {self.min_free / 2**20:.0f} MB are needed",
+                    anc,
+                )
 
     def _check_replaceable(self) -> None:
         """Subclasses: refuse to touch what is not theirs."""
 
-    def open(self) -> "_Output":
+    def open(self) -> _Output:
         """Check the output location, take its lock, repair leftovers, create the temporary.
 
         Raises InputError (one line, naming the path) before any work is done.
@@ -276,7 +290,7 @@ class _Output:
             # Not when nested (this thread held the lock already): the outer open repaired, and owns a temporary.
             if first:
                 _repair_leftovers(self.final, self.is_dir)
-            self._check_place()       # again: it may have changed while another run held the lock
+            self._check_place()  # again: it may have changed while another run held the lock
             self._check_replaceable()
             self.tmp = self._make_temp()
         except BaseException:
@@ -377,7 +391,7 @@ class OutputDir(_Output):
             with critical():
                 if self.replace:
                     if self.final.exists():
-                        self._check_replaceable()   # the user may have put files there meanwhile
+                        self._check_replaceable()  # the user may have put files there meanwhile
                     replace_dir(tmp, self.final)
                 elif not self.final.exists():
                     os.rename(tmp, self.final)
@@ -386,7 +400,7 @@ class OutputDir(_Output):
                 _fsync_dir(self.final.parent)
         except OSError as e:
             raise self._error(f"cannot move the new output into place: {_why(e)}") from None
-        shutil.rmtree(tmp, ignore_errors=True)   # the old folder after an exchange; else nothing
+        shutil.rmtree(tmp, ignore_errors=True)  # the old folder after an exchange; else nothing
         self.tmp = None
 
 
@@ -483,11 +497,12 @@ def _repair_leftovers(target: Path, is_dir: bool) -> list[Path]:
     for pat in _stale_names(target, is_dir):
         found += [p for p in parent.glob(pat) if p not in found]
     done = []
-    olds = sorted((p for p in found if p.name.startswith(f".{target.name}.old-") and p.is_dir()),
-                  key=lambda p: p.stat().st_mtime)
+    olds = sorted(
+        (p for p in found if p.name.startswith(f".{target.name}.old-") and p.is_dir()), key=lambda p: p.stat().st_mtime
+    )
     if olds and not os.path.lexists(target):
         with contextlib.suppress(OSError):
-            os.rename(olds[-1], target)   # the previous output, lost between the two renames: back
+            os.rename(olds[-1], target)  # the previous output, lost between the two renames: back
             done.append(olds[-1])
             found.remove(olds[-1])
     for p in found:
@@ -512,7 +527,7 @@ class Terminated(KeyboardInterrupt):
 
 
 _STOP = {"signum": None, "raised": False, "critical": 0}
-_WATCHED: "weakref.WeakSet" = weakref.WeakSet()
+_WATCHED: weakref.WeakSet = weakref.WeakSet()
 
 
 def watch(progress) -> None:

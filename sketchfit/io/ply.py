@@ -19,10 +19,22 @@ import numpy as np
 from sketchfit.errors import InputError
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -55,7 +67,7 @@ def _no_duplicate(path, element, pname: str, where: str) -> None:
         raise InputError(path, f"element {element[0]} has two properties named {pname!r}", where)
 
 
-def _parse_header(f, path):
+def _parse_header(f, path) -> tuple[str, list[list]]:
     """The format and the elements: ``[name, count, [(prop, dtype) | (prop, ('list', cnt, item))], line]``.
 
     Raises InputError naming the header line: unknown format or type, a negative or
@@ -73,8 +85,11 @@ def _parse_header(f, path):
         if not raw:
             raise InputError(path, "the header has no 'end_header' line", f"line {lineno}")
         if len(raw) >= _HEADER_LINE_MAX and not raw.endswith(b"\n"):
-            raise InputError(path, f"header line longer than {_HEADER_LINE_MAX} bytes (binary data before "
-                                   "'end_header'?)", f"line {lineno}")
+            raise InputError(
+                path,
+                f"header line longer than {_HEADER_LINE_MAX} bytes (binary data before 'end_header'?)",
+                f"line {lineno}",
+            )
         words = raw.decode("ascii", errors="replace").split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
@@ -91,8 +106,9 @@ def _parse_header(f, path):
                 try:
                     count = int(words[2])
                 except ValueError:
-                    raise InputError(path, f"the {name} count {words[2]!r} is not an integer ({text!r})",
-                                     where) from None
+                    raise InputError(
+                        path, f"the {name} count {words[2]!r} is not an integer ({text!r})", where
+                    ) from None
                 if count < 0:
                     raise InputError(path, f"the {name} count is negative ({text!r})", where)
                 elements.append([name, count, [], lineno])
@@ -103,8 +119,11 @@ def _parse_header(f, path):
                     ct, it, pname = words[2], words[3], words[4]
                     for t in (ct, it):
                         if t not in _PLY_TYPES:
-                            raise InputError(path, f"unknown property type {t!r} in {text!r} "
-                                                   f"(PLY types: {', '.join(_PLY_TYPES)})", where)
+                            raise InputError(
+                                path,
+                                f"unknown property type {t!r} in {text!r} (PLY types: {', '.join(_PLY_TYPES)})",
+                                where,
+                            )
                     if ct not in _INT_TYPES:
                         raise InputError(path, f"a list's count type must be an integer type, not {ct!r}", where)
                     _no_duplicate(path, elements[-1], pname, where)
@@ -112,8 +131,9 @@ def _parse_header(f, path):
                 else:
                     t, pname = words[1], words[2]
                     if t not in _PLY_TYPES:
-                        raise InputError(path, f"unknown property type {t!r} in {text!r} "
-                                               f"(PLY types: {', '.join(_PLY_TYPES)})", where)
+                        raise InputError(
+                            path, f"unknown property type {t!r} in {text!r} (PLY types: {', '.join(_PLY_TYPES)})", where
+                        )
                     _no_duplicate(path, elements[-1], pname, where)
                     elements[-1][2].append((pname, _PLY_TYPES[t]))
             elif key == "end_header":
@@ -147,15 +167,18 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
         fmt, elements = _parse_header(f, path)
         body = f.read()
     endian = "<" if fmt == "binary_little_endian" else ">"
-    data: dict[str, dict[str, np.ndarray]] = {}
+    data: dict[str, dict] = {}  # element -> property -> array (a list of arrays for list properties)
     if fmt == "ascii":
         lines = body.decode("ascii", errors="replace").splitlines()
         pos = 0
         for name, count, props, hline in elements:
-            rows = lines[pos:pos + count]
+            rows = lines[pos : pos + count]
             if len(rows) < count:
-                raise InputError(path, f"truncated: the header (line {hline}) declares {count} {name} rows, "
-                                       f"{len(rows)} follow", f"element {name}")
+                raise InputError(
+                    path,
+                    f"truncated: the header (line {hline}) declares {count} {name} rows, {len(rows)} follow",
+                    f"element {name}",
+                )
             pos += count
             if all(not isinstance(t, tuple) for _, t in props):
                 try:
@@ -163,8 +186,7 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                 except ValueError as e:
                     raise InputError(path, f"malformed ASCII data: {e}", f"element {name}") from None
                 if arr.shape[1] < len(props):
-                    raise InputError(path, f"rows have {arr.shape[1]} values, {len(props)} declared",
-                                     f"element {name}")
+                    raise InputError(path, f"rows have {arr.shape[1]} values, {len(props)} declared", f"element {name}")
                 data[name] = {p: arr[:, i].astype(t) for i, (p, t) in enumerate(props)}
             else:  # a list property (faces): parse row by row
                 out: dict[str, list] = {p: [] for p, _ in props}
@@ -177,7 +199,7 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                                 n = int(vals[i])
                                 if n < 0 or i + 1 + n > len(vals):
                                     raise ValueError
-                                out[p].append([int(v) for v in vals[i + 1:i + 1 + n]])
+                                out[p].append([int(v) for v in vals[i + 1 : i + 1 + n]])
                                 i += 1 + n
                             else:
                                 out[p].append(float(vals[i]))
@@ -192,15 +214,19 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
             # Every record takes at least this many bytes: an absurd count fails here, before any work.
             least = sum(np.dtype(t[1] if isinstance(t, tuple) else t).itemsize for _, t in props)
             if count * least > len(body) - offset:
-                raise InputError(path, f"truncated: the header (line {hline}) declares {count} {name} records "
-                                       f"of at least {least} bytes, the file holds "
-                                       f"{(len(body) - offset) // max(least, 1)}", f"element {name}")
+                raise InputError(
+                    path,
+                    f"truncated: the header (line {hline}) declares {count} {name} records "
+                    f"of at least {least} bytes, the file holds "
+                    f"{(len(body) - offset) // max(least, 1)}",
+                    f"element {name}",
+                )
             if all(not isinstance(t, tuple) for _, t in props):
                 dt = np.dtype([(p, endian + t) for p, t in props])
                 need = dt.itemsize * count
-                arr = np.frombuffer(mv[offset:offset + need], dtype=dt, count=count)
+                table = np.frombuffer(mv[offset : offset + need], dtype=dt, count=count)
                 offset += need
-                data[name] = {p: arr[p].astype(arr[p].dtype.newbyteorder("=")) for p, _ in props}
+                data[name] = {p: table[p].astype(table[p].dtype.newbyteorder("=")) for p, _ in props}
             else:
                 # Fast path for the common all-triangles face list (uchar count + int indices).
                 if len(props) == 1 and count:
@@ -208,9 +234,9 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                     rec = np.dtype([("n", endian + ct), ("v", endian + it, (3,))])
                     need = rec.itemsize * count
                     if offset + need <= len(body):
-                        arr = np.frombuffer(mv[offset:offset + need], dtype=rec, count=count)
-                        if np.all(arr["n"] == 3):
-                            data[name] = {p: arr["v"].astype(np.int64)}
+                        records = np.frombuffer(mv[offset : offset + need], dtype=rec, count=count)
+                        if np.all(records["n"] == 3):
+                            data[name] = {p: records["v"].astype(np.int64)}
                             offset += need
                             continue
                 out = {p: [] for p, _ in props}
@@ -220,16 +246,17 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
                             if isinstance(t, tuple):
                                 _, ct, it = t
                                 cdt, idt = np.dtype(endian + ct), np.dtype(endian + it)
-                                n = int(np.frombuffer(mv[offset:offset + cdt.itemsize], cdt)[0])
+                                n = int(np.frombuffer(mv[offset : offset + cdt.itemsize], cdt)[0])
                                 offset += cdt.itemsize
                                 if n < 0:
-                                    raise InputError(path, f"a list has a negative length ({n})",
-                                                     f"element {name} row {k}")
-                                out[p].append(np.frombuffer(mv[offset:offset + n * idt.itemsize], idt, count=n))
+                                    raise InputError(
+                                        path, f"a list has a negative length ({n})", f"element {name} row {k}"
+                                    )
+                                out[p].append(np.frombuffer(mv[offset : offset + n * idt.itemsize], idt, count=n))
                                 offset += n * idt.itemsize
                             else:
                                 sdt = np.dtype(endian + t)
-                                out[p].append(np.frombuffer(mv[offset:offset + sdt.itemsize], sdt)[0])
+                                out[p].append(np.frombuffer(mv[offset : offset + sdt.itemsize], sdt)[0])
                                 offset += sdt.itemsize
                         except InputError:
                             raise
@@ -242,24 +269,32 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     v = data["vertex"]
     missing = [c for c in "xyz" if c not in v]
     if missing:
-        raise InputError(path, f"vertices lack the propert{'ies' if len(missing) > 1 else 'y'} "
-                               f"{', '.join(missing)}", "element vertex")
+        raise InputError(
+            path,
+            f"vertices lack the propert{'ies' if len(missing) > 1 else 'y'} {', '.join(missing)}",
+            "element vertex",
+        )
     points = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
     if require_vertices and len(points) == 0:
         raise InputError(path, "the cloud has no vertices", "element vertex")
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(path, f"{int(bad.sum())} vertices have NaN or infinite coordinates "
-                               f"(first: vertex {i})", "element vertex")
+        raise InputError(
+            path, f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {i})", "element vertex"
+        )
     normals = None
     if all(c in v for c in ("nx", "ny", "nz")):
         normals = np.stack([v["nx"], v["ny"], v["nz"]], axis=1).astype(np.float32)
         badn = ~np.isfinite(normals).all(axis=1)
         if badn.any():
             i = int(np.flatnonzero(badn)[0])
-            raise InputError(path, f"{int(badn.sum())} vertices have NaN or infinite normals (first: vertex {i}); "
-                                   "remove nx, ny, nz and sketchfit estimates them", "element vertex property nx")
+            raise InputError(
+                path,
+                f"{int(badn.sum())} vertices have NaN or infinite normals (first: vertex {i}); "
+                "remove nx, ny, nz and sketchfit estimates them",
+                "element vertex property nx",
+            )
     colors = None
     names = [("red", "green", "blue"), ("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue")]
     for cn in names:
@@ -268,8 +303,11 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
             if c.dtype.kind == "f":  # float colours in [0, 1]
                 if not np.isfinite(c).all():
                     i = int(np.flatnonzero(~np.isfinite(c).all(axis=1))[0])
-                    raise InputError(path, f"colours must be finite numbers (first bad: vertex {i})",
-                                     f"element vertex property {cn[0]}")
+                    raise InputError(
+                        path,
+                        f"colours must be finite numbers (first bad: vertex {i})",
+                        f"element vertex property {cn[0]}",
+                    )
                 c = np.clip(c * 255.0 + 0.5, 0, 255)
             colors = c.astype(np.uint8)
             break
@@ -284,7 +322,7 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
             if isinstance(lists, np.ndarray):
                 faces = lists
             else:
-                tris = []
+                tris: list = []
                 for poly in lists:
                     poly = list(poly)
                     tris.extend([poly[0], poly[i], poly[i + 1]] for i in range(1, len(poly) - 1))
@@ -294,9 +332,15 @@ def read_ply(path: str | os.PathLike, require_vertices: bool = True) -> PlyData:
     return PlyData(points, normals, colors, faces, extra)
 
 
-def write_ply(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray | None = None,
-              colors: np.ndarray | None = None, faces: np.ndarray | None = None,
-              extra: dict | None = None, double: bool = False) -> None:
+def write_ply(
+    path: str | os.PathLike,
+    points: np.ndarray,
+    normals: np.ndarray | None = None,
+    colors: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+    extra: dict | None = None,
+    double: bool = False,
+) -> None:
     """Write a binary little-endian PLY atomically (temp file in the same folder, then rename).
 
     Parameters
@@ -373,5 +417,10 @@ def write_mesh_ply(path: str | os.PathLike, mesh, colors: np.ndarray | None = No
         vc = getattr(getattr(mesh, "visual", None), "vertex_colors", None)
         if vc is not None and getattr(mesh.visual, "kind", None) == "vertex":
             colors = np.asarray(vc)[:, :3]
-    write_ply(path, np.asarray(mesh.vertices), normals=np.asarray(mesh.vertex_normals),
-              colors=colors, faces=np.asarray(mesh.faces))
+    write_ply(
+        path,
+        np.asarray(mesh.vertices),
+        normals=np.asarray(mesh.vertex_normals),
+        colors=colors,
+        faces=np.asarray(mesh.faces),
+    )

@@ -98,11 +98,10 @@ def _triangulation_weight(angle_deg: np.ndarray) -> np.ndarray:
     """
     a = np.asarray(angle_deg, dtype=np.float64)
     w = np.clip(a / 8.0, 0.0, 1.0)
-    return w * np.exp(-np.clip(a - 30.0, 0.0, None) ** 2 / (2 * 12.0 ** 2))
+    return w * np.exp(-(np.clip(a - 30.0, 0.0, None) ** 2) / (2 * 12.0**2))
 
 
-def select_neighbours(views: list[View], points: np.ndarray, point_views: list[np.ndarray],
-                      k: int) -> list[list[int]]:
+def select_neighbours(views: list[View], points: np.ndarray, point_views: list[np.ndarray], k: int) -> list[list[int]]:
     """Up to ``k`` stereo partners per view.
 
     Parameters
@@ -263,9 +262,18 @@ def _K_cv(cam: Camera) -> np.ndarray:
     return K
 
 
-def pair_depth(vi: View, cam_i: Camera, img_i: np.ndarray, vj: View, cam_j: Camera, img_j: np.ndarray,
-               shared_points: np.ndarray, depth_range: tuple[float, float],
-               block_size: int = 5, max_grow: float = 2.5) -> np.ndarray | None:
+def pair_depth(
+    vi: View,
+    cam_i: Camera,
+    img_i: np.ndarray,
+    vj: View,
+    cam_j: Camera,
+    img_j: np.ndarray,
+    shared_points: np.ndarray,
+    depth_range: tuple[float, float],
+    block_size: int = 5,
+    max_grow: float = 2.5,
+) -> np.ndarray | None:
     """Depth of view i's undistorted reference grid from the pair (i, j), by rectified SGBM.
 
     Parameters
@@ -356,23 +364,38 @@ def pair_depth(vi: View, cam_i: Camera, img_i: np.ndarray, vj: View, cam_j: Came
     right = cv2.warpPerspective(img_j, Hj, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
     bs = block_size
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=bs,
-                                 P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
-                                 preFilterCap=31, uniquenessRatio=10,
-                                 speckleWindowSize=100, speckleRange=2,
-                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num,
+        blockSize=bs,
+        P1=8 * bs * bs,
+        P2=32 * bs * bs,
+        disp12MaxDiff=1,
+        preFilterCap=31,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
     raw = sgbm.compute(left, right)
     disp = raw.astype(np.float32) / 16.0 + lo
     disp[(raw < 0) | (left == 0)] = 0.0
     del left, right, raw
 
     # Back to view i's grid: nearest sample (no mixing across depth edges).
-    ds = cv2.warpPerspective(disp, Hi, (wi_, hi_), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    ds = cv2.warpPerspective(
+        disp,
+        Hi,
+        (wi_, hi_),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
     # z of each reference ray (z = 1 in camera i) in the rectified frame: linear in the pixel
     a = Mi[2] @ np.linalg.inv(Ki)
-    mz = (a[0] * np.arange(wi_, dtype=np.float32)[None, :] + a[1] * np.arange(hi_, dtype=np.float32)[:, None]
-          + a[2]).astype(np.float32)
+    mz = (
+        a[0] * np.arange(wi_, dtype=np.float32)[None, :] + a[1] * np.arange(hi_, dtype=np.float32)[:, None] + a[2]
+    ).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = np.where(ds > 0, (f * B) / ds / mz, 0.0).astype(np.float32)
     depth[(depth < depth_range[0]) | (depth > depth_range[1]) | ~np.isfinite(depth)] = 0.0
@@ -401,11 +424,11 @@ def _normals_from_depth(z: np.ndarray, rays: np.ndarray, s: int) -> np.ndarray:
     P = rays * z[:, :, None]
     du = np.zeros_like(P)
     dv = np.zeros_like(P)
-    du[:, s:-s] = P[:, 2 * s:] - P[:, :-2 * s]
-    dv[s:-s, :] = P[2 * s:, :] - P[:-2 * s, :]
+    du[:, s:-s] = P[:, 2 * s :] - P[:, : -2 * s]
+    dv[s:-s, :] = P[2 * s :, :] - P[: -2 * s, :]
     zl, zr, zu, zd = (np.zeros_like(z) for _ in range(4))
-    zl[:, s:-s], zr[:, s:-s] = z[:, :-2 * s], z[:, 2 * s:]
-    zu[s:-s, :], zd[s:-s, :] = z[:-2 * s, :], z[2 * s:, :]
+    zl[:, s:-s], zr[:, s:-s] = z[:, : -2 * s], z[:, 2 * s :]
+    zu[s:-s, :], zd[s:-s, :] = z[: -2 * s, :], z[2 * s :, :]
     ok = (z > 0) & (zl > 0) & (zr > 0) & (zu > 0) & (zd > 0)
     ok &= (np.abs(zl - zr) < 0.05 * z) & (np.abs(zu - zd) < 0.05 * z)
     n = np.cross(du, dv)
@@ -468,8 +491,7 @@ def _sparse_model(root: Path):
         raise InputError(root, "not a scene folder")
     model_dir = find_model_dir(root)
     if model_dir is None:
-        raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, "
-                               "points3D)")
+        raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, points3D)")
     views, points, colors, tracks, _ = read_colmap(model_dir)
     if model_dir == root and root.name == "0" and root.parent.name == "sparse":
         root = root.parent.parent
@@ -477,10 +499,17 @@ def _sparse_model(root: Path):
     return root, model_dir, views, points, tracks, image_dir
 
 
-def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, neighbours: int | None = None,
-                  progress: Progress | None = None, *, min_consistent: int | None = None,
-                  depth_tolerance: float = 0.01, block_size: int = 5,
-                  out_path: str | os.PathLike | None = None) -> DensifyResult:
+def densify_scene(
+    scene_dir: str | os.PathLike,
+    resolution: int | None = None,
+    neighbours: int | None = None,
+    progress: Progress | None = None,
+    *,
+    min_consistent: int | None = None,
+    depth_tolerance: float = 0.01,
+    block_size: int = 5,
+    out_path: str | os.PathLike | None = None,
+) -> DensifyResult:
     """Compute a dense cloud for a COLMAP scene and write ``SCENE/dense/fused.ply``.
 
     Parameters
@@ -529,8 +558,9 @@ def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, n
     if len(views) < 2:
         raise InputError(model_dir, f"dense stereo needs at least 2 registered views, the model has {len(views)}")
     if len(points) < 10:
-        raise InputError(model_dir, f"the model has {len(points)} sparse points; at least 10 are needed to "
-                                    "bound the depth search")
+        raise InputError(
+            model_dir, f"the model has {len(points)} sparse points; at least 10 are needed to bound the depth search"
+        )
     n = len(views)
     # Which sparse points each view sees: the tracks, else visibility by projection.
     point_views = []
@@ -575,8 +605,9 @@ def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, n
                 report(progress, 0.8 * done / total_pairs, f"depth {views[i].name} / {views[j].name}")
                 gj = cv2.cvtColor(vs.image(j), cv2.COLOR_RGB2GRAY)
                 shared = points[np.intersect1d(sets[i], sets[j], assume_unique=True)]
-                d = pair_depth(views[i], vs.cams[i], gi, views[j], vs.cams[j], gj, shared, depth_ranges[i],
-                               block_size=block_size)
+                d = pair_depth(
+                    views[i], vs.cams[i], gi, views[j], vs.cams[j], gj, shared, depth_ranges[i], block_size=block_size
+                )
                 if d is not None:
                     pair.append(d)
                 done += 1
@@ -662,8 +693,9 @@ def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, n
     nrm = np.concatenate(out_nrm) if out_nrm else np.empty((0, 3), np.float32)
     col = np.concatenate(out_col) if out_col else np.empty((0, 3), np.uint8)
     if len(pts) == 0:
-        raise InputError(root, "dense stereo found no consistent depth (textureless photos, or views "
-                               "that do not overlap)")
+        raise InputError(
+            root, "dense stereo found no consistent depth (textureless photos, or views that do not overlap)"
+        )
     report(progress, 0.98, f"writing {len(pts)} points")
     t3 = time.perf_counter()
     out = Path(out_path) if out_path is not None else root / "dense" / "fused.ply"
@@ -673,9 +705,14 @@ def densify_scene(scene_dir: str | os.PathLike, resolution: int | None = None, n
     write_ply(out, pts, normals=nrm, colors=col, double=double)
     t_write = time.perf_counter() - t3
     report(progress, 1.0, f"{len(pts)} points")
-    return DensifyResult(out, int(len(pts)), {views[i].name: [views[j].name for j in nbs[i]] for i in range(n)},
-                         result_views, {"load": t_load, "depth": t_depth, "fuse": t_fuse, "write": t_write},
-                         resolution)
+    return DensifyResult(
+        out,
+        int(len(pts)),
+        {views[i].name: [views[j].name for j in nbs[i]] for i in range(n)},
+        result_views,
+        {"load": t_load, "depth": t_depth, "fuse": t_fuse, "write": t_write},
+        resolution,
+    )
 
 
 def run_densify(args) -> int:
@@ -693,8 +730,7 @@ def run_densify(args) -> int:
     if not root.is_dir():
         raise InputError(root, "not a scene folder")
     if find_model_dir(root) is None:
-        raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, "
-                               "points3D)")
+        raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, points3D)")
     if root.name == "0" and root.parent.name == "sparse":  # as densify_scene: SCENE/sparse/0 given
         root = root.parent.parent
     final = root / "dense" / "fused.ply"
@@ -703,14 +739,22 @@ def run_densify(args) -> int:
         prog = TqdmProgress("densify", disable=None)
         watch(prog)
         try:
-            res = densify_scene(args.scene, resolution=getattr(args, "resolution", None),
-                                neighbours=getattr(args, "neighbours", None), progress=prog, out_path=out.path)
+            res = densify_scene(
+                args.scene,
+                resolution=getattr(args, "resolution", None),
+                neighbours=getattr(args, "neighbours", None),
+                progress=prog,
+                out_path=out.path,
+            )
         except OSError as e:  # ENOSPC, EIO, a quota... (reading a photo names its own file)
             where = final if not e.filename or Path(e.filename).parent == out.tmp else e.filename
             raise InputError(where, f"{e.strerror or e}") from None
         finally:
             prog.close()
     t = res.timings_s
-    print(f"wrote {final}: {res.n_points} points "
-          f"(depth {t['depth']:.1f} s, fusion {t['fuse']:.1f} s, resolution {res.resolution})", file=sys.stderr)
+    print(
+        f"wrote {final}: {res.n_points} points "
+        f"(depth {t['depth']:.1f} s, fusion {t['fuse']:.1f} s, resolution {res.resolution})",
+        file=sys.stderr,
+    )
     return 0

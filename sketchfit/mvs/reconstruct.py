@@ -118,9 +118,15 @@ def _run_cancellable(fn, progress: Progress | None, token, poll: float = 0.1):
     return box.get("value")
 
 
-def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
-                      progress: Progress | None = None, *, camera_model: str = "SIMPLE_RADIAL",
-                      max_image_size: int = 3200, seed: int = 0) -> ReconstructResult:
+def reconstruct_scene(
+    photos_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    progress: Progress | None = None,
+    *,
+    camera_model: str = "SIMPLE_RADIAL",
+    max_image_size: int = 3200,
+    seed: int = 0,
+) -> ReconstructResult:
     """Structure from motion: register the photos of ``photos_dir`` and write a scene to ``out_dir``.
 
     Parameters
@@ -183,10 +189,20 @@ def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
             ext.max_image_size = max_image_size
             ext.num_threads = 2
             report(progress, 0.02, "extracting SIFT features")
-            _run_cancellable(lambda: pycolmap.extract_features(
-                db, photos_dir, image_names=usable, camera_mode=pycolmap.CameraMode.AUTO,
-                reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu,
-                cancellation_token=token), progress, token)
+            _run_cancellable(
+                lambda: pycolmap.extract_features(
+                    db,
+                    photos_dir,
+                    image_names=usable,
+                    camera_mode=pycolmap.CameraMode.AUTO,
+                    reader_options=reader,
+                    extraction_options=ext,
+                    device=pycolmap.Device.cpu,
+                    cancellation_token=token,
+                ),
+                progress,
+                token,
+            )
 
             database = pycolmap.Database.open(str(db))
             try:
@@ -201,16 +217,28 @@ def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
             mopt.num_threads = 2
             report(progress, 0.3, f"matching ({'exhaustive' if len(usable) < EXHAUSTIVE_MAX else 'sequential'})")
             if len(usable) < EXHAUSTIVE_MAX:
-                _run_cancellable(lambda: pycolmap.match_exhaustive(
-                    db, matching_options=mopt, device=pycolmap.Device.cpu, cancellation_token=token),
-                    progress, token)
+                _run_cancellable(
+                    lambda: pycolmap.match_exhaustive(
+                        db, matching_options=mopt, device=pycolmap.Device.cpu, cancellation_token=token
+                    ),
+                    progress,
+                    token,
+                )
             else:
                 pair = pycolmap.SequentialPairingOptions()
                 pair.overlap = 15
                 pair.quadratic_overlap = True
-                _run_cancellable(lambda: pycolmap.match_sequential(
-                    db, matching_options=mopt, pairing_options=pair, device=pycolmap.Device.cpu,
-                    cancellation_token=token), progress, token)
+                _run_cancellable(
+                    lambda: pycolmap.match_sequential(
+                        db,
+                        matching_options=mopt,
+                        pairing_options=pair,
+                        device=pycolmap.Device.cpu,
+                        cancellation_token=token,
+                    ),
+                    progress,
+                    token,
+                )
 
             opts = pycolmap.IncrementalPipelineOptions()
             opts.num_threads = 1
@@ -226,22 +254,30 @@ def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
                 # called by the mapper (in the worker thread) each time a photo registers
                 n_reg[0] += 1
                 try:
-                    report(progress, 0.55 + 0.4 * min(1.0, n_reg[0] / max(1, n_try)),
-                           f"registered {n_reg[0]} / {n_try}")
+                    report(
+                        progress, 0.55 + 0.4 * min(1.0, n_reg[0] / max(1, n_try)), f"registered {n_reg[0]} / {n_try}"
+                    )
                 except Cancelled:  # an exception cannot cross pycolmap's C++: stop it through the token
                     token.cancel()
 
             report(progress, 0.55, "incremental mapping")
             sparse = Path(tmp) / "sparse"
             sparse.mkdir()
-            models = _run_cancellable(lambda: pycolmap.incremental_mapping(
-                db, photos_dir, sparse, options=opts, next_image_callback=next_image,
-                cancellation_token=token), progress, token)
+            models = _run_cancellable(
+                lambda: pycolmap.incremental_mapping(
+                    db, photos_dir, sparse, options=opts, next_image_callback=next_image, cancellation_token=token
+                ),
+                progress,
+                token,
+            )
             if progress is not None:
                 progress.check()
             if not models:
-                raise InputError(photos_dir, "structure from motion failed: no two photos could be "
-                                             "registered together (too little overlap or texture)")
+                raise InputError(
+                    photos_dir,
+                    "structure from motion failed: no two photos could be "
+                    "registered together (too little overlap or texture)",
+                )
             rec = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
             registered = sorted(rec.images[i].name for i in rec.reg_image_ids())
             for name in usable:
@@ -261,8 +297,13 @@ def reconstruct_scene(photos_dir: str | os.PathLike, out_dir: str | os.PathLike,
                         os.link(src, dst)
                     except OSError:
                         shutil.copy2(src, dst)
-            result = ReconstructResult(out_dir, registered, dict(sorted(left_out.items())),
-                                       int(rec.num_points3D()), float(rec.compute_mean_reprojection_error()))
+            result = ReconstructResult(
+                out_dir,
+                registered,
+                dict(sorted(left_out.items())),
+                int(rec.num_points3D()),
+                float(rec.compute_mean_reprojection_error()),
+            )
     finally:
         pycolmap.logging.minloglevel = old_level
     report(progress, 1.0, f"{len(result.registered)} photos registered")
@@ -291,7 +332,9 @@ def run_reconstruct(args) -> int:
         out.abort()  # its own temporary was never used: remove it, release the lock
     for name, why in res.left_out.items():
         print(f"left out {name}: {why}", file=sys.stderr)
-    print(f"wrote {res.scene}: {len(res.registered)} photos registered, {len(res.left_out)} left out, "
-          f"{res.n_points} points, mean reprojection error {res.mean_reprojection_error:.3f} px",
-          file=sys.stderr)
+    print(
+        f"wrote {res.scene}: {len(res.registered)} photos registered, {len(res.left_out)} left out, "
+        f"{res.n_points} points, mean reprojection error {res.mean_reprojection_error:.3f} px",
+        file=sys.stderr,
+    )
     return 0

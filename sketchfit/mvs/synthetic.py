@@ -34,10 +34,12 @@ def scene_mesh():
 
     parts = [
         trimesh.creation.box((6.0, 6.0, 0.2), trimesh.transformations.translation_matrix((0, 0, -0.1))),
-        trimesh.creation.box((1.0, 1.0, 1.0), trimesh.transformations.compose_matrix(
-            angles=(0, 0, 0.4), translate=(-0.9, -0.5, 0.5))),
-        trimesh.creation.cylinder(radius=0.4, height=1.4, sections=96,
-                                  transform=trimesh.transformations.translation_matrix((0.9, -0.4, 0.7))),
+        trimesh.creation.box(
+            (1.0, 1.0, 1.0), trimesh.transformations.compose_matrix(angles=(0, 0, 0.4), translate=(-0.9, -0.5, 0.5))
+        ),
+        trimesh.creation.cylinder(
+            radius=0.4, height=1.4, sections=96, transform=trimesh.transformations.translation_matrix((0.9, -0.4, 0.7))
+        ),
         trimesh.creation.icosphere(subdivisions=4, radius=0.5).apply_translation((0.1, 0.9, 0.5)),
     ]
     return trimesh.util.concatenate(parts)
@@ -66,9 +68,18 @@ class _SolidTexture:
         return np.clip((out - 0.5) * 2.6 + 0.5, 0.0, 1.0)
 
 
-def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int, int] = (480, 360),
-                      seed: int = 0, radius: float = 4.2, height: float = 2.3, supersample: int = 2,
-                      n_sparse: int = 4000, arc: float = 360.0, distortion: float = 0.0) -> dict:
+def render_test_scene(
+    out: str | os.PathLike,
+    n_views: int = 12,
+    size: tuple[int, int] = (480, 360),
+    seed: int = 0,
+    radius: float = 4.2,
+    height: float = 2.3,
+    supersample: int = 2,
+    n_sparse: int = 4000,
+    arc: float = 360.0,
+    distortion: float = 0.0,
+) -> dict:
     """Render the test scene into ``out`` (see the module docstring for the layout).
 
     Parameters
@@ -108,13 +119,17 @@ def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int
     tex = _SolidTexture(rng)
     try:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
+
         caster = RayMeshIntersector(mesh)
     except Exception:  # pragma: no cover - embree missing: slow pure-python caster
         caster = mesh.ray
     w, h = size
     f = 0.9 * w
-    cam = (Camera("SIMPLE_RADIAL", w, h, [f, w / 2, h / 2, distortion]) if distortion
-           else Camera("PINHOLE", w, h, [f, f, w / 2, h / 2]))
+    cam = (
+        Camera("SIMPLE_RADIAL", w, h, np.array([f, w / 2, h / 2, distortion]))
+        if distortion
+        else Camera("PINHOLE", w, h, np.array([f, f, w / 2, h / 2]))
+    )
     light = np.array([0.4, -0.3, 0.85])
     light /= np.linalg.norm(light)
     target = np.array([0.0, 0.0, 0.45])
@@ -130,8 +145,7 @@ def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int
         R, t = look_at(C, target)
         v = View(f"{k:04d}.png", cam, R, t, image_id=k + 1, camera_id=1)
         origin, dirs = v.rays(pix)
-        locs, ray_idx, tri = caster.intersects_location(np.broadcast_to(origin, dirs.shape), dirs,
-                                                        multiple_hits=False)
+        locs, ray_idx, tri = caster.intersects_location(np.broadcast_to(origin, dirs.shape), dirs, multiple_hits=False)
         img = np.zeros((len(pix), 3), np.float32)
         img[:] = (0.55, 0.62, 0.75)  # sky
         n = mesh.face_normals[tri]
@@ -151,8 +165,9 @@ def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int
         dist = np.linalg.norm(d, axis=1)
         ok = np.zeros(len(idx), bool)
         if len(idx):
-            hp, hr, _ = caster.intersects_location(np.broadcast_to(v.center, d.shape), d / dist[:, None],
-                                                    multiple_hits=False)
+            hp, hr, _ = caster.intersects_location(
+                np.broadcast_to(v.center, d.shape), d / dist[:, None], multiple_hits=False
+            )
             # occlusion test: the first hit along the ray is (about) the sample itself
             hd = np.full(len(idx), np.inf)
             hd[hr] = np.linalg.norm(hp - v.center, axis=1)
@@ -174,8 +189,15 @@ def render_test_scene(out: str | os.PathLike, n_views: int = 12, size: tuple[int
     (out / "truth" / "meshes").mkdir(parents=True, exist_ok=True)
     mesh.export(out / "truth" / "meshes" / "scene.ply")
     diag = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    (out / "truth" / "truth.json").write_text(json.dumps({
-        "diagonal": diag,
-        "cameras": [{"name": v.name, "center": v.center.tolist(), "R": v.R.tolist(), "t": v.t.tolist()}
-                    for v in views]}, indent=1))
+    (out / "truth" / "truth.json").write_text(
+        json.dumps(
+            {
+                "diagonal": diag,
+                "cameras": [
+                    {"name": v.name, "center": v.center.tolist(), "R": v.R.tolist(), "t": v.t.tolist()} for v in views
+                ],
+            },
+            indent=1,
+        )
+    )
     return {"views": views, "mesh": mesh, "diagonal": diag}

@@ -34,8 +34,7 @@ CAMERA_MODELS: dict[str, tuple[str, ...]] = {
 }
 
 # COLMAP's numeric model ids (used by the binary format).
-MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3,
-             "OPENCV": 4, "FULL_OPENCV": 6}
+MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "FULL_OPENCV": 6}
 
 
 @dataclass
@@ -60,11 +59,12 @@ class Camera:
     def __post_init__(self):
         self.params = np.asarray(self.params, dtype=np.float64).reshape(-1)
         if self.model not in CAMERA_MODELS:
-            raise ValueError(f"camera model {self.model!r} is not supported "
-                             f"(supported: {', '.join(CAMERA_MODELS)})")
+            raise ValueError(f"camera model {self.model!r} is not supported (supported: {', '.join(CAMERA_MODELS)})")
         if self.params.size != len(CAMERA_MODELS[self.model]):
-            raise ValueError(f"camera model {self.model} takes {len(CAMERA_MODELS[self.model])} "
-                             f"parameters ({', '.join(CAMERA_MODELS[self.model])}), got {self.params.size}")
+            raise ValueError(
+                f"camera model {self.model} takes {len(CAMERA_MODELS[self.model])} "
+                f"parameters ({', '.join(CAMERA_MODELS[self.model])}), got {self.params.size}"
+            )
 
     # -- intrinsics -----------------------------------------------------------------------
     @property
@@ -93,15 +93,29 @@ class Camera:
         return self.model not in ("SIMPLE_PINHOLE", "PINHOLE") and bool(np.any(self._dist_params() != 0))
 
     def _dist_params(self) -> np.ndarray:
-        n = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 3, "RADIAL": 3,
-             "OPENCV": 4, "FULL_OPENCV": 4, "VSFM_RADIAL": 3}[self.model]
+        n = {
+            "SIMPLE_PINHOLE": 3,
+            "PINHOLE": 4,
+            "SIMPLE_RADIAL": 3,
+            "RADIAL": 3,
+            "OPENCV": 4,
+            "FULL_OPENCV": 4,
+            "VSFM_RADIAL": 3,
+        }[self.model]
         return self.params[n:]
 
-    def scaled(self, factor: float) -> "Camera":
+    def scaled(self, factor: float) -> Camera:
         """The same camera for an image resized by ``factor`` (COLMAP's rescale)."""
         p = self.params.copy()
-        n_lin = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 3, "RADIAL": 3,
-                 "OPENCV": 4, "FULL_OPENCV": 4, "VSFM_RADIAL": 3}[self.model]
+        n_lin = {
+            "SIMPLE_PINHOLE": 3,
+            "PINHOLE": 4,
+            "SIMPLE_RADIAL": 3,
+            "RADIAL": 3,
+            "OPENCV": 4,
+            "FULL_OPENCV": 4,
+            "VSFM_RADIAL": 3,
+        }[self.model]
         p[:n_lin] *= factor
         return Camera(self.model, int(round(self.width * factor)), int(round(self.height * factor)), p)
 
@@ -192,11 +206,13 @@ class Camera:
 def quat_to_rotation(qvec: np.ndarray) -> np.ndarray:
     """(3, 3) rotation from a unit quaternion [qw, qx, qy, qz] (COLMAP order)."""
     w, x, y, z = np.asarray(qvec, dtype=np.float64) / np.linalg.norm(qvec)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def rotation_to_quat(R: np.ndarray) -> np.ndarray:
@@ -215,9 +231,9 @@ def rotation_to_quat(R: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
         q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    quat = np.asarray(q)
+    quat /= np.linalg.norm(quat)
+    return quat if quat[0] >= 0 else -quat
 
 
 @dataclass
@@ -353,9 +369,11 @@ def intrinsics_problem(model: str, width, height, params) -> str | None:
     except (TypeError, ValueError, OverflowError):
         w_ok = h_ok = False
     if not (w_ok and h_ok and 0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
-        return (f"image size {width}x{height} is out of range: width and height must be integers in "
-                f"1..{MAX_IMAGE_SIDE} pixels (no camera makes larger photos, and sketchfit allocates "
-                f"width x height buffers per view)")
+        return (
+            f"image size {width}x{height} is out of range: width and height must be integers in "
+            f"1..{MAX_IMAGE_SIDE} pixels (no camera makes larger photos, and sketchfit allocates "
+            f"width x height buffers per view)"
+        )
     p = np.asarray(params, dtype=np.float64).reshape(-1)
     names = CAMERA_MODELS.get(model)
     if names is not None and p.size != len(names):
@@ -398,7 +416,7 @@ def pose_problem(R, t) -> str | None:
     return None
 
 
-def check_camera(camera: "Camera", path, field: str | None) -> None:
+def check_camera(camera: Camera, path, field: str | None) -> None:
     """Raise an InputError naming ``path`` and ``field`` when the camera's intrinsics are unusable."""
     msg = intrinsics_problem(camera.model, camera.width, camera.height, camera.params)
     if msg is not None:

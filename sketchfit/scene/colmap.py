@@ -22,8 +22,16 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.scene.camera import (CAMERA_MODELS, Camera, View, intrinsics_problem, pose_problem,
-                                    quat_to_rotation, quaternion_problem, rotation_to_quat)
+from sketchfit.scene.camera import (
+    CAMERA_MODELS,
+    Camera,
+    View,
+    intrinsics_problem,
+    pose_problem,
+    quat_to_rotation,
+    quaternion_problem,
+    rotation_to_quat,
+)
 from sketchfit.scene.scene import Tracks
 
 # The models COLMAP itself knows (VSFM_RADIAL is sketchfit's own, for NVM scenes).
@@ -94,7 +102,7 @@ def _lines(path: Path):
     except OSError as e:
         raise InputError(path, f"cannot read: {e.strerror or e}") from None
     with f:
-        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):   # a device (/dev/zero) never ends
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # a device (/dev/zero) never ends
             raise InputError(path, "not a regular file")
         try:
             for i, raw in enumerate(f, 1):
@@ -103,8 +111,12 @@ def _lines(path: Path):
                 try:
                     yield i, raw.decode("utf-8").rstrip("\r\n")
                 except UnicodeDecodeError as e:
-                    raise InputError(path, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at column {e.start + 1}): "
-                                           "COLMAP names must be UTF-8", f"line {i}") from None
+                    raise InputError(
+                        path,
+                        f"not UTF-8 text (byte 0x{raw[e.start]:02x} at column {e.start + 1}): "
+                        "COLMAP names must be UTF-8",
+                        f"line {i}",
+                    ) from None
         except OSError as e:
             raise InputError(path, f"cannot read: {e.strerror or e}") from None
 
@@ -154,11 +166,13 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
             params = [float(x) for x in w[4:]]
             model = w[1]
         except (ValueError, IndexError):
-            raise InputError(cams, f"expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {s[:80]!r}",
-                             f"line {i}") from None
+            raise InputError(
+                cams, f"expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {s[:80]!r}", f"line {i}"
+            ) from None
         if model not in COLMAP_MODELS:
-            raise InputError(cams, f"camera model {model!r} is not supported "
-                                   f"(supported: {', '.join(COLMAP_MODELS)})", f"line {i}")
+            raise InputError(
+                cams, f"camera model {model!r} is not supported (supported: {', '.join(COLMAP_MODELS)})", f"line {i}"
+            )
         if cid in cam_line:
             raise InputError(cams, f"camera id {cid} is already used on line {cam_line[cid]}", f"line {i}")
         msg = intrinsics_problem(model, width, height, params)
@@ -181,10 +195,14 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         w = s.split()
         _ascii(" ".join(w[:9]), imgs, i)
         try:
-            iid = int(w[0]); [float(x) for x in w[1:8]]; cid = int(w[8]); name = w[9]
+            iid = int(w[0])
+            [float(x) for x in w[1:8]]
+            cid = int(w[8])
+            name = w[9]
         except (ValueError, IndexError):
-            raise InputError(imgs, "expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
-                                   f"got {s[:80]!r}", f"line {i}") from None
+            raise InputError(
+                imgs, f"expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got {s[:80]!r}", f"line {i}"
+            ) from None
         msg = quaternion_problem([float(x) for x in w[1:5]])
         if msg is not None:
             raise InputError(imgs, f"image {iid}: {msg} (QW QX QY QZ)", f"line {i}")
@@ -194,11 +212,9 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         if any(ord(c) < 32 or c in "\x7f\x85\u2028\u2029" for c in name):
             raise InputError(imgs, f"image {iid}: the name {name!r} holds a control character", f"line {i}")
         if name in name_line:
-            raise InputError(imgs, f"image name {name!r} is already used on line {name_line[name]}",
-                             f"line {i}")
+            raise InputError(imgs, f"image name {name!r} is already used on line {name_line[name]}", f"line {i}")
         if cid not in cam_line:
-            raise InputError(imgs, f"image {iid} refers to camera {cid}, which {cams.name} does not have",
-                             f"line {i}")
+            raise InputError(imgs, f"image {iid} refers to camera {cid}, which {cams.name} does not have", f"line {i}")
         image_line[iid], name_line[name] = i, i
         n2 = 0
         if k + 1 < len(raw):
@@ -224,20 +240,25 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         _ascii(s, pts, i)
         w = s.split()
         try:
-            pid = int(w[0]); x, y, z = map(float, w[1:4]); rgb = list(map(int, w[4:7])); err = float(w[7])
+            pid = int(w[0])
+            x, y, z = map(float, w[1:4])
+            rgb = list(map(int, w[4:7]))
+            err = float(w[7])
             if len(w) < 8 or (len(w) - 8) % 2:
                 raise ValueError
             track = list(map(int, w[8:]))
         except (ValueError, IndexError):
-            raise InputError(pts, "expected 'POINT3D_ID X Y Z R G B ERROR TRACK[]', "
-                                  f"got {s[:80]!r}", f"line {i}") from None
-        if not 0 <= pid < 2 ** 63:   # COLMAP ids are unsigned 64-bit; -1 would wrap to 2^64 - 1
+            raise InputError(
+                pts, f"expected 'POINT3D_ID X Y Z R G B ERROR TRACK[]', got {s[:80]!r}", f"line {i}"
+            ) from None
+        if not 0 <= pid < 2**63:  # COLMAP ids are unsigned 64-bit; -1 would wrap to 2^64 - 1
             raise InputError(pts, f"point id {pid} is outside 0..2^63-1", f"line {i}")
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             _finite(w[1:4], pts, i, f"point {pid}: the coordinates X Y Z")
-        if not (math.isfinite(err) and (err >= 0 or err == -1)):   # COLMAP writes -1 for "unknown"
-            raise InputError(pts, f"point {pid}: the reprojection ERROR {w[7]!r} is not a finite number >= 0",
-                             f"line {i}")
+        if not (math.isfinite(err) and (err >= 0 or err == -1)):  # COLMAP writes -1 for "unknown"
+            raise InputError(
+                pts, f"point {pid}: the reprojection ERROR {w[7]!r} is not a finite number >= 0", f"line {i}"
+            )
         if min(rgb) < 0 or max(rgb) > 255:
             raise InputError(pts, f"point {pid}: the colour {' '.join(w[4:7])} is outside 0..255", f"line {i}")
         if pid in point_line:
@@ -245,16 +266,24 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
         point_line[pid] = i
         for img, idx in zip(track[0::2], track[1::2]):
             if img not in n_points2d:
-                raise InputError(pts, f"point {pid}: the track refers to image {img}, which {imgs.name} "
-                                      "does not have", f"line {i}")
+                raise InputError(
+                    pts, f"point {pid}: the track refers to image {img}, which {imgs.name} does not have", f"line {i}"
+                )
             if not 0 <= idx < n_points2d[img]:
-                raise InputError(pts, f"point {pid}: the track refers to 2D point {idx} of image {img}, "
-                                      f"which has {n_points2d[img]} (0..{n_points2d[img] - 1}) in {imgs.name}",
-                                 f"line {i}")
+                raise InputError(
+                    pts,
+                    f"point {pid}: the track refers to 2D point {idx} of image {img}, "
+                    f"which has {n_points2d[img]} (0..{n_points2d[img] - 1}) in {imgs.name}",
+                    f"line {i}",
+                )
             if point3d_of[img][idx] != pid:
-                raise InputError(pts, f"point {pid}: the track has 2D point {idx} of image {img}, but "
-                                      f"{imgs.name} line {points2d_line[img]} gives that 2D point the POINT3D_ID "
-                                      f"{point3d_of[img][idx]}", f"line {i}")
+                raise InputError(
+                    pts,
+                    f"point {pid}: the track has 2D point {idx} of image {img}, but "
+                    f"{imgs.name} line {points2d_line[img]} gives that 2D point the POINT3D_ID "
+                    f"{point3d_of[img][idx]}",
+                    f"line {i}",
+                )
     frames = model_dir / "frames.txt"
     if frames.exists():
         for i, s in _data_lines(frames):
@@ -316,15 +345,17 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
     elif fmt == "bin":
         # Check first: pycolmap's binary reader allocates whatever a corrupt count says.
         from sketchfit.scene.colmap_binary import validate_binary_model
+
         validate_binary_model(model_dir)
     try:
         rec = pycolmap.Reconstruction(str(model_dir))
     except Exception as e:  # pycolmap raises ValueError/IndexError/RuntimeError on corrupt input
-        msg = str(e).split("] ")[-1].strip()
+        why = str(e).split("] ")[-1].strip()
         if fmt == "bin":
-            raise InputError(_guess_bad_binary(model_dir, msg),
-                             f"truncated or corrupt COLMAP binary model ({msg})") from None
-        raise InputError(model_dir, f"COLMAP could not read the model ({msg})") from None
+            raise InputError(
+                _guess_bad_binary(model_dir, why), f"truncated or corrupt COLMAP binary model ({why})"
+            ) from None
+        raise InputError(model_dir, f"COLMAP could not read the model ({why})") from None
 
     cam_file = model_dir / f"cameras.{fmt}"
     img_file = model_dir / f"images.{fmt}"
@@ -338,7 +369,7 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
     cameras: dict[int, Camera] = {}
     for cid in sorted(rec.cameras):
         cam = rec.cameras[cid]
-        model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
+        model = str(cam.model.name) if hasattr(cam.model, "name") else str(cam.model)
         msg = intrinsics_problem(model, int(cam.width), int(cam.height), np.array(cam.params))
         if msg is not None:
             raise InputError(cam_file, f"camera {cid}: {msg}" if cid in cam_line else msg, cam_field(cid))
@@ -356,14 +387,18 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
         except UnicodeDecodeError:
             raise InputError(img_file, "the image name is not UTF-8 text", f"image {image_id}") from None
         if name in names:
-            raise InputError(img_file, f"image name {name!r} is used by images {names[name]} and {image_id}",
-                             f"image {image_id}")
+            raise InputError(
+                img_file, f"image name {name!r} is used by images {names[name]} and {image_id}", f"image {image_id}"
+            )
         names[name] = image_id
         if im.camera_id not in cameras:
             cam = rec.cameras[im.camera_id]
-            model = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
-            raise InputError(cam_file, f"camera model {model!r} is not supported "
-                                       f"(supported: {', '.join(COLMAP_MODELS)})", cam_field(im.camera_id))
+            model = str(cam.model.name) if hasattr(cam.model, "name") else str(cam.model)
+            raise InputError(
+                cam_file,
+                f"camera model {model!r} is not supported (supported: {', '.join(COLMAP_MODELS)})",
+                cam_field(im.camera_id),
+            )
         pose = im.cam_from_world()
         R = np.asarray(pose.rotation.matrix())
         t = np.asarray(pose.translation)
@@ -374,12 +409,23 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
             R = quat_to_rotation(q[[3, 0, 1, 2]])
         msg = msg or pose_problem(R, t)
         if msg is not None:
-            raise InputError(pose_file, f"the pose of image {image_id} ({name}): {msg}",
-                             f"frame {im.frame_id}" if pose_file != img_file else f"image {image_id}")
+            raise InputError(
+                pose_file,
+                f"the pose of image {image_id} ({name}): {msg}",
+                f"frame {im.frame_id}" if pose_file != img_file else f"image {image_id}",
+            )
         c = cameras[im.camera_id]
-        views.append(View(name, Camera(c.model, c.width, c.height, c.params.copy()), R, t,
-                          image_id=image_id, camera_id=im.camera_id,
-                          extra={"camera_ref": f"{_short(cam_file)} {cam_field(im.camera_id)}"}))
+        views.append(
+            View(
+                name,
+                Camera(c.model, c.width, c.height, c.params.copy()),
+                R,
+                t,
+                image_id=image_id,
+                camera_id=im.camera_id,
+                extra={"camera_ref": f"{_short(cam_file)} {cam_field(im.camera_id)}"},
+            )
+        )
     if not views:
         raise InputError(img_file, "the model has no registered images")
 
@@ -389,7 +435,7 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
     colors = np.empty((n, 3), np.uint8)
     view_of_image = {v.image_id: k for k, v in enumerate(views)}
     tp, tv, txy = [], [], []
-    points2d_cache = {}
+    points2d_cache: dict = {}
     for k, pid in enumerate(ids):
         p = rec.points3D[int(pid)]
         points[k] = p.xyz
@@ -400,16 +446,20 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
                 continue
             p2 = points2d_cache.get(el.image_id)
             if p2 is None:
-                p2 = points2d_cache[el.image_id] = np.array([q.xy for q in rec.images[el.image_id].points2D]
-                                                            ).reshape(-1, 2)
+                p2 = points2d_cache[el.image_id] = np.array([q.xy for q in rec.images[el.image_id].points2D]).reshape(
+                    -1, 2
+                )
             tp.append(k)
             tv.append(vi)
             txy.append(p2[el.point2D_idx])
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         first = int(ids[np.flatnonzero(bad)[0]])
-        raise InputError(model_dir / f"points3D.{fmt}", f"{int(bad.sum())} of {n} points have NaN or infinite "
-                                                        f"coordinates (first: point {first})", f"point3D {first}")
+        raise InputError(
+            model_dir / f"points3D.{fmt}",
+            f"{int(bad.sum())} of {n} points have NaN or infinite coordinates (first: point {first})",
+            f"point3D {first}",
+        )
     tracks = Tracks(np.asarray(tp, np.int64), np.asarray(tv, np.int64), np.asarray(txy, np.float64).reshape(-1, 2))
     return views, points, colors, tracks, fmt
 
@@ -422,15 +472,21 @@ def _short(path: Path) -> str:
 # ---------------------------------------------------------------------------------------
 # Writing
 def _tracks_by_view(views, tracks: Tracks | None):
-    per_view = {k: [] for k in range(len(views))}
+    per_view: dict[int, list[int]] = {k: [] for k in range(len(views))}
     if tracks is not None:
         for j in range(len(tracks.point)):
             per_view[int(tracks.view[j])].append(j)
     return per_view
 
 
-def write_colmap_text(folder: str | os.PathLike, views: list[View], points: np.ndarray, colors: np.ndarray,
-                      tracks: Tracks | None = None, errors: np.ndarray | None = None) -> None:
+def write_colmap_text(
+    folder: str | os.PathLike,
+    views: list[View],
+    points: np.ndarray,
+    colors: np.ndarray,
+    tracks: Tracks | None = None,
+    errors: np.ndarray | None = None,
+) -> None:
     """Write a COLMAP text model (cameras.txt, images.txt, points3D.txt).
 
     One camera per distinct ``camera_id`` (ids assigned 1.. when zero), image ids
@@ -448,8 +504,11 @@ def write_colmap_text(folder: str | os.PathLike, views: list[View], points: np.n
             cams.append((cam_ids[key], v.camera))
     vcam = [cam_ids[v.camera_id if v.camera_id else -(k + 1)] for k, v in enumerate(views)]
 
-    lines = ["# Camera list with one line of data per camera:",
-             "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]", f"# Number of cameras: {len(cams)}"]
+    lines = [
+        "# Camera list with one line of data per camera:",
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+        f"# Number of cameras: {len(cams)}",
+    ]
     for cid, c in cams:
         lines.append(" ".join([str(cid), c.model, str(c.width), str(c.height)] + [repr(float(x)) for x in c.params]))
     (folder / "cameras.txt").write_text("\n".join(lines) + "\n")
@@ -457,16 +516,23 @@ def write_colmap_text(folder: str | os.PathLike, views: list[View], points: np.n
     per_view = _tracks_by_view(views, tracks)
     # point2D index of each observation within its image
     p2d_index = np.zeros(len(tracks.point) if tracks is not None else 0, np.int64)
-    lines = ["# Image list with two lines of data per image:",
-             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-             "#   POINTS2D[] as (X, Y, POINT3D_ID)", f"# Number of images: {len(views)}"]
+    lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+        f"# Number of images: {len(views)}",
+    ]
     for k, v in enumerate(views):
         q = rotation_to_quat(v.R)
-        lines.append(" ".join([str(k + 1)] + [repr(float(x)) for x in q] + [repr(float(x)) for x in v.t]
-                              + [str(vcam[k]), v.name]))
+        lines.append(
+            " ".join(
+                [str(k + 1)] + [repr(float(x)) for x in q] + [repr(float(x)) for x in v.t] + [str(vcam[k]), v.name]
+            )
+        )
         obs = per_view[k]
         row = []
         for i, j in enumerate(obs):
+            assert tracks is not None  # (no observations without tracks)
             p2d_index[j] = i
             x, y = tracks.xy[j]
             row += [repr(float(x)), repr(float(y)), str(int(tracks.point[j]) + 1)]
@@ -478,21 +544,25 @@ def write_colmap_text(folder: str | os.PathLike, views: list[View], points: np.n
         for j in range(len(tracks.point)):
             per_point.setdefault(int(tracks.point[j]), []).append(j)
     err = np.zeros(len(points)) if errors is None else np.asarray(errors, dtype=np.float64)
-    out = ["# 3D point list with one line of data per point:",
-           "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
-           f"# Number of points: {len(points)}"]
+    out = [
+        "# 3D point list with one line of data per point:",
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+        f"# Number of points: {len(points)}",
+    ]
     for i in range(len(points)):
         x, y, z = points[i]
         r, g, b = (int(c) for c in colors[i])
         row = [str(i + 1), repr(float(x)), repr(float(y)), repr(float(z)), str(r), str(g), str(b), repr(float(err[i]))]
         for j in per_point.get(i, []):
+            assert tracks is not None
             row += [str(int(tracks.view[j]) + 1), str(int(p2d_index[j]))]
         out.append(" ".join(row))
     (folder / "points3D.txt").write_text("\n".join(out) + "\n")
 
 
-def write_colmap_binary(folder: str | os.PathLike, views: list[View], points: np.ndarray, colors: np.ndarray,
-                        tracks: Tracks | None = None) -> None:
+def write_colmap_binary(
+    folder: str | os.PathLike, views: list[View], points: np.ndarray, colors: np.ndarray, tracks: Tracks | None = None
+) -> None:
     """Write a COLMAP binary model, through pycolmap (text first, then pycolmap's writer)."""
     import tempfile
 
@@ -504,4 +574,3 @@ def write_colmap_binary(folder: str | os.PathLike, views: list[View], points: np
         write_colmap_text(tmp, views, points, colors, tracks)
         rec = pycolmap.Reconstruction(tmp)
         rec.write_binary(str(folder))
-

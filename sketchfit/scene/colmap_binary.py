@@ -99,9 +99,10 @@ class _File:
         self.path = path
         try:
             with open(path, "rb") as f:
-                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):   # a device (/dev/zero) never ends
+                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # a device (/dev/zero) never ends
                     raise InputError(path, "not a regular file")
                 self.size = size = f.seek(0, 2)
+                self.buf: mmap.mmap | bytes
                 if size >= self.MMAP_FROM:
                     self.buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
                 else:
@@ -129,8 +130,11 @@ class _File:
     def need(self, pos: int, n: int, what: str, field: str | None) -> None:
         if pos + n > self.size:
             missing = pos + n - self.size
-            self.fail(f"truncated or corrupt: {what} needs {_plural(missing, 'more byte')}, the file ends "
-                      f"at byte {self.size}", field)
+            self.fail(
+                f"truncated or corrupt: {what} needs {_plural(missing, 'more byte')}, the file ends "
+                f"at byte {self.size}",
+                field,
+            )
 
     def unpack(self, st: struct.Struct, pos: int, what: str, field: str | None) -> tuple:
         self.need(pos, st.size, what, field)
@@ -141,19 +145,28 @@ class _File:
         if self.size == 0:
             self.fail("empty file (0 bytes): a COLMAP binary file starts with an 8-byte record count", "header")
         if self.size < 8:
-            self.fail(f"truncated or corrupt: the 8-byte record count needs {_plural(8 - self.size, 'more byte')}, "
-                      f"the file has {_plural(self.size, 'byte')}", "header")
+            self.fail(
+                f"truncated or corrupt: the 8-byte record count needs {_plural(8 - self.size, 'more byte')}, "
+                f"the file has {_plural(self.size, 'byte')}",
+                "header",
+            )
         n = _U64.unpack_from(self.buf, 0)[0]
         room = self.size - 8
         if n * min_record > room:
-            self.fail(f"truncated or corrupt: the header says {n} {what}s, which need at least "
-                      f"{n * min_record} bytes, but only {room} follow it", "header")
+            self.fail(
+                f"truncated or corrupt: the header says {n} {what}s, which need at least "
+                f"{n * min_record} bytes, but only {room} follow it",
+                "header",
+            )
         return n
 
     def end(self, pos: int, n_records: int, what: str) -> None:
         if pos != self.size:
-            self.fail(f"corrupt: {self.size - pos} trailing bytes after the last of the {n_records} {what}s "
-                      f"(it ends at byte {pos}, the file has {self.size})", "end of file")
+            self.fail(
+                f"corrupt: {self.size - pos} trailing bytes after the last of the {n_records} {what}s "
+                f"(it ends at byte {pos}, the file has {self.size})",
+                "end of file",
+            )
 
     def numpy(self, dtype, count: int, offset: int) -> np.ndarray:
         return np.frombuffer(self.buf, dtype=dtype, count=count, offset=offset)
@@ -165,8 +178,7 @@ def _check_pose(f: _File, q, t, what: str, field: str) -> None:
     m = max(abs(x) for x in q)
     norm = m * float(np.linalg.norm(np.asarray(q) / m)) if m > 0 else 0.0  # scaled: no overflow at 1e200
     if not (np.isfinite(norm) and norm >= MIN_QUATERNION_NORM):
-        f.fail(f"{what} rotation quaternion (qw, qx, qy, qz) = {tuple(q)} has length {norm:.3g}: "
-               "not a rotation", field)
+        f.fail(f"{what} rotation quaternion (qw, qx, qy, qz) = {tuple(q)} has length {norm:.3g}: not a rotation", field)
     if not all(np.isfinite(t)):
         f.fail(f"{what} translation {tuple(t)} is not finite", field)
 
@@ -190,8 +202,12 @@ def _check_cameras(path: Path) -> dict[int, int]:
             for side, v in (("width", w), ("height", h)):
                 if not 0 < v <= MAX_IMAGE_SIDE:
                     f.fail(f"{side} {v} is not in 1..{MAX_IMAGE_SIDE} pixels", field)
-            params = f.unpack(struct.Struct(f"<{n_params}d"), pos + _CAMERA_HEAD.size,
-                              f"camera record {k} ({name}, {n_params} parameters)", field)
+            params = f.unpack(
+                struct.Struct(f"<{n_params}d"),
+                pos + _CAMERA_HEAD.size,
+                f"camera record {k} ({name}, {n_params} parameters)",
+                field,
+            )
             if not all(np.isfinite(params)):
                 f.fail(f"{name} parameters {list(params)} are not all finite", field)
             for i in focal:
@@ -217,8 +233,11 @@ def _check_rigs(path: Path, cameras: dict[int, int]) -> dict[int, set[tuple[int,
             if rid in rigs:
                 f.fail(f"duplicate rig id {rid}", field)
             if ns > 0 and 8 + 9 * (ns - 1) > f.size - pos:
-                f.fail(f"truncated or corrupt: rig record {k} says {ns} sensors, which need at least "
-                       f"{8 + 9 * (ns - 1)} bytes, but only {f.size - pos} remain", field)
+                f.fail(
+                    f"truncated or corrupt: rig record {k} says {ns} sensors, which need at least "
+                    f"{8 + 9 * (ns - 1)} bytes, but only {f.size - pos} remain",
+                    field,
+                )
             sensors: set[tuple[int, int]] = set()
             for j in range(ns):
                 sfield = f"{field} sensor {j + 1}"
@@ -267,13 +286,17 @@ def _check_frames(path: Path, rigs: dict[int, set[tuple[int, int]]]) -> dict[int
                 f.fail(f"rig {rid} is not in rigs.bin", field)
             _check_pose(f, head[2:6], head[6:9], "rig_from_world", field)
             if nd * _DATA_ID.itemsize > f.size - pos:
-                f.fail(f"truncated or corrupt: frame record {k} says {nd} data ids, which need "
-                       f"{nd * _DATA_ID.itemsize} bytes, but only {f.size - pos} remain", field)
+                f.fail(
+                    f"truncated or corrupt: frame record {k} says {nd} data ids, which need "
+                    f"{nd * _DATA_ID.itemsize} bytes, but only {f.size - pos} remain",
+                    field,
+                )
             data = f.numpy(_DATA_ID, nd, pos)
             for j, (stype, sid, did) in enumerate(data.tolist()):
                 if (stype, sid) not in rigs[rid]:
-                    f.fail(f"data {j + 1} comes from sensor (type {stype}, id {sid}), which rig {rid} "
-                           "does not have", field)
+                    f.fail(
+                        f"data {j + 1} comes from sensor (type {stype}, id {sid}), which rig {rid} does not have", field
+                    )
                 if stype == SENSOR_CAMERA:
                     if did in images:
                         f.fail(f"image {did} is also in frame {images[did][0]}", field)
@@ -319,13 +342,19 @@ def _check_images(path: Path, cameras: dict[int, int], frames: dict[int, tuple[i
                 if iid not in frames:
                     f.fail("the image is in no frame of frames.bin", field)
                 if frames[iid][1] != cid:
-                    f.fail(f"the image's camera is {cid}, but frame {frames[iid][0]} of frames.bin lists it "
-                           f"as taken by camera {frames[iid][1]}", field)
+                    f.fail(
+                        f"the image's camera is {cid}, but frame {frames[iid][0]} of frames.bin lists it "
+                        f"as taken by camera {frames[iid][1]}",
+                        field,
+                    )
             start = pos + _IMAGE_HEAD.size
             stop = buf.find(b"\0", start)
             if stop < 0:
-                f.fail(f"truncated or corrupt: the image name starting at byte {start} has no NUL terminator "
-                       "before the end of the file", field)
+                f.fail(
+                    f"truncated or corrupt: the image name starting at byte {start} has no NUL terminator "
+                    "before the end of the file",
+                    field,
+                )
             raw = bytes(buf[start:stop])
             try:
                 name = raw.decode("utf-8")
@@ -341,8 +370,11 @@ def _check_images(path: Path, cameras: dict[int, int], frames: dict[int, tuple[i
             m = f.unpack(_U64, pos, f"image record {k} (its points2D count)", field)[0]
             pos += 8
             if m * _POINT2D.itemsize > size - pos:
-                f.fail(f"truncated or corrupt: image record {k} says {m} points2D, which need "
-                       f"{m * _POINT2D.itemsize} bytes, but only {size - pos} remain", field)
+                f.fail(
+                    f"truncated or corrupt: image record {k} says {m} points2D, which need "
+                    f"{m * _POINT2D.itemsize} bytes, but only {size - pos} remain",
+                    field,
+                )
             pts = f.numpy(_POINT2D, m, pos)
             if m and not np.isfinite(pts["xy"]).all():
                 j = int(np.argmax(~np.isfinite(pts["xy"]).all(axis=1)))
@@ -355,8 +387,9 @@ def _check_images(path: Path, cameras: dict[int, int], frames: dict[int, tuple[i
     return _Images(ids, n2d, p3d)
 
 
-_POINT_HEAD_DTYPE = np.dtype([("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)), ("error", "<f8"),
-                              ("track_length", "<u8")])  # packed: 51 bytes
+_POINT_HEAD_DTYPE = np.dtype(
+    [("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)), ("error", "<f8"), ("track_length", "<u8")]
+)  # packed: 51 bytes
 _TRACK_DTYPE = np.dtype([("image_id", "<u4"), ("point2D_idx", "<u4")])
 assert _POINT_HEAD_DTYPE.itemsize == _POINT_HEAD
 
@@ -387,8 +420,11 @@ def _point_walk(f: _File, n: int) -> np.ndarray:
         o = offs[i]
         pid, L = _U64.unpack_from(buf, o)[0], _U64.unpack_from(buf, o + 43)[0]
         room = f.size - o - _POINT_HEAD
-        f.fail(f"truncated or corrupt: point record {i + 1} has track length {L}, which needs "
-               f"{8 * L} bytes, but only {room} remain", f"point {i + 1} (id {pid})")
+        f.fail(
+            f"truncated or corrupt: point record {i + 1} has track length {L}, which needs "
+            f"{8 * L} bytes, but only {room} remain",
+            f"point {i + 1} (id {pid})",
+        )
     f.end(off, n, "point")
     return np.asarray(offs, np.int64)
 
@@ -444,13 +480,14 @@ def _check_points(path: Path, images: _Images) -> None:
         if n == 0:
             f.end(8, 0, "point")
             return
-        heads = tracks = None
+        heads: np.ndarray | None = None
+        tracks: np.ndarray | None = None
         guess = _predicted_walk(images, n, f.size)
         if guess is not None:
             heads, tracks = _split_points(f, guess)
             if not np.array_equal(heads["track_length"], guess):
                 heads = tracks = None
-        if heads is None:
+        if heads is None or tracks is None:  # (both or neither)
             offs = _point_walk(f, n)
             heads, tracks = _split_points(f, (np.diff(offs, append=f.size) - _POINT_HEAD) // 8)
             del offs
@@ -522,8 +559,11 @@ def _check_tracks(f: _File, heads: np.ndarray, tracks: np.ndarray, images: _Imag
         if n2d[e] == 0 and int(img[e]) not in set(images.ids.tolist()):
             not_in_images(e)
         i, j = element(e)
-        f.fail(f"track element {j + 1} observes point2D {int(idx[e])} of image {int(img[e])}, which has "
-               f"only {int(n2d[e])} points2D in images.bin", where(i))
+        f.fail(
+            f"track element {j + 1} observes point2D {int(idx[e])} of image {int(img[e])}, which has "
+            f"only {int(n2d[e])} points2D in images.bin",
+            where(i),
+        )
     del bad, n2d
     start += idx
     assigned = images.point3D_ids[start]
@@ -535,8 +575,11 @@ def _check_tracks(f: _File, heads: np.ndarray, tracks: np.ndarray, images: _Imag
         if bad.any():
             e = int(np.argmax(bad))
             i, j = element(e)
-            f.fail(f"track element {j + 1} observes point2D {int(idx[e])} of image {int(img[e])}, which "
-                   f"images.bin assigns to point {int(assigned[e])}", where(i))
+            f.fail(
+                f"track element {j + 1} observes point2D {int(idx[e])} of image {int(img[e])}, which "
+                f"images.bin assigns to point {int(assigned[e])}",
+                where(i),
+            )
 
 
 def validate_binary_model(model_dir: Path) -> None:
@@ -552,8 +595,11 @@ def validate_binary_model(model_dir: Path) -> None:
     frames = None
     if rigs_p.is_file() != frames_p.is_file():
         have, missing = (rigs_p, frames_p) if rigs_p.is_file() else (frames_p, rigs_p)
-        raise InputError(missing, f"missing: the model has {have.name} but not {missing.name} "
-                                  "(COLMAP 4 models have both, COLMAP 3 models neither)")
+        raise InputError(
+            missing,
+            f"missing: the model has {have.name} but not {missing.name} "
+            "(COLMAP 4 models have both, COLMAP 3 models neither)",
+        )
     if rigs_p.is_file():
         rigs = _check_rigs(rigs_p, cameras)
         frames = _check_frames(frames_p, rigs)

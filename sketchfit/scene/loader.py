@@ -33,13 +33,19 @@ def _check_extent(scene, path) -> None:
     big = np.abs(scene.points).max(axis=1) > MAX_COORDINATE
     if big.any():
         i = int(np.flatnonzero(big)[0])
-        raise InputError(scene.cloud_path or path, f"{int(big.sum())} points lie beyond {MAX_COORDINATE:g} scene units "
-                                                  f"from the origin (first: point {i}, {scene.points[i].tolist()})")
+        raise InputError(
+            scene.cloud_path or path,
+            f"{int(big.sum())} points lie beyond {MAX_COORDINATE:g} scene units "
+            f"from the origin (first: point {i}, {scene.points[i].tolist()})",
+        )
     for v in scene.views:
         c = v.center
         if not (np.isfinite(c).all() and np.abs(c).max() <= MAX_COORDINATE):
-            raise InputError(scene.model_path or path, f"camera of image {v.name!r} lies beyond {MAX_COORDINATE:g} "
-                                                      f"scene units from the origin ({np.asarray(c).tolist()})")
+            raise InputError(
+                scene.model_path or path,
+                f"camera of image {v.name!r} lies beyond {MAX_COORDINATE:g} "
+                f"scene units from the origin ({np.asarray(c).tolist()})",
+            )
 
 
 def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) -> Scene:
@@ -80,8 +86,11 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
         if model_dir is None and nvms:
             scene = _load_nvm(nvms[0])
         elif model_dir is None:
-            raise InputError(path, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, "
-                                   "images, points3D as .txt or .bin) and no .nvm file")
+            raise InputError(
+                path,
+                "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, "
+                "images, points3D as .txt or .bin) and no .nvm file",
+            )
         else:
             scene = _load_colmap(path, model_dir)
     if cloud is not None:
@@ -104,8 +113,19 @@ def _load_colmap(root: Path, model_dir: Path) -> Scene:
     if model_dir.parent.name == "sparse" and model_dir == root:
         root = model_dir.parent.parent
     image_dir = root / "images" if (root / "images").is_dir() else root
-    scene = Scene(root, views, points, colors, None, model_dir / f"points3D.{fmt}", False, image_dir,
-                  tracks, f"colmap-{fmt}", model_dir)
+    scene = Scene(
+        root,
+        views,
+        points,
+        colors,
+        None,
+        model_dir / f"points3D.{fmt}",
+        False,
+        image_dir,
+        tracks,
+        f"colmap-{fmt}",
+        model_dir,
+    )
     for rel in DENSE_CANDIDATES:
         if (root / rel).is_file():
             _attach_cloud(scene, root / rel, dense=True)
@@ -120,8 +140,11 @@ def _load_nvm(path: Path) -> Scene:
     root = path.parent
     scene = Scene(root, views, points, colors, None, path, False, root, tracks, "nvm", path)
     # PMVS/CMVS output beside the file: <name>.nvm.cmvs/00/models/option-0000.ply, or a .ply of the same stem.
-    cands = [path.with_suffix(".ply"), *sorted(root.glob(f"{path.name}.cmvs/*/models/*.ply")),
-             *(root / rel for rel in DENSE_CANDIDATES)]
+    cands = [
+        path.with_suffix(".ply"),
+        *sorted(root.glob(f"{path.name}.cmvs/*/models/*.ply")),
+        *(root / rel for rel in DENSE_CANDIDATES),
+    ]
     for c in cands:
         if c.is_file():
             _attach_cloud(scene, c, dense=True)

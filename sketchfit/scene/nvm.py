@@ -31,8 +31,15 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
-from sketchfit.scene.camera import (MAX_IMAGE_SIDE, Camera, View, intrinsics_problem, quat_to_rotation,
-                                    quaternion_problem, rotation_to_quat)
+from sketchfit.scene.camera import (
+    MAX_IMAGE_SIDE,
+    Camera,
+    View,
+    intrinsics_problem,
+    quat_to_rotation,
+    quaternion_problem,
+    rotation_to_quat,
+)
 from sketchfit.scene.scene import Tracks
 
 
@@ -49,8 +56,9 @@ class _Tokens:
             text = data.decode("utf-8")
         except UnicodeDecodeError as e:
             line = data.count(b"\n", 0, e.start) + 1
-            raise InputError(path, f"not UTF-8 text (byte 0x{data[e.start]:02x}): image names must be UTF-8",
-                             f"line {line}") from None
+            raise InputError(
+                path, f"not UTF-8 text (byte 0x{data[e.start]:02x}): image names must be UTF-8", f"line {line}"
+            ) from None
         self.lines = text.splitlines()
         self.li = 0  # lines consumed
 
@@ -80,8 +88,9 @@ class _Tokens:
         if n < 0:
             raise InputError(self.path, f"the number of {what} is negative ({n})", self.where())
         if n > self.remaining():
-            raise InputError(self.path, f"the file declares {n} {what} but only {self.remaining()} lines follow",
-                             self.where())
+            raise InputError(
+                self.path, f"the file declares {n} {what} but only {self.remaining()} lines follow", self.where()
+            )
         return n
 
     def error(self, message: str, line: int | None = None) -> InputError:
@@ -138,8 +147,9 @@ def read_nvm(path: str | os.PathLike):
             if len(w) < 11:
                 raise IndexError
         except (ValueError, IndexError):
-            raise tok.error("expected '<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0', "
-                            f"got {' '.join(w)[:80]!r}") from None
+            raise tok.error(
+                f"expected '<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0', got {' '.join(w)[:80]!r}"
+            ) from None
         if not (np.isfinite(f) and f > 0):
             raise tok.error(f"camera {k} ({name}): focal length {f} must be a positive number")
         msg = quaternion_problem(q)
@@ -152,8 +162,17 @@ def read_nvm(path: str | os.PathLike):
         name_line[name] = tok.li
         cam_lines.append(tok.li)
         R = quat_to_rotation(q)
-        views.append(View(name, Camera("VSFM_RADIAL", 0, 0, [f, 0.0, 0.0, r]), R, -R @ c, image_id=k + 1,
-                          camera_id=k + 1, extra={"camera_ref": f"{path.name} line {tok.li}"}))
+        views.append(
+            View(
+                name,
+                Camera("VSFM_RADIAL", 0, 0, np.array([f, 0.0, 0.0, r])),
+                R,
+                -R @ c,
+                image_id=k + 1,
+                camera_id=k + 1,
+                extra={"camera_ref": f"{path.name} line {tok.li}"},
+            )
+        )
     n_pts = tok.count("points")
     points = np.empty((n_pts, 3))
     colors = np.empty((n_pts, 3), np.uint8)
@@ -166,10 +185,11 @@ def read_nvm(path: str | os.PathLike):
             m = int(w[6])
             if len(xyz) != 3 or len(rgb) != 3 or m < 0 or len(w) < 7 + 4 * m:
                 raise IndexError
-            meas = np.array(w[7:7 + 4 * m], dtype=np.float64).reshape(m, 4)
+            meas = np.array(w[7 : 7 + 4 * m], dtype=np.float64).reshape(m, 4)
         except (ValueError, IndexError):
-            raise tok.error("expected '<x y z> <r g b> <n> (<image> <feature> <x> <y>)*n' with n >= 0, "
-                            f"got {' '.join(w)[:80]!r}") from None
+            raise tok.error(
+                f"expected '<x y z> <r g b> <n> (<image> <feature> <x> <y>)*n' with n >= 0, got {' '.join(w)[:80]!r}"
+            ) from None
         if not np.all(np.isfinite(xyz)):
             raise tok.error(f"point {i} has non-finite coordinates")
         if not all(0 <= v <= 255 for v in rgb):
@@ -181,8 +201,9 @@ def read_nvm(path: str | os.PathLike):
         img = meas[:, 0]
         if m and (img.min() < 0 or img.max() >= n_cams or np.any(img != np.floor(img))):
             bad = img[(img < 0) | (img >= n_cams) | (img != np.floor(img))][0]
-            raise tok.error(f"point {i}: a measurement refers to image {bad:g}, not one of the {n_cams} "
-                            f"cameras (0..{n_cams - 1})")
+            raise tok.error(
+                f"point {i}: a measurement refers to image {bad:g}, not one of the {n_cams} cameras (0..{n_cams - 1})"
+            )
         tp.extend([i] * m)
         tv.extend(img.astype(np.int64).tolist())
         txy.extend(meas[:, 2:4].tolist())
@@ -205,10 +226,10 @@ def read_nvm(path: str | os.PathLike):
         p = v.camera.params
         if fixed_k is not None:
             fx, cx, fy, cy = fixed_k
-            v.camera = Camera("PINHOLE", W, H, [fx, fy, cx, cy])
+            v.camera = Camera("PINHOLE", W, H, np.array([fx, fy, cx, cy]))
             where = 1
         else:
-            v.camera = Camera("VSFM_RADIAL", W, H, [p[0], W / 2.0, H / 2.0, p[3]])
+            v.camera = Camera("VSFM_RADIAL", W, H, np.array([p[0], W / 2.0, H / 2.0, p[3]]))
             where = cam_lines[k]
         msg = intrinsics_problem(v.camera.model, W, H, v.camera.params)
         if msg is not None:
@@ -220,8 +241,9 @@ def read_nvm(path: str | os.PathLike):
     return views, points, colors, Tracks(np.asarray(tp, np.int64), tv_a, txy_a)
 
 
-def write_nvm(path: str | os.PathLike, views: list[View], points: np.ndarray, colors: np.ndarray,
-              tracks: Tracks | None = None) -> None:
+def write_nvm(
+    path: str | os.PathLike, views: list[View], points: np.ndarray, colors: np.ndarray, tracks: Tracks | None = None
+) -> None:
     """Write an NVM_V3 file.
 
     Every camera must be SIMPLE_PINHOLE, or PINHOLE with fx == fy, or
@@ -241,8 +263,14 @@ def write_nvm(path: str | os.PathLike, views: list[View], points: np.ndarray, co
         r = cam.params[3] if cam.model == "VSFM_RADIAL" else 0.0
         q = rotation_to_quat(v.R)
         c = v.center
-        lines.append(" ".join([v.name, repr(float(fx))] + [repr(float(x)) for x in q]
-                              + [repr(float(x)) for x in c] + [repr(float(r)), "0"]))
+        lines.append(
+            " ".join(
+                [v.name, repr(float(fx))]
+                + [repr(float(x)) for x in q]
+                + [repr(float(x)) for x in c]
+                + [repr(float(r)), "0"]
+            )
+        )
     lines += ["", str(len(points))]
     per_point: dict[int, list[int]] = {}
     if tracks is not None:
@@ -252,6 +280,7 @@ def write_nvm(path: str | os.PathLike, views: list[View], points: np.ndarray, co
         obs = per_point.get(i, [])
         row = [repr(float(x)) for x in points[i]] + [str(int(c)) for c in colors[i]] + [str(len(obs))]
         for j in obs:
+            assert tracks is not None  # (no observations without tracks)
             vi = int(tracks.view[j])
             cx, cy = views[vi].camera.principal_point
             x, y = tracks.xy[j]

@@ -46,7 +46,9 @@ def _open_image(path: Path):
         factory, accept = Image.OPEN[fmt_id]
         if accept is None or accept(prefix):
             try:
-                return factory(str(path))  # given a path, the plugin opens (and closes) the file itself
+                # Given a path, the plugin opens (and closes) the file itself (ImageFile(fp, filename=None)
+                # takes a path; Pillow's registry is typed narrower).
+                return factory(str(path))  # type: ignore[call-arg, arg-type]
             except Exception:
                 continue
     raise OSError("cannot identify image file")
@@ -58,7 +60,7 @@ _SIGNATURES = (b"\x89PNG\r\n\x1a\n", b"\xff\xd8\xff")
 def _is_file(path: Path) -> bool:
     try:
         return path.is_file()
-    except OSError:   # ENAMETOOLONG and the like: no such file
+    except OSError:  # ENAMETOOLONG and the like: no such file
         return False
 
 
@@ -144,7 +146,7 @@ def decode_photo(path: str | Path) -> None:
             raise InputError(path, f"the photo cannot be decoded ({why}): corrupt or truncated") from None
 
 
-def check_photos(scene: "Scene", decode: bool = False, progress=None) -> dict:
+def check_photos(scene: Scene, decode: bool = False, progress=None) -> dict:
     """Check the scene's photos that exist on disk against their cameras.
 
     Every photo's size is read from its header (about 0.1 ms a photo) and must
@@ -173,9 +175,13 @@ def check_photos(scene: "Scene", decode: bool = False, progress=None) -> dict:
         cam = v.camera
         if size != (cam.width, cam.height):
             ref = v.extra.get("camera_ref") or f"camera {v.camera_id}"
-            raise InputError(path, f"the photo is {size[0]}x{size[1]} pixels but its camera ({ref}) is "
-                                   f"{cam.width}x{cam.height}: the photos must be the ones the model was "
-                                   f"made from, at their original size", "size")
+            raise InputError(
+                path,
+                f"the photo is {size[0]}x{size[1]} pixels but its camera ({ref}) is "
+                f"{cam.width}x{cam.height}: the photos must be the ones the model was "
+                f"made from, at their original size",
+                "size",
+            )
         if decode:
             decode_photo(path)
         checked += 1
@@ -218,8 +224,12 @@ class ImageCache:
     def _read(path: Path, reduce: int = 1) -> np.ndarray:
         import cv2
 
-        flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
-                4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+        flag = {
+            1: cv2.IMREAD_COLOR,
+            2: cv2.IMREAD_REDUCED_COLOR_2,
+            4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8,
+        }[reduce]
         # COLMAP calibrates the pixels as stored: an EXIF orientation tag must not rotate them
         # (OpenCV applies it by default, and the strokes would then land on a rotated photo).
         try:
@@ -264,8 +274,7 @@ class ImageCache:
             img = self._read(path, 1)
             h, w = img.shape[:2]
         s = size / max(h, w)
-        thumb = cv2.resize(img, (max(1, int(round(w * s))), max(1, int(round(h * s)))),
-                           interpolation=cv2.INTER_AREA)
+        thumb = cv2.resize(img, (max(1, int(round(w * s))), max(1, int(round(h * s)))), interpolation=cv2.INTER_AREA)
         with self._lock:
             self._thumbs[key] = thumb
             while len(self._thumbs) > self._max_thumbs:
@@ -392,12 +401,23 @@ class Scene:
             "bounds": self.bounds.tolist() if len(self.points) else None,
         }
 
-    def with_cloud(self, points: np.ndarray, colors: np.ndarray | None = None,
-                   normals: np.ndarray | None = None, **kw) -> "Scene":
+    def with_cloud(
+        self, points: np.ndarray, colors: np.ndarray | None = None, normals: np.ndarray | None = None, **kw
+    ) -> Scene:
         """A copy of this scene with another cloud (same views and image cache)."""
-        s = Scene(self.root, self.views, np.asarray(points, dtype=np.float64),
-                  colors if colors is not None else np.full((len(points), 3), 200, np.uint8),
-                  normals, kw.get("cloud_path", self.cloud_path), kw.get("dense", self.dense),
-                  self.image_dir, None, self.source, self.model_path, dict(self.extra))
+        s = Scene(
+            self.root,
+            self.views,
+            np.asarray(points, dtype=np.float64),
+            colors if colors is not None else np.full((len(points), 3), 200, np.uint8),
+            normals,
+            kw.get("cloud_path", self.cloud_path),
+            kw.get("dense", self.dense),
+            self.image_dir,
+            None,
+            self.source,
+            self.model_path,
+            dict(self.extra),
+        )
         s._cache = self._cache
         return s

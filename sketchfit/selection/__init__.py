@@ -20,14 +20,22 @@ along their strokes).  Projection, visibility and normals are in :mod:`sketchfit
 """
 
 from sketchfit.selection.context import SelectionContext
-from sketchfit.selection.mixture import (grid_density, log_mixture_direct, log_mixture_fast,
-                                         log_mixture_near)
+from sketchfit.selection.mixture import grid_density, log_mixture_direct, log_mixture_fast, log_mixture_near
 from sketchfit.selection.refine import refine_to_surface, surface_distance
 from sketchfit.selection.select import SelectionResult, select_group, select_groups
 from sketchfit.selection.strokes import resample_stroke, stroke_gaussians
 
 __all__ = [
-    "SelectionResult", "SelectionContext", "select_group", "select_groups", "refine_to_surface", "surface_distance",
-    "resample_stroke", "stroke_gaussians",
-    "log_mixture_direct", "log_mixture_fast", "log_mixture_near", "grid_density",
+    "SelectionResult",
+    "SelectionContext",
+    "select_group",
+    "select_groups",
+    "refine_to_surface",
+    "surface_distance",
+    "resample_stroke",
+    "stroke_gaussians",
+    "log_mixture_direct",
+    "log_mixture_fast",
+    "log_mixture_near",
+    "grid_density",
 ]

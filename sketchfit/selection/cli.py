@@ -63,8 +63,9 @@ def _run_select(args, out) -> int:
         raise InputError(args.session, f"group {group} has no strokes", "strokes[].group")
     for i in idx_all:
         if not scene.has_image(strokes[i].image):
-            raise InputError(args.session, f"the scene {args.scene} has no image named {strokes[i].image!r}",
-                             f"strokes[{i}].image")
+            raise InputError(
+                args.session, f"the scene {args.scene} has no image named {strokes[i].image!r}", f"strokes[{i}].image"
+            )
     from sketchfit.session import Session, validate_against_images
 
     validate_against_images(Session(strokes), scene.image_names, args.session, sizes=photo_sizes(scene))
@@ -74,16 +75,23 @@ def _run_select(args, out) -> int:
         mode = selection_mode(kinds)
     t = time.perf_counter()
     try:
-        spec = KINDS.get(refine_kind(kinds))   # (the refinement is given the kind's fitter and distance)
-        res = select_group(scene, [strokes[i] for i in idx_all], mode=mode, estimate_normals=False,
-                           kind=refine_kind(kinds), fit=spec and spec.fitter, distance=spec and spec.distance)
+        rk = refine_kind(kinds)
+        spec = KINDS.get(rk) if rk is not None else None  # (the refinement is given the kind's fitter and distance)
+        res = select_group(
+            scene,
+            [strokes[i] for i in idx_all],
+            mode=mode,
+            estimate_normals=False,
+            kind=refine_kind(kinds),
+            fit=spec and spec.fitter,
+            distance=spec and spec.distance,
+        )
     except InputError as e:
         raise InputError(args.session, e.message, e.field) from None
     select_s = time.perf_counter() - t
     if not res:
         raise InputError(args.session, f"group {group} selects no point ({res.reason})", "strokes[].points")
-    from sketchfit.selection.select import _selection_normals
-    from sketchfit.selection.select import SelectionContext
+    from sketchfit.selection.select import SelectionContext, _selection_normals
 
     ctx = SelectionContext(scene)
     states = {nm: ctx.states(nm) for nm in res.views}
@@ -94,9 +102,14 @@ def _run_select(args, out) -> int:
     except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output
         raise InputError(args.out, f"cannot write it: {e.strerror or e}; nothing was changed there", "--out") from None
     if getattr(args, "json", False):
-        print(json.dumps({"n_points": int(len(scene.points)), "n_selected": int(res.n_selected),
-                          "select_s": round(select_s, 4)}))
+        print(
+            json.dumps(
+                {"n_points": int(len(scene.points)), "n_selected": int(res.n_selected), "select_s": round(select_s, 4)}
+            )
+        )
     else:
-        print(f"selected {res.n_selected} of {len(scene.points)} points ({mode}) in {select_s:.3f} s -> {args.out}",
-              file=sys.stderr)
+        print(
+            f"selected {res.n_selected} of {len(scene.points)} points ({mode}) in {select_s:.3f} s -> {args.out}",
+            file=sys.stderr,
+        )
     return 0

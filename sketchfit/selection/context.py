@@ -37,7 +37,7 @@ class SelectionContext:
         has built them, decide this cloud's visibility too.
     """
 
-    def __init__(self, scene, visibility_from: "SelectionContext | None" = None):
+    def __init__(self, scene, visibility_from: SelectionContext | None = None):
         self.scene = scene
         #: A context on a denser cloud of the same scene whose depth buffers this one borrows (a
         #: subsample's own buffer is coarser and leaks: measured on a 60k-point subsample of a 1M
@@ -46,7 +46,7 @@ class SelectionContext:
         self.points = np.asarray(scene.points)
         self.n = len(self.points)
         self._views: dict[tuple, ViewData] = {}
-        self._mix: dict[tuple, tuple] = {}
+        self._mix: dict[tuple, InReach] = {}
         self._exact: dict[tuple, tuple] = {}
         self._lock = threading.Lock()
         self._slot: np.ndarray | None = None
@@ -72,8 +72,12 @@ class SelectionContext:
             other = self.visibility_from._views.get(key) if self.visibility_from is not None else None
             buf = other.buffer if other is not None and other.buffer is not None else None
         pix, state, seen_idx, hid_idx, buf = view_states(
-            view, self.points, visibility=visibility, buffer=buf,
-            spacing=self.spacing if visibility and buf is None else None)
+            view,
+            self.points,
+            visibility=visibility,
+            buffer=buf,
+            spacing=self.spacing if visibility and buf is None else None,
+        )
         W, H = view.camera.width, view.camera.height
         # int32 indices (n < 2^31) and uint16 tile offsets: 8 bytes per point in the image,
         # sorted straight into one array (seen, then hidden).
@@ -155,8 +159,9 @@ class SelectionContext:
             self._mix[key] = hit
         return hit
 
-    def exact_values(self, name: str, visibility: bool, mu: np.ndarray, sigma: np.ndarray,
-                     idx: np.ndarray, pix) -> np.ndarray:
+    def exact_values(
+        self, name: str, visibility: bool, mu: np.ndarray, sigma: np.ndarray, idx: np.ndarray, pix
+    ) -> np.ndarray:
         """:func:`~sketchfit.selection.mixture.log_mixture_tiled` of one view's mixture at points
         ``idx`` (their pixels ``pix``), cached by the view and its strokes' Gaussians.
 
@@ -173,15 +178,19 @@ class SelectionContext:
         hit = self._exact.get(key)
         if not callable(pix):
             arr = np.asarray(pix)
-            pix = (lambda sel: arr if sel is None else arr.take(sel, axis=0))
-        if hit is None:   # (the common case after a new stroke: no lookups, no masks)
+
+            def rows(sel):
+                return arr if sel is None else arr.take(sel, axis=0)
+
+            pix = rows
+        if hit is None:  # (the common case after a new stroke: no lookups, no masks)
             out = log_mixture_tiled(pix(None), mu, sigma)
             # Kept unsorted: sorted by index on the first lookup (the next stroke on another view),
             # so a selection whose every view is new pays no sort.
             with self._lock:
                 while len(self._exact) > 32:
                     self._exact.pop(next(iter(self._exact)))
-                self._exact[key] = (idx.astype(np.int32), out, False)   # (n < 2^31; 4 bytes a key)
+                self._exact[key] = (idx.astype(np.int32), out, False)  # (n < 2^31; 4 bytes a key)
             return out
         known, vals, is_sorted = hit
         if not is_sorted:

@@ -41,8 +41,9 @@ def _check(pixels, mu, sigma):
     return px, mu, sigma
 
 
-def log_mixture_direct(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
-                       chunk_pairs: int = 2_000_000) -> np.ndarray:
+def log_mixture_direct(
+    pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, chunk_pairs: int = 2_000_000
+) -> np.ndarray:
     """The paper's eq. 1, literally: log (1/K) sum_j N(y | mu_j, sigma_j^2 I).
 
     Parameters
@@ -65,11 +66,11 @@ def log_mixture_direct(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     out = np.full(n, -np.inf)
     # log of each component's normalisation, with the 1/K weight folded in.
     log_c = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
-    inv2s2 = 0.5 / sigma ** 2
+    inv2s2 = 0.5 / sigma**2
     ok = np.flatnonzero(np.isfinite(px).all(axis=1))
     step = max(1, chunk_pairs // K)
     for a in range(0, len(ok), step):
-        idx = ok[a:a + step]
+        idx = ok[a : a + step]
         p = px[idx]
         d2 = (p[:, 0, None] - mu[None, :, 0]) ** 2 + (p[:, 1, None] - mu[None, :, 1]) ** 2
         e = log_c[None, :] - d2 * inv2s2[None, :]
@@ -78,8 +79,9 @@ def log_mixture_direct(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     return out
 
 
-def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
-                     reach: float = REACH, chunk_pairs: int = 4_000_000) -> np.ndarray:
+def log_mixture_near(
+    pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, reach: float = REACH, chunk_pairs: int = 4_000_000
+) -> np.ndarray:
     """The mixture summed over the Gaussians near each pixel (all within ``reach * max(sigma)``).
 
     Same parameters and result as :func:`log_mixture_direct`; pixels with no
@@ -120,7 +122,7 @@ def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     step = max(1024, int(chunk_pairs / avg))
     loc32 = loc.astype(np.float32)
     for a in range(0, len(cand), step):
-        idx = cand[a:a + step]
+        idx = cand[a : a + step]
         pcx, pcy = pc[idx, 0], pc[idx, 1]
         x0 = np.clip(pcx - 2, 0, ncx - 1)
         x1 = np.clip(pcx + 2, 0, ncx - 1)
@@ -152,8 +154,9 @@ def log_mixture_near(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     return out
 
 
-def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, reach: float = REACH,
-                      chunk_pairs: int = 2_000_000) -> np.ndarray:
+def log_mixture_tiled(
+    pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, reach: float = REACH, chunk_pairs: int = 2_000_000
+) -> np.ndarray:
     """The mixture summed over every Gaussian within reach of the pixel's tile: the fast exact evaluator.
 
     Same parameters and result as :func:`log_mixture_direct`, except that a
@@ -176,7 +179,8 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     px, mu, sigma = _check(pixels, mu, sigma)
     n, K = len(px), len(mu)
     out = np.full(n, -np.inf)
-    ok = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])   # (column-wise: (n, 2) reductions are slow)
+    ok = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])  # (column-wise: (n, 2) reductions are slow)
+    finite: slice | np.ndarray
     if ok.all():
         finite, q = slice(None), px
     else:
@@ -192,14 +196,14 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
     ntx = int(tij[:, 0].max()) + 1
     key = tij[:, 1].astype(np.int64) * ntx + tij[:, 0]
     if int(key.max()) < 65536:
-        key = key.astype(np.uint16)   # a 16-bit key sorts by radix: O(n), the same stable order
+        key = key.astype(np.uint16)  # a 16-bit key sorts by radix: O(n), the same stable order
     order = np.argsort(key, kind="stable")
     key = key.take(order)
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], len(key)]
     del key
     logw = -np.log(K) - _LOG_2PI - 2 * np.log(sigma)
-    inv = 0.5 / sigma ** 2
+    inv = 0.5 / sigma**2
     # Everything in tile order from here: each tile's rows are one contiguous slice (no gather and
     # scatter per tile), and the per-point temporaries are ~60 bytes (the 10M-point selection's
     # peak memory is in this refinement).  Each point's row [|y|^2, y_x, y_y, 1] with y relative to
@@ -220,8 +224,15 @@ def log_mixture_tiled(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray, rea
         cum = np.cumsum(ends - starts)
         cuts = np.searchsorted(cum, cum[-1] * np.arange(1, max(threads, 1)) / max(threads, 1)) + 1
         parts = [k for k in np.split(np.arange(len(starts)), cuts) if len(k)]
-        run_shared([lambda k=k: _tiled_blocks(A_all, tij, starts[k], ends[k], origin, T, R, mu, logw, inv, res,
-                                              chunk_pairs) for k in parts], threads)
+        run_shared(
+            [
+                lambda k=k, A=A_all: _tiled_blocks(
+                    A, tij, starts[k], ends[k], origin, T, R, mu, logw, inv, res, chunk_pairs
+                )
+                for k in parts
+            ],
+            threads,
+        )
     del A_all
     if isinstance(finite, slice):
         out[order] = res
@@ -248,16 +259,17 @@ def _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, ch
         m = mu[sel] - c
         iv = inv[sel]
         # exponent_ij = logw_j - iv_j |y_i - m_j|^2 = [|y|^2, y_x, y_y, 1]_i . B_j
-        B = np.stack([-iv, 2 * iv * m[:, 0], 2 * iv * m[:, 1],
-                      logw[sel] - iv * (m[:, 0] ** 2 + m[:, 1] ** 2)]).astype(np.float32)
+        B = np.stack([-iv, 2 * iv * m[:, 0], 2 * iv * m[:, 1], logw[sel] - iv * (m[:, 0] ** 2 + m[:, 1] ** 2)]).astype(
+            np.float32
+        )
         A = A_all[a:b]
         step = max(64, chunk_pairs // len(sel))
         for r0 in range(0, b - a, step):
             # numpy's float32 product (OpenBLAS sgemm: 1.5 ns per pair here, against 2.6 for
             # cv2.gemm on these (rows x 4) x (4 x K) shapes), then OpenCV's SIMD exp (0.5 ns per
             # element, numpy's 3.4) and row reduction.
-            blk = A[r0:r0 + step]
-            e = scratch[:len(blk) * B.shape[1]].reshape(len(blk), B.shape[1])
+            blk = A[r0 : r0 + step]
+            e = scratch[: len(blk) * B.shape[1]].reshape(len(blk), B.shape[1])
             np.dot(blk, B, out=e)
             # Exponents below ~-87 (pairs 12+ sigma apart, in the boxes' corners) underflow exp
             # into its slow path, 10-20x slower per element (measured): clamped at -80 (e^-80 =
@@ -266,7 +278,7 @@ def _tiled_blocks(A_all, tij, starts, ends, origin, T, R, mu, logw, inv, res, ch
             cv2.exp(e, e)
             tot = cv2.reduce(e, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(-1)
             with np.errstate(divide="ignore"):
-                res[a + r0:a + r0 + len(tot)] = np.log(tot)
+                res[a + r0 : a + r0 + len(tot)] = np.log(tot)
 
 
 def _remap_gather(grid: np.ndarray, mx: np.ndarray, my: np.ndarray, n: int, width: int = 1024) -> np.ndarray:
@@ -280,16 +292,27 @@ def _remap_gather(grid: np.ndarray, mx: np.ndarray, my: np.ndarray, n: int, widt
     rmax = 32000
     for r0 in range(0, rows, rmax):
         r1 = min(rows, r0 + rmax)
-        cv2.remap(grid, mx[r0 * width:r1 * width].reshape(-1, width), my[r0 * width:r1 * width].reshape(-1, width),
-                  cv2.INTER_LINEAR, dst=out[r0 * width:r1 * width].reshape(-1, width),
-                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        cv2.remap(
+            grid,
+            mx[r0 * width : r1 * width].reshape(-1, width),
+            my[r0 * width : r1 * width].reshape(-1, width),
+            cv2.INTER_LINEAR,
+            dst=out[r0 * width : r1 * width].reshape(-1, width),
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
     return out[:n]
 
 
-def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
-                 image_size: tuple[int, int] | None = None, reach: float = REACH,
-                 cell_factor: float = CELL_FACTOR, max_cells: int = 4_000_000
-                 ) -> tuple[np.ndarray, float]:
+def grid_density(
+    pixels: np.ndarray,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    image_size: tuple[int, int] | None = None,
+    reach: float = REACH,
+    cell_factor: float = CELL_FACTOR,
+    max_cells: int = 4_000_000,
+) -> tuple[np.ndarray, float]:
     """The fast path's grid pass: approximate mixture density (not log) at every pixel.
 
     Parameters
@@ -313,8 +336,8 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     """
     import cv2
 
-    px32 = np.asarray(pixels)
-    px32 = px32 if px32.dtype == np.float32 else None
+    given = np.asarray(pixels)
+    px32 = given if given.dtype == np.float32 else None
     px, mu, sigma = _check(pixels[:0] if px32 is not None else pixels, mu, sigma)
     if px32 is not None:
         # float32 pixels stay float32: cv2.remap resolves 1/32 of a cell anyway, and a float64
@@ -323,7 +346,7 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     n, K = len(px), len(mu)
     dens = np.zeros(n, dtype=np.float32)
     peak = 0.0
-    finite = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])   # (all(axis=1) is slow on (n, 2))
+    finite = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])  # (all(axis=1) is slow on (n, 2))
     finite_all = bool(finite.all())
     for s in np.unique(sigma):
         m = mu[sigma == s]
@@ -335,10 +358,10 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
             hi = np.minimum(hi, [image_size[0] + reach * s, image_size[1] + reach * s])
             if np.any(hi <= lo):
                 continue
-        W, H = (np.ceil((hi - lo) / h).astype(int) + 2)
+        W, H = np.ceil((hi - lo) / h).astype(int) + 2
         if W * H > max_cells:
             h *= float(np.sqrt(W * H / max_cells))
-            W, H = (np.ceil((hi - lo) / h).astype(int) + 2)
+            W, H = np.ceil((hi - lo) / h).astype(int) + 2
         # Bilinear splat of the weights 1/K (bincount is the fast scatter-add).
         g = (m - lo) / h
         i0 = np.floor(g).astype(np.int64)
@@ -352,14 +375,14 @@ def grid_density(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
         acc += np.bincount(flat + 1, weights=w * fx * (1 - fy), minlength=W * H)
         acc += np.bincount(flat + W, weights=w * (1 - fx) * fy, minlength=W * H)
         acc += np.bincount(flat + W + 1, weights=w * fx * fy, minlength=W * H)
-        grid = acc.reshape(H, W).astype(np.float32)
+        grid: np.ndarray = acc.reshape(H, W).astype(np.float32)
         # The bilinear splat and the bilinear gather each add about h^2 / 6 of
         # variance per axis: blur with what remains, so the second moment is right.
         sb = float(np.sqrt(max(s * s - h * h / 3.0, (0.5 * h) ** 2))) / h
         ks = 2 * int(np.ceil(reach * sb)) + 1
         grid = cv2.GaussianBlur(grid, (ks, ks), sb, borderType=cv2.BORDER_CONSTANT)
         # The discrete kernel sums to 1: divide by the cell area to get a density per pixel^2.
-        grid *= np.float32(1.0 / (h * h))
+        np.multiply(grid, np.float32(1.0 / (h * h)), out=grid)  # (in place: *= to the stubs' OpenCV types)
         peak = max(peak, float(grid.max()))
         # Grid coordinates written straight into cv2.remap's padded maps.  Outside the grid the
         # density is 0: remap's constant zero border gives exactly 0 a cell or more outside,
@@ -390,9 +413,13 @@ def _remap_maps(n: int, width: int = 1024):
     return mx, my
 
 
-def log_mixture_fast(pixels: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
-                     image_size: tuple[int, int] | None = None, refine_rel: float = 1e-4
-                     ) -> np.ndarray:
+def log_mixture_fast(
+    pixels: np.ndarray,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    image_size: tuple[int, int] | None = None,
+    refine_rel: float = 1e-4,
+) -> np.ndarray:
     """The mixture of :func:`log_mixture_direct`, in O(N + grid) plus an exact refinement.
 
     Parameters

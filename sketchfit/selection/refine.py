@@ -18,15 +18,15 @@ REFINABLE_KINDS = ("ellipsoid", "cylinder", "plane")
 #: convex one is the cheapest.
 FIT_OPTIONS = {"plane": {"outline": "convex"}}
 
-REFINE_SIGMA = 3.0        # keep / grow within this many robust noise levels of the fitted surface
-REFINE_COS = 0.7          # |cos| between a point's normal and the surface normal, to be grown over
-REFINE_ITER = 2           # fit / grow rounds
+REFINE_SIGMA = 3.0  # keep / grow within this many robust noise levels of the fitted surface
+REFINE_COS = 0.7  # |cos| between a point's normal and the surface normal, to be grown over
+REFINE_ITER = 2  # fit / grow rounds
 REFINE_FIT_POINTS = 2000  # seeded subsample the fits use (the fitters are robust, the cloud is large)
-REFINE_MIN_POINTS = 30    # fewer selected points: no refinement
-REFINE_VOXEL = 2.0        # connectivity: voxels of this many cloud spacings, 26-connected
+REFINE_MIN_POINTS = 30  # fewer selected points: no refinement
+REFINE_VOXEL = 2.0  # connectivity: voxels of this many cloud spacings, 26-connected
 REFINE_MIN_COMPONENT = 0.02  # a grown component must hold this share of the kept selection
-REFINE_AXIAL_MARGIN = 0.05   # cylinder: axial extent of the selection +- this fraction of it
-REFINE_BOX_MARGIN = 0.10     # ellipsoid: the selection's box along the axes +- this fraction of the radii
+REFINE_AXIAL_MARGIN = 0.05  # cylinder: axial extent of the selection +- this fraction of it
+REFINE_BOX_MARGIN = 0.10  # ellipsoid: the selection's box along the axes +- this fraction of the radii
 _MAD = 1.4826
 
 
@@ -147,9 +147,19 @@ def voxel_components(points: np.ndarray, cell: float) -> tuple[np.ndarray, int]:
     return lab[inv.ravel()], int(ncomp)
 
 
-def refine_to_surface(ctx, mask: np.ndarray, kind: str, fit, distance, *, blocked: np.ndarray | None = None,
-                      iterations: int = REFINE_ITER, n_sigma: float = REFINE_SIGMA, cos_min: float = REFINE_COS,
-                      seed: int = 0):
+def refine_to_surface(
+    ctx,
+    mask: np.ndarray,
+    kind: str,
+    fit,
+    distance,
+    *,
+    blocked: np.ndarray | None = None,
+    iterations: int = REFINE_ITER,
+    n_sigma: float = REFINE_SIGMA,
+    cos_min: float = REFINE_COS,
+    seed: int = 0,
+):
     """Trim a whole-surface selection to its fitted primitive and grow it over the rest of that surface.
 
     The region selection holds spill (points of a neighbouring surface or an
@@ -199,8 +209,16 @@ def refine_to_surface(ctx, mask: np.ndarray, kind: str, fit, distance, *, blocke
         ``ok``, ``reason`` (why it fell back), ``sigma``, ``params`` (the last
         fit's), ``n_dropped``, ``n_grown`` (relative to the input), ``rounds``.
     """
-    info = {"ok": False, "reason": "", "kind": kind, "sigma": None, "params": None,
-            "n_dropped": 0, "n_grown": 0, "rounds": 0}
+    info = {
+        "ok": False,
+        "reason": "",
+        "kind": kind,
+        "sigma": None,
+        "params": None,
+        "n_dropped": 0,
+        "n_grown": 0,
+        "rounds": 0,
+    }
     base = np.asarray(mask, bool)
     sel = np.flatnonzero(base)
     if len(sel) < REFINE_MIN_POINTS:

@@ -15,13 +15,13 @@ import numpy as np
 from sketchfit.geometry.normals import pca_normals
 from sketchfit.geometry.visibility import SEEN
 
-FILL_CLOSE = 6.0      # closing disc diameter, in sigmas
-FILL_DILATE = 1.5     # tolerance band around the filled outline, in sigmas
-EDGE_SPACING = 2.5    # max edge length, in local spacings
+FILL_CLOSE = 6.0  # closing disc diameter, in sigmas
+FILL_DILATE = 1.5  # tolerance band around the filled outline, in sigmas
+EDGE_SPACING = 2.5  # max edge length, in local spacings
 EDGE_ANGLE_DEG = 12.0
 MIN_COMPONENT = 0.05  # fraction of the base's points a kept component must hold
-GROW = False         # geometric growth into unseen points: off by default (leaks at creases of noisy clouds, measured)
-PCA_K = 48           # neighbours of the growth's PCA normals (noisy MVS clouds need more than 16)
+GROW = False  # geometric growth into unseen points: off by default (leaks at creases of noisy clouds, measured)
+PCA_K = 48  # neighbours of the growth's PCA normals (noisy MVS clouds need more than 16)
 
 
 def fill_mask(view, strokes, cell: float | None = None, dilate: float = FILL_DILATE):
@@ -39,7 +39,7 @@ def fill_mask(view, strokes, cell: float | None = None, dilate: float = FILL_DIL
         cell = max(1.0, sig / 2.0)
     W, H = view.camera.width, view.camera.height
     w, h = int(np.ceil(W / cell)), int(np.ceil(H / cell))
-    m = np.zeros((h, w), np.uint8)
+    m: np.ndarray = np.zeros((h, w), np.uint8)
     th = max(1, int(round(sig / cell)))
     for s in strokes:
         p = np.round(np.asarray(s.points, float) / cell * 16).astype(np.int32).reshape(-1, 1, 2)
@@ -83,8 +83,16 @@ def region_veto(ctx, strokes_by_img: dict, visibility: bool = True, dilate: floa
     return veto
 
 
-def grow_region(ctx, tube_mask: np.ndarray, gauss: dict, states: dict, strokes_by_img: dict,
-                visibility: bool = True, k: int = 10, grow: bool = GROW) -> np.ndarray:
+def grow_region(
+    ctx,
+    tube_mask: np.ndarray,
+    gauss: dict,
+    states: dict,
+    strokes_by_img: dict,
+    visibility: bool = True,
+    k: int = 10,
+    grow: bool = GROW,
+) -> np.ndarray:
     """Region mode's selection from the tube selection (see the module docstring).
 
     Parameters
@@ -202,7 +210,7 @@ def _grow_unseen(ctx, base, blocked, seeds, k=10):
     a = np.repeat(np.arange(len(work)), kk - 1)
     b = nb[:, 1:].ravel()
     d = dist[:, 1:].ravel()
-    ok = (d <= EDGE_SPACING * np.maximum(local[a], local[b]))
+    ok = d <= EDGE_SPACING * np.maximum(local[a], local[b])
     ok &= np.abs(np.einsum("ij,ij->i", nr[a], nr[b])) >= np.cos(np.radians(EDGE_ANGLE_DEG))
     ok &= smooth[a] & smooth[b]
     g = coo_matrix((np.ones(int(ok.sum()), np.int8), (a[ok], b[ok])), shape=(len(work), len(work)))

@@ -32,7 +32,7 @@ def view_reference(mu: np.ndarray, sigma: np.ndarray) -> float:
     """
     import cv2
 
-    step = max(1, len(mu) // 256)   # the median of a few hundred samples is plenty
+    step = max(1, len(mu) // 256)  # the median of a few hundred samples is plenty
     q = np.asarray(mu[::step], np.float64)
     mu = np.asarray(mu, np.float64)
     sigma = np.broadcast_to(np.asarray(sigma, np.float64), (len(mu),))
@@ -44,7 +44,7 @@ def view_reference(mu: np.ndarray, sigma: np.ndarray) -> float:
     # (log_mixture_direct's float64 loop took 8.5 ms a view here, this 1.)
     c = mu.mean(axis=0)
     q, m = q - c, mu - c
-    inv = 0.5 / sigma ** 2
+    inv = 0.5 / sigma**2
     logw = -np.log(len(mu)) - np.log(2 * np.pi) - 2 * np.log(sigma)
     A = np.empty((len(q), 4), np.float32)
     A[:, 0] = (q * q).sum(axis=1)
@@ -68,12 +68,20 @@ def _view_terms(ctx: SelectionContext, gauss: dict, visibility: bool, hidden: st
     states = {name: ctx.states(name, visibility) for name in names}
     ref = {name: view_reference(*gauss[name]) for name in names}
     hid = {name: (ref[name] if hidden == "reference" else 0.0) for name in names}
-    under_min = {name: ref[name] - 0.5 * TUBE_K ** 2 for name in names}
+    under_min = {name: ref[name] - 0.5 * TUBE_K**2 for name in names}
     return names, states, ref, hid, under_min
 
 
-def paper_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, outside_neutral: bool = False,
-                 agree: int = 0, hidden: str = "one", progress=None) -> tuple[np.ndarray, float, dict]:
+def paper_scores(
+    ctx: SelectionContext,
+    gauss: dict,
+    *,
+    visibility: bool = True,
+    outside_neutral: bool = False,
+    agree: int = 0,
+    hidden: str = "one",
+    progress=None,
+) -> tuple[np.ndarray, float, dict]:
     """The paper's formula at every point, each marked view's whole mixture: the reference.
 
     O(points x Gaussians) (:func:`~sketchfit.selection.mixture.log_mixture_direct`).
@@ -135,13 +143,23 @@ def paper_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True,
     if agree > 0:
         score[n_under < agree] = -np.inf
     lse = _logsumexp(score)
-    return (score.astype(np.float32), lse - np.log(n),
-            {"states": states, "n_refined": 0, "reference": ref, "lse": lse,
-             "finite": np.flatnonzero(np.isfinite(score))})
+    return (
+        score.astype(np.float32),
+        lse - np.log(n),
+        {"states": states, "n_refined": 0, "reference": ref, "lse": lse, "finite": np.flatnonzero(np.isfinite(score))},
+    )
 
 
-def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, outside_neutral: bool = False,
-                agree: int = 0, hidden: str = "one", progress=None) -> tuple[np.ndarray, float, dict]:
+def fast_scores(
+    ctx: SelectionContext,
+    gauss: dict,
+    *,
+    visibility: bool = True,
+    outside_neutral: bool = False,
+    agree: int = 0,
+    hidden: str = "one",
+    progress=None,
+) -> tuple[np.ndarray, float, dict]:
     """:func:`paper_scores`' selection in O(points near the strokes), same parameters and returns.
 
     The points that can score at all are found per view from its tiles, scored with the grid
@@ -164,14 +182,14 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
     dens_of = {}
     report(progress, 0.1, "grid pass")
     for name in names:
-        ctx.view_data(name, visibility)   # (built here, not in the threads below)
-    todo_v = [name for name in names if ctx.cached_density(name, *gauss[name], visibility) is None]
+        ctx.view_data(name, visibility)  # (built here, not in the threads below)
+    todo_v = [name for name in names if ctx.cached_density(name, gauss[name][0], gauss[name][1], visibility) is None]
     # The new views' grid passes two at a time: OpenCV's blur and remap and numpy's large-array
     # passes release the GIL (1M points, 3 views new: 95 -> 92 ms).
-    run_shared([lambda nm=name: ctx.view_density(nm, *gauss[nm], visibility) for name in todo_v])
+    run_shared([lambda nm=name: ctx.view_density(nm, gauss[nm][0], gauss[nm][1], visibility) for name in todo_v])
     for vi, name in enumerate(names):
         report(progress, 0.1 + 0.5 * vi / max(1, len(names)), f"view {name}")
-        dens_of[name] = ctx.view_density(name, *gauss[name], visibility)
+        dens_of[name] = ctx.view_density(name, gauss[name][0], gauss[name][1], visibility)
     nv = len(names)
     # The cloud-sized result doubles as the point -> slot scratch map while the candidates are
     # found (its int32 view; -1: no slot): one such array at the 10M-point peak instead of two.
@@ -179,7 +197,7 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
     slot = score.view(np.int32)
     slot.fill(-1)
     where = {}
-    if hidden == "density" and not outside_neutral and nv < 255:   # (byte counters below)
+    if hidden == "density" and not outside_neutral and nv < 255:  # (byte counters below)
         # Candidates: the points within reach of every view's strokes.  Intersected through the view
         # with the fewest such points: its positions go into the point -> slot map once, every other
         # view gathers from it and records its own positions against the first's (arrays of that
@@ -206,7 +224,7 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
                 continue
             p0 = slot[dens_of[name].idx()]
             k = np.flatnonzero(p0 >= 0)
-            at = p0[k].astype(np.intp)   # converted once: numpy converts int32 indices on every use
+            at = p0[k].astype(np.intp)  # converted once: numpy converts int32 indices on every use
             pv = np.full(len(idx0), -1, np.int32)
             pv[at] = k
             pos_of[name] = pv
@@ -223,10 +241,10 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
         where[first] = sel0.astype(np.int32)
         for name, pv in pos_of.items():
             where[name] = pv[sel0]
-        del hits, agr, pos_of, sel0, idx0   # (m0-sized: a third of the 10M-point peak)
+        del hits, agr, pos_of, sel0, idx0  # (m0-sized: a third of the 10M-point peak)
     else:
         big = nv >= 15
-        count = np.zeros(n, np.uint16 if big else np.uint8)
+        count: np.ndarray = np.zeros(n, np.uint16 if big else np.uint8)
         shift = 8 if big else 4
         for name in names:
             d = dens_of[name]
@@ -258,14 +276,14 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
     # candidates' arrays are a good part of the 10M-point peak.
     approx = np.zeros(m, np.float32)
     n_seen = np.zeros(m, np.uint8)
-    n_under = np.zeros(m, np.uint8)      # views seeing the point under the tube, on the grid values
-    n_under_hi = np.zeros(m, np.uint8)   # ... that could see it so within the grid's error
+    n_under = np.zeros(m, np.uint8)  # views seeing the point under the tube, on the grid values
+    n_under_hi = np.zeros(m, np.uint8)  # ... that could see it so within the grid's error
     for name in names:
         d = dens_of[name]
         pos = where[name]
         # Index arrays and take() throughout: boolean-mask indexing is several times slower on
         # these unpredictable masks (measured 8x on 700k elements).
-        kh = np.flatnonzero(pos >= 0)                  # candidates in this view's arrays
+        kh = np.flatnonzero(pos >= 0)  # candidates in this view's arrays
         ph = pos.take(kh)
         sh = d.seen(ph)
         lgh = d.log.take(ph)
@@ -276,7 +294,7 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
             if hid[name] != 0.0:
                 miss = np.ones(m, bool)
                 miss[kh] = False
-                approx[miss] += hid[name]    # hidden (the count above admits nothing else here)
+                approx[miss] += hid[name]  # hidden (the count above admits nothing else here)
         k = kh[sh]
         lv_s = lgh[sh]
         n_seen[k] += 1
@@ -313,8 +331,14 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
             sh = d.seen(ph)
             ku, pu = (kh, ph) if hidden == "density" else (kh[sh], ph[sh])
             # Pixels are decoded only for the points the exact cache does not hold.
-            lv = ctx.exact_values(name, visibility, mu, sig, d.idx(pu),
-                                  lambda sel, d=d, pu=pu: d.pixels(pu if sel is None else pu.take(sel)))
+            lv = ctx.exact_values(
+                name,
+                visibility,
+                mu,
+                sig,
+                d.idx(pu),
+                lambda sel, d=d, pu=pu: d.pixels(pu if sel is None else pu.take(sel)),
+            )
             new[ku] += lv
             if hidden != "density" and hid[name] != 0.0:
                 miss = np.ones(len(todo), bool)
@@ -332,20 +356,46 @@ def fast_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, 
     threshold = lse - np.log(n)
     # The candidates' working arrays go before the cloud-sized result is made (the peak of a
     # 10M-point selection is here).
-    del approx, could, refined, where, dens_of
+    del approx, could, refined, where
+    dens_of.clear()  # (not `del`: the name is the closures')
     score.fill(-np.inf)
     score[cand] = sc
-    return score, threshold, {"states": states, "n_refined": n_refined, "reference": ref,
-                              "n_candidates": m, "lse": lse, "finite": cand[np.isfinite(sc)]}
+    return (
+        score,
+        threshold,
+        {
+            "states": states,
+            "n_refined": n_refined,
+            "reference": ref,
+            "n_candidates": m,
+            "lse": lse,
+            "finite": cand[np.isfinite(sc)],
+        },
+    )
 
 
-def tube_scores(ctx: SelectionContext, gauss: dict, *, visibility: bool = True, method: str = "fast",
-                outside_neutral: bool = False, agree: int = 0, hidden: str = "one", progress=None
-                ) -> tuple[np.ndarray, float, dict]:
+def tube_scores(
+    ctx: SelectionContext,
+    gauss: dict,
+    *,
+    visibility: bool = True,
+    method: str = "fast",
+    outside_neutral: bool = False,
+    agree: int = 0,
+    hidden: str = "one",
+    progress=None,
+) -> tuple[np.ndarray, float, dict]:
     """:func:`fast_scores` (``method="fast"``) or :func:`paper_scores` (``"direct"``)."""
     score = paper_scores if method == "direct" else fast_scores
-    return score(ctx, gauss, visibility=visibility, outside_neutral=outside_neutral, agree=agree, hidden=hidden,
-                 progress=progress)
+    return score(
+        ctx,
+        gauss,
+        visibility=visibility,
+        outside_neutral=outside_neutral,
+        agree=agree,
+        hidden=hidden,
+        progress=progress,
+    )
 
 
 def _logsumexp(x: np.ndarray) -> float:

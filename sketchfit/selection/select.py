@@ -92,10 +92,23 @@ class SelectionResult:
         return int(len(self.indices))
 
 
-def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True, method: str = "fast",
-                 estimate_normals: bool = True, progress=None, context: SelectionContext | None = None,
-                 kind: str | None = None, fit=None, distance=None, refine: bool | None = None,
-                 agree: int | None = None, hidden: str | None = None) -> SelectionResult:
+def select_group(
+    scene,
+    strokes,
+    *,
+    mode: str = "tube",
+    visibility: bool = True,
+    method: str = "fast",
+    estimate_normals: bool = True,
+    progress=None,
+    context: SelectionContext | None = None,
+    kind: str | None = None,
+    fit=None,
+    distance=None,
+    refine: bool | None = None,
+    agree: int | None = None,
+    hidden: str | None = None,
+) -> SelectionResult:
     """Select the cloud points one group of strokes marks.
 
     Parameters
@@ -188,11 +201,18 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
         hidden = HIDDEN_RULE
     if hidden not in ("reference", "one", "density"):
         raise InputError(None, f"unknown hidden-point rule {hidden!r} (reference, one or density)", "hidden")
-    score, threshold, info = tube_scores(ctx, gauss, visibility=visibility, method=method,
-                                         outside_neutral=False, agree=int(agree),
-                                         hidden=hidden if visibility else "one", progress=progress)
+    score, threshold, info = tube_scores(
+        ctx,
+        gauss,
+        visibility=visibility,
+        method=method,
+        outside_neutral=False,
+        agree=int(agree),
+        hidden=hidden if visibility else "one",
+        progress=progress,
+    )
     n = ctx.n
-    mask = score > threshold   # (-inf never is)
+    mask = score > threshold  # (-inf never is)
     timings["score"] = time.perf_counter() - t1
     if mode == "region" and mask.any():
         t2 = time.perf_counter()
@@ -212,8 +232,7 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
     timings["select"] = time.perf_counter() - t0
     if not mask.any():
         reason = "no point is selected: the strokes do not cover any point the marked views see"
-        inside = [name for name in names
-                  if _any_inside(ctx.scene.view(name), gauss[name][0])]
+        inside = [name for name in names if _any_inside(ctx.scene.view(name), gauss[name][0])]
         if len(inside) < len(names):
             bad = sorted(set(names) - set(inside))
             reason = f"no point is selected: the strokes on {', '.join(bad)} lie entirely outside the image"
@@ -243,12 +262,20 @@ def select_group(scene, strokes, *, mode: str = "tube", visibility: bool = True,
     report(progress, 1.0, f"{len(idx)} points")
     if refinement and not refinement.get("ok"):
         warn = "; ".join(x for x in (warn, f"not refined: {refinement.get('reason')}") if x)
-    return SelectionResult(mask, idx, prob, score, float(threshold), normals, names, mode, True, warn, timings,
-                           refinement)
+    return SelectionResult(
+        mask, idx, prob, score, float(threshold), normals, names, mode, True, warn, timings, refinement
+    )
 
 
-def select_groups(scene, strokes_by_group: dict, modes: dict | str = "tube", kind: dict | str | None = None,
-                  fit=None, distance=None, **kw) -> dict:
+def select_groups(
+    scene,
+    strokes_by_group: dict,
+    modes: dict | str = "tube",
+    kind: dict | str | None = None,
+    fit=None,
+    distance=None,
+    **kw,
+) -> dict:
     """Select several groups in one call, sharing projections, depth buffers and normals.
 
     Parameters
@@ -312,11 +339,24 @@ def _validate(scene, strokes) -> None:
             raise InputError(None, f"expected a positive width in pixels, got {st.width!r}", f"strokes[{i}].width")
         pts = np.asarray(st.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0 or not np.isfinite(pts).all():
-            raise InputError(None, f"expected an (n, 2) array of finite pixels with n >= 1, got shape {pts.shape}",
-                             f"strokes[{i}].points")
+            raise InputError(
+                None,
+                f"expected an (n, 2) array of finite pixels with n >= 1, got shape {pts.shape}",
+                f"strokes[{i}].points",
+            )
 
 
 def _empty(n, views, mode, reason, timings) -> SelectionResult:
-    return SelectionResult(np.zeros(n, bool), np.zeros(0, np.int64), np.zeros(n, np.float32),
-                           np.full(n, -np.inf, np.float32), float("inf"), np.zeros((0, 3), np.float32),
-                           views, mode, False, reason, timings)
+    return SelectionResult(
+        np.zeros(n, bool),
+        np.zeros(0, np.int64),
+        np.zeros(n, np.float32),
+        np.full(n, -np.inf, np.float32),
+        float("inf"),
+        np.zeros((0, 3), np.float32),
+        views,
+        mode,
+        False,
+        reason,
+        timings,
+    )

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sketchfit.geometry.visibility import OUTSIDE
+from sketchfit.geometry.visibility import OUTSIDE, DepthBuffer
 from sketchfit.parallel import run_shared
 
 #: Side of the tiles (pixels) that order each view's points (SelectionContext.view_data).
@@ -44,7 +44,7 @@ def encode_sub(pix: np.ndarray, tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
 def decode_sub(sub: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """(m, 2) float32 pixels from uint16 tile offsets (m, 2) and their tiles' origins (m, 2) float32."""
     pix = np.multiply(sub, np.float32(1 / SUB_SCALE), dtype=np.float32)
-    pix += origin   # (whole (m, 2) arrays: column-wise passes are strided and 2x slower)
+    pix += origin  # (whole (m, 2) arrays: column-wise passes are strided and 2x slower)
     return pix
 
 
@@ -61,29 +61,29 @@ class ViewData:
     """One view's point states and, in tile order, its points in the image (built by
     :meth:`SelectionContext.view_data <sketchfit.selection.context.SelectionContext.view_data>`)."""
 
-    state: np.ndarray        # (n,) uint8: OUTSIDE, HIDDEN or SEEN
-    idx: np.ndarray          # (m + h,) int32: the points the view sees, then those it hides, each in tile order
-    sub: np.ndarray          # (m + h, 2) uint16 their pixels, as offsets in their tiles (SUB_SCALE)
-    ns: int                  # m: the first ns entries are the seen points
-    buffer: object = None
+    state: np.ndarray  # (n,) uint8: OUTSIDE, HIDDEN or SEEN
+    idx: np.ndarray  # (m + h,) int32: the points the view sees, then those it hides, each in tile order
+    sub: np.ndarray  # (m + h, 2) uint16 their pixels, as offsets in their tiles (SUB_SCALE)
+    ns: int  # m: the first ns entries are the seen points
+    buffer: DepthBuffer | None
     # Tile order: sorted by the row-major tile (TILE pixels, ``tw`` tiles per row) of the pixel,
     # then by point index; seen tile k's points are [seen_off[k], seen_off[k + 1]) and hidden tile
     # k's are ns + [hidden_off[k], hidden_off[k + 1]).  So the points near a stroke are a few
     # contiguous slices: O(points there), not O(cloud).
     # 9 bytes per point in the image (index, pixel, state), 1 per point outside it.
-    tw: int = 1
-    seen_off: np.ndarray = None
-    hidden_off: np.ndarray = None
+    tw: int
+    seen_off: np.ndarray
+    hidden_off: np.ndarray
 
     @property
     def seen_idx(self) -> np.ndarray:
         """(m,) int32: the points the view sees, in tile order (a view of ``idx``)."""
-        return self.idx[:self.ns]
+        return self.idx[: self.ns]
 
     @property
     def hidden_idx(self) -> np.ndarray:
         """(h,) int32: the points in the image but behind the depth buffer, in tile order."""
-        return self.idx[self.ns:]
+        return self.idx[self.ns :]
 
     @property
     def outside_idx(self) -> np.ndarray:
@@ -97,12 +97,12 @@ class ViewData:
     @property
     def seen_pix(self) -> np.ndarray:
         """(m, 2) float32 pixels of ``seen_idx`` (decoded on each call: 8 bytes per point, transient)."""
-        return self._decode_all(self.sub[:self.ns], self.seen_off)
+        return self._decode_all(self.sub[: self.ns], self.seen_off)
 
     @property
     def hidden_pix(self) -> np.ndarray:
         """(h, 2) float32 pixels of ``hidden_idx`` (decoded on each call)."""
-        return self._decode_all(self.sub[self.ns:], self.hidden_off)
+        return self._decode_all(self.sub[self.ns :], self.hidden_off)
 
     def pixels_at(self, pos: np.ndarray, tile: np.ndarray | None = None) -> np.ndarray:
         """(k, 2) float32 pixels of the entries ``pos`` (k,) int of ``idx`` (any order), in
@@ -138,19 +138,19 @@ class ViewData:
             return empty
         # Vectorised over the box's tile rows: in each part (seen, hidden) row ty's tiles x0..x1 are
         # one run [off[ty tw + x0], off[ty tw + x1 + 1]) of entries, in tile order.
-        flat = np.arange(y0, y1 + 1)[:, None] * tw + np.arange(x0, x1 + 2)[None, :]   # (ny, nx + 1)
+        flat = np.arange(y0, y1 + 1)[:, None] * tw + np.arange(x0, x1 + 2)[None, :]  # (ny, nx + 1)
         origins = tile_origins(tw, flat[:, :-1].ravel())
         parts_p, parts_c, parts_s = [], [], []
         for base, off in ((0, self.seen_off), (self.ns, self.hidden_off)):
             o = off[flat]
             parts_c.append(np.diff(o, axis=1).ravel())
             lens = o[:, -1] - o[:, 0]
-            shift = o[:, 0] - (np.cumsum(lens) - lens)   # run start minus its place in the output
+            shift = o[:, 0] - (np.cumsum(lens) - lens)  # run start minus its place in the output
             run = np.repeat((shift + base).astype(np.int32), lens)
             run += np.arange(len(run), dtype=np.int32)
             parts_p.append(run)
             # The runs' pixels as slices (copies of contiguous memory, not a gather).
-            parts_s += [self.sub[base + a:base + b] for a, b in zip(o[:, 0].tolist(), o[:, -1].tolist()) if b > a]
+            parts_s += [self.sub[base + a : base + b] for a, b in zip(o[:, 0].tolist(), o[:, -1].tolist()) if b > a]
         pos = np.concatenate(parts_p)
         if len(pos) == 0:
             return empty
@@ -202,8 +202,9 @@ class InReach:
         return self.vd.pixels_at(self.pos.take(k), self.tile.take(k))
 
 
-def tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk: int = 1 << 16,
-                 out: tuple | None = None):
+def tile_sorted(
+    pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk: int = 1 << 16, out: tuple | None = None
+):
     """The points ``idx`` (m,) int32 of a view, in stable tile order, with their pixels encoded.
 
     ``pix`` (n, 2) float32 are the pixels of all the cloud's points.  Returns ``(idx (m,) int32
@@ -219,7 +220,7 @@ def tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk
     tile = TILE
     tw, th = int(np.ceil(width / tile)), int(np.ceil(height / tile))
     nt = tw * th
-    dt = np.uint16 if nt < 65536 else np.int32   # a 16-bit key sorts by radix: O(m)
+    dt = np.uint16 if nt < 65536 else np.int32  # a 16-bit key sorts by radix: O(m)
     m = len(idx)
     key = np.empty(m, dt)
     sub = np.empty((m, 2), np.uint16)
@@ -229,12 +230,12 @@ def tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk
 
     def keys(c):
         a = starts[c]
-        p = pix.take(idx[a:a + chunk], axis=0)
+        p = pix.take(idx[a : a + chunk], axis=0)
         tx = np.minimum((p[:, 0] * inv).astype(np.int32), tw - 1)
         ty = np.minimum((p[:, 1] * inv).astype(np.int32), th - 1)
-        key[a:a + chunk] = ty * tw + tx
-        sub[a:a + chunk] = encode_sub(p, tx, ty)
-        counts[c] = np.bincount(key[a:a + chunk], minlength=nt)
+        key[a : a + chunk] = ty * tw + tx
+        sub[a : a + chunk] = encode_sub(p, tx, ty)
+        counts[c] = np.bincount(key[a : a + chunk], minlength=nt)
 
     run_shared([lambda c=c: keys(c) for c in range(len(starts))])
     total = counts.sum(axis=0)
@@ -250,13 +251,13 @@ def tile_sorted(pix: np.ndarray, idx: np.ndarray, width: int, height: int, chunk
 
     def scatter(c):
         a = starts[c]
-        k = key[a:a + chunk]
+        k = key[a : a + chunk]
         o = np.argsort(k, kind="stable")
         ks = k.take(o)
-        run0 = np.concatenate([[0], np.cumsum(counts[c])[:-1]])   # each key's first place in the chunk
+        run0 = np.concatenate([[0], np.cumsum(counts[c])[:-1]])  # each key's first place in the chunk
         dest = base[c].take(ks) + (np.arange(len(ks)) - run0.take(ks))
-        out_idx[dest] = idx[a:a + chunk].take(o)
-        out_sub[dest] = sub32[a:a + chunk].take(o)
+        out_idx[dest] = idx[a : a + chunk].take(o)
+        out_sub[dest] = sub32[a : a + chunk].take(o)
 
     run_shared([lambda c=c: scatter(c) for c in range(len(starts))])
     # int32 offsets (the entries < 2^31): pixels_at's binary search on them is twice as fast.

@@ -65,8 +65,12 @@ class _Tube:
                 a = _arc2(m)
                 t = np.gradient(m, axis=0) if len(m) > 1 else np.zeros_like(m)
                 t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
-                mus.append(m), sigs.append(sg), sids.append(np.full(len(m), i)), arcs.append(a)
-                lens.append(np.full(len(m), a[-1])), tans.append(t)
+                mus.append(m)
+                sigs.append(sg)
+                sids.append(np.full(len(m), i))
+                arcs.append(a)
+                lens.append(np.full(len(m), a[-1]))
+                tans.append(t)
             self.tan.append(np.concatenate(tans))
             self.mu.append(np.concatenate(mus))
             self.sig.append(np.concatenate(sigs))
@@ -75,7 +79,7 @@ class _Tube:
             self.slen.append(np.concatenate(lens))
             self.tree.append(cKDTree(self.mu[-1]))
         self.ref = np.array([view_reference(m, s) for m, s in zip(self.mu, self.sig)])
-        self.under_min = self.ref - 0.5 * TUBE_K ** 2
+        self.under_min = self.ref - 0.5 * TUBE_K**2
         self.floor = self.under_min - TRACK_CLAMP_EXTRA
         self.agree = min(2, len(self.views)) if agree is None else int(agree)
 
@@ -158,8 +162,17 @@ def _perp_basis(d: np.ndarray):
     return u, np.cross(d, u)
 
 
-def _track(tube: _Tube, pts: np.ndarray, h: float, max_len: float, radius: float, patience: int,
-           n_grid: int = 7, back: int = 4, max_turn_deg: float = 20.0) -> np.ndarray:
+def _track(
+    tube: _Tube,
+    pts: np.ndarray,
+    h: float,
+    max_len: float,
+    radius: float,
+    patience: int,
+    n_grid: int = 7,
+    back: int = 4,
+    max_turn_deg: float = 20.0,
+) -> np.ndarray:
     """Points tracked beyond pts[-1] (pts ordered towards the end being extended); (k, 3).
 
     The corrector's offsets span +-h tan(max_turn_deg) across the direction, so
@@ -169,7 +182,7 @@ def _track(tube: _Tube, pts: np.ndarray, h: float, max_len: float, radius: float
     stroke's end nor walk along a line of sight.
     """
 
-    hist = [p for p in pts[-(back + 1):]]
+    hist = [p for p in pts[-(back + 1) :]]
     # The initial direction: the chord over the last stretch of the fitted curve (GTM ends are
     # its least certain part, so not the last segment alone).
     s = _arc(pts)
@@ -179,8 +192,8 @@ def _track(tube: _Tube, pts: np.ndarray, h: float, max_len: float, radius: float
         return np.zeros((0, 3))
     d /= np.linalg.norm(d)
     offs = np.linspace(-1.0, 1.0, n_grid) * h * np.tan(np.radians(max_turn_deg))
-    oa, ob = np.meshgrid(offs, offs)
-    oa, ob = oa.ravel(), ob.ravel()
+    grid_a, grid_b = np.meshgrid(offs, offs)
+    oa, ob = grid_a.ravel(), grid_b.ravel()
     out, x = [], pts[-1].copy()
     _, _, wh, _ = tube.score(np.stack([pts[min(j, len(pts) - 2)], x]))
     prev = wh[1]
@@ -236,9 +249,9 @@ def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight
     t = np.gradient(curve, axis=0)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
     offs = np.linspace(-radius, radius, n_grid)
-    oa, ob = np.meshgrid(offs, offs)
-    oa, ob = oa.ravel(), ob.ravel()
-    pen = weight * (oa ** 2 + ob ** 2) / radius ** 2
+    grid_a, grid_b = np.meshgrid(offs, offs)
+    oa, ob = grid_a.ravel(), grid_b.ravel()
+    pen = weight * (oa**2 + ob**2) / radius**2
     out = curve.copy()
     for i in range(len(curve)):
         u, w = _perp_basis(t[i])
@@ -250,12 +263,22 @@ def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight
             out[i] = cand[k]
     k = 2
     pad = np.concatenate([np.repeat(out[:1], k, 0), out, np.repeat(out[-1:], k, 0)])
-    return np.mean([pad[i:i + len(out)] for i in range(2 * k + 1)], axis=0)
+    return np.mean([pad[i : i + len(out)] for i in range(2 * k + 1)], axis=0)
 
 
-def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None, max_extend: float = 2.0,
-                           max_trim: float = 0.25, patience: int = 2, step: float | None = None,
-                           n_samples: int | None = None, snap: bool = False) -> TraceResult:
+def trace_curve_on_strokes(
+    curve,
+    strokes,
+    view_of,
+    *,
+    agree: int | None = None,
+    max_extend: float = 2.0,
+    max_trim: float = 0.25,
+    patience: int = 2,
+    step: float | None = None,
+    n_samples: int | None = None,
+    snap: bool = False,
+) -> TraceResult:
     """Trim a fitted edge curve to its strokes and extend it along them (module notes).
 
     Parameters
@@ -297,8 +320,10 @@ def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None,
     length = float(_arc(c)[-1])
     same = TraceResult(c, (0.0, 0.0), (0.0, 0.0), (0, 0), float("nan"))
     if len(views) < max(2, tube.agree) or len(c) < 3 or length <= 0:
-        same.info["reason"] = (f"{len(views)} marked view(s): tracing needs the agreement of at least "
-                               f"{max(2, tube.agree)} (one view cannot place the edge in depth)")
+        same.info["reason"] = (
+            f"{len(views)} marked view(s): tracing needs the agreement of at least "
+            f"{max(2, tube.agree)} (one view cannot place the edge in depth)"
+        )
         return same
     _, und, _, _ = tube.score(c)
     under = np.flatnonzero(und.sum(axis=1) >= tube.agree)
@@ -311,7 +336,7 @@ def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None,
     i1 = int(under[-1]) if length - s[under[-1]] <= max_trim * length else len(c) - 1
     if i1 - i0 < 2:
         i0, i1 = 0, len(c) - 1
-    core = c[i0:i1 + 1]
+    core = c[i0 : i1 + 1]
     radius = np.nanmin([tube.radius(core[0]), tube.radius(core[-1])])
     if not np.isfinite(radius) or radius <= 0:
         same.info["reason"] = "the curve's ends are behind the marked cameras"
@@ -330,17 +355,25 @@ def trace_curve_on_strokes(curve, strokes, view_of, *, agree: int | None = None,
         sm = full.copy()
         k = 2
         pad = np.concatenate([np.repeat(full[:1], k, 0), full, np.repeat(full[-1:], k, 0)])
-        avg = np.mean([pad[i:i + len(full)] for i in range(2 * k + 1)], axis=0)
+        avg = np.mean([pad[i : i + len(full)] for i in range(2 * k + 1)], axis=0)
         tracked = np.zeros(len(full), bool)
-        tracked[:len(start)] = True
-        tracked[len(full) - len(end):] = True
+        tracked[: len(start)] = True
+        tracked[len(full) - len(end) :] = True
         sm[tracked] = avg[tracked]
         full = sm
     spacing = length / max(len(c) - 1, 1)
     new_len = float(_arc(full)[-1])
     n = int(n_samples) if n_samples else max(len(c), int(round(new_len / spacing)) + 1)
     out = _resample(full, n)
-    ext = (float(_arc(np.concatenate([start, core[:1]]))[-1]) if len(start) else 0.0,
-           float(_arc(np.concatenate([core[-1:], end]))[-1]) if len(end) else 0.0)
-    return TraceResult(out, (float(s[i0]), float(length - s[i1])), ext, (len(start), len(end)), h,
-                       {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views]})
+    ext = (
+        float(_arc(np.concatenate([start, core[:1]]))[-1]) if len(start) else 0.0,
+        float(_arc(np.concatenate([core[-1:], end]))[-1]) if len(end) else 0.0,
+    )
+    return TraceResult(
+        out,
+        (float(s[i0]), float(length - s[i1])),
+        ext,
+        (len(start), len(end)),
+        h,
+        {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views]},
+    )

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Iterable
 from os import PathLike
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from sketchfit.session.io import _write_atomic, load_session, session_to_dict
 from sketchfit.session.model import Session
 
 __all__ = ["AUTOSAVE_KEY", "autosave_path", "save_autosave", "find_autosave", "discard_autosave", "load_autosave"]
+
 
 def _cache_dir() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -72,8 +74,9 @@ AUTOSAVE_KEY = "sketchfit_autosave"
 _fits_written: dict[Path, tuple[tuple, str]] = {}
 
 
-def save_autosave(session: Session, *, scene: str | PathLike | None = None, fits: bool = True,
-                  stale: Iterable[int] = ()) -> Path:
+def save_autosave(
+    session: Session, *, scene: str | PathLike | None = None, fits: bool = True, stale: Iterable[int] = ()
+) -> Path:
     """Write ``session`` to its autosave file atomically (the GUI calls this on a timer).
 
     Does not mark the session saved.  Falls back to the user cache folder when
@@ -125,8 +128,7 @@ def save_autosave(session: Session, *, scene: str | PathLike | None = None, fits
     raise error
 
 
-def find_autosave(session_path_or_scene: Any = None, *,
-                  scene: str | PathLike | None = None) -> Path | None:
+def find_autosave(session_path_or_scene: Any = None, *, scene: str | PathLike | None = None) -> Path | None:
     """An autosave newer than the session file (a crash left it), or None.
 
     For a session that was never saved (a scene only), any autosave found is
@@ -149,8 +151,7 @@ def find_autosave(session_path_or_scene: Any = None, *,
     return None if best is None else best[1]
 
 
-def discard_autosave(session_path_or_scene: Any = None, *,
-                     scene: str | PathLike | None = None) -> None:
+def discard_autosave(session_path_or_scene: Any = None, *, scene: str | PathLike | None = None) -> None:
     """Remove the autosave(s) of a session (after a save, or when the user declines recovery)."""
     from sketchfit.session.fits import fits_path
 
@@ -178,8 +179,12 @@ def load_autosave(autosave: str | PathLike, session_path: str | PathLike | None 
 
     session = load_session(autosave)
     info = session.extra.pop(AUTOSAVE_KEY, None)
-    if isinstance(info, dict) and isinstance(info.get("fits"), str) and "/" not in info["fits"] \
-            and "\\" not in info["fits"]:
+    if (
+        isinstance(info, dict)
+        and isinstance(info.get("fits"), str)
+        and "/" not in info["fits"]
+        and "\\" not in info["fits"]
+    ):
         kept = read_fits(Path(autosave).with_name(info["fits"]), info.get("token"), len(session.primitives))
         if kept is not None:
             prims = []

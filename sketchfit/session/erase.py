@@ -29,15 +29,15 @@ def _point_polyline_distance(p: np.ndarray, path: np.ndarray) -> np.ndarray:
         return np.sqrt(((p - path[0]) ** 2).sum(1))
     a, b = path[:-1], path[1:]
     ab = b - a
-    ab2 = np.maximum((ab ** 2).sum(1), 1e-300)
+    ab2 = np.maximum((ab**2).sum(1), 1e-300)
     out = np.full(len(p), np.inf)
     # Chunked over the points: memory stays bounded for long strokes and long eraser paths.
     step = max(1, 2_000_000 // max(len(a), 1))
     for s in range(0, len(p), step):
-        q = p[s:s + step, None, :]
+        q = p[s : s + step, None, :]
         t = np.clip((((q - a) * ab).sum(2)) / ab2, 0.0, 1.0)
         d2 = ((q - (a + t[..., None] * ab)) ** 2).sum(2)
-        out[s:s + step] = np.sqrt(d2.min(1))
+        out[s : s + step] = np.sqrt(d2.min(1))
     return out
 
 
@@ -88,9 +88,9 @@ def erase_from_stroke(stroke: Stroke, path, radius: float) -> list[Stroke]:
     pr = stroke.pressure
     pieces: list[Stroke] = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2] - 1):          # kept runs [a, b] of dense samples
+    for a, b in zip(edges[::2], edges[1::2] - 1):  # kept runs [a, b] of dense samples
         sa, sb = s[a], s[b]
-        inner = np.arange(int(np.ceil(sa)), int(np.floor(sb)) + 1)   # original samples in the run
+        inner = np.arange(int(np.ceil(sa)), int(np.floor(sb)) + 1)  # original samples in the run
         ps, prs = [], []
         if inner.size == 0 or inner[0] != sa:
             ps.append(dense[a])

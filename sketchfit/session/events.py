@@ -33,19 +33,30 @@ from __future__ import annotations
 
 import logging
 import weakref
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any
 
 __all__ = ["Event", "EventEmitter", "EVENT_TYPES"]
 
 logger = logging.getLogger(__name__)
 
-EVENT_TYPES = frozenset({
-    "stroke_added", "stroke_removed", "strokes_changed",
-    "group_added", "group_changed", "group_removed",
-    "primitive_added", "primitive_changed", "primitive_removed",
-    "reset", "dirty_changed", "undo_changed",
-})
+EVENT_TYPES = frozenset(
+    {
+        "stroke_added",
+        "stroke_removed",
+        "strokes_changed",
+        "group_added",
+        "group_changed",
+        "group_removed",
+        "primitive_added",
+        "primitive_changed",
+        "primitive_removed",
+        "reset",
+        "dirty_changed",
+        "undo_changed",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -107,8 +118,9 @@ class EventEmitter:
                 pass
         return lambda: callback
 
-    def connect(self, callback: Callable[[Event], Any],
-                types: str | Iterable[str] | None = None) -> Callable[[Event], Any]:
+    def connect(
+        self, callback: Callable[[Event], Any], types: str | Iterable[str] | None = None
+    ) -> Callable[[Event], Any]:
         """Call ``callback(event)`` on every event (or only those of ``types``).
 
         Returns ``callback``, so it can be used as a decorator.  Connecting the
@@ -118,8 +130,7 @@ class EventEmitter:
             types = frozenset([types] if isinstance(types, str) else types)
             unknown = types - EVENT_TYPES
             if unknown:
-                raise ValueError(f"unknown event type(s) {sorted(unknown)}; "
-                                 f"expected some of {sorted(EVENT_TYPES)}")
+                raise ValueError(f"unknown event type(s) {sorted(unknown)}; expected some of {sorted(EVENT_TYPES)}")
         self.disconnect(callback)
         self._callbacks.append((self._ref(callback), types))
         return callback
@@ -129,8 +140,7 @@ class EventEmitter:
         if callback is None:
             self._callbacks.clear()
             return
-        self._callbacks = [(r, t) for r, t in self._callbacks
-                           if (cb := r()) is not None and cb != callback]
+        self._callbacks = [(r, t) for r, t in self._callbacks if (cb := r()) is not None and cb != callback]
 
     def __len__(self) -> int:
         return sum(1 for r, _ in self._callbacks if r() is not None)

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -53,8 +54,7 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-def write_fits(path: str | os.PathLike, results: Sequence[Any], token: str,
-               stale: Sequence[int] = ()) -> Path:
+def write_fits(path: str | os.PathLike, results: Sequence[Any], token: str, stale: Sequence[int] = ()) -> Path:
     """Write the fit results (one per primitive, None for unfitted) atomically to ``path``.
 
     Parameters
@@ -68,17 +68,25 @@ def write_fits(path: str | os.PathLike, results: Sequence[Any], token: str,
     """
     arrays: dict[str, np.ndarray] = {}
     meta: list[dict | None] = []
-    stale = {int(i) for i in stale}
+    stale_set = {int(i) for i in stale}
     for i, r in enumerate(results):
         if r is None:
             meta.append(None)
             continue
         rms = float(getattr(r, "rms", float("nan")))
         extra = getattr(r, "extra", {}) or {}
-        m = {"kind": r.kind, "ok": bool(r.ok), "reason": r.reason or "", "params": _jsonable(r.params),
-             "n_points": int(r.n_points), "rms": rms if np.isfinite(rms) else None,
-             "extra": {k: _jsonable(extra[k]) for k in _EXTRA_KEYS if k in extra},
-             "stale": i in stale, "mesh": False, "selections": 0}
+        m = {
+            "kind": r.kind,
+            "ok": bool(r.ok),
+            "reason": r.reason or "",
+            "params": _jsonable(r.params),
+            "n_points": int(r.n_points),
+            "rms": rms if np.isfinite(rms) else None,
+            "extra": {k: _jsonable(extra[k]) for k in _EXTRA_KEYS if k in extra},
+            "stale": i in stale_set,
+            "mesh": False,
+            "selections": 0,
+        }
         mesh = getattr(r, "mesh", None)
         if mesh is not None and len(getattr(mesh, "faces", ())):
             arrays[f"v{i}"] = np.asarray(mesh.vertices, np.float64)
@@ -98,7 +106,7 @@ def write_fits(path: str | os.PathLike, results: Sequence[Any], token: str,
     target = Path(path)
     with atomic_path(target) as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # (numpy's stub: a key might be allow_pickle)
     return target
 
 
@@ -133,7 +141,7 @@ def read_fits(path: str | os.PathLike, token: str | None, n_primitives: int) -> 
             meta = head["primitives"]
             if len(meta) != n_primitives:
                 return None
-            out = []
+            out: list[tuple[FitResult | None, bool]] = []
             for i, m in enumerate(meta):
                 if m is None:
                     out.append((None, False))
@@ -148,10 +156,16 @@ def read_fits(path: str | os.PathLike, token: str | None, n_primitives: int) -> 
                 if m.get("selections"):
                     extra["selections"] = [z[f"s{i}_{k}"] for k in range(int(m["selections"]))]
                 rms = m.get("rms")
-                r = FitResult(kind=m["kind"], ok=bool(m["ok"]), reason=m.get("reason", ""),
-                              params={k: _array_or_list(v) for k, v in (m.get("params") or {}).items()},
-                              n_points=int(m.get("n_points", 0)),
-                              rms=float("nan") if rms is None else float(rms), mesh=mesh, extra=extra)
+                r = FitResult(
+                    kind=m["kind"],
+                    ok=bool(m["ok"]),
+                    reason=m.get("reason", ""),
+                    params={k: _array_or_list(v) for k, v in (m.get("params") or {}).items()},
+                    n_points=int(m.get("n_points", 0)),
+                    rms=float("nan") if rms is None else float(rms),
+                    mesh=mesh,
+                    extra=extra,
+                )
                 out.append((r, bool(m.get("stale"))))
             return out
     except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError):

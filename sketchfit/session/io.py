@@ -29,9 +29,10 @@ from __future__ import annotations
 import difflib
 import json
 import math
+from collections.abc import Iterable, Mapping
 from os import PathLike
 from pathlib import Path
-from typing import IO, Any, Iterable, Mapping
+from typing import IO, Any
 
 import numpy as np
 
@@ -39,14 +40,27 @@ from sketchfit import kinds
 from sketchfit.errors import InputError
 from sketchfit.io.atomic import atomic_path
 from sketchfit.session.model import (
-    DEFAULT_PALETTE, MAX_STROKE_WIDTH, MIN_STROKE_WIDTH, Group, Primitive, Session, Stroke,
-    _COLOR_RE, _is_int, _short,
-    groups_error, kind_error,
+    _COLOR_RE,
+    DEFAULT_PALETTE,
+    MAX_STROKE_WIDTH,
+    MIN_STROKE_WIDTH,
+    Group,
+    Primitive,
+    Session,
+    Stroke,
+    _is_int,
+    _short,
+    groups_error,
+    kind_error,
 )
 
 __all__ = [
-    "FORMAT_NAME", "FORMAT_VERSION",
-    "load_session", "save_session", "session_to_dict", "session_from_dict",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "load_session",
+    "save_session",
+    "session_to_dict",
+    "session_from_dict",
     "validate_against_images",
 ]
 
@@ -133,18 +147,23 @@ class _Reader:
         arr = self._points_fast(pts)
         ncol = None if arr is None else arr.shape[1]
         for j, p in enumerate(pts if arr is None else ()):
-            if not (isinstance(p, (list, tuple)) and 2 <= len(p) <= 3
-                    and _is_number(p[0]) and _is_number(p[1])
-                    and (len(p) == 2 or _is_number(p[2]))):
-                raise self.error(f"{where}[{j}]",
-                                 f"expected [x, y] or [x, y, pressure] numbers, got {_short(p)}")
+            if not (
+                isinstance(p, (list, tuple))
+                and 2 <= len(p) <= 3
+                and _is_number(p[0])
+                and _is_number(p[1])
+                and (len(p) == 2 or _is_number(p[2]))
+            ):
+                raise self.error(f"{where}[{j}]", f"expected [x, y] or [x, y, pressure] numbers, got {_short(p)}")
             if ncol is None:
                 ncol = len(p)
             elif len(p) != ncol:
                 want = "[x, y, pressure]" if ncol == 3 else "[x, y]"
-                raise self.error(f"{where}[{j}]",
-                                 f"expected {want} like the stroke's first point (pen pressure on "
-                                 f"every point or on none), got {_short(p)}")
+                raise self.error(
+                    f"{where}[{j}]",
+                    f"expected {want} like the stroke's first point (pen pressure on "
+                    f"every point or on none), got {_short(p)}",
+                )
         try:
             if arr is None:
                 arr = np.array(pts, dtype=np.float64)
@@ -154,11 +173,14 @@ class _Reader:
         if bad.any():
             j = int(np.argmax(bad))
             raise self.error(f"{where}[{j}]", f"coordinates must be finite numbers, got {_short(pts[j])}")
+        assert arr is not None  # (numpy overflows only on an integer beyond the float range: not finite)
         far = np.abs(arr[:, :2]).max(axis=1) > MAX_PIXEL_COORDINATE
         if far.any():
             j = int(np.argmax(far))
-            raise self.error(f"{where}[{j}]", f"a pixel coordinate beyond {MAX_PIXEL_COORDINATE:g} "
-                                              f"(no photo is that large), got {_short(pts[j])}")
+            raise self.error(
+                f"{where}[{j}]",
+                f"a pixel coordinate beyond {MAX_PIXEL_COORDINATE:g} (no photo is that large), got {_short(pts[j])}",
+            )
         if ncol == 2:
             return arr, None
         pr = arr[:, 2]
@@ -169,14 +191,13 @@ class _Reader:
         return arr[:, :2], pr
 
     @staticmethod
-    def _points_fast(pts: list) -> np.ndarray | None:
+    def _points_fast(pts: list | tuple) -> np.ndarray | None:
         """The (n, 2) or (n, 3) array when every point is a list of 2 or 3 plain
         numbers all of one length (the common case, checked without a Python
         loop per point); None otherwise, and the caller's loop finds the error."""
         try:
-            if (all(type(p) is list for p in pts)
-                    and {type(v) for p in pts for v in p} <= {int, float}):
-                arr = np.array(pts, dtype=np.float64)   # ValueError if ragged
+            if all(type(p) is list for p in pts) and {type(v) for p in pts for v in p} <= {int, float}:
+                arr = np.array(pts, dtype=np.float64)  # ValueError if ragged
                 if arr.ndim == 2 and arr.shape[1] in (2, 3):
                     return arr
         except (ValueError, OverflowError):
@@ -186,8 +207,11 @@ class _Reader:
     def stroke(self, s: Any, i: int) -> Stroke:
         where = f"strokes[{i}]"
         if not isinstance(s, dict):
-            raise self.error(where, f'expected a stroke object {{"image": ..., "group": ..., '
-                                    f'"width": ..., "points": ...}}, got {_short(s)}')
+            raise self.error(
+                where,
+                f'expected a stroke object {{"image": ..., "group": ..., '
+                f'"width": ..., "points": ...}}, got {_short(s)}',
+            )
         image = s.get("image", _MISSING)
         if image is _MISSING:
             raise self.error(f"{where}.image", "missing: the name of the photo the stroke is drawn on")
@@ -202,22 +226,30 @@ class _Reader:
         if width is _MISSING:
             raise self.error(f"{where}.width", "missing: the brush width (Gaussian sigma) in pixels")
         if not _is_number(width) or not _finite(width) or not width > 0:
-            raise self.error(f"{where}.width",
-                             f"expected a positive number (the brush sigma in pixels), got {_short(width)}")
+            raise self.error(
+                f"{where}.width", f"expected a positive number (the brush sigma in pixels), got {_short(width)}"
+            )
         if not MIN_STROKE_WIDTH <= width <= MAX_STROKE_WIDTH:
-            raise self.error(f"{where}.width", f"the brush sigma must be {MIN_STROKE_WIDTH:g} to "
-                                               f"{MAX_STROKE_WIDTH:g} pixels, got {_short(width)}")
+            raise self.error(
+                f"{where}.width",
+                f"the brush sigma must be {MIN_STROKE_WIDTH:g} to {MAX_STROKE_WIDTH:g} pixels, got {_short(width)}",
+            )
         if "points" not in s:
             raise self.error(f"{where}.points", "missing: the stroke's [x, y] pixel points")
         xy, pressure = self.points(s["points"], f"{where}.points")
-        return Stroke(image=image, group=int(group), width=float(width), points=xy,
-                      pressure=pressure, extra=self.extras(s, _STROKE_KEYS, where))
+        return Stroke(
+            image=image,
+            group=int(group),
+            width=float(width),
+            points=xy,
+            pressure=pressure,
+            extra=self.extras(s, _STROKE_KEYS, where),
+        )
 
     def primitive(self, p: Any, i: int) -> Primitive:
         where = f"primitives[{i}]"
         if not isinstance(p, dict):
-            raise self.error(where, f'expected a primitive object {{"kind": ..., "groups": [...]}}, '
-                                    f"got {_short(p)}")
+            raise self.error(where, f'expected a primitive object {{"kind": ..., "groups": [...]}}, got {_short(p)}')
         kind = p.get("kind", _MISSING)
         if kind is _MISSING:
             raise self.error(f"{where}.kind", f"missing; expected one of {', '.join(sorted(kinds.KINDS))}")
@@ -244,44 +276,59 @@ class _Reader:
         visible = p.get("visible", True)
         if not isinstance(visible, bool):
             raise self.error(f"{where}.visible", f"expected true or false, got {_short(visible)}")
-        return Primitive(kind=kind, groups=tuple(groups), params=params, name=name, visible=visible,
-                         extra=self.extras(p, _PRIMITIVE_KEYS, where))
+        return Primitive(
+            kind=kind,
+            groups=tuple(groups),
+            params=params,
+            name=name,
+            visible=visible,
+            extra=self.extras(p, _PRIMITIVE_KEYS, where),
+        )
 
     def relations(self, items: Any, n_primitives: int) -> None:
         """Check FORMATS.md's ``relations`` (kept as they are; this version does not fit them yet)."""
         if not isinstance(items, list):
-            raise self.error("relations", f'expected a list of {{"kind": ..., "primitives": [i, j, ...]}}, '
-                                          f"got {_short(items)}")
+            raise self.error(
+                "relations", f'expected a list of {{"kind": ..., "primitives": [i, j, ...]}}, got {_short(items)}'
+            )
         for k, rel in enumerate(items):
             where = f"relations[{k}]"
             if not isinstance(rel, dict):
                 raise self.error(where, f'expected {{"kind": ..., "primitives": [i, j, ...]}}, got {_short(rel)}')
             kind = rel.get("kind", _MISSING)
             if kind not in RELATION_KINDS:
-                raise self.error(f"{where}.kind", f"expected one of {', '.join(RELATION_KINDS)}, "
-                                                  f"got {'nothing' if kind is _MISSING else _short(kind)}")
+                raise self.error(
+                    f"{where}.kind",
+                    f"expected one of {', '.join(RELATION_KINDS)}, "
+                    f"got {'nothing' if kind is _MISSING else _short(kind)}",
+                )
             idx = rel.get("primitives", _MISSING)
             if not isinstance(idx, list) or len(idx) < 2 or not all(_is_int(i) for i in idx):
-                raise self.error(f"{where}.primitives", "expected a list of two or more primitive indices, "
-                                                        f"got {'nothing' if idx is _MISSING else _short(idx)}")
+                raise self.error(
+                    f"{where}.primitives",
+                    "expected a list of two or more primitive indices, "
+                    f"got {'nothing' if idx is _MISSING else _short(idx)}",
+                )
             for j, i in enumerate(idx):
                 if not 0 <= i < n_primitives:
-                    raise self.error(f"{where}.primitives[{j}]", f"no primitive {i}: the session has "
-                                                                 f"{n_primitives} (0..{n_primitives - 1})")
+                    raise self.error(
+                        f"{where}.primitives[{j}]",
+                        f"no primitive {i}: the session has {n_primitives} (0..{n_primitives - 1})",
+                    )
             if len(set(idx)) != len(idx):
                 raise self.error(f"{where}.primitives", f"a primitive is listed twice in {_short(idx)}")
 
     def groups(self, items: Any) -> list[Group]:
         if not isinstance(items, list):
-            raise self.error("groups", f'expected a list of {{"id": ..., "name": ..., "color": ...}} '
-                                       f"objects, got {_short(items)}")
+            raise self.error(
+                "groups", f'expected a list of {{"id": ..., "name": ..., "color": ...}} objects, got {_short(items)}'
+            )
         seen: dict[int, int] = {}
         parsed = []
         for k, g in enumerate(items):
             where = f"groups[{k}]"
             if not isinstance(g, dict):
-                raise self.error(where, f'expected an object {{"id": ..., "name": ..., "color": ...}}, '
-                                        f"got {_short(g)}")
+                raise self.error(where, f'expected an object {{"id": ..., "name": ..., "color": ...}}, got {_short(g)}')
             gid = g.get("id", _MISSING)
             if gid is _MISSING:
                 raise self.error(f"{where}.id", "missing: the group number")
@@ -302,11 +349,12 @@ class _Reader:
             parsed.append((gid, name, color, visible, self.extras(g, _GROUP_KEYS, where)))
         # Entries without a colour get the palette colours the others leave free.
         used = {c.lower() for _, _, c, _, _ in parsed if c}
-        out = []
+        out: list[Group] = []
         for gid, name, color, visible, extra in parsed:
             if color is None:
-                color = next((c for c in DEFAULT_PALETTE if c not in used),
-                             DEFAULT_PALETTE[len(out) % len(DEFAULT_PALETTE)])
+                color = next(
+                    (c for c in DEFAULT_PALETTE if c not in used), DEFAULT_PALETTE[len(out) % len(DEFAULT_PALETTE)]
+                )
                 used.add(color)
             out.append(Group(id=gid, name=name, color=color, visible=visible, extra=extra))
         return out
@@ -334,8 +382,7 @@ def session_from_dict(data: Any, path: str | PathLike | None = None) -> Session:
     """
     r = _Reader(path)
     if not isinstance(data, dict):
-        raise r.error(None, f"expected a JSON object (a sketchfit session) at the top level, "
-                            f"got {_what(data)}")
+        raise r.error(None, f"expected a JSON object (a sketchfit session) at the top level, got {_what(data)}")
     fmt = data.get("format", _MISSING)
     if fmt is _MISSING:
         raise r.error("format", f'missing; a session file has "format": "{FORMAT_NAME}"')
@@ -347,8 +394,11 @@ def session_from_dict(data: Any, path: str | PathLike | None = None) -> Session:
     if not _is_int(version):
         raise r.error("version", f"expected an integer version number, got {_short(version)}")
     if version > FORMAT_VERSION:
-        raise r.error("version", f"version {version} is newer than this sketchfit can read "
-                                 f"(up to version {FORMAT_VERSION}); upgrade sketchfit")
+        raise r.error(
+            "version",
+            f"version {version} is newer than this sketchfit can read "
+            f"(up to version {FORMAT_VERSION}); upgrade sketchfit",
+        )
     if version < 1:
         raise r.error("version", f"unsupported version {version}; expected {FORMAT_VERSION}")
 
@@ -382,11 +432,13 @@ def _too_deep(data: Any) -> str | None:
                 return (where if len(where) <= 48 else where[:40] + "...") or "(top level)"
             if isinstance(v, dict):
                 # Only containers are walked: a stroke's thousands of [x, y] pairs cost one check each.
-                stack.extend((x, depth + 1, f"{where}.{k}" if where else str(k))
-                             for k, x in v.items() if isinstance(x, (dict, list)))
+                stack.extend(
+                    (x, depth + 1, f"{where}.{k}" if where else str(k))
+                    for k, x in v.items()
+                    if isinstance(x, (dict, list))
+                )
             else:
-                stack.extend((x, depth + 1, f"{where}[{k}]") for k, x in enumerate(v)
-                             if isinstance(x, (dict, list)))
+                stack.extend((x, depth + 1, f"{where}[{k}]") for k, x in enumerate(v) if isinstance(x, (dict, list)))
     return None
 
 
@@ -428,8 +480,7 @@ def load_session(path: str | PathLike) -> Session:
         raise InputError(shown, f"not a usable JSON number ({str(e).split(';')[0]})") from None
     where = _too_deep(data)
     if where is not None:
-        raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels (a session is a few levels deep)",
-                         where)
+        raise InputError(shown, f"nested deeper than {MAX_JSON_DEPTH} levels (a session is a few levels deep)", where)
     session = session_from_dict(data, path=shown)
     session.path = p
     return session
@@ -499,6 +550,7 @@ def session_to_dict(session: Session) -> dict:
 def _write_document(f: IO[str], d: Mapping) -> None:
     """One stroke / primitive / group per line: readable, diff-friendly, and far
     smaller than ``indent=2`` (which puts every coordinate on its own line)."""
+
     def dumps(v: Any) -> str:
         return json.dumps(v, ensure_ascii=False, allow_nan=False)
 
@@ -541,9 +593,12 @@ def save_session(session: Session, path: str | PathLike | None = None) -> Path:
     return target
 
 
-def validate_against_images(session: Session, image_names: Iterable[str],
-                            path: str | PathLike | None = None,
-                            sizes: Mapping[str, tuple[int, int]] | None = None) -> None:
+def validate_against_images(
+    session: Session,
+    image_names: Iterable[str],
+    path: str | PathLike | None = None,
+    sizes: Mapping[str, tuple[int, int]] | None = None,
+) -> None:
     """Check that every stroke is drawn on an image of the scene (and on the photo, given its size).
 
     Parameters
@@ -569,19 +624,23 @@ def validate_against_images(session: Session, image_names: Iterable[str],
     for i, s in enumerate(session.strokes):
         if s.image not in names:
             close = _closest_name(s.image, names)
-            hint = (f'; did you mean "{close}"?' if close
-                    else f" (the scene has {len(names)} images)")
-            raise InputError(where, f'unknown image "{s.image}": the scene has no such image{hint}',
-                             f"strokes[{i}].image")
+            hint = f'; did you mean "{close}"?' if close else f" (the scene has {len(names)} images)"
+            raise InputError(
+                where, f'unknown image "{s.image}": the scene has no such image{hint}', f"strokes[{i}].image"
+            )
         if sizes is not None and s.image in sizes:
             w, h = sizes[s.image]
             p = s.points
             off = (p[:, 0] < -w) | (p[:, 0] > 2 * w) | (p[:, 1] < -h) | (p[:, 1] > 2 * h)
             if off.any():
                 j = int(np.argmax(off))
-                raise InputError(where, f"point ({p[j, 0]:.6g}, {p[j, 1]:.6g}) lies far outside the "
-                                        f"{w}x{h} photo {s.image} (pixels: x right, y down, from the "
-                                        f"top-left corner)", f"strokes[{i}].points[{j}]")
+                raise InputError(
+                    where,
+                    f"point ({p[j, 0]:.6g}, {p[j, 1]:.6g}) lies far outside the "
+                    f"{w}x{h} photo {s.image} (pixels: x right, y down, from the "
+                    f"top-left corner)",
+                    f"strokes[{i}].points[{j}]",
+                )
 
 
 def _closest_name(name: str, names: set[str]) -> str | None:

@@ -34,26 +34,27 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Iterable, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.session.events import Event, EventEmitter
 from sketchfit.session.values import (  # noqa: F401 - the values are re-exported here, where they always were
+    _COLOR_RE,
     DEFAULT_PALETTE,
     GROUP_ROLES,
-    Group,
     MAX_STROKE_WIDTH,
     MIN_STROKE_WIDTH,
     PRIMITIVE_KINDS,
+    Group,
     Primitive,
     Stroke,
-    _COLOR_RE,
     _is_int,
     _short,
     groups_error,
@@ -61,9 +62,15 @@ from sketchfit.session.values import (  # noqa: F401 - the values are re-exporte
 )
 
 __all__ = [
-    "Stroke", "Group", "Primitive", "Session",
-    "PRIMITIVE_KINDS", "GROUP_ROLES", "DEFAULT_PALETTE",
-    "kind_error", "groups_error",
+    "Stroke",
+    "Group",
+    "Primitive",
+    "Session",
+    "PRIMITIVE_KINDS",
+    "GROUP_ROLES",
+    "DEFAULT_PALETTE",
+    "kind_error",
+    "groups_error",
 ]
 
 
@@ -73,8 +80,8 @@ __all__ = [
 @dataclass
 class _Command:
     text: str
-    apply: Callable[[], None]
-    revert: Callable[[], None]
+    apply: Callable[[], object]  # (return values ignored)
+    revert: Callable[[], object]
     modifies_file: bool = True
     serial: int = 0
 
@@ -109,9 +116,16 @@ class Session:
     extra : dict
     """
 
-    def __init__(self, strokes: Iterable[Stroke] = (), primitives: Iterable[Primitive] = (),
-                 groups: Iterable[Group] = (), *, path: str | PathLike | None = None,
-                 extra: Mapping | None = None, history_limit: int = 1000):
+    def __init__(
+        self,
+        strokes: Iterable[Stroke] = (),
+        primitives: Iterable[Primitive] = (),
+        groups: Iterable[Group] = (),
+        *,
+        path: str | PathLike | None = None,
+        extra: Mapping | None = None,
+        history_limit: int = 1000,
+    ):
         self.events = EventEmitter(self)
         self._strokes: list[Stroke] = []
         self._groups: dict[int, Group] = {}
@@ -122,8 +136,8 @@ class Session:
         self._undo: list[_Command] = []
         self._redo: list[_Command] = []
         self._serial = 0
-        self._base = 0      # the position of the oldest state still reachable by undo
-        self._saved = 0     # the position mark_saved() recorded
+        self._base = 0  # the position of the oldest state still reachable by undo
+        self._saved = 0  # the position mark_saved() recorded
         self._unsaved = False  # a change outside the history (visibility) since the save
         self._busy = False
         self._set_content(strokes, primitives, groups, path, extra)
@@ -164,8 +178,10 @@ class Session:
         return tuple(self._primitives)
 
     def __repr__(self) -> str:
-        return (f"Session({len(self._strokes)} strokes, {len(self._groups)} groups, "
-                f"{len(self._primitives)} primitives, path={str(self.path)!r}, dirty={self.dirty})")
+        return (
+            f"Session({len(self._strokes)} strokes, {len(self._groups)} groups, "
+            f"{len(self._primitives)} primitives, path={str(self.path)!r}, dirty={self.dirty})"
+        )
 
     def strokes_of_group(self, group: int) -> list[Stroke]:
         """The strokes of pen group ``group``, in drawing order."""
@@ -298,9 +314,9 @@ class Session:
             undo_serials = [c.serial for c in self._undo]
             redo_serials = [c.serial for c in self._redo]
             if saved in undo_serials:
-                between = self._undo[undo_serials.index(saved) + 1:]
+                between = self._undo[undo_serials.index(saved) + 1 :]
             elif saved in redo_serials:
-                between = self._redo[redo_serials.index(saved):]
+                between = self._redo[redo_serials.index(saved) :]
             else:  # on a discarded redo branch, or older than the history kept
                 return True
         return any(c.modifies_file for c in between)
@@ -373,8 +389,7 @@ class Session:
         if old is None:
             self._emit("group_added", group=g)
         else:
-            changes = tuple(f.name for f in dataclasses.fields(Group)
-                            if getattr(old, f.name) != getattr(g, f.name))
+            changes = tuple(f.name for f in dataclasses.fields(Group) if getattr(old, f.name) != getattr(g, f.name))
             self._emit("group_changed", group=g, changes=changes)
         return old
 
@@ -467,8 +482,7 @@ class Session:
         self._execute(_Command("Add stroke", apply, revert))
         return i
 
-    def erase_strokes(self, which: Iterable[int] | Callable[[Stroke], bool],
-                      text: str | None = None) -> list[int]:
+    def erase_strokes(self, which: Iterable[int] | Callable[[Stroke], bool], text: str | None = None) -> list[int]:
         """Remove strokes (the GUI's eraser); returns the removed indices, ascending.
 
         Parameters
@@ -496,8 +510,7 @@ class Session:
             return []
         pairs = [(i, self._strokes[i]) for i in idx]
         text = text or (f"Erase {len(idx)} strokes" if len(idx) > 1 else "Erase stroke")
-        self._execute(_Command(text, lambda: self._remove_strokes(idx),
-                               lambda: self._insert_strokes(pairs)))
+        self._execute(_Command(text, lambda: self._remove_strokes(idx), lambda: self._insert_strokes(pairs)))
         return idx
 
     def cut_strokes(self, pieces: Mapping[int, Iterable[Stroke]], text: str | None = None) -> list[int]:
@@ -532,7 +545,7 @@ class Session:
         old_pairs = [(i, self._strokes[i]) for i in old]
         new_pairs: list[tuple[int, Stroke]] = []
         pos = 0
-        for i, s in enumerate(self._strokes):
+        for i in range(len(self._strokes)):
             if i in cuts:
                 for piece in cuts[i]:
                     new_pairs.append((pos, piece))
@@ -563,15 +576,15 @@ class Session:
 
     # ------------------------------------------------------------------ group commands
 
-    def add_group(self, name: str | None = None, color: str | None = None,
-                  id: int | None = None) -> Group:
+    def add_group(self, name: str | None = None, color: str | None = None, id: int | None = None) -> Group:
         """Add a pen group (default id: :meth:`next_group_id`, colour: :meth:`next_color`)."""
         self._check_busy()
         gid = self.next_group_id() if id is None else id
         if _is_int(gid) and gid in self._groups:
             raise ValueError(f"group {gid} exists already")
-        g = Group(id=gid, name=f"group {gid}" if name is None else name,
-                  color=self.next_color() if color is None else color)
+        g = Group(
+            id=gid, name=f"group {gid}" if name is None else name, color=self.next_color() if color is None else color
+        )
         old: list[Group | None] = [None]
 
         def apply() -> None:
@@ -597,8 +610,7 @@ class Session:
 
     def set_group_color(self, group: int, color: str) -> Group:
         """Set the pen colour (``"#rrggbb"``) of ``group`` (undoable)."""
-        return self._change_group(group, f"Change colour of {self._group_or_raise(group).name}",
-                                  color=color)
+        return self._change_group(group, f"Change colour of {self._group_or_raise(group).name}", color=color)
 
     def set_group_visible(self, group: int, visible: bool) -> Group:
         """Show or hide ``group``'s strokes.  Not undoable (a view setting), but saved: makes the session dirty."""
@@ -619,8 +631,9 @@ class Session:
         g = self._group_or_raise(group)
         users = [i for i, p in enumerate(self._primitives) if group in p.groups]
         if users:
-            raise ValueError(f"{g.name} is used by primitive {users[0]} "
-                             f"({self._primitives[users[0]].label}); delete that first")
+            raise ValueError(
+                f"{g.name} is used by primitive {users[0]} ({self._primitives[users[0]].label}); delete that first"
+            )
         idx = [i for i, s in enumerate(self._strokes) if s.group == group]
         pairs = [(i, self._strokes[i]) for i in idx]
 
@@ -639,8 +652,9 @@ class Session:
 
     # ------------------------------------------------------------------ primitive commands
 
-    def add_primitive(self, kind: str, groups: Iterable[int], params: Mapping | None = None,
-                      name: str = "", result: Any = None) -> int:
+    def add_primitive(
+        self, kind: str, groups: Iterable[int], params: Mapping | None = None, name: str = "", result: Any = None
+    ) -> int:
         """Add a primitive to fit; returns its index.
 
         With ``result`` (a fit already made, e.g. by the GUI's Fit), the primitive
@@ -654,7 +668,7 @@ class Session:
             (one for ellipsoid, cylinder, plane; two for interpolate, extrude).
         """
         self._check_busy()
-        groups = list(groups) if not isinstance(groups, (list, tuple)) else groups
+        groups = tuple(groups)
         p = Primitive(kind=kind, groups=groups, params=dict(params or {}), name=name)
         if result is not None:
             p = dataclasses.replace(p, result=result)
@@ -683,8 +697,14 @@ class Session:
         i = self._primitive_index(index)
         old = self._primitives[i]
         new = dataclasses.replace(old, result=result)
-        self._execute(_Command(f"Fit {old.label}", lambda: self._set_primitive(i, new),
-                               lambda: self._set_primitive(i, old), modifies_file=False))
+        self._execute(
+            _Command(
+                f"Fit {old.label}",
+                lambda: self._set_primitive(i, new),
+                lambda: self._set_primitive(i, old),
+                modifies_file=False,
+            )
+        )
         return new
 
     def update_primitive(self, index: int, **changes: Any) -> Primitive:
@@ -697,13 +717,16 @@ class Session:
         allowed = {"name", "params", "kind", "groups"}
         unknown = set(changes) - allowed
         if unknown:
-            raise TypeError(f"cannot update {sorted(unknown)}; allowed: {sorted(allowed)} "
-                            f"(visibility: set_primitive_visible, result: set_primitive_result)")
+            raise TypeError(
+                f"cannot update {sorted(unknown)}; allowed: {sorted(allowed)} "
+                f"(visibility: set_primitive_visible, result: set_primitive_result)"
+            )
         i = self._primitive_index(index)
         old = self._primitives[i]
         if "groups" in changes:
-            changes["groups"] = tuple(changes["groups"]) if not isinstance(
-                changes["groups"], (list, tuple)) else changes["groups"]
+            changes["groups"] = (
+                tuple(changes["groups"]) if not isinstance(changes["groups"], (list, tuple)) else changes["groups"]
+            )
         new = dataclasses.replace(old, **changes)
         if new == old:
             return old
@@ -737,13 +760,14 @@ class Session:
         self._check_busy()
         i = self._primitive_index(index)
         p = self._primitives[i]
-        self._execute(_Command(f"Delete {p.label}", lambda: self._remove_primitive(i),
-                               lambda: self._insert_primitive(i, p)))
+        self._execute(
+            _Command(f"Delete {p.label}", lambda: self._remove_primitive(i), lambda: self._insert_primitive(i, p))
+        )
         return p
 
     # ------------------------------------------------------------------ whole session
 
-    def replace(self, other: "Session") -> None:
+    def replace(self, other: Session) -> None:
         """Take over ``other``'s content, path and dirty state (opening a file); clears the history.
 
         Emits ``reset`` (views rebuild everything), then ``undo_changed``.
@@ -751,8 +775,7 @@ class Session:
         if not isinstance(other, Session):
             raise TypeError(f"expected a Session, got {type(other).__name__}")
         with self._changing():
-            self._set_content(other._strokes, other._primitives, other._groups.values(),
-                              other.path, other.extra)
+            self._set_content(other._strokes, other._primitives, other._groups.values(), other.path, other.extra)
             self._undo.clear()
             self._redo.clear()
             self._serial += 1

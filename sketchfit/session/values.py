@@ -12,8 +12,9 @@ from __future__ import annotations
 import copy
 import dataclasses
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -21,9 +22,16 @@ from sketchfit import kinds as _kinds
 from sketchfit.errors import InputError
 
 __all__ = [
-    "Stroke", "Group", "Primitive",
-    "PRIMITIVE_KINDS", "GROUP_ROLES", "DEFAULT_PALETTE", "MIN_STROKE_WIDTH", "MAX_STROKE_WIDTH",
-    "kind_error", "groups_error",
+    "Stroke",
+    "Group",
+    "Primitive",
+    "PRIMITIVE_KINDS",
+    "GROUP_ROLES",
+    "DEFAULT_PALETTE",
+    "MIN_STROKE_WIDTH",
+    "MAX_STROKE_WIDTH",
+    "kind_error",
+    "groups_error",
 ]
 
 #: Primitive kinds and how many stroke groups each takes: a view of :data:`sketchfit.kinds.KINDS`.
@@ -69,8 +77,7 @@ def kind_error(kind: Any) -> str | None:
 def groups_error(kind: str, groups: Any) -> tuple[int | None, str] | None:
     """``(element index or None, message)`` for bad ``groups`` of a known ``kind``, or None."""
     n, roles = _kinds.KINDS[kind].n_groups, _kinds.KINDS[kind].roles
-    want = (f"a list of {n} group number{'s' if n > 1 else ''} for {kind}"
-            + (f" ({', '.join(roles)})" if roles else ""))
+    want = f"a list of {n} group number{'s' if n > 1 else ''} for {kind}" + (f" ({', '.join(roles)})" if roles else "")
     if not isinstance(groups, (list, tuple)):
         return None, f"expected {want}, got {_short(groups)}"
     for k, g in enumerate(groups):
@@ -164,8 +171,12 @@ class Stroke:
         if isinstance(self.width, bool) or not (np.isfinite(width) and width > 0):
             raise InputError(None, f"expected a positive number of pixels, got {_short(self.width)}", "width")
         if not MIN_STROKE_WIDTH <= width <= MAX_STROKE_WIDTH:
-            raise InputError(None, f"the brush sigma must be {MIN_STROKE_WIDTH:g} to {MAX_STROKE_WIDTH:g} pixels, "
-                                   f"got {_short(self.width)}", "width")
+            raise InputError(
+                None,
+                f"the brush sigma must be {MIN_STROKE_WIDTH:g} to {MAX_STROKE_WIDTH:g} pixels, "
+                f"got {_short(self.width)}",
+                "width",
+            )
         set_(self, "width", width)
         pts = np.array(self.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
@@ -185,26 +196,36 @@ class Stroke:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Stroke):
             return NotImplemented
-        return (self.image == other.image and self.group == other.group
-                and np.float64(self.width).tobytes() == np.float64(other.width).tobytes()
-                and _same_array(self.points, other.points)
-                and _same_array(self.pressure, other.pressure)
-                and self.extra == other.extra)
+        return (
+            self.image == other.image
+            and self.group == other.group
+            and np.float64(self.width).tobytes() == np.float64(other.width).tobytes()
+            and _same_array(self.points, other.points)
+            and _same_array(self.pressure, other.pressure)
+            and self.extra == other.extra
+        )
 
     def __hash__(self) -> int:
         # A value hash consistent with __eq__ (extra, a dict, is left out: equal
         # strokes still hash equal).  Cached: the arrays are read-only.
         h = self.__dict__.get("_hash")
         if h is None:
-            h = hash((self.image, self.group, np.float64(self.width).tobytes(), self.points.tobytes(),
-                      None if self.pressure is None else self.pressure.tobytes()))
+            h = hash(
+                (
+                    self.image,
+                    self.group,
+                    np.float64(self.width).tobytes(),
+                    self.points.tobytes(),
+                    None if self.pressure is None else self.pressure.tobytes(),
+                )
+            )
             object.__setattr__(self, "_hash", h)
         return h
 
     def __len__(self) -> int:
         return len(self.points)
 
-    def replace(self, **changes: Any) -> "Stroke":
+    def replace(self, **changes: Any) -> Stroke:
         """A copy with some fields changed (the stroke itself is immutable)."""
         return dataclasses.replace(self, **changes)
 

@@ -13,5 +13,4 @@ from sketchfit.synth.metrics import Truth, load_truth, sample_surface, surface_m
 from sketchfit.synth.render import albedo, shaded
 from sketchfit.synth.scenes import SCENES, make_scene
 
-__all__ = ["SCENES", "make_scene", "load_truth", "Truth", "albedo", "shaded", "sample_surface",
-           "surface_metrics"]
+__all__ = ["SCENES", "make_scene", "load_truth", "Truth", "albedo", "shaded", "sample_surface", "surface_metrics"]

@@ -53,8 +53,9 @@ class Cloud:
     seen: np.ndarray
 
 
-def seen_by(view: View, render: ViewRender, points: np.ndarray, normals: np.ndarray, labels: np.ndarray,
-            depth_tol: float = 0.01) -> np.ndarray:
+def seen_by(
+    view: View, render: ViewRender, points: np.ndarray, normals: np.ndarray, labels: np.ndarray, depth_tol: float = 0.01
+) -> np.ndarray:
     """(n,) bool: the view sees these surface points (unoccluded, in the image, not grazing)."""
     pr = view.project(points)
     ok = pr.in_image.copy()
@@ -74,9 +75,19 @@ def seen_by(view: View, render: ViewRender, points: np.ndarray, normals: np.ndar
     return ok
 
 
-def fuse(views: list[View], renders: list[ViewRender], caster: RayCaster, texture: dict, n_points: int,
-         diagonal: float, bbox: np.ndarray, rng: np.random.Generator, noise: float = 0.004,
-         outlier_fraction: float = 0.03, ground_keep: float = 0.35) -> Cloud:
+def fuse(
+    views: list[View],
+    renders: list[ViewRender],
+    caster: RayCaster,
+    texture: dict,
+    n_points: int,
+    diagonal: float,
+    bbox: np.ndarray,
+    rng: np.random.Generator,
+    noise: float = 0.004,
+    outlier_fraction: float = 0.03,
+    ground_keep: float = 0.35,
+) -> Cloud:
     """Build the MVS-like cloud (see the module docstring).
 
     Parameters
@@ -116,7 +127,11 @@ def fuse(views: list[View], renders: list[ViewRender], caster: RayCaster, textur
         q = np.floor(xy[keep][good]).astype(np.int64)
         q[:, 0] = np.clip(q[:, 0], 0, w - 1)
         q[:, 1] = np.clip(q[:, 1], 0, v.camera.height - 1)
-        P.append(pts), N.append(nrm), L.append(labs), S.append(seen), C.append(r.image[q[:, 1], q[:, 0]])
+        P.append(pts)
+        N.append(nrm)
+        L.append(labs)
+        S.append(seen)
+        C.append(r.image[q[:, 1], q[:, 0]])
         V.append(np.full(len(pts), k))
     clean, true_n = np.vstack(P), np.vstack(N)
     labels, seen, colors, src = np.concatenate(L), np.vstack(S), np.vstack(C), np.concatenate(V)
@@ -145,9 +160,14 @@ def fuse(views: list[View], renders: list[ViewRender], caster: RayCaster, textur
     # Interleave outliers at random positions (fusion output has no order to rely on).
     perm = rng.permutation(n + n_out)
     cat = lambda a, b: np.concatenate([a, b])[perm]  # noqa: E731
-    return Cloud(cat(clean, o_pts), cat(points, o_pts), cat(normals, o_n).astype(np.float32),
-                 cat(colors, o_c), cat(labels, np.full(n_out, -2, np.int64)).astype(np.int32),
-                 cat(seen, np.zeros((n_out, nv), bool)))
+    return Cloud(
+        cat(clean, o_pts),
+        cat(points, o_pts),
+        cat(normals, o_n).astype(np.float32),
+        cat(colors, o_c),
+        cat(labels, np.full(n_out, -2, np.int64)).astype(np.int32),
+        cat(seen, np.zeros((n_out, nv), bool)),
+    )
 
 
 def sparse_model(views: list[View], cloud: Cloud, n_sparse: int, rng: np.random.Generator):
@@ -167,7 +187,9 @@ def sparse_model(views: list[View], cloud: Cloud, n_sparse: int, rng: np.random.
     tp, tv, txy = [], [], []
     for j, v in enumerate(views):
         idx = np.flatnonzero(seen[:, j])
-        tp.append(idx), tv.append(np.full(len(idx), j)), txy.append(v.project(pts[idx]).pixels)
-    tp, tv, txy = np.concatenate(tp), np.concatenate(tv), np.vstack(txy)
-    order = np.lexsort((tv, tp))
-    return pts, cols, Tracks(tp[order], tv[order], txy[order])
+        tp.append(idx)
+        tv.append(np.full(len(idx), j))
+        txy.append(v.project(pts[idx]).pixels)
+    point, view, xy = np.concatenate(tp), np.concatenate(tv), np.vstack(txy)
+    order = np.lexsort((view, point))
+    return pts, cols, Tracks(point[order], view[order], xy[order])

@@ -27,6 +27,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -131,14 +132,26 @@ def load_truth(scene_dir: str | os.PathLike) -> Truth:
     labels = np.load(labels_path) if labels_path.is_file() else np.zeros(0, np.int32)
     ground_mesh = _load_mesh(tdir / data["ground"]["mesh"]) if "mesh" in data["ground"] else None
     occ = [_load_mesh(tdir / o["mesh"]) for o in data.get("occluders", [])]
-    return Truth(root, data["name"], int(data["seed"]), float(data["diagonal"]), prims,
-                 [p["trimesh"] for p in prims], {k: data["ground"][k] for k in ("point", "normal")},
-                 ground_mesh, occ, labels, data["texture"], data)
+    return Truth(
+        root,
+        data["name"],
+        int(data["seed"]),
+        float(data["diagonal"]),
+        prims,
+        [p["trimesh"] for p in prims],
+        {k: data["ground"][k] for k in ("point", "normal")},
+        ground_mesh,
+        occ,
+        labels,
+        data["texture"],
+        data,
+    )
 
 
 # ---------------------------------------------------------------------------------------
-def sample_surface(mesh, n: int | None = None, spacing: float | None = None,
-                   rng: np.random.Generator | int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def sample_surface(
+    mesh, n: int | None = None, spacing: float | None = None, rng: np.random.Generator | int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform random samples of a triangle mesh.
 
     Parameters
@@ -192,16 +205,15 @@ class SurfaceDistance:
     """
 
     def __init__(self, meshes, n_samples: int = 50_000, k: int = 6, rng=0):
-        from scipy.spatial import cKDTree
-
         import trimesh
+        from scipy.spatial import cKDTree
 
         meshes = [m for m in meshes if m is not None and len(m.faces)]
         if not meshes:
             self.empty = True
             return
         self.empty = False
-        merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+        merged: Any = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]  # (a Trimesh)
         self.triangles = np.asarray(merged.vertices, float)[np.asarray(merged.faces)]
         # Enough samples per face that a point's own face is almost always among its candidates'.
         n = int(min(max(n_samples, 20 * len(merged.faces)), 1_000_000))
@@ -238,9 +250,17 @@ class SurfaceDistance:
         return best
 
 
-def surface_metrics(pred_mesh, truth_meshes, tau: float, n_samples: int = 100_000, exclude_ground: bool = True,
-                    cloud: np.ndarray | None = None, ground: dict | None = None, hole_factor: float = 2.0,
-                    rng: int = 0) -> dict:
+def surface_metrics(
+    pred_mesh,
+    truth_meshes,
+    tau: float,
+    n_samples: int = 100_000,
+    exclude_ground: bool = True,
+    cloud: np.ndarray | None = None,
+    ground: dict | None = None,
+    hole_factor: float = 2.0,
+    rng: int = 0,
+) -> dict:
     """Precision, recall, F-score and hole recall of a predicted surface (see the module docstring).
 
     Parameters
@@ -272,8 +292,14 @@ def surface_metrics(pred_mesh, truth_meshes, tau: float, n_samples: int = 100_00
         if ground is None:
             ground = truth_meshes.ground
         truth_meshes = truth_meshes.meshes
-    out = {"precision": 0.0, "recall": 0.0, "fscore": 0.0, "hole_recall": None, "hole_fraction": None,
-           "tau": float(tau)}
+    out: dict[str, Any] = {
+        "precision": 0.0,
+        "recall": 0.0,
+        "fscore": 0.0,
+        "hole_recall": None,
+        "hole_fraction": None,
+        "tau": float(tau),
+    }
     if not tau > 0:
         out["reason"] = f"tau must be positive, got {tau}"
         return out

@@ -55,18 +55,22 @@ from sketchfit.scene.camera import Camera, View
 
 SKY = -4  # label-map value of pixels that hit nothing (never written to labels.npy)
 
-TEXTURE_FORMULA = ("w = 0.5 + (sin(2 pi x / L) + sin(2 pi y / L) + sin(2 pi z / L)) / 6 with x, y, z world "
-                   "coordinates in metres; albedo = c0 + (c1 - c0) * w, RGB in [0, 1]; per label "
-                   "(surfaces[str(label)]) unless the point lies in a region box [min, max] of its label "
-                   "(first matching region wins); image = albedo * (ambient + diffuse * max(0, n . sun)) "
-                   "with n facing the camera, plus N(0, image_noise_sigma / 255) noise, no cast shadows")
-DETAIL_FORMULA = ("if present: albedo = clip(albedo * (1 + d), 0, 1) outside glass regions, "
-                  "d = sum_o amplitudes[o] * (2 v(x / cells[o], seed + o) - 1), x world metres; "
-                  "v(q, s) = trilinear interpolation, weights f(t) = t^2 (3 - 2 t) of frac(q), of "
-                  "h(i, j, k, s) / 2^32 at the corners floor(q) + {0, 1}^3; "
-                  "h = fmix32((i * 73856093) ^ (j * 19349663) ^ (k * 83492791) ^ (s * 2654435761)) in uint32 "
-                  "(i, j, k modulo 2^32); fmix32(h): h ^= h >> 16; h *= 0x85ebca6b; h ^= h >> 13; "
-                  "h *= 0xc2b2ae35; h ^= h >> 16")
+TEXTURE_FORMULA = (
+    "w = 0.5 + (sin(2 pi x / L) + sin(2 pi y / L) + sin(2 pi z / L)) / 6 with x, y, z world "
+    "coordinates in metres; albedo = c0 + (c1 - c0) * w, RGB in [0, 1]; per label "
+    "(surfaces[str(label)]) unless the point lies in a region box [min, max] of its label "
+    "(first matching region wins); image = albedo * (ambient + diffuse * max(0, n . sun)) "
+    "with n facing the camera, plus N(0, image_noise_sigma / 255) noise, no cast shadows"
+)
+DETAIL_FORMULA = (
+    "if present: albedo = clip(albedo * (1 + d), 0, 1) outside glass regions, "
+    "d = sum_o amplitudes[o] * (2 v(x / cells[o], seed + o) - 1), x world metres; "
+    "v(q, s) = trilinear interpolation, weights f(t) = t^2 (3 - 2 t) of frac(q), of "
+    "h(i, j, k, s) / 2^32 at the corners floor(q) + {0, 1}^3; "
+    "h = fmix32((i * 73856093) ^ (j * 19349663) ^ (k * 83492791) ^ (s * 2654435761)) in uint32 "
+    "(i, j, k modulo 2^32); fmix32(h): h ^= h >> 16; h *= 0x85ebca6b; h ^= h >> 13; "
+    "h *= 0xc2b2ae35; h ^= h >> 16"
+)
 # Octaves of the detail: cell sizes (metres) not powers of 2 of each other, so the lattices
 # do not line up; the amplitudes give the albedo a ~+-25 % modulation (SIFT needs contrast).
 DETAIL_CELLS = (0.08, 0.043, 0.023, 0.012)
@@ -87,8 +91,12 @@ def detail_spec(seed: int, cells=DETAIL_CELLS, amplitudes=DETAIL_AMPLITUDES) -> 
     """
     if len(cells) != len(amplitudes) or not all(c > 0 for c in cells):
         raise ValueError("detail: one positive cell size per amplitude")
-    return {"formula": DETAIL_FORMULA, "seed": int(seed), "cells": [float(c) for c in cells],
-            "amplitudes": [float(a) for a in amplitudes]}
+    return {
+        "formula": DETAIL_FORMULA,
+        "seed": int(seed),
+        "cells": [float(c) for c in cells],
+        "amplitudes": [float(a) for a in amplitudes],
+    }
 
 
 def _fmix32(h: np.ndarray) -> np.ndarray:
@@ -224,9 +232,19 @@ def in_regions(points: np.ndarray, labels: np.ndarray, regions: list[dict]) -> n
 
 # ---------------------------------------------------------------------------------------
 # Cameras
-def camera_rig(rng: np.random.Generator, target, radius: float, arc_deg: float, heights: tuple[float, float],
-               n_views: int, width: int, height: int, focal: float, azimuth0: float = -90.0,
-               target_jitter: float = 0.05) -> list[View]:
+def camera_rig(
+    rng: np.random.Generator,
+    target,
+    radius: float,
+    arc_deg: float,
+    heights: tuple[float, float],
+    n_views: int,
+    width: int,
+    height: int,
+    focal: float,
+    azimuth0: float = -90.0,
+    target_jitter: float = 0.05,
+) -> list[View]:
     """Views on an arc in front of ``target``, at human height, looking at it.
 
     Azimuths are spread evenly over ``azimuth0 +- arc_deg / 2`` (degrees, world
@@ -256,8 +274,9 @@ def camera_rig(rng: np.random.Generator, target, radius: float, arc_deg: float, 
             params = [f, cx[k], cy[k], -0.045]
         else:
             params = [f, f * 0.998, cx[k], cy[k], -0.06, 0.015, 0.0008, -0.0005]
-        views.append(View(f"{k:03d}.jpg", Camera(model, width, height, np.array(params)), R, t,
-                          image_id=k + 1, camera_id=k + 1))
+        views.append(
+            View(f"{k:03d}.jpg", Camera(model, width, height, np.array(params)), R, t, image_id=k + 1, camera_id=k + 1)
+        )
     return views
 
 
@@ -294,8 +313,8 @@ class RayCaster:
     """First-hit ray casting against a set of :class:`~sketchfit.synth.primitives.Surface`."""
 
     def __init__(self, surfaces):
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
         import trimesh
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
 
         from sketchfit.synth.primitives import merge_meshes
 
@@ -386,5 +405,9 @@ def render_view(view: View, caster: RayCaster, texture: dict, rng: np.random.Gen
     img = np.clip(np.round(col * 255.0), 0, 255).astype(np.uint8).reshape(h, w, 3)
     depth = np.full(w * h, np.inf, np.float32)
     depth[m] = view.cam_from_world(hits.points[m])[:, 2]
-    return ViewRender(img, depth.reshape(h, w), hits.labels.astype(np.int16).reshape(h, w),
-                      hits.normals.astype(np.float32).reshape(h, w, 3))
+    return ViewRender(
+        img,
+        depth.reshape(h, w),
+        hits.labels.astype(np.int16).reshape(h, w),
+        hits.normals.astype(np.float32).reshape(h, w, 3),
+    )

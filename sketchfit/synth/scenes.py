@@ -38,14 +38,17 @@ from sketchfit.synth import primitives as pm
 from sketchfit.synth.primitives import Surface
 
 CURVE_LABEL_BASE = 100
-NOISE = 0.0035          # cloud noise sigma along the normal, fraction of the diagonal
-OUTLIERS = 0.03         # outlier fraction
+NOISE = 0.0035  # cloud noise sigma along the normal, fraction of the diagonal
+OUTLIERS = 0.03  # outlier fraction
 BASE_SIZE = (800, 600)  # image size at scale 1
-BASE_POINTS = 200_000   # cloud inliers at scale 1
+BASE_POINTS = 200_000  # cloud inliers at scale 1
 BASE_SPARSE = 3000
 
-_SHADING = {"sun": (np.array([0.35, -0.55, 0.76]) / np.linalg.norm([0.35, -0.55, 0.76])).tolist(),
-            "ambient": 0.45, "diffuse": 0.55}
+_SHADING = {
+    "sun": (np.array([0.35, -0.55, 0.76]) / np.linalg.norm([0.35, -0.55, 0.76])).tolist(),
+    "ambient": 0.45,
+    "diffuse": 0.55,
+}
 _GROUND_TEX = {"c0": [0.42, 0.40, 0.37], "c1": [0.62, 0.60, 0.55], "period": 0.55}
 _OCCLUDER_TEX = {"c0": [0.55, 0.52, 0.20], "c1": [0.80, 0.76, 0.38], "period": 0.21}
 _GLASS = {"c0": [0.10, 0.14, 0.20], "c1": [0.20, 0.27, 0.36], "period": 0.9, "glass": True}
@@ -59,28 +62,54 @@ def _ground(center_xy, half: float) -> Surface:
 def _plane_prim(name, group, point, normal, u, v, extent, n=24):
     point, u, v = (np.asarray(x, float) for x in (point, u, v))
     mesh = pm.plane_mesh(point, [u, v], extent, n)
-    return {"name": name, "kind": "plane", "groups": [group], "label": group,
-            "params": {"point": point.tolist(), "normal": list(map(float, normal)), "axes": [u.tolist(), v.tolist()],
-                       "extent": [list(map(float, e)) for e in extent]},
-            "surface": Surface(name, mesh, group, two_sided=True)}
+    return {
+        "name": name,
+        "kind": "plane",
+        "groups": [group],
+        "label": group,
+        "params": {
+            "point": point.tolist(),
+            "normal": list(map(float, normal)),
+            "axes": [u.tolist(), v.tolist()],
+            "extent": [list(map(float, e)) for e in extent],
+        },
+        "surface": Surface(name, mesh, group, two_sided=True),
+    }
 
 
 def _cylinder_prim(name, group, point, axis, radius, extent):
     mesh = pm.cylinder_mesh(point, axis, radius, extent)
-    return {"name": name, "kind": "cylinder", "groups": [group], "label": group,
-            "params": {"point": list(map(float, point)), "axis": list(map(float, axis)), "radius": float(radius),
-                       "extent": list(map(float, extent))},
-            "surface": Surface(name, mesh, group)}
+    return {
+        "name": name,
+        "kind": "cylinder",
+        "groups": [group],
+        "label": group,
+        "params": {
+            "point": list(map(float, point)),
+            "axis": list(map(float, axis)),
+            "radius": float(radius),
+            "extent": list(map(float, extent)),
+        },
+        "surface": Surface(name, mesh, group),
+    }
 
 
 def _ellipsoid_prim(name, group, center, radii, phi0):
     mesh = pm.ellipsoid_cap_mesh(center, radii, phi0)
-    return {"name": name, "kind": "ellipsoid", "groups": [group], "label": group,
-            "params": {"center": list(map(float, center)), "axes": np.eye(3).tolist(),
-                       "radii": list(map(float, radii)),
-                       # not a report.json key: the cap's extent (elevation range) on the ellipsoid
-                       "elevation_range": [float(phi0), float(np.pi / 2)]},
-            "surface": Surface(name, mesh, group)}
+    return {
+        "name": name,
+        "kind": "ellipsoid",
+        "groups": [group],
+        "label": group,
+        "params": {
+            "center": list(map(float, center)),
+            "axes": np.eye(3).tolist(),
+            "radii": list(map(float, radii)),
+            # not a report.json key: the cap's extent (elevation range) on the ellipsoid
+            "elevation_range": [float(phi0), float(np.pi / 2)],
+        },
+        "surface": Surface(name, mesh, group),
+    }
 
 
 def _occluder(name, mesh) -> Surface:
@@ -94,48 +123,85 @@ def _postbox():
     cap_r, cap_h = 0.27, 0.20
     phi0 = -float(np.arccos(r_body / cap_r))  # the cap's rim meets the body exactly
     cap_c = [0.0, 0.0, top - cap_h * np.sin(phi0)]
-    prims = [_cylinder_prim("body", 0, [0, 0, 0], [0, 0, 1], r_body, [0.0, top]),
-             _ellipsoid_prim("cap", 1, cap_c, [cap_r, cap_r, cap_h], phi0)]
+    prims = [
+        _cylinder_prim("body", 0, [0, 0, 0], [0, 0, 1], r_body, [0.0, top]),
+        _ellipsoid_prim("cap", 1, cap_c, [cap_r, cap_r, cap_h], phi0),
+    ]
     occ = [_occluder("bollard", pm.bollard_mesh([0.05, -0.75, 0.0], 0.09, 0.75))]
-    tex = {"0": {"c0": [0.66, 0.07, 0.05], "c1": [0.86, 0.22, 0.12], "period": 0.23},
-           "1": {"c0": [0.50, 0.05, 0.05], "c1": [0.72, 0.16, 0.10], "period": 0.17}}
+    tex = {
+        "0": {"c0": [0.66, 0.07, 0.05], "c1": [0.86, 0.22, 0.12], "period": 0.23},
+        "1": {"c0": [0.50, 0.05, 0.05], "c1": [0.72, 0.16, 0.10], "period": 0.17},
+    }
     regions = [dict(label=0, min=[-0.11, -0.30, 0.80], max=[0.11, -0.20, 0.90], **_GLASS)]
-    return dict(prims=prims, occluders=occ, ground=_ground([0, 0], 2.2), tex=tex, regions=regions,
-                groups=[{"id": 0, "name": "body"}, {"id": 1, "name": "cap"}],
-                rig=dict(target=[0, 0, 0.62], radius=2.6, arc_deg=100, heights=(0.85, 1.2), focal=700),
-                cross_occluder=(0,), n_points=120_000)
+    return dict(
+        prims=prims,
+        occluders=occ,
+        ground=_ground([0, 0], 2.2),
+        tex=tex,
+        regions=regions,
+        groups=[{"id": 0, "name": "body"}, {"id": 1, "name": "cap"}],
+        rig=dict(target=[0, 0, 0.62], radius=2.6, arc_deg=100, heights=(0.85, 1.2), focal=700),
+        cross_occluder=(0,),
+        n_points=120_000,
+    )
 
 
 def _portico():
-    prims = [_cylinder_prim(f"column_{i}", i, [x, 0.0, 0.0], [0, 0, 1], 0.2, [0.0, 2.8])
-             for i, x in enumerate((-1.3, 0.0, 1.3))]
+    prims = [
+        _cylinder_prim(f"column_{i}", i, [x, 0.0, 0.0], [0, 0, 1], 0.2, [0.0, 2.8])
+        for i, x in enumerate((-1.3, 0.0, 1.3))
+    ]
     prims.append(_plane_prim("wall", 3, [0, 0.7, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-2.2, 2.2], [0.0, 3.2]]))
     tex = {str(i): {"c0": [0.74, 0.71, 0.62], "c1": [0.92, 0.89, 0.80], "period": 0.3 + 0.02 * i} for i in range(3)}
     tex["3"] = {"c0": [0.62, 0.36, 0.26], "c1": [0.82, 0.54, 0.40], "period": 0.45}
-    regions = [dict(label=3, min=[0.35, 0.6, 0.9], max=[1.0, 0.8, 2.2], **_GLASS),
-               dict(label=3, min=[-1.0, 0.6, 1.6], max=[-0.4, 0.8, 2.4], **_GLASS)]
-    return dict(prims=prims, occluders=[], ground=_ground([0, 0.3], 4.0), tex=tex, regions=regions,
-                groups=[{"id": 0, "name": "column left"}, {"id": 1, "name": "column middle"},
-                        {"id": 2, "name": "column right"}, {"id": 3, "name": "wall"}],
-                rig=dict(target=[0, 0.3, 1.4], radius=6.0, arc_deg=70, heights=(1.5, 1.8), focal=700),
-                cross_occluder=())
+    regions = [
+        dict(label=3, min=[0.35, 0.6, 0.9], max=[1.0, 0.8, 2.2], **_GLASS),
+        dict(label=3, min=[-1.0, 0.6, 1.6], max=[-0.4, 0.8, 2.4], **_GLASS),
+    ]
+    return dict(
+        prims=prims,
+        occluders=[],
+        ground=_ground([0, 0.3], 4.0),
+        tex=tex,
+        regions=regions,
+        groups=[
+            {"id": 0, "name": "column left"},
+            {"id": 1, "name": "column middle"},
+            {"id": 2, "name": "column right"},
+            {"id": 3, "name": "wall"},
+        ],
+        rig=dict(target=[0, 0.3, 1.4], radius=6.0, arc_deg=70, heights=(1.5, 1.8), focal=700),
+        cross_occluder=(),
+    )
 
 
 def _booth():
     h, s = 2.2, 0.45
-    prims = [_plane_prim("front wall", 0, [0, -s, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-s, s], [0, h]]),
-             _plane_prim("left wall", 1, [-s, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1], [[-s, s], [0, h]]),
-             _plane_prim("right wall", 2, [s, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [[-s, s], [0, h]]),
-             _ellipsoid_prim("dome", 3, [0, 0, h], [s, s, 0.35], 0.0)]
+    prims = [
+        _plane_prim("front wall", 0, [0, -s, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        _plane_prim("left wall", 1, [-s, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        _plane_prim("right wall", 2, [s, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        _ellipsoid_prim("dome", 3, [0, 0, h], [s, s, 0.35], 0.0),
+    ]
     occ = [_occluder("bin", pm.box_mesh([-0.35, -1.1, 0.45], [0.5, 0.4, 0.9]))]
     tex = {str(i): {"c0": [0.12, 0.42, 0.28], "c1": [0.28, 0.60, 0.42], "period": 0.25} for i in range(3)}
     tex["3"] = {"c0": [0.10, 0.32, 0.22], "c1": [0.26, 0.50, 0.36], "period": 0.15}
     regions = [dict(label=0, min=[-0.3, -0.5, 0.9], max=[0.3, -0.4, 1.9], **_GLASS)]
-    return dict(prims=prims, occluders=occ, ground=_ground([0, 0], 3.0), tex=tex, regions=regions,
-                groups=[{"id": 0, "name": "front wall"}, {"id": 1, "name": "left wall"},
-                        {"id": 2, "name": "right wall"}, {"id": 3, "name": "dome"}],
-                rig=dict(target=[0, 0, 1.25], radius=3.4, arc_deg=110, heights=(1.5, 1.75), focal=680),
-                cross_occluder=(0,))
+    return dict(
+        prims=prims,
+        occluders=occ,
+        ground=_ground([0, 0], 3.0),
+        tex=tex,
+        regions=regions,
+        groups=[
+            {"id": 0, "name": "front wall"},
+            {"id": 1, "name": "left wall"},
+            {"id": 2, "name": "right wall"},
+            {"id": 3, "name": "dome"},
+        ],
+        rig=dict(target=[0, 0, 1.25], radius=3.4, arc_deg=110, heights=(1.5, 1.75), focal=680),
+        cross_occluder=(0,),
+    )
 
 
 def _canopy():
@@ -145,20 +211,42 @@ def _canopy():
     profile = np.stack([np.full_like(t, x0), -depth * np.sin(t), z_front + (z_wall - z_front) * np.cos(t)], 1)
     path = np.stack([np.linspace(x0, x1, 49), np.full(49, -depth), np.full(49, z_front)], 1)
     label = CURVE_LABEL_BASE + 1
-    canopy = {"name": "canopy", "kind": "extrude", "groups": [1, 2], "label": label,
-              "params": {"curves": [profile.tolist(), path.tolist()]}, "curves": [profile, path],
-              "surface": Surface("canopy", pm.extrude_mesh(profile, path), label, two_sided=True)}
+    canopy = {
+        "name": "canopy",
+        "kind": "extrude",
+        "groups": [1, 2],
+        "label": label,
+        "params": {"curves": [profile.tolist(), path.tolist()]},
+        "curves": [profile, path],
+        "surface": Surface("canopy", pm.extrude_mesh(profile, path), label, two_sided=True),
+    }
     occ = [_occluder("lamp post", pm.bollard_mesh([0.5, -1.6, 0.0], 0.07, 3.0))]
-    tex = {"0": {"c0": [0.80, 0.76, 0.66], "c1": [0.93, 0.90, 0.82], "period": 0.4},
-           str(label): {"c0": [0.15, 0.30, 0.55], "c1": [0.35, 0.50, 0.75], "period": 0.2}}
-    regions = [dict(label=0, min=[-0.55, -0.1, 0.0], max=[0.55, 0.1, 2.1],
-                    c0=[0.35, 0.20, 0.10], c1=[0.50, 0.32, 0.18], period=0.12, glass=False),
-               dict(label=0, min=[1.0, -0.1, 1.0], max=[1.6, 0.1, 2.0], **_GLASS)]
-    return dict(prims=[wall, canopy], occluders=occ, ground=_ground([0, -0.5], 4.0), tex=tex, regions=regions,
-                groups=[{"id": 0, "name": "wall"}, {"id": 1, "name": "canopy profile"},
-                        {"id": 2, "name": "canopy path"}],
-                rig=dict(target=[0, -0.3, 1.6], radius=4.3, arc_deg=90, heights=(1.3, 1.7), focal=620),
-                cross_occluder=())
+    tex = {
+        "0": {"c0": [0.80, 0.76, 0.66], "c1": [0.93, 0.90, 0.82], "period": 0.4},
+        str(label): {"c0": [0.15, 0.30, 0.55], "c1": [0.35, 0.50, 0.75], "period": 0.2},
+    }
+    regions = [
+        dict(
+            label=0,
+            min=[-0.55, -0.1, 0.0],
+            max=[0.55, 0.1, 2.1],
+            c0=[0.35, 0.20, 0.10],
+            c1=[0.50, 0.32, 0.18],
+            period=0.12,
+            glass=False,
+        ),
+        dict(label=0, min=[1.0, -0.1, 1.0], max=[1.6, 0.1, 2.0], **_GLASS),
+    ]
+    return dict(
+        prims=[wall, canopy],
+        occluders=occ,
+        ground=_ground([0, -0.5], 4.0),
+        tex=tex,
+        regions=regions,
+        groups=[{"id": 0, "name": "wall"}, {"id": 1, "name": "canopy profile"}, {"id": 2, "name": "canopy path"}],
+        rig=dict(target=[0, -0.3, 1.6], radius=4.3, arc_deg=90, heights=(1.3, 1.7), focal=620),
+        cross_occluder=(),
+    )
 
 
 def _ramp():
@@ -169,9 +257,15 @@ def _ramp():
     inner = c + 1.1 * ring + np.stack([0 * t, 0 * t, 0.05 + 0.85 * t], 1)
     outer = c + 2.1 * ring + np.stack([0 * t, 0 * t, 0.05 + 0.55 * t], 1)
     label = CURVE_LABEL_BASE + 0
-    ramp = {"name": "ramp", "kind": "interpolate", "groups": [0, 1], "label": label,
-            "params": {"curves": [inner.tolist(), outer.tolist()]}, "curves": [inner, outer],
-            "surface": Surface("ramp", pm.interpolate_mesh(inner, outer), label, two_sided=True)}
+    ramp = {
+        "name": "ramp",
+        "kind": "interpolate",
+        "groups": [0, 1],
+        "label": label,
+        "params": {"curves": [inner.tolist(), outer.tolist()]},
+        "curves": [inner, outer],
+        "surface": Surface("ramp", pm.interpolate_mesh(inner, outer), label, two_sided=True),
+    }
     occ = []
     for i, tt in enumerate((0.3, 0.7)):
         a = np.deg2rad(200 + 140 * tt)
@@ -181,10 +275,16 @@ def _ramp():
         occ.append(_occluder(f"pillar_{i}", pm.bollard_mesh(pos, 0.06, float(z) - 0.01)))
     occ.append(_occluder("planter", pm.box_mesh([-0.6, -1.2, 0.3], [0.6, 0.4, 0.6])))
     tex = {str(label): {"c0": [0.55, 0.50, 0.62], "c1": [0.78, 0.72, 0.86], "period": 0.27}}
-    return dict(prims=[ramp], occluders=occ, ground=_ground([0, 0.8], 4.0), tex=tex, regions=[],
-                groups=[{"id": 0, "name": "inner edge"}, {"id": 1, "name": "outer edge"}],
-                rig=dict(target=[0, 0.8, 0.4], radius=5.0, arc_deg=90, heights=(1.5, 1.8), focal=650),
-                cross_occluder=())
+    return dict(
+        prims=[ramp],
+        occluders=occ,
+        ground=_ground([0, 0.8], 4.0),
+        tex=tex,
+        regions=[],
+        groups=[{"id": 0, "name": "inner edge"}, {"id": 1, "name": "outer edge"}],
+        rig=dict(target=[0, 0.8, 0.4], radius=5.0, arc_deg=90, heights=(1.5, 1.8), focal=650),
+        cross_occluder=(),
+    )
 
 
 SCENES = {"postbox": _postbox, "portico": _portico, "booth": _booth, "canopy": _canopy, "ramp": _ramp}
@@ -196,10 +296,14 @@ def _texture(spec) -> dict:
 
     surfaces = dict(spec["tex"])
     surfaces["-1"], surfaces["-3"] = _GROUND_TEX, _OCCLUDER_TEX
-    return {"formula": TEXTURE_FORMULA,
-            "surfaces": {k: surfaces[k] for k in sorted(surfaces, key=int)},
-            "regions": spec["regions"], "shading": _SHADING, "image_noise_sigma": 1.5,
-            "python": "sketchfit.synth.albedo(points, labels, texture) / load_truth(dir).albedo(points, labels)"}
+    return {
+        "formula": TEXTURE_FORMULA,
+        "surfaces": {k: surfaces[k] for k in sorted(surfaces, key=int)},
+        "regions": spec["regions"],
+        "shading": _SHADING,
+        "image_noise_sigma": 1.5,
+        "python": "sketchfit.synth.albedo(points, labels, texture) / load_truth(dir).albedo(points, labels)",
+    }
 
 
 def _write_json(path: Path, obj, stroke_lines: bool = False) -> None:
@@ -219,9 +323,18 @@ def _write_json(path: Path, obj, stroke_lines: bool = False) -> None:
     _atomic_write(path, text.encode("utf-8"))
 
 
-def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float = 1.0,
-               n_views: int | None = None, n_points: int | None = None, n_sparse: int | None = None,
-               detail: bool = False, progress: Progress | None = None) -> Path:
+def make_scene(
+    name: str,
+    out: str | os.PathLike,
+    seed: int = 0,
+    *,
+    scale: float = 1.0,
+    n_views: int | None = None,
+    n_points: int | None = None,
+    n_sparse: int | None = None,
+    detail: bool = False,
+    progress: Progress | None = None,
+) -> Path:
     """Write the synthetic scene ``name`` with its ground truth to ``out``.
 
     Parameters
@@ -294,8 +407,9 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
     bbox[0, 2] = max(bbox[0, 2], 0.0)
 
     rig = spec["rig"]
-    views = camera_rig(rng, rig["target"], rig["radius"], rig["arc_deg"], rig["heights"], n_views,
-                       width, height, rig["focal"] * scale)
+    views = camera_rig(
+        rng, rig["target"], rig["radius"], rig["arc_deg"], rig["heights"], n_views, width, height, rig["focal"] * scale
+    )
     caster = RayCaster(surfaces)
     report(progress, 0.02, "rendering")
     renders = []
@@ -303,8 +417,7 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
         renders.append(render_view(v, caster, texture, rng))
         report(progress, 0.02 + 0.5 * (k + 1) / n_views, f"rendered {v.name}")
 
-    cloud = fuse(views, renders, caster, texture, n_points, diagonal, bbox, rng, noise=NOISE,
-                 outlier_fraction=OUTLIERS)
+    cloud = fuse(views, renders, caster, texture, n_points, diagonal, bbox, rng, noise=NOISE, outlier_fraction=OUTLIERS)
     report(progress, 0.75, "fused the cloud")
     sp_pts, sp_cols, tracks = sparse_model(views, cloud, n_sparse, rng)
     session = simulate_session(views, renders, prims, spec["groups"], rng, spec["cross_occluder"])
@@ -336,8 +449,15 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
             e["group"] = int(p["groups"][0])
         else:
             e["groups"] = [int(g) for g in p["groups"]]
-        e.update({"label": int(p["label"]), "params": p["params"], "mesh": rel,
-                  "area": float(m.area), "n_points": int((cloud.labels == p["label"]).sum())})
+        e.update(
+            {
+                "label": int(p["label"]),
+                "params": p["params"],
+                "mesh": rel,
+                "area": float(m.area),
+                "n_points": int((cloud.labels == p["label"]).sum()),
+            }
+        )
         entries.append(e)
     g = spec["ground"].mesh
     write_ply(tdir / "meshes" / "ground.ply", g.vertices, faces=g.faces)
@@ -350,16 +470,28 @@ def make_scene(name: str, out: str | os.PathLike, seed: int = 0, *, scale: float
     for e in entries:
         labels_doc[str(e["label"])] = f"primitive {e['index']} ({e['kind']}, {e['name']})"
     truth = {
-        "name": name, "seed": int(seed), "diagonal": diagonal,
+        "name": name,
+        "seed": int(seed),
+        "diagonal": diagonal,
         "units": "metres, world frame z up",
-        "sizes": {"scale": float(scale), "views": n_views, "width": width, "height": height,
-                  "points": int(len(cloud.points)), "sparse_points": int(len(sp_pts))},
+        "sizes": {
+            "scale": float(scale),
+            "views": n_views,
+            "width": width,
+            "height": height,
+            "points": int(len(cloud.points)),
+            "sparse_points": int(len(sp_pts)),
+        },
         "primitives": entries,
         "ground": {"point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0], "mesh": "meshes/ground.ply"},
         "occluders": occ_entries,
         "labels": {k: labels_doc[k] for k in sorted(labels_doc, key=int)},
-        "noise": {"sigma_normal": NOISE * diagonal, "sigma_tangent": NOISE * diagonal / 3,
-                  "outlier_fraction": OUTLIERS, "normal_sigma": 0.12},
+        "noise": {
+            "sigma_normal": NOISE * diagonal,
+            "sigma_tangent": NOISE * diagonal / 3,
+            "outlier_fraction": OUTLIERS,
+            "normal_sigma": 0.12,
+        },
         "texture": texture,
     }
     _write_json(tdir / "truth.json", truth)

@@ -22,8 +22,20 @@ from sketchfit.scene.camera import View
 from sketchfit.synth.render import ViewRender
 
 # Okabe & Ito, then Paul Tol's muted: the GUI's default pen palette order.
-PALETTE = ("#e69f00", "#56b4e9", "#009e73", "#f0e442", "#0072b2", "#d55e00", "#cc79a7",
-           "#332288", "#88ccee", "#44aa99", "#999933", "#882255")
+PALETTE = (
+    "#e69f00",
+    "#56b4e9",
+    "#009e73",
+    "#f0e442",
+    "#0072b2",
+    "#d55e00",
+    "#cc79a7",
+    "#332288",
+    "#88ccee",
+    "#44aa99",
+    "#999933",
+    "#882255",
+)
 
 
 def choose_views(scores: np.ndarray, n: int, min_sep: int) -> list[int]:
@@ -78,8 +90,9 @@ def erode(mask: np.ndarray, radius: float) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
 
-def scribble(region: np.ndarray, allowed: np.ndarray, width: float, rng: np.random.Generator,
-             n_strokes: int) -> list[np.ndarray]:
+def scribble(
+    region: np.ndarray, allowed: np.ndarray, width: float, rng: np.random.Generator, n_strokes: int
+) -> list[np.ndarray]:
     """Zig-zag strokes across a region of an image.
 
     Parameters
@@ -146,8 +159,9 @@ def scribble(region: np.ndarray, allowed: np.ndarray, width: float, rng: np.rand
     return strokes
 
 
-def trace_curve(view: View, render: ViewRender, curve: np.ndarray, rng: np.random.Generator,
-                depth_tol: float = 0.015) -> list[np.ndarray]:
+def trace_curve(
+    view: View, render: ViewRender, curve: np.ndarray, rng: np.random.Generator, depth_tol: float = 0.015
+) -> list[np.ndarray]:
     """Strokes tracing the visible parts of a 3D curve in one view.
 
     Parameters
@@ -177,7 +191,7 @@ def trace_curve(view: View, render: ViewRender, curve: np.ndarray, rng: np.rando
         px = pr.pixels[a0:b0]
         n = len(px)
         trim = int(n * rng.uniform(0.0, 0.04)), int(n * rng.uniform(0.0, 0.04))
-        px = px[trim[0]:n - trim[1]]
+        px = px[trim[0] : n - trim[1]]
         pts = _resample(px, rng)
         if len(pts) < 8:
             continue
@@ -199,8 +213,14 @@ def curve_visibility(view: View, render: ViewRender, curve: np.ndarray) -> float
     return float(sum(np.linalg.norm(np.diff(s, axis=0), axis=1).sum() for s in strokes))
 
 
-def simulate_session(views: list[View], renders: list[ViewRender], primitives: list[dict],
-                     groups: list[dict], rng: np.random.Generator, cross_occluder: tuple = ()) -> dict:
+def simulate_session(
+    views: list[View],
+    renders: list[ViewRender],
+    primitives: list[dict],
+    groups: list[dict],
+    rng: np.random.Generator,
+    cross_occluder: tuple = (),
+) -> dict:
     """The simulated user's session (FORMATS.md section 2 plus the ``groups`` key).
 
     Parameters
@@ -227,10 +247,10 @@ def simulate_session(views: list[View], renders: list[ViewRender], primitives: l
                 # draw over it: use the view where an occluder covers most of the surface's bounding
                 # box (among the views showing at least half as much of it as the best one).
                 overlap = np.zeros(nv)
-                for k in np.flatnonzero(counts >= 0.5 * counts.max()):
-                    ys, xs = np.nonzero(renders[k].labels == lab)
-                    box = renders[k].labels[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
-                    overlap[k] = (box == -3).sum()
+                for vi in np.flatnonzero(counts >= 0.5 * counts.max()):
+                    ys, xs = np.nonzero(renders[vi].labels == lab)
+                    box = renders[vi].labels[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+                    overlap[vi] = (box == -3).sum()
                 if overlap.max() > 0:
                     cross = int(np.argmax(overlap))
                     if cross not in chosen:
@@ -245,7 +265,7 @@ def simulate_session(views: list[View], renders: list[ViewRender], primitives: l
                 if k == cross:
                     # Scribble over the surface as if the occluder were not there (inside its bounding box).
                     box = np.zeros_like(mask)
-                    box[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+                    box[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = True
                     mask = mask | (box & (renders[k].labels == -3))
                 region = erode(mask, 0.8 * width)
                 if region.sum() < 0.25 * mask.sum():
@@ -253,8 +273,14 @@ def simulate_session(views: list[View], renders: list[ViewRender], primitives: l
                 allowed = region
                 n_str = int(rng.integers(2, 4))
                 for s in scribble(region, allowed, width, rng, n_str):
-                    strokes.append({"image": views[k].name, "group": int(g), "width": round(width, 2),
-                                    "points": np.round(s, 2).tolist()})
+                    strokes.append(
+                        {
+                            "image": views[k].name,
+                            "group": int(g),
+                            "width": round(width, 2),
+                            "points": np.round(s, 2).tolist(),
+                        }
+                    )
         else:
             for g, curve in zip(prim["groups"], prim["curves"]):
                 vis = np.array([curve_visibility(v, r, curve) for v, r in zip(views, renders)])
@@ -262,13 +288,15 @@ def simulate_session(views: list[View], renders: list[ViewRender], primitives: l
                 for k in chosen:
                     width = round(float(rng.uniform(5.0, 8.0)), 2)
                     for s in trace_curve(views[k], renders[k], curve, rng):
-                        strokes.append({"image": views[k].name, "group": int(g), "width": width,
-                                        "points": np.round(s, 2).tolist()})
+                        strokes.append(
+                            {"image": views[k].name, "group": int(g), "width": width, "points": np.round(s, 2).tolist()}
+                        )
     return {
         "format": "sketchfit-session",
         "version": 1,
         "strokes": strokes,
         "primitives": [{"kind": p["kind"], "groups": [int(g) for g in p["groups"]]} for p in primitives],
-        "groups": [{"id": int(gr["id"]), "name": gr["name"], "color": PALETTE[int(gr["id"]) % len(PALETTE)]}
-                   for gr in groups],
+        "groups": [
+            {"id": int(gr["id"]), "name": gr["name"], "color": PALETTE[int(gr["id"]) % len(PALETTE)]} for gr in groups
+        ],
     }

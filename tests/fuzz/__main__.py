@@ -14,8 +14,15 @@ from pathlib import Path
 from tests.fuzz.runner import FAILURES, failure_text, failures, run_e2e, run_target, summarize, table
 
 #: cases per reader of the pytest run (tests/test_fuzz.py), scaled by --cases / the default here
-DEFAULT_CASES = {"colmap_text": 1000, "colmap_bin": 1000, "nvm": 1000, "ply": 1000, "photo": 400, "session": 300,
-                 "cli": 150}
+DEFAULT_CASES = {
+    "colmap_text": 1000,
+    "colmap_bin": 1000,
+    "nvm": 1000,
+    "ply": 1000,
+    "photo": 400,
+    "session": 300,
+    "cli": 150,
+}
 
 
 def replay(reader: str, index: int, seed: int, keep: str | None) -> int:
@@ -37,7 +44,7 @@ def replay(reader: str, index: int, seed: int, keep: str | None) -> int:
     try:
         v = t.run(case_dir, case)
         print(f"  -> {v.status}: {v.note}")
-    except BaseException as e:  # noqa: BLE001
+    except BaseException as e:
         traceback.print_exc()
         print(f"  -> {child.classify_exception(e, case)}")
     return 0
@@ -75,8 +82,9 @@ def main(argv=None) -> int:
     for name in readers:
         n = int(per[name]) if name in per else (a.cases or DEFAULT_CASES[name])
         t0 = time.perf_counter()
-        recs = run_target(name, n, a.seed, Path(a.work) / name, log=lambda s: print(s, flush=True),
-                          deadline_s=a.deadline)
+        recs = run_target(
+            name, n, a.seed, Path(a.work) / name, log=lambda s: print(s, flush=True), deadline_s=a.deadline
+        )
         rows.append(summarize(name, recs, n))
         everything[name] = recs
         print(f"{name}: {n} cases in {time.perf_counter() - t0:.1f} s", flush=True)
@@ -86,8 +94,10 @@ def main(argv=None) -> int:
         everything["e2e"] = recs
         rows.append(summarize("e2e (CLI)", recs, len(recs)))
         for r in recs:
-            print(f"[e2e] {r['status']:<17} exit {r['exit']:>3} {r['time_s']:>6.2f} s {r['peak_mb']:>5} MiB  "
-                  f"{r['desc']}\n      {r['note']}")
+            print(
+                f"[e2e] {r['status']:<17} exit {r['exit']:>3} {r['time_s']:>6.2f} s {r['peak_mb']:>5} MiB  "
+                f"{r['desc']}\n      {r['note']}"
+            )
     print()
     print(table(rows))
     if a.json:

@@ -77,8 +77,13 @@ def _where(e: BaseException) -> str:
     def fmt(f):
         fn = f[0]
         i = fn.rfind("/sketchfit/")
-        fn = fn[i + 1:] if i >= 0 else fn.rsplit("/", 2)[-1] if "site-packages" not in fn else \
-            fn[fn.find("site-packages/") + 14:]
+        fn = (
+            fn[i + 1 :]
+            if i >= 0
+            else fn.rsplit("/", 2)[-1]
+            if "site-packages" not in fn
+            else fn[fn.find("site-packages/") + 14 :]
+        )
         return f"{fn}:{f[1]} {f[2]}"
 
     parts = []
@@ -103,27 +108,51 @@ def classify_exception(e: BaseException, case) -> dict:
     if isinstance(e, CaseTimeout):
         return {"status": "hang", "note": f"no result after {HANG_S} s (signal.alarm)", "where": _where(e)}
     if isinstance(e, MemoryError):
-        return {"status": "memory", "note": f"MemoryError: {str(e)[:200]}", "exc_type": "MemoryError",
-                "where": _where(e)}
+        return {
+            "status": "memory",
+            "note": f"MemoryError: {str(e)[:200]}",
+            "exc_type": "MemoryError",
+            "where": _where(e),
+        }
     if isinstance(e, InputError):
         msg = str(e)
         inner = [x for x in list(_chain(e))[1:] if isinstance(x, MemoryError)]
         if inner or _MEMORY_RE.search(msg):
-            return {"status": "memory", "exc_type": "InputError",
-                    "note": f"allocation refused under RLIMIT_AS, reported as: {msg[:250]}", "where": _where(e)}
+            return {
+                "status": "memory",
+                "exc_type": "InputError",
+                "note": f"allocation refused under RLIMIT_AS, reported as: {msg[:250]}",
+                "where": _where(e),
+            }
         lines = msg.splitlines()
         if len(lines) != 1:
-            return {"status": "bad_message", "exc_type": "InputError",
-                    "note": f"message of {len(lines)} lines: {msg[:250]!r}", "where": _where(e)}
+            return {
+                "status": "bad_message",
+                "exc_type": "InputError",
+                "note": f"message of {len(lines)} lines: {msg[:250]!r}",
+                "where": _where(e),
+            }
         if len(msg) > 2000:
-            return {"status": "bad_message", "exc_type": "InputError",
-                    "note": f"message of {len(msg)} characters", "where": _where(e)}
+            return {
+                "status": "bad_message",
+                "exc_type": "InputError",
+                "note": f"message of {len(msg)} characters",
+                "where": _where(e),
+            }
         if not any(x and x in msg for x in case.expect):
-            return {"status": "bad_message", "exc_type": "InputError",
-                    "note": f"does not name {case.expect[0]!r}: {msg[:250]}", "where": _where(e)}
+            return {
+                "status": "bad_message",
+                "exc_type": "InputError",
+                "note": f"does not name {case.expect[0]!r}: {msg[:250]}",
+                "where": _where(e),
+            }
         return {"status": "input_error", "note": msg[:300]}
-    return {"status": "traceback", "exc_type": type(e).__name__, "note": f"{type(e).__name__}: {str(e)[:250]}",
-            "where": _where(e)}
+    return {
+        "status": "traceback",
+        "exc_type": type(e).__name__,
+        "note": f"{type(e).__name__}: {str(e)[:250]}",
+        "where": _where(e),
+    }
 
 
 def execute(target, case_dir: Path, case) -> dict:
@@ -144,7 +173,7 @@ def execute(target, case_dir: Path, case) -> dict:
             signal.alarm(0)
     except KeyboardInterrupt:
         raise
-    except BaseException as e:  # noqa: BLE001 - classifying it is the point
+    except BaseException as e:  # classifying it is the point
         rec = classify_exception(e, case)
     dt = time.perf_counter() - t0
     peak = max(_status_kb("VmHWM") - rss0, 0) / 1024
@@ -227,11 +256,23 @@ def main(argv=None) -> int:
         try:
             fresh_case(target, base, case_dir)
             case = target.mutate(case_rng(target.name, args.seed, i), case_dir, i)
-        except Exception as e:  # noqa: BLE001 - a bug of the fuzzer itself
+        except Exception as e:  # a bug of the fuzzer itself
             progress.write(json.dumps({"i": i, "desc": "(mutation failed)", "files": []}) + "\n")
-            results.write(json.dumps({"i": i, "desc": "(mutation failed)", "files": [], "status": "fuzzer_error",
-                                      "note": f"{type(e).__name__}: {e}"[:300], "where": _where(e),
-                                      "time_s": 0, "peak_mb": 0}) + "\n")
+            results.write(
+                json.dumps(
+                    {
+                        "i": i,
+                        "desc": "(mutation failed)",
+                        "files": [],
+                        "status": "fuzzer_error",
+                        "note": f"{type(e).__name__}: {e}"[:300],
+                        "where": _where(e),
+                        "time_s": 0,
+                        "peak_mb": 0,
+                    }
+                )
+                + "\n"
+            )
             continue
         progress.write(json.dumps({"i": i, "desc": case.desc, "files": case.files}) + "\n")
         rec = execute(target, case_dir, case)

@@ -15,21 +15,108 @@ import zlib
 # --------------------------------------------------------------------------- nasty values
 
 #: counts / sizes: zero, off-by-one, integer-width edges, and allocation bombs
-COUNT_VALUES = [0, 1, 2, 3, 7, 255, 256, 65535, 65536, 2**31 - 1, 2**31, 2**32 - 1, 2**32,
-                10**6, 10**8, 10**9, 2**40, 2**48, 2**62, 2**63 - 1, 2**63, 2**64 - 1]
-FLOAT_VALUES = [math.nan, math.inf, -math.inf, 1e300, -1e300, 5e-324, -5e-324, -0.0, 0.0, -1.0,
-                1e-300, 1e30, -1e30, 2.0**1023]
+COUNT_VALUES = [
+    0,
+    1,
+    2,
+    3,
+    7,
+    255,
+    256,
+    65535,
+    65536,
+    2**31 - 1,
+    2**31,
+    2**32 - 1,
+    2**32,
+    10**6,
+    10**8,
+    10**9,
+    2**40,
+    2**48,
+    2**62,
+    2**63 - 1,
+    2**63,
+    2**64 - 1,
+]
+FLOAT_VALUES = [
+    math.nan,
+    math.inf,
+    -math.inf,
+    1e300,
+    -1e300,
+    5e-324,
+    -5e-324,
+    -0.0,
+    0.0,
+    -1.0,
+    1e-300,
+    1e30,
+    -1e30,
+    2.0**1023,
+]
 #: numeric tokens for text formats (what a number may be replaced with)
-NUM_TOKENS = [b"nan", b"NaN", b"-nan", b"inf", b"-inf", b"Infinity", b"1e300", b"-1e300", b"1e309",
-              b"-1e309", b"5e-324", b"1e-400", b"-0", b"-0.0", b"0", b"0.0", b"-1", b"1", b"2", b"3",
-              b"-2147483649", b"2147483647", b"2147483648", b"4294967295", b"4294967296",
-              b"9223372036854775807", b"9223372036854775808", b"18446744073709551616",
-              b"1" + b"0" * 400, b"1e", b"e5", b"0x10", b"1_000", b"+5", b".", b"--1", b"1.5.2",
-              "\u0661\u0662".encode(), "\uff13".encode()]
+NUM_TOKENS = [
+    b"nan",
+    b"NaN",
+    b"-nan",
+    b"inf",
+    b"-inf",
+    b"Infinity",
+    b"1e300",
+    b"-1e300",
+    b"1e309",
+    b"-1e309",
+    b"5e-324",
+    b"1e-400",
+    b"-0",
+    b"-0.0",
+    b"0",
+    b"0.0",
+    b"-1",
+    b"1",
+    b"2",
+    b"3",
+    b"-2147483649",
+    b"2147483647",
+    b"2147483648",
+    b"4294967295",
+    b"4294967296",
+    b"9223372036854775807",
+    b"9223372036854775808",
+    b"18446744073709551616",
+    b"1" + b"0" * 400,
+    b"1e",
+    b"e5",
+    b"0x10",
+    b"1_000",
+    b"+5",
+    b".",
+    b"--1",
+    b"1.5.2",
+    "\u0661\u0662".encode(),
+    "\uff13".encode(),
+]
 #: string tokens: empty, separators, non-UTF-8, overlong, path tricks
-STR_TOKENS = [b"", b"x", b"#", b"\x00", b"\xff\xfe", b"\xc3", b"\xed\xa0\x80", "\u2028".encode(),
-              b"\x0c", b"\r", b"\x85", "caf\u00e9".encode(), b"../../../etc/passwd", b"a" * 5000,
-              b"PINHOLE", b"THIN_PRISM_FISHEYE", b"NVM_V3"]
+STR_TOKENS = [
+    b"",
+    b"x",
+    b"#",
+    b"\x00",
+    b"\xff\xfe",
+    b"\xc3",
+    b"\xed\xa0\x80",
+    "\u2028".encode(),
+    b"\x0c",
+    b"\r",
+    b"\x85",
+    "caf\u00e9".encode(),
+    b"../../../etc/passwd",
+    b"a" * 5000,
+    b"PINHOLE",
+    b"THIN_PRISM_FISHEYE",
+    b"NVM_V3",
+]
 _NUMERIC_RE = re.compile(rb"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
@@ -51,6 +138,7 @@ def weighted(rng, table):
 
 
 # --------------------------------------------------------------------------- bytes
+
 
 def flip_bits(rng, data: bytes, lo: int = 0, hi: int | None = None):
     if not data:
@@ -74,7 +162,7 @@ def overwrite_bytes(rng, data: bytes, lo: int = 0, hi: int | None = None):
     k = rng.choice([1, 2, 4, 8])
     fill = rng.choice([b"\x00", b"\xff", b"\x7f", b"\x80", None])
     rep = bytes(rng.randrange(256) for _ in range(k)) if fill is None else fill * k
-    return data[:o] + rep + data[o + k:], f"overwrite {k} byte(s) at {o} with {short(rep)}"
+    return data[:o] + rep + data[o + k :], f"overwrite {k} byte(s) at {o} with {short(rep)}"
 
 
 def truncate(rng, data: bytes, lo: int = 0):
@@ -97,7 +185,7 @@ def delete_bytes(rng, data: bytes, lo: int = 0):
         return data + b"\x00", "append NUL"
     o = rng.randrange(lo, len(data) - 1)
     k = rng.choice([1, 2, 4, 8, 100])
-    return data[:o] + data[o + k:], f"delete {k} byte(s) at {o}"
+    return data[:o] + data[o + k :], f"delete {k} byte(s) at {o}"
 
 
 def duplicate_chunk(rng, data: bytes, lo: int = 0):
@@ -115,8 +203,18 @@ def append_garbage(rng, data: bytes):
 
 def generic_bytes(rng, data: bytes, lo: int = 0):
     """One random byte-level mutation (``lo``: keep the first bytes, e.g. a text header)."""
-    op = weighted(rng, [(flip_bits, 4), (overwrite_bytes, 3), (truncate, 3), (insert_bytes, 1),
-                        (delete_bytes, 1), (duplicate_chunk, 1), (append_garbage, 1)])
+    op = weighted(
+        rng,
+        [
+            (flip_bits, 4),
+            (overwrite_bytes, 3),
+            (truncate, 3),
+            (insert_bytes, 1),
+            (delete_bytes, 1),
+            (duplicate_chunk, 1),
+            (append_garbage, 1),
+        ],
+    )
     if op in (flip_bits, overwrite_bytes):
         return op(rng, data, lo)
     if op is append_garbage:
@@ -125,6 +223,7 @@ def generic_bytes(rng, data: bytes, lo: int = 0):
 
 
 # --------------------------------------------------------------------------- text
+
 
 def _tokens(line: bytes) -> list[bytes]:
     """Words and separators alternately (separators at odd indices), so joining restores the line."""
@@ -150,10 +249,31 @@ def text_mutation(rng, data: bytes, is_data=lambda ln: bool(ln.strip()) and not 
     lines = data.split(b"\n")
     data_idx = [i for i, ln in enumerate(lines) if is_data(ln)] or list(range(len(lines)))
     i = rng.choice(data_idx)
-    op = weighted(rng, [("token", 10), ("delete", 2), ("duplicate", 2), ("swap", 1), ("blank", 1),
-                        ("insert_token", 2), ("delete_token", 2), ("split", 1), ("join", 1), ("long", 1),
-                        ("crlf", 1), ("bom", 1), ("tabs", 1), ("no_newline", 1), ("cut", 1), ("nul", 1),
-                        ("case", 1), ("float_int", 1), ("utf16", 0.5), ("bytes", 2)])
+    op = weighted(
+        rng,
+        [
+            ("token", 10),
+            ("delete", 2),
+            ("duplicate", 2),
+            ("swap", 1),
+            ("blank", 1),
+            ("insert_token", 2),
+            ("delete_token", 2),
+            ("split", 1),
+            ("join", 1),
+            ("long", 1),
+            ("crlf", 1),
+            ("bom", 1),
+            ("tabs", 1),
+            ("no_newline", 1),
+            ("cut", 1),
+            ("nul", 1),
+            ("case", 1),
+            ("float_int", 1),
+            ("utf16", 0.5),
+            ("bytes", 2),
+        ],
+    )
     ln = i + 1
     if op == "token":
         new, k, old, val = replace_token(rng, lines[i])
@@ -187,11 +307,11 @@ def text_mutation(rng, data: bytes, is_data=lambda ln: bool(ln.strip()) and not 
         return b"\n".join(lines), f"line {ln}: delete token {k}"
     if op == "split":
         k = rng.randrange(len(lines[i]) + 1)
-        lines[i:i + 1] = [lines[i][:k], lines[i][k:]]
+        lines[i : i + 1] = [lines[i][:k], lines[i][k:]]
         return b"\n".join(lines), f"line {ln}: newline inserted at column {k}"
     if op == "join":
         if i + 1 < len(lines):
-            lines[i:i + 2] = [lines[i] + b" " + lines[i + 1]]
+            lines[i : i + 2] = [lines[i] + b" " + lines[i + 1]]
         return b"\n".join(lines), f"join lines {ln} and {ln + 1}"
     if op == "long":
         lines[i] = lines[i] + b" " + b" ".join([rng.choice([b"1", b"0.5", b"-1"])] * rng.choice([1000, 100000]))
@@ -273,7 +393,7 @@ class _Cursor:
     def name(self, name):
         end = self.d.index(b"\x00", self.o)
         self.f.append(Field(name, self.o, "name", "name", end + 1 - self.o))
-        v = self.d[self.o:end]
+        v = self.d[self.o : end]
         self.o = end + 1
         return v
 
@@ -375,7 +495,7 @@ def field_values(rng, f: Field, data: bytes):
     if f.cat == "p3d":
         return [0, 99999, 2**63, 2**64 - 2, 2**64 - 1, cur + 1]
     if f.cat == "model":
-        return [-1, 5, 7, 8, 9, 10, 11, 12, 99, 2**31 - 1, -2**31]
+        return [-1, 5, 7, 8, 9, 10, 11, 12, 99, 2**31 - 1, -(2**31)]
     if f.cat == "dim":
         return [0, 1, 2**31, 2**32, 2**63, 2**64 - 1, 10**7, 100000]
     if f.cat == "focal":
@@ -391,43 +511,66 @@ def field_values(rng, f: Field, data: bytes):
 
 def mutate_binary_field(rng, data: bytes, fields: list[Field], cat_weights: dict | None = None):
     """Set one structural field (chosen with ``cat_weights`` per category) to a nasty value."""
-    w = cat_weights or {"count": 6, "count32": 4, "id": 2, "id64": 2, "ref": 3, "ref64": 2, "p3d": 2,
-                        "model": 3, "dim": 3, "focal": 3, "quat": 2, "double": 1, "type": 2, "byte": 1,
-                        "name": 3}
+    w = cat_weights or {
+        "count": 6,
+        "count32": 4,
+        "id": 2,
+        "id64": 2,
+        "ref": 3,
+        "ref64": 2,
+        "p3d": 2,
+        "model": 3,
+        "dim": 3,
+        "focal": 3,
+        "quat": 2,
+        "double": 1,
+        "type": 2,
+        "byte": 1,
+        "name": 3,
+    }
     cats = sorted({f.cat for f in fields})
     cat = weighted(rng, [(c, w.get(c, 1)) for c in cats])
     f = rng.choice([f for f in fields if f.cat == cat])
     if f.cat == "name":
         return mutate_name(rng, data, f, fields)
     v = rng.choice(field_values(rng, f, data))
-    new = data[:f.off] + _pack(f.fmt, v) + data[f.off + f.size:]
+    new = data[: f.off] + _pack(f.fmt, v) + data[f.off + f.size :]
     mutate_binary_field.last = (f, v)  # for the caller's judgement of the result
     return new, f"{f.name} (offset {f.off}) = {v!r}"
 
 
 def mutate_name(rng, data: bytes, f: Field, fields: list[Field]):
     mutate_binary_field.last = (f, None)
-    old = data[f.off:f.off + f.size - 1]
-    others = [data[g.off:g.off + g.size - 1] for g in fields if g.cat == "name" and g is not f]
+    old = data[f.off : f.off + f.size - 1]
+    others = [data[g.off : g.off + g.size - 1] for g in fields if g.cat == "name" and g is not f]
     choice = rng.choice(["no_nul", "empty", "non_utf8", "dup", "traversal", "long", "newline", "space"])
     if choice == "no_nul":
         rep, desc = old + b"x", "terminating NUL removed"
-        return data[:f.off] + rep + data[f.off + f.size:], f"{f.name}: {desc}"
-    rep = {"empty": b"", "non_utf8": b"\xff\xfeimg.png", "dup": others[0] if others else old,
-           "traversal": b"../../../../etc/passwd", "long": b"a" * 100000, "newline": b"img\n000.png",
-           "space": b"img 000.png"}[choice]
-    return (data[:f.off] + rep + b"\x00" + data[f.off + f.size:],
-            f"{f.name} {short(old, 20)} -> {short(rep, 24)} ({choice})")
+        return data[: f.off] + rep + data[f.off + f.size :], f"{f.name}: {desc}"
+    rep = {
+        "empty": b"",
+        "non_utf8": b"\xff\xfeimg.png",
+        "dup": others[0] if others else old,
+        "traversal": b"../../../../etc/passwd",
+        "long": b"a" * 100000,
+        "newline": b"img\n000.png",
+        "space": b"img 000.png",
+    }[choice]
+    return (
+        data[: f.off] + rep + b"\x00" + data[f.off + f.size :],
+        f"{f.name} {short(old, 20)} -> {short(rep, 24)} ({choice})",
+    )
 
 
 def zero_quaternion(data: bytes, fields: list[Field], k: int):
-    qs = [f for f in fields if f.cat == "quat"][4 * k:4 * k + 4]
+    qs = [f for f in fields if f.cat == "quat"][4 * k : 4 * k + 4]
     for f in qs:
-        data = data[:f.off] + struct.pack("<d", 0.0) + data[f.off + 8:]
+        data = data[: f.off] + struct.pack("<d", 0.0) + data[f.off + 8 :]
     return data, f"{qs[0].name.split('.')[0]}: quaternion set to 0 0 0 0"
 
 
 # --------------------------------------------------------------------------- JSON trees
+
 
 def json_paths(node, path=()):
     """Every (path, value) in a parsed JSON tree, the root included."""
@@ -469,12 +612,39 @@ def deep_text(depth: int, kind: str = "list") -> str:
     return "[" * depth + "0" + "]" * depth if kind == "list" else '{"a": ' * depth + "0" + "}" * depth
 
 
-WRONG_TYPES = [None, True, False, 0, -1, 1.5, 1e308, 5e-324, -0.0, "", "x", "0", [], {}, [None], {"": None},
-               2**64, -2**63, 10**30, [[1, 2]], {"image": "img_000.png"}, "\n", "a\nb", "\u2028", "\x85",
-               "\ud800", "caf\u00e9"]
+WRONG_TYPES = [
+    None,
+    True,
+    False,
+    0,
+    -1,
+    1.5,
+    1e308,
+    5e-324,
+    -0.0,
+    "",
+    "x",
+    "0",
+    [],
+    {},
+    [None],
+    {"": None},
+    2**64,
+    -(2**63),
+    10**30,
+    [[1, 2]],
+    {"image": "img_000.png"},
+    "\n",
+    "a\nb",
+    "\u2028",
+    "\x85",
+    "\ud800",
+    "caf\u00e9",
+]
 
 
 # --------------------------------------------------------------------------- images
+
 
 def png_chunk(kind: bytes, payload: bytes) -> bytes:
     return struct.pack(">I", len(payload)) + kind + payload + struct.pack(">I", zlib.crc32(kind + payload))
@@ -510,7 +680,7 @@ def jpeg_segments(data: bytes):
     o = 2
     while o + 4 <= len(data) and data[o] == 0xFF:
         m = data[o + 1]
-        n = struct.unpack(">H", data[o + 2:o + 4])[0]
+        n = struct.unpack(">H", data[o + 2 : o + 4])[0]
         out.append((m, o, n))
         if m == 0xDA:
             break

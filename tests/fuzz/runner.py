@@ -21,11 +21,32 @@ from tests.fuzz.child import AS_BUDGET, HANG_S, MEM_BUDGET_MB
 
 REPO = Path(__file__).resolve().parents[2]
 #: every class a case can end in, in table order
-CLASSES = ("ok", "input_error", "usage_error", "accepted_nonsense", "bad_message", "contract", "damaged_files",
-           "traceback", "memory", "hang", "crash", "fuzzer_error")
+CLASSES = (
+    "ok",
+    "input_error",
+    "usage_error",
+    "accepted_nonsense",
+    "bad_message",
+    "contract",
+    "damaged_files",
+    "traceback",
+    "memory",
+    "hang",
+    "crash",
+    "fuzzer_error",
+)
 #: classes that are failures of the readers (or of the suite: fuzzer_error)
-FAILURES = ("traceback", "crash", "hang", "memory", "bad_message", "accepted_nonsense", "contract",
-            "damaged_files", "fuzzer_error")
+FAILURES = (
+    "traceback",
+    "crash",
+    "hang",
+    "memory",
+    "bad_message",
+    "accepted_nonsense",
+    "contract",
+    "damaged_files",
+    "fuzzer_error",
+)
 #: the parent kills a child whose current case has run this long (a hang inside C code)
 WATCHDOG_S = HANG_S + 10
 #: a child that has not started its first case after this long is broken
@@ -60,8 +81,15 @@ def _read_jsonl(p: Path) -> list[dict]:
     return out
 
 
-def run_target(name: str, n: int, seed: int = 0, work: Path | None = None, python: str | None = None,
-               log=None, deadline_s: float | None = None) -> list[dict]:
+def run_target(
+    name: str,
+    n: int,
+    seed: int = 0,
+    work: Path | None = None,
+    python: str | None = None,
+    log=None,
+    deadline_s: float | None = None,
+) -> list[dict]:
     """Run cases 0..n-1 of target ``name``; returns one record per case (index -1: the unmutated input).
 
     ``deadline_s``: stop (killing the child, dropping the case it is in) once this much time has
@@ -76,8 +104,21 @@ def run_target(name: str, n: int, seed: int = 0, work: Path | None = None, pytho
     done: dict[int, dict] = {}
     start, restarts = 0, 0
     while start < n:
-        cmd = [python, "-m", "tests.fuzz.child", "--target", name, "--seed", str(seed), "--start", str(start),
-               "--stop", str(n), "--work", str(work)]
+        cmd = [
+            python,
+            "-m",
+            "tests.fuzz.child",
+            "--target",
+            name,
+            "--seed",
+            str(seed),
+            "--start",
+            str(start),
+            "--stop",
+            str(n),
+            "--work",
+            str(work),
+        ]
         with open(work / "child.log", "ab") as logf:
             p = subprocess.Popen(cmd, cwd=work, env=child_env(), stdout=logf, stderr=logf, start_new_session=True)
         t_start = time.monotonic()
@@ -120,8 +161,11 @@ def run_target(name: str, n: int, seed: int = 0, work: Path | None = None, pytho
             raise RuntimeError(f"fuzz child {name} exited {p.returncode} outside a case:\n{tail}")
         i = cur["i"]
         if killed:
-            rec = {"status": "hang", "note": f"killed by the watchdog after {WATCHDOG_S} s (stuck inside C code?)",
-                   "time_s": WATCHDOG_S}
+            rec = {
+                "status": "hang",
+                "note": f"killed by the watchdog after {WATCHDOG_S} s (stuck inside C code?)",
+                "time_s": WATCHDOG_S,
+            }
         else:
             rc = p.returncode
             sig = f" ({signal.Signals(-rc).name})" if rc < 0 and -rc in signal.Signals._value2member_map_ else ""
@@ -138,33 +182,54 @@ def run_target(name: str, n: int, seed: int = 0, work: Path | None = None, pytho
 
 # --------------------------------------------------------------------------- summaries
 
+
 def summarize(name: str, recs: list[dict], planned: int | None = None) -> dict:
     cases = [r for r in recs if r["i"] >= 0]
     counts = Counter(r["status"] for r in cases)
     times = [r["time_s"] for r in cases if r.get("time_s") is not None]
     rss = [r["peak_mb"] for r in cases if r.get("peak_mb") is not None]
     base = next((r for r in recs if r["i"] == -1), None)
-    return {"reader": name, "cases": len(cases), **{c: counts.get(c, 0) for c in CLASSES},
-            "max_time_s": max(times, default=0.0), "max_peak_mb": max(rss, default=0.0),
-            "baseline": base["status"] if base else "?", "planned": planned if planned is not None else len(cases)}
+    return {
+        "reader": name,
+        "cases": len(cases),
+        **{c: counts.get(c, 0) for c in CLASSES},
+        "max_time_s": max(times, default=0.0),
+        "max_peak_mb": max(rss, default=0.0),
+        "baseline": base["status"] if base else "?",
+        "planned": planned if planned is not None else len(cases),
+    }
 
 
 def table(rows: list[dict]) -> str:
     cols = ["reader", "cases", *CLASSES, "max_time_s", "max_peak_mb"]
-    short = {"input_error": "input_err", "usage_error": "usage_err", "accepted_nonsense": "nonsense",
-             "bad_message": "bad_msg", "damaged_files": "damaged", "traceback": "tracebk", "fuzzer_error": "fuzz_err",
-             "max_time_s": "max_s", "max_peak_mb": "max_MiB"}
+    short = {
+        "input_error": "input_err",
+        "usage_error": "usage_err",
+        "accepted_nonsense": "nonsense",
+        "bad_message": "bad_msg",
+        "damaged_files": "damaged",
+        "traceback": "tracebk",
+        "fuzzer_error": "fuzz_err",
+        "max_time_s": "max_s",
+        "max_peak_mb": "max_MiB",
+    }
     head = [short.get(c, c) for c in cols]
     body = []
     for r in rows:
         r = dict(r)
         if r.get("planned", r["cases"]) != r["cases"]:
             r["cases"] = f"{r['cases']}/{r['planned']}"
-        body.append([str(r[c]) if not isinstance(r[c], float) else f"{r[c]:.2f}" if c == "max_time_s"
-                     else f"{r[c]:.0f}" for c in cols])
+        body.append(
+            [
+                str(r[c]) if not isinstance(r[c], float) else f"{r[c]:.2f}" if c == "max_time_s" else f"{r[c]:.0f}"
+                for c in cols
+            ]
+        )
     widths = [max(len(h), *(len(b[k]) for b in body)) if body else len(h) for k, h in enumerate(head)]
+
     def fmt(row):
         return "  ".join(x.rjust(w) if k else x.ljust(w) for k, (x, w) in enumerate(zip(row, widths)))
+
     return "\n".join([fmt(head), *(fmt(b) for b in body)])
 
 
@@ -186,8 +251,17 @@ def failures(recs: list[dict]) -> list[dict]:
     out = []
     for (status, where, _), rs in groups.items():
         ex = min(rs, key=lambda r: (len(r.get("desc") or ""), r["i"]))
-        out.append({"class": status, "count": len(rs), "where": where, "note": ex.get("note"),
-                    "example": ex.get("desc"), "case": ex["i"], "cases": [r["i"] for r in rs][:10]})
+        out.append(
+            {
+                "class": status,
+                "count": len(rs),
+                "where": where,
+                "note": ex.get("note"),
+                "example": ex.get("desc"),
+                "case": ex["i"],
+                "cases": [r["i"] for r in rs][:10],
+            }
+        )
     out.sort(key=lambda g: (FAILURES.index(g["class"]), -g["count"]))
     return out
 
@@ -195,14 +269,17 @@ def failures(recs: list[dict]) -> list[dict]:
 def failure_text(name: str, groups: list[dict], limit: int = 40) -> str:
     lines = []
     for g in groups[:limit]:
-        lines.append(f"[{name}] {g['class']} x{g['count']}  {g['where'] or '-'}\n"
-                     f"    {g['note']}\n    e.g. case {g['case']}: {g['example']}")
+        lines.append(
+            f"[{name}] {g['class']} x{g['count']}  {g['where'] or '-'}\n"
+            f"    {g['note']}\n    e.g. case {g['case']}: {g['example']}"
+        )
     if len(groups) > limit:
         lines.append(f"[{name}] ... {len(groups) - limit} more groups")
     return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- end-to-end command line
+
 
 def _e2e_cases():
     """(name, target whose inputs are built, mutate(root), argv, file the error must name, env, exit-0 verdict)."""
@@ -213,7 +290,8 @@ def _e2e_cases():
             p = root / "scene/sparse/0" / fname
             data = p.read_bytes()
             fld = next(x for x in M.parse_colmap_binary(fname[:-4], data) if x.name == field_name)
-            p.write_bytes(data[:fld.off] + M._pack(fld.fmt, value) + data[fld.off + fld.size:])
+            p.write_bytes(data[: fld.off] + M._pack(fld.fmt, value) + data[fld.off + fld.size :])
+
         return f
 
     def text_token(rel, line_no, k, value):
@@ -222,6 +300,7 @@ def _e2e_cases():
             lines = p.read_bytes().split(b"\n")
             M.set_line_token(lines, line_no - 1, k, value)
             p.write_bytes(b"\n".join(lines))
+
         return f
 
     def ply_count(root):
@@ -255,50 +334,130 @@ def _e2e_cases():
     C = "{root}"
     N = {"exit0": "accepted_nonsense"}
     return [
-        ("bin points3D.bin num_points = 2**62", "colmap_bin", bin_field("points3D.bin", "num_points3D", 2**62),
-         ["info", f"{C}/scene"], "points3D.bin", {}),
-        ("bin images.bin image[0].num_points2D = 2**40", "colmap_bin",
-         bin_field("images.bin", "image[0].num_points2D", 2**40), ["info", f"{C}/scene"], "images.bin", {}),
-        ("bin cameras.bin num_cameras = 10**9", "colmap_bin", bin_field("cameras.bin", "num_cameras", 10**9),
-         ["info", f"{C}/scene"], "cameras.bin", {}),
-        ("text cameras.txt focal = nan", "colmap_text", text_token("scene/sparse/0/cameras.txt", 4, 4, b"nan"),
-         ["info", "--json", f"{C}/scene"], "cameras.txt", N),
-        ("nvm point count = 10**12", "nvm", text_token("nvm/scene.nvm", 8, 0, b"1000000000000"),
-         ["info", f"{C}/nvm/scene.nvm"], "scene.nvm", {}),
-        ("nvm colour = 256", "nvm", text_token("nvm/scene.nvm", 9, 3, b"256"),
-         ["info", f"{C}/nvm/scene.nvm"], "scene.nvm", N),
+        (
+            "bin points3D.bin num_points = 2**62",
+            "colmap_bin",
+            bin_field("points3D.bin", "num_points3D", 2**62),
+            ["info", f"{C}/scene"],
+            "points3D.bin",
+            {},
+        ),
+        (
+            "bin images.bin image[0].num_points2D = 2**40",
+            "colmap_bin",
+            bin_field("images.bin", "image[0].num_points2D", 2**40),
+            ["info", f"{C}/scene"],
+            "images.bin",
+            {},
+        ),
+        (
+            "bin cameras.bin num_cameras = 10**9",
+            "colmap_bin",
+            bin_field("cameras.bin", "num_cameras", 10**9),
+            ["info", f"{C}/scene"],
+            "cameras.bin",
+            {},
+        ),
+        (
+            "text cameras.txt focal = nan",
+            "colmap_text",
+            text_token("scene/sparse/0/cameras.txt", 4, 4, b"nan"),
+            ["info", "--json", f"{C}/scene"],
+            "cameras.txt",
+            N,
+        ),
+        (
+            "nvm point count = 10**12",
+            "nvm",
+            text_token("nvm/scene.nvm", 8, 0, b"1000000000000"),
+            ["info", f"{C}/nvm/scene.nvm"],
+            "scene.nvm",
+            {},
+        ),
+        (
+            "nvm colour = 256",
+            "nvm",
+            text_token("nvm/scene.nvm", 9, 3, b"256"),
+            ["info", f"{C}/nvm/scene.nvm"],
+            "scene.nvm",
+            N,
+        ),
         ("ply element vertex = 2**64-1", "ply", ply_count, ["info", f"{C}/scene"], "fused.ply", {}),
-        ("photo b.png IHDR 0 x 0 (NVM camera size)", "photo", png_zero, ["info", "--json", f"{C}/nvm/scene.nvm"],
-         "b.png", N),
-        ("session 990 nested lists", "session", deep_session,
-         ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"], "session.json", {}),
-        ("session not UTF-8", "session", non_utf8_session,
-         ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"], "session.json", {}),
-        ("session image name with a newline", "session", newline_image,
-         ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"], "session.json", N),
-        ("select --out an existing folder", "cli", nothing,
-         ["select", f"{C}/scene", f"{C}/session.json", "--group", "0", "--out", f"{C}/scene/images"], "images", {}),
-        ("fit --out /dev/null/x", "cli", nothing,
-         ["fit", f"{C}/scene", f"{C}/session.json", "--out", "/dev/null/x", "--no-close", "--quiet"], "/dev/null", {}),
-        ("info on a folder with a non-UTF-8 name (LC_ALL=C.UTF-8)", "colmap_text", non_utf8_dir,
-         ["info", os.fsdecode(b"{root}/sc\xffene")], "sc", {"env": {"LC_ALL": "C.UTF-8", "LANG": "C.UTF-8"}}),
+        (
+            "photo b.png IHDR 0 x 0 (NVM camera size)",
+            "photo",
+            png_zero,
+            ["info", "--json", f"{C}/nvm/scene.nvm"],
+            "b.png",
+            N,
+        ),
+        (
+            "session 990 nested lists",
+            "session",
+            deep_session,
+            ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"],
+            "session.json",
+            {},
+        ),
+        (
+            "session not UTF-8",
+            "session",
+            non_utf8_session,
+            ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"],
+            "session.json",
+            {},
+        ),
+        (
+            "session image name with a newline",
+            "session",
+            newline_image,
+            ["fit", f"{C}/scene", f"{C}/session.json", "--out", f"{C}/out", "--no-close", "--quiet"],
+            "session.json",
+            N,
+        ),
+        (
+            "select --out an existing folder",
+            "cli",
+            nothing,
+            ["select", f"{C}/scene", f"{C}/session.json", "--group", "0", "--out", f"{C}/scene/images"],
+            "images",
+            {},
+        ),
+        (
+            "fit --out /dev/null/x",
+            "cli",
+            nothing,
+            ["fit", f"{C}/scene", f"{C}/session.json", "--out", "/dev/null/x", "--no-close", "--quiet"],
+            "/dev/null",
+            {},
+        ),
+        (
+            "info on a folder with a non-UTF-8 name (LC_ALL=C.UTF-8)",
+            "colmap_text",
+            non_utf8_dir,
+            ["info", os.fsdecode(b"{root}/sc\xffene")],
+            "sc",
+            {"env": {"LC_ALL": "C.UTF-8", "LANG": "C.UTF-8"}},
+        ),
     ]
 
 
 def _limit_child():
-    lim = 2**30 + AS_BUDGET + 2**30   # what python + numpy + pycolmap + cv2 map (~0.8 GiB) + the budget, rounded up
+    lim = 2**30 + AS_BUDGET + 2**30  # what python + numpy + pycolmap + cv2 map (~0.8 GiB) + the budget, rounded up
     resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
 
 
 #: ``python -m sketchfit ARGS`` that records its own peak memory (VmHWM) at exit
-_PEAK_WRAPPER = ("import atexit, os, runpy, sys\n"
-                 "def _peak():\n"
-                 "    with open('/proc/self/status') as f, open(os.environ['SKETCHFIT_FUZZ_PEAK'], 'w') as o:\n"
-                 "        o.write(''.join(l for l in f if l.startswith('VmHWM')))\n"
-                 "atexit.register(_peak)\n"
-                 "sys.argv = ['sketchfit', *sys.argv[1:]]\n"
-                 "runpy.run_module('sketchfit', run_name='__main__', alter_sys=True)\n")
+_PEAK_WRAPPER = (
+    "import atexit, os, runpy, sys\n"
+    "def _peak():\n"
+    "    with open('/proc/self/status') as f, open(os.environ['SKETCHFIT_FUZZ_PEAK'], 'w') as o:\n"
+    "        o.write(''.join(l for l in f if l.startswith('VmHWM')))\n"
+    "atexit.register(_peak)\n"
+    "sys.argv = ['sketchfit', *sys.argv[1:]]\n"
+    "runpy.run_module('sketchfit', run_name='__main__', alter_sys=True)\n"
+)
 
 
 def _own_peak_mb(path: Path) -> float | None:
@@ -340,8 +499,15 @@ def run_e2e(work: Path, python: str | None = None, timeout: float = 90.0) -> lis
             # kernel's ru_maxrss of a child also counts the forking parent's pages before the exec,
             # which is pytest's whole footprint when GUI tests ran before.
             env["SKETCHFIT_FUZZ_PEAK"] = str(root / "peak.txt")
-            p = subprocess.Popen([python.encode(), b"-c", _PEAK_WRAPPER.encode(), *args], cwd=root, env=env,
-                                 stdout=so, stderr=se, preexec_fn=_limit_child, start_new_session=True)
+            p = subprocess.Popen(
+                [python.encode(), b"-c", _PEAK_WRAPPER.encode(), *args],
+                cwd=root,
+                env=env,
+                stdout=so,
+                stderr=se,
+                preexec_fn=_limit_child,
+                start_new_session=True,
+            )
             status, ru, timed_out = None, None, False
             while True:
                 pid, status, ru = os.wait4(p.pid, os.WNOHANG)
@@ -371,7 +537,7 @@ def run_e2e(work: Path, python: str | None = None, timeout: float = 90.0) -> lis
         elif "Traceback" in err or "MemoryError" in err:
             last = lines[-1] if lines else ""
             fr = re.findall(r'File "([^"]*sketchfit/[^"]*)", line (\d+), in (\S+)', err)
-            where = f"{fr[-1][0][fr[-1][0].rfind('sketchfit/'):]}:{fr[-1][1]} {fr[-1][2]}" if fr else ""
+            where = f"{fr[-1][0][fr[-1][0].rfind('sketchfit/') :]}:{fr[-1][1]} {fr[-1][2]}" if fr else ""
             status_ = "memory" if "MemoryError" in last else "traceback"
             note = f"exit {code}: {last[:200]} @ {where}"
         elif code == 0:
@@ -385,6 +551,16 @@ def run_e2e(work: Path, python: str | None = None, timeout: float = 90.0) -> lis
             status_, note = "bad_message", f"exit {code}: {err.strip()[:300]!r}"
         if status_ in ("ok", "input_error", "bad_message") and peak > 1000 + MEM_BUDGET_MB:
             status_, note = "memory", f"peak RSS {peak:.0f} MiB; {note}"
-        out.append({"i": k, "desc": name, "argv": " ".join(a.decode(errors="backslashreplace") for a in args),
-                    "status": status_, "note": note, "exit": code, "time_s": round(dt, 2), "peak_mb": round(peak)})
+        out.append(
+            {
+                "i": k,
+                "desc": name,
+                "argv": " ".join(a.decode(errors="backslashreplace") for a in args),
+                "status": status_,
+                "note": note,
+                "exit": code,
+                "time_s": round(dt, 2),
+                "peak_mb": round(peak),
+            }
+        )
     return out

@@ -32,16 +32,16 @@ MAX_IMAGE_SIDE = 2**20
 class Case:
     """One mutated input."""
 
-    desc: str                       # what was changed, e.g. "images.bin: image[1].num_points2D = 2**62"
-    files: list[str]                # the mutated file(s), relative to the case folder
-    expect: list[str]               # an InputError / error line must contain one of these
-    nonsense_if_ok: str | None = None   # the input is semantically invalid: loading it is "accepted_nonsense"
+    desc: str  # what was changed, e.g. "images.bin: image[1].num_points2D = 2**62"
+    files: list[str]  # the mutated file(s), relative to the case folder
+    expect: list[str]  # an InputError / error line must contain one of these
+    nonsense_if_ok: str | None = None  # the input is semantically invalid: loading it is "accepted_nonsense"
     data: dict = field(default_factory=dict)
 
 
 @dataclass
 class Verdict:
-    status: str                     # ok, accepted_nonsense, input_error, bad_message, usage_error, ...
+    status: str  # ok, accepted_nonsense, input_error, bad_message, usage_error, ...
     note: str = ""
     exc_type: str | None = None
     where: str | None = None
@@ -51,6 +51,7 @@ OK = Verdict("ok")
 
 
 # --------------------------------------------------------------------------- sanity
+
 
 def _finite(a) -> bool:
     a = np.asarray(a, dtype=np.float64)
@@ -211,6 +212,7 @@ def classify_cli(r: CliRun, expect: list[str]) -> Verdict | None:
 def _strict_json(text: str):
     def no_const(c):
         raise ValueError(f"{c} in JSON")
+
     return json.loads(text, parse_constant=no_const)
 
 
@@ -236,7 +238,7 @@ def fit_outputs_problems(out: Path) -> list[str]:
                 mesh = read_ply(out / p["mesh"])
                 if not _finite(mesh.points):
                     bad.append(f"{p['mesh']}: non-finite vertices")
-            except Exception as e:  # noqa: BLE001 - an unreadable output is the finding
+            except Exception as e:  # an unreadable output is the finding
                 bad.append(f"{p['mesh']}: unreadable ({type(e).__name__}: {e})"[:200])
     return bad
 
@@ -248,12 +250,13 @@ def select_outputs_problems(out: Path) -> list[str]:
         return [f"exit 0 but {out.name} not written"]
     try:
         ply = read_ply(out)
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         return [f"{out.name} unreadable ({type(e).__name__}: {e})"[:200]]
     return [] if _finite(ply.points) else [f"{out.name}: non-finite points"]
 
 
 # --------------------------------------------------------------------------- scene builders
+
 
 def _views(models, size=(640, 480), names=None, seed=0, centred=False):
     from sketchfit.scene.camera import Camera, View
@@ -271,8 +274,7 @@ def _views(models, size=(640, 480), names=None, seed=0, centred=False):
         else:
             # scale the example parameters to the image size (focal and principal point)
             s = W / 640
-            lin = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 3, "RADIAL": 3, "OPENCV": 4,
-                   "FULL_OPENCV": 4}[m]
+            lin = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 3, "RADIAL": 3, "OPENCV": 4, "FULL_OPENCV": 4}[m]
             p[:lin] *= s
         name = names[k] if names else f"img_{k:03d}.png"
         views.append(View(name, Camera(m, W, H, p), R, -R @ c, image_id=k + 1, camera_id=k + 1))
@@ -289,8 +291,9 @@ def _photo(w: int, h: int, kind: str, seed: int = 0) -> bytes:
     import cv2
 
     yy, xx = np.mgrid[0:h, 0:w]
-    img = np.stack([(xx * 255 // max(w - 1, 1)), (yy * 255 // max(h - 1, 1)),
-                    np.full_like(xx, 40 * seed % 255)], axis=2).astype(np.uint8)
+    img = np.stack(
+        [(xx * 255 // max(w - 1, 1)), (yy * 255 // max(h - 1, 1)), np.full_like(xx, 40 * seed % 255)], axis=2
+    ).astype(np.uint8)
     if kind == "jpg":
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
     elif kind == "grey":
@@ -326,8 +329,16 @@ def build_cylinder_scene(root: Path) -> None:
         r = np.cross(f, [0, 0, 1])
         r /= np.linalg.norm(r)
         R = np.stack([r, np.cross(f, r), f])
-        views.append(View(f"img_{k:03d}.png", Camera("PINHOLE", 640, 480, [600, 600, 320, 240]), R, -R @ c,
-                          image_id=k + 1, camera_id=k + 1))
+        views.append(
+            View(
+                f"img_{k:03d}.png",
+                Camera("PINHOLE", 640, 480, [600, 600, 320, 240]),
+                R,
+                -R @ c,
+                image_id=k + 1,
+                camera_id=k + 1,
+            )
+        )
     scene = root / "scene"
     write_colmap_text(scene / "sparse" / "0", views, pts, np.full((len(pts), 3), 128, np.uint8))
     (scene / "images").mkdir(parents=True, exist_ok=True)
@@ -347,9 +358,10 @@ def build_cylinder_scene(root: Path) -> None:
 
 # --------------------------------------------------------------------------- targets
 
+
 class Target:
     name = ""
-    base: Path | None = None          # the built inputs (set by the runner)
+    base: Path | None = None  # the built inputs (set by the runner)
     #: files of the base not copied into each case (read from ``self.base`` instead)
     big_files: tuple = ()
 
@@ -391,8 +403,7 @@ def whole_file_op(rng, root: Path, rel: str, others: list[str], expect: list[str
         a, b = p.read_bytes(), q.read_bytes()
         p.write_bytes(b)
         q.write_bytes(a)
-        return Case(f"{rel}: contents swapped with {q.name}", [rel, q.relative_to(root).as_posix()],
-                    expect + [q.name])
+        return Case(f"{rel}: contents swapped with {q.name}", [rel, q.relative_to(root).as_posix()], expect + [q.name])
     if op == "delete":
         expect = expect + [Path(rel).stem + "."]
     return Case(f"{rel}: {op.replace('_', ' ')}", [rel], expect)
@@ -435,8 +446,10 @@ class ColmapText(Target):
         lines = data.split(b"\n")
         desc, nonsense = self._structural(rng, fname, lines)
         p.write_bytes(b"\n".join(lines))
-        if re.search(r"camera id -> |POINT3D_ID|track (image id|point2D idx)|image id -> |point id -> ", desc) \
-                and "duplicate" not in desc:  # a cross-reference: the file referred to may be named instead
+        if (
+            re.search(r"camera id -> |POINT3D_ID|track (image id|point2D idx)|image id -> |point id -> ", desc)
+            and "duplicate" not in desc
+        ):  # a cross-reference: the file referred to may be named instead
             expect = expect + ["cameras.txt", "images.txt", "points3D.txt"]
         return Case(f"{fname}: {desc}", [rel], expect, nonsense)
 
@@ -448,8 +461,19 @@ class ColmapText(Target):
             ln = i + 1
             op = rng.choice(["model", "size", "focal", "param", "dup_id", "id", "drop_param", "add_param"])
             if op == "model":
-                v = rng.choice([b"PINHOLE", b"SIMPLE_PINHOLE", b"FULL_OPENCV", b"OPENCV_FISHEYE", b"FOV",
-                                b"THIN_PRISM_FISHEYE", b"VSFM_RADIAL", b"pinhole", b"NOPE"])
+                v = rng.choice(
+                    [
+                        b"PINHOLE",
+                        b"SIMPLE_PINHOLE",
+                        b"FULL_OPENCV",
+                        b"OPENCV_FISHEYE",
+                        b"FOV",
+                        b"THIN_PRISM_FISHEYE",
+                        b"VSFM_RADIAL",
+                        b"pinhole",
+                        b"NOPE",
+                    ]
+                )
                 old = M.set_line_token(lines, i, 1, v)
                 return f"line {ln}: model {old!r} -> {v!r}", None
             if op == "size":
@@ -474,8 +498,11 @@ class ColmapText(Target):
             if op == "id":
                 v = rng.choice([b"0", b"-1", b"99", b"4294967296", b"1.5", b"x"])
                 M.set_line_token(lines, i, 0, v)
-                return f"line {ln}: camera id -> {v!r}", (f"camera id {v!r} that no image uses while the "
-                                                          "images' camera is gone" if v in (b"0", b"99") else None)
+                return f"line {ln}: camera id -> {v!r}", (
+                    f"camera id {v!r} that no image uses while the images' camera is gone"
+                    if v in (b"0", b"99")
+                    else None
+                )
             words = lines[i].split(b" ")
             if op == "drop_param":
                 lines[i] = b" ".join(words[:-1])
@@ -487,8 +514,9 @@ class ColmapText(Target):
             pose_idx = [i for i in pose_idx if i < len(lines) and lines[i].strip()]
             i = rng.choice(pose_idx)
             ln = i + 1
-            op = rng.choice(["zero_q", "q", "t", "cam", "name", "dup_id", "id", "p2d_ref", "p2d_xy",
-                             "p2d_drop", "p2d_line"])
+            op = rng.choice(
+                ["zero_q", "q", "t", "cam", "name", "dup_id", "id", "p2d_ref", "p2d_xy", "p2d_drop", "p2d_line"]
+            )
             if op == "zero_q":
                 for k in range(1, 5):
                     M.set_line_token(lines, i, k, b"0")
@@ -504,8 +532,18 @@ class ColmapText(Target):
                 return f"line {ln}: camera id -> {v!r}", (f"camera {v!r} does not exist" if v == b"99" else None)
             if op == "name":
                 others = [lines[j].split()[9] for j in pose_idx if j != i]
-                v = rng.choice([others[0], b"", b"a b.png", b"\xff\xfe.png", b"a" * 5000, b"../../../etc/passwd",
-                                b"img\x00.png", "\u2028.png".encode()])
+                v = rng.choice(
+                    [
+                        others[0],
+                        b"",
+                        b"a b.png",
+                        b"\xff\xfe.png",
+                        b"a" * 5000,
+                        b"../../../etc/passwd",
+                        b"img\x00.png",
+                        "\u2028.png".encode(),
+                    ]
+                )
                 old = M.set_line_token(lines, i, 9, v)
                 dup = v == others[0]
                 return (f"line {ln}: name {old!r} -> {M.short(v)}", "duplicate image name" if dup else None)
@@ -529,8 +567,9 @@ class ColmapText(Target):
                 k = 3 * rng.randrange(len(w) // 3) + 2
                 v = rng.choice([b"99999", b"0", b"-2", b"18446744073709551615", b"1.5", b"x"])
                 M.set_line_token(lines, j, k, v)
-                return f"line {j + 1}: POINT3D_ID #{k // 3} -> {v!r}", ("POINTS2D refers to point 99999 that "
-                                                                         "does not exist" if v == b"99999" else None)
+                return f"line {j + 1}: POINT3D_ID #{k // 3} -> {v!r}", (
+                    "POINTS2D refers to point 99999 that does not exist" if v == b"99999" else None
+                )
             if op == "p2d_xy":
                 k = 3 * rng.randrange(len(w) // 3) + rng.randrange(2)
                 v = rng.choice([b"nan", b"inf", b"1e300", b"-1e300", b"x"])
@@ -552,8 +591,9 @@ class ColmapText(Target):
             k = rng.randrange(4, 7)
             v = rng.choice([b"256", b"-1", b"1000", b"1.5", b"x"])
             M.set_line_token(lines, i, k, v)
-            return f"line {ln}: rgb[{k - 4}] -> {v!r}", (f"colour {v!r} out of 0..255" if v in (b"256", b"-1", b"1000")
-                                                         else None)
+            return f"line {ln}: rgb[{k - 4}] -> {v!r}", (
+                f"colour {v!r} out of 0..255" if v in (b"256", b"-1", b"1000") else None
+            )
         if op == "error":
             v = rng.choice([b"nan", b"-1", b"inf", b"x"])
             M.set_line_token(lines, i, 7, v)
@@ -563,9 +603,12 @@ class ColmapText(Target):
             v = rng.choice([b"99", b"0", b"-1", b"4294967296", b"1.5"] + ([b"9999"] if op == "track_idx" else []))
             M.set_line_token(lines, i, k, v)
             missing = (op == "track_img" and v in (b"99", b"0")) or (op == "track_idx" and v in (b"99", b"9999"))
-            return (f"line {ln}: track {'image id' if op == 'track_img' else 'point2D idx'} #{(k - 8) // 2} -> {v!r}",
-                    f"track refers to {'image' if op == 'track_img' else 'point2D'} {v!r} that does not exist"
-                    if missing else None)
+            return (
+                f"line {ln}: track {'image id' if op == 'track_img' else 'point2D idx'} #{(k - 8) // 2} -> {v!r}",
+                f"track refers to {'image' if op == 'track_img' else 'point2D'} {v!r} that does not exist"
+                if missing
+                else None,
+            )
         if op == "track_odd":
             lines[i] = lines[i] + b" 1"
             return f"line {ln}: odd track", None
@@ -650,11 +693,20 @@ class ColmapBinary(ColmapText):
             valid = ids["points3D"] | {2**64 - 1}  # 2**64 - 1: "not triangulated"
             return None if _wrap(f.fmt, v) in valid else f"POINTS2D refers to point {v} that does not exist"
         if f.cat in ("ref", "ref64"):
-            pool = {"image_id": ids["images"], "data_id": ids["images"], "camera_id": ids["cameras"],
-                    "sensor_id": ids["cameras"], "id": ids["cameras"], "rig_id": ids["rigs"]}.get(field)
+            pool = {
+                "image_id": ids["images"],
+                "data_id": ids["images"],
+                "camera_id": ids["cameras"],
+                "sensor_id": ids["cameras"],
+                "id": ids["cameras"],
+                "rig_id": ids["rigs"],
+            }.get(field)
             if field == "point2D_idx":
-                return (f"track refers to point2D {v} beyond every image's points"
-                        if _wrap(f.fmt, v) >= ids["max_points2D"] else None)
+                return (
+                    f"track refers to point2D {v} beyond every image's points"
+                    if _wrap(f.fmt, v) >= ids["max_points2D"]
+                    else None
+                )
             if pool is not None and _wrap(f.fmt, v) not in pool:
                 return f"{f.name} refers to {v} that does not exist"
         return None
@@ -680,8 +732,11 @@ class ColmapBinary(ColmapText):
     def _compound(rng, kind, data, fields):
         n = int.from_bytes(data[:8], "little")
         ids = [f for f in fields if f.cat in ("id", "id64")]
-        op = rng.choice(["dup_record", "zero_q", "dup_id", "drop_record"] if kind in ("images", "frames")
-                        else ["dup_record", "dup_id", "drop_record"])
+        op = rng.choice(
+            ["dup_record", "zero_q", "dup_id", "drop_record"]
+            if kind in ("images", "frames")
+            else ["dup_record", "dup_id", "drop_record"]
+        )
         # records start at their id field; the last record runs to the end of the file
         starts = [f.off for f in ids] + [len(data)]
         if op == "zero_q":
@@ -691,14 +746,14 @@ class ColmapBinary(ColmapText):
         if op == "dup_id" and len(ids) > 1:
             a, b = rng.sample(range(len(ids)), 2)
             fa, fb = ids[a], ids[b]
-            new = data[:fa.off] + data[fb.off:fb.off + fb.size] + data[fa.off + fa.size:]
+            new = data[: fa.off] + data[fb.off : fb.off + fb.size] + data[fa.off + fa.size :]
             return new, f"{fa.name} := {fb.name} (duplicate id)", f"duplicate {kind} id"
         k = rng.randrange(n)
-        rec = data[starts[k]:starts[k + 1]]
+        rec = data[starts[k] : starts[k + 1]]
         if op == "dup_record":
             new = M._pack("<Q", n + 1) + data[8:] + rec
             return new, f"record {k} appended again, count {n} -> {n + 1}", f"duplicate {kind} record"
-        new = M._pack("<Q", n - 1) + data[8:starts[k]] + data[starts[k + 1]:]
+        new = M._pack("<Q", n - 1) + data[8 : starts[k]] + data[starts[k + 1] :]
         return new, f"record {k} removed, count {n} -> {n - 1}", None
 
 
@@ -710,8 +765,9 @@ class Nvm(Target):
     def build(self, base):
         from sketchfit.scene.nvm import write_nvm
 
-        views = _views(["SIMPLE_PINHOLE", "VSFM_RADIAL", "SIMPLE_PINHOLE"], names=["a.jpg", "b.png", "c.jpg"],
-                       centred=True)
+        views = _views(
+            ["SIMPLE_PINHOLE", "VSFM_RADIAL", "SIMPLE_PINHOLE"], names=["a.jpg", "b.png", "c.jpg"], centred=True
+        )
         rng = np.random.default_rng(2)
         pts = rng.normal(size=(50, 3))
         cols = rng.integers(0, 256, (50, 3)).astype(np.uint8)
@@ -750,10 +806,41 @@ class Nvm(Target):
         cam_idx = list(range(3, 3 + n_cams))
         npts_i = 3 + n_cams + 1
         pt_idx = [i for i in range(npts_i + 1, len(lines)) if len(lines[i].split()) > 3]
-        op = rng.choice(["n_cams", "n_pts", "m", "focal", "zero_q", "q", "centre", "radial", "tail", "name",
-                         "meas_img", "meas_feat", "meas_xy", "xyz", "rgb", "header", "end"])
-        counts = [b"0", b"-1", b"1", b"2", b"4", b"1000", b"1000000000", b"1000000000000", b"3.0", b"", b"x",
-                  b"99999999999999999999"]
+        op = rng.choice(
+            [
+                "n_cams",
+                "n_pts",
+                "m",
+                "focal",
+                "zero_q",
+                "q",
+                "centre",
+                "radial",
+                "tail",
+                "name",
+                "meas_img",
+                "meas_feat",
+                "meas_xy",
+                "xyz",
+                "rgb",
+                "header",
+                "end",
+            ]
+        )
+        counts = [
+            b"0",
+            b"-1",
+            b"1",
+            b"2",
+            b"4",
+            b"1000",
+            b"1000000000",
+            b"1000000000000",
+            b"3.0",
+            b"",
+            b"x",
+            b"99999999999999999999",
+        ]
         if op == "n_cams":
             v = rng.choice(counts)
             lines[2] = v
@@ -787,18 +874,32 @@ class Nvm(Target):
                 M.set_line_token(lines, i, 10, v)
                 return f"line {ln}: trailing 0 -> {v!r}", None
             others = [lines[j].split()[0] for j in cam_idx if j != i]
-            v = rng.choice([others[0], b"nope.jpg", b"", b"a b.jpg", b"/etc/passwd", b"../x.jpg", b".",
-                            b"\xff\xfe.jpg"])
+            v = rng.choice(
+                [others[0], b"nope.jpg", b"", b"a b.jpg", b"/etc/passwd", b"../x.jpg", b".", b"\xff\xfe.jpg"]
+            )
             old = M.set_line_token(lines, i, 0, v)
             # (the error may name the photo the new name points at: "/etc/passwd: not an image")
             return f"line {ln}: name {old!r} -> {M.short(v)}", ("duplicate image name" if v == others[0] else None)
         if op == "header":
-            v = rng.choice([b"NVM_V3 FixedK 700 320 700 240", b"NVM_V3 FixedK 0 320 700 240",
-                            b"NVM_V3 FixedK nan 320 700 240", b"NVM_V3 FixedK 700", b"NVM_V3 FixedK -700 320 -700 240",
-                            b"NVM_V3_R9T", b"NVM_V2", b"nvm_v3", b"\xef\xbb\xbfNVM_V3", b"", b"NVM_V3 FixedK x y z w"])
+            v = rng.choice(
+                [
+                    b"NVM_V3 FixedK 700 320 700 240",
+                    b"NVM_V3 FixedK 0 320 700 240",
+                    b"NVM_V3 FixedK nan 320 700 240",
+                    b"NVM_V3 FixedK 700",
+                    b"NVM_V3 FixedK -700 320 -700 240",
+                    b"NVM_V3_R9T",
+                    b"NVM_V2",
+                    b"nvm_v3",
+                    b"\xef\xbb\xbfNVM_V3",
+                    b"",
+                    b"NVM_V3 FixedK x y z w",
+                ]
+            )
             lines[0] = v
-            return f"header -> {v!r}", ("FixedK with a zero or negative focal" if b" 0 320" in v or b"-700" in v
-                                        else None)
+            return f"header -> {v!r}", (
+                "FixedK with a zero or negative focal" if b" 0 320" in v or b"-700" in v else None
+            )
         if op == "end":
             v = rng.choice([b"1", b"x", b"2\nNVM_V3", b""])
             lines[-2] = v
@@ -820,8 +921,9 @@ class Nvm(Target):
         if op == "rgb":
             v = rng.choice([b"256", b"-1", b"1000", b"1.5", b"x"])
             M.set_line_token(lines, i, rng.randrange(3, 6), v)
-            return f"line {ln}: colour -> {v!r}", (f"colour {v!r} out of 0..255" if v in (b"256", b"-1", b"1000")
-                                                   else None)
+            return f"line {ln}: colour -> {v!r}", (
+                f"colour {v!r} out of 0..255" if v in (b"256", b"-1", b"1000") else None
+            )
         if m == 0:
             return f"line {ln}: point without measurements", None
         j = rng.randrange(m)
@@ -829,8 +931,9 @@ class Nvm(Target):
         if op == "meas_img":
             v = rng.choice([b"3", b"-1", b"99", b"nan", b"1.5", b"1e300", b"x"])
             M.set_line_token(lines, i, base_k, v)
-            return f"line {ln}: measurement {j} image -> {v!r}", ("measurement image index 1.5" if v == b"1.5"
-                                                                    else None)
+            return f"line {ln}: measurement {j} image -> {v!r}", (
+                "measurement image index 1.5" if v == b"1.5" else None
+            )
         if op == "meas_feat":
             v = rng.choice([b"-1", b"x", b"1.5", b"1e300"])
             M.set_line_token(lines, i, base_k + 1, v)
@@ -871,14 +974,29 @@ class Ply(Target):
         write_ply(v / "mesh.ply", P, normals=N, faces=faces)
         # ASCII and big-endian versions of the binary file (same header, same values)
         head, body = (v / "binary.ply").read_bytes().split(b"end_header\n", 1)
-        dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+        dt = np.dtype(
+            [
+                ("x", "<f4"),
+                ("y", "<f4"),
+                ("z", "<f4"),
+                ("nx", "<f4"),
+                ("ny", "<f4"),
+                ("nz", "<f4"),
+                ("red", "u1"),
+                ("green", "u1"),
+                ("blue", "u1"),
+            ]
+        )
         rec = np.frombuffer(body, dt)
         rows = [" ".join(repr(float(r[k])) if dt[k].kind == "f" else str(int(r[k])) for k in dt.names) for r in rec]
-        (v / "ascii.ply").write_bytes(head.replace(b"binary_little_endian", b"ascii") + b"end_header\n"
-                                      + ("\n".join(rows) + "\n").encode())
-        (v / "big_endian.ply").write_bytes(head.replace(b"binary_little_endian", b"binary_big_endian")
-                                           + b"end_header\n" + rec.astype(dt.newbyteorder(">")).tobytes())
+        (v / "ascii.ply").write_bytes(
+            head.replace(b"binary_little_endian", b"ascii") + b"end_header\n" + ("\n".join(rows) + "\n").encode()
+        )
+        (v / "big_endian.ply").write_bytes(
+            head.replace(b"binary_little_endian", b"binary_big_endian")
+            + b"end_header\n"
+            + rec.astype(dt.newbyteorder(">")).tobytes()
+        )
         (base / "scene" / "dense").mkdir(parents=True, exist_ok=True)
         shutil.copyfile(v / "binary.ply", base / "scene" / "dense" / "fused.ply")
 
@@ -922,8 +1040,25 @@ class Ply(Target):
         lines = head.split(b"\n")
         el = [i for i, ln in enumerate(lines) if ln.startswith(b"element")]
         pr = [i for i, ln in enumerate(lines) if ln.startswith(b"property")]
-        op = rng.choice(["count", "count", "count", "ptype", "pname", "drop_prop", "dup_prop", "list_on_vertex",
-                         "format", "magic", "end", "rename_el", "extra_el", "crlf", "text"])
+        op = rng.choice(
+            [
+                "count",
+                "count",
+                "count",
+                "ptype",
+                "pname",
+                "drop_prop",
+                "dup_prop",
+                "list_on_vertex",
+                "format",
+                "magic",
+                "end",
+                "rename_el",
+                "extra_el",
+                "crlf",
+                "text",
+            ]
+        )
         if op == "count":
             i = rng.choice(el)
             v = rng.choice([str(c).encode() for c in M.COUNT_VALUES] + [b"-1", b"-40", b"1e3", b"", b"x", b"41", b"39"])
@@ -949,13 +1084,22 @@ class Ply(Target):
             return b"\n".join(lines), f"property line {lines[i]!r} duplicated"
         if op == "list_on_vertex":
             i = pr[0]
-            lines[i] = rng.choice([b"property list uchar float x", b"property list int int x",
-                                   b"property list uchar float128 x"])
+            lines[i] = rng.choice(
+                [b"property list uchar float x", b"property list int int x", b"property list uchar float128 x"]
+            )
             return b"\n".join(lines), f"line {i + 1} -> {lines[i]!r}"
         if op == "format":
             i = next(i for i, ln in enumerate(lines) if ln.startswith(b"format"))
-            v = rng.choice([b"format ascii 1.0", b"format binary_little_endian 1.0", b"format binary_big_endian 1.0",
-                            b"format binary_little_endian 2.0", b"format", b"format nope 1.0"])
+            v = rng.choice(
+                [
+                    b"format ascii 1.0",
+                    b"format binary_little_endian 1.0",
+                    b"format binary_big_endian 1.0",
+                    b"format binary_little_endian 2.0",
+                    b"format",
+                    b"format nope 1.0",
+                ]
+            )
             lines[i] = v
             return b"\n".join(lines), f"format -> {v!r}"
         if op == "magic":
@@ -972,7 +1116,7 @@ class Ply(Target):
             return b"\n".join(lines), f"element {old!r} -> {v!r}"
         if op == "extra_el":
             cnt = rng.choice([b"0", b"1", b"1000000000", b"18446744073709551615"])
-            lines[el[0]:el[0]] = [b"element junk " + cnt, b"property list uint uint stuff"]
+            lines[el[0] : el[0]] = [b"element junk " + cnt, b"property list uint uint stuff"]
             return b"\n".join(lines), f"element junk {cnt!r} (list property) before vertex"
         if op == "crlf":
             return head.replace(b"\n", b"\r\n"), "CRLF header"
@@ -990,11 +1134,13 @@ class Ply(Target):
         o = fo + 13 * k
         if rng.random() < 0.4:
             v = rng.choice([0, 1, 2, 4, 255])
-            return data[:o] + bytes([v]) + data[o + 1:], f"face {k} vertex count 3 -> {v}"
+            return data[:o] + bytes([v]) + data[o + 1 :], f"face {k} vertex count 3 -> {v}"
         j = rng.randrange(3)
-        v = rng.choice([-1, 40, 2**31 - 1, -2**31, 10**6])
-        return (data[:o + 1 + 4 * j] + int(v).to_bytes(4, "little", signed=True) + data[o + 5 + 4 * j:],
-                f"face {k} index {j} -> {v}")
+        v = rng.choice([-1, 40, 2**31 - 1, -(2**31), 10**6])
+        return (
+            data[: o + 1 + 4 * j] + int(v).to_bytes(4, "little", signed=True) + data[o + 5 + 4 * j :],
+            f"face {k} index {j} -> {v}",
+        )
 
     @staticmethod
     def _nasty_value(rng, data, hlen, variant):
@@ -1007,8 +1153,9 @@ class Ply(Target):
             return data[:hlen] + b"\n".join(lines), f"vertex {i} value {k} -> {v!r}"
         import struct
 
-        fmt = {"binary": ("<f", 27, 4), "big_endian": (">f", 27, 4), "double": ("<d", 27, 8),
-               "mesh": ("<f", 24, 4)}[variant]
+        fmt = {"binary": ("<f", 27, 4), "big_endian": (">f", 27, 4), "double": ("<d", 27, 8), "mesh": ("<f", 24, 4)}[
+            variant
+        ]
         f, rec, size = fmt
         nv = int(re.search(rb"element vertex (\d+)", data[:hlen]).group(1))
         k = rng.randrange(nv)
@@ -1019,7 +1166,7 @@ class Ply(Target):
         except OverflowError:
             b = struct.pack(f, math.inf)
         o = hlen + rec * k + size * j
-        return data[:o] + b + data[o + size:], f"vertex {k} field {j} -> {v!r}"
+        return data[:o] + b + data[o + size :], f"vertex {k} field {j} -> {v!r}"
 
     def run(self, case, c):
         from sketchfit.io.ply import read_ply
@@ -1077,9 +1224,23 @@ class Photo(Target):
         is_png = data[:4] == b"\x89PNG"
         # The bomb only where a camera says how big the photo is (an NVM camera takes the photo's size:
         # there a 9000 x 9000 photo is a big photo, not a bomb).
-        op = M.weighted(rng, [("truncate", 2), ("truncate_head", 2), ("flip_head", 2), ("flip", 2), ("size", 4),
-                              ("jpeg_len", 2), ("replace", 4), ("delete", 1), ("folder", 0.5),
-                              ("bomb" if variant == "colmap" else "replace", 1), ("dev_zero", 0.5), ("text", 1)])
+        op = M.weighted(
+            rng,
+            [
+                ("truncate", 2),
+                ("truncate_head", 2),
+                ("flip_head", 2),
+                ("flip", 2),
+                ("size", 4),
+                ("jpeg_len", 2),
+                ("replace", 4),
+                ("delete", 1),
+                ("folder", 0.5),
+                ("bomb" if variant == "colmap" else "replace", 1),
+                ("dev_zero", 0.5),
+                ("text", 1),
+            ],
+        )
         desc = op
         nonsense = None
         if op == "truncate":
@@ -1102,15 +1263,15 @@ class Photo(Target):
             w = rng.choice([0, 1, 159, 161, 65535])
             h = rng.choice([0, 1, 119, 121, 65535])
             b = bytearray(data)
-            b[o + 5:o + 7] = h.to_bytes(2, "big")
-            b[o + 7:o + 9] = w.to_bytes(2, "big")
+            b[o + 5 : o + 7] = h.to_bytes(2, "big")
+            b[o + 7 : o + 9] = w.to_bytes(2, "big")
             new, desc = bytes(b), f"SOF size -> {w} x {h}"
         elif op == "jpeg_len" and not is_png:
             segs = M.jpeg_segments(data)
             m, o, n = rng.choice(segs)
             v = rng.choice([0, 1, 2, 3, 0xFFFF, n + 1])
             b = bytearray(data)
-            b[o + 2:o + 4] = v.to_bytes(2, "big")
+            b[o + 2 : o + 4] = v.to_bytes(2, "big")
             new, desc = bytes(b), f"JPEG segment 0x{m:02X} at {o}: length {n} -> {v}"
         elif op in ("replace", "jpeg_len"):
             kind = rng.choice(["png", "jpg", "grey", "png16", "rgba", "half", "double", "one", "transposed"])
@@ -1124,13 +1285,15 @@ class Photo(Target):
         elif op == "folder":
             p.unlink()
             p.mkdir()
-            return Case(f"{name} ({variant}): replaced by a folder", [rel], [name],
-                        data={"variant": variant, "name": name})
+            return Case(
+                f"{name} ({variant}): replaced by a folder", [rel], [name], data={"variant": variant, "name": name}
+            )
         elif op == "dev_zero":
             p.unlink()
             os.symlink("/dev/zero", p)
-            return Case(f"{name} ({variant}): symlink to /dev/zero", [rel], [name],
-                        data={"variant": variant, "name": name})
+            return Case(
+                f"{name} ({variant}): symlink to /dev/zero", [rel], [name], data={"variant": variant, "name": name}
+            )
         elif op == "bomb":
             new = (self.base / "bomb.png").read_bytes()
             desc = "replaced by a valid 9000 x 9000 grey PNG (120 kB on disk)"
@@ -1203,8 +1366,20 @@ class SessionTarget(Target):
 
     @staticmethod
     def _text(rng, data):
-        op = rng.choice(["dup_key", "trailing", "comma", "comment", "bom", "nest_doc", "nul", "lone_surrogate",
-                         "nan_token", "big_number"])
+        op = rng.choice(
+            [
+                "dup_key",
+                "trailing",
+                "comma",
+                "comment",
+                "bom",
+                "nest_doc",
+                "nul",
+                "lone_surrogate",
+                "nan_token",
+                "big_number",
+            ]
+        )
         if op == "dup_key":
             return data.replace(b"{", b'{"format": "other", ', 1), 'duplicate key "format" (first "other")'
         if op == "trailing":
@@ -1231,9 +1406,27 @@ class SessionTarget(Target):
     @staticmethod
     def _tree(rng, tree, parameter_names):
         """A structure-aware mutation of the parsed session: (description, nonsense_if_ok, new tree)."""
-        op = M.weighted(rng, [("wrong_type", 4), ("delete_key", 2), ("extra_key", 2), ("deep", 2), ("width", 2),
-                              ("group", 2), ("points", 3), ("image", 2), ("kind", 2), ("groups", 2), ("params", 4),
-                              ("relations", 1), ("pens", 1), ("dup", 1), ("clear", 1), ("version", 1)])
+        op = M.weighted(
+            rng,
+            [
+                ("wrong_type", 4),
+                ("delete_key", 2),
+                ("extra_key", 2),
+                ("deep", 2),
+                ("width", 2),
+                ("group", 2),
+                ("points", 3),
+                ("image", 2),
+                ("kind", 2),
+                ("groups", 2),
+                ("params", 4),
+                ("relations", 1),
+                ("pens", 1),
+                ("dup", 1),
+                ("clear", 1),
+                ("version", 1),
+            ],
+        )
         strokes, prims = tree["strokes"], tree["primitives"]
         si = rng.randrange(len(strokes))
         pi = rng.randrange(len(prims))
@@ -1277,13 +1470,27 @@ class SessionTarget(Target):
             strokes[si]["width"] = v
             return f"strokes[{si}].width -> {M.short(v)}", None, tree
         if op == "group":
-            v = rng.choice([-1, 2**63, 10**30, True, 1.0, 7, 1, -2**63])
+            v = rng.choice([-1, 2**63, 10**30, True, 1.0, 7, 1, -(2**63)])
             strokes[si]["group"] = v
             return f"strokes[{si}].group -> {M.short(v)}", None, tree
         if op == "points":
             pts = strokes[si]["points"]
-            choice = rng.choice(["empty", "one", "many", "far", "pressure_bad", "pressure_ok", "mixed", "four",
-                                 "negative", "huge_count", "strings", "dup"])
+            choice = rng.choice(
+                [
+                    "empty",
+                    "one",
+                    "many",
+                    "far",
+                    "pressure_bad",
+                    "pressure_ok",
+                    "mixed",
+                    "four",
+                    "negative",
+                    "huge_count",
+                    "strings",
+                    "dup",
+                ]
+            )
             if choice == "empty":
                 v = []
             elif choice == "one":
@@ -1312,38 +1519,104 @@ class SessionTarget(Target):
             nonsense = "stroke pressure outside [0, 1]" if choice == "pressure_bad" else None
             return f"strokes[{si}].points: {choice} ({len(v)} points)", nonsense, tree
         if op == "image":
-            v = rng.choice(["nope.png", "IMG_000.PNG", "sub/img_000.png", "", "img_000.png\n", "\u2028", "img_000.png ",
-                            "img_001.png\x00", "../scene/images/img_000.png", "a\nb", "\x85"])
+            v = rng.choice(
+                [
+                    "nope.png",
+                    "IMG_000.PNG",
+                    "sub/img_000.png",
+                    "",
+                    "img_000.png\n",
+                    "\u2028",
+                    "img_000.png ",
+                    "img_001.png\x00",
+                    "../scene/images/img_000.png",
+                    "a\nb",
+                    "\x85",
+                ]
+            )
             strokes[si]["image"] = v
             return f"strokes[{si}].image -> {v!r}", None, tree
         if op == "kind":
-            v = rng.choice(["ellipsoid", "cylinder", "plane", "sphere", "cone", "torus", "box", "interpolate",
-                            "extrude", "Cylinder", "", "nope", "cylinder\n"])
+            v = rng.choice(
+                [
+                    "ellipsoid",
+                    "cylinder",
+                    "plane",
+                    "sphere",
+                    "cone",
+                    "torus",
+                    "box",
+                    "interpolate",
+                    "extrude",
+                    "Cylinder",
+                    "",
+                    "nope",
+                    "cylinder\n",
+                ]
+            )
             prims[pi]["kind"] = v
             return f"primitives[{pi}].kind -> {v!r}", None, tree
         if op == "groups":
-            v = rng.choice([[], [0, 0], [0, 1], [0, 1, 2], [99], [-1], [0.5], ["0"], [True], [2**63], [1, 0],
-                            [10**30]])
+            v = rng.choice([[], [0, 0], [0, 1], [0, 1, 2], [99], [-1], [0.5], ["0"], [True], [2**63], [1, 0], [10**30]])
             prims[pi]["groups"] = v
             return f"primitives[{pi}].groups -> {v!r}", None, tree
         if op == "params":
             kind = prims[pi]["kind"]
             names = parameter_names(kind) or ["resolution"]
             key = rng.choice(names + ["zz_unknown"])
-            v = rng.choice([0, -1, 1, 2, 3, 10**9, 10**7, 100000, 1e300, -1e300, 0.5, "x", None, True, [], {},
-                            2**63, 5e-324, math.nan, math.inf])
+            v = rng.choice(
+                [
+                    0,
+                    -1,
+                    1,
+                    2,
+                    3,
+                    10**9,
+                    10**7,
+                    100000,
+                    1e300,
+                    -1e300,
+                    0.5,
+                    "x",
+                    None,
+                    True,
+                    [],
+                    {},
+                    2**63,
+                    5e-324,
+                    math.nan,
+                    math.inf,
+                ]
+            )
             prims[pi]["params"] = {key: v}
             return f"primitives[{pi}].params = {{{key!r}: {M.short(v)}}}", None, tree
         if op == "relations":
-            v = rng.choice([[{"kind": "parallel", "primitives": [0, 99]}], [{"kind": "nope", "primitives": [0, 1]}],
-                            [{"kind": "coaxial", "primitives": [0, 1]}], "x", [{"kind": "parallel"}],
-                            [{"kind": "parallel", "primitives": [-1, 0]}]])
+            v = rng.choice(
+                [
+                    [{"kind": "parallel", "primitives": [0, 99]}],
+                    [{"kind": "nope", "primitives": [0, 1]}],
+                    [{"kind": "coaxial", "primitives": [0, 1]}],
+                    "x",
+                    [{"kind": "parallel"}],
+                    [{"kind": "parallel", "primitives": [-1, 0]}],
+                ]
+            )
             tree["relations"] = v
             bad = v != [{"kind": "coaxial", "primitives": [0, 1]}]
             return f"relations -> {M.short(v)}", ("malformed relations" if bad else None), tree
         if op == "pens":
-            v = rng.choice([[{"id": 0}, {"id": 0}], [{"id": 0, "color": "red"}], [{"id": "0"}], [{"name": 3}],
-                            [{"id": 0, "visible": "no"}], "x", [{"id": 0, "color": "#FFFFFF"}], [{"id": 10**30}]])
+            v = rng.choice(
+                [
+                    [{"id": 0}, {"id": 0}],
+                    [{"id": 0, "color": "red"}],
+                    [{"id": "0"}],
+                    [{"name": 3}],
+                    [{"id": 0, "visible": "no"}],
+                    "x",
+                    [{"id": 0, "color": "#FFFFFF"}],
+                    [{"id": 10**30}],
+                ]
+            )
             tree["groups"] = v
             return f"groups (pens) -> {M.short(v)}", None, tree
         if op == "dup":
@@ -1368,8 +1641,9 @@ class SessionTarget(Target):
         cmd = c.data["cmd"]
         if cmd == "fit":
             out = case / "out"
-            r = run_cli(["fit", str(case / "scene"), str(case / "session.json"), "--out", str(out), "--no-close",
-                         "--quiet"])
+            r = run_cli(
+                ["fit", str(case / "scene"), str(case / "session.json"), "--out", str(out), "--no-close", "--quiet"]
+            )
         else:
             out = case / "points.ply"
             r = run_cli(["select", str(case / "scene"), str(case / "session.json"), "--group", "0", "--out", str(out)])
@@ -1410,8 +1684,25 @@ class Cli(Target):
         build_cylinder_scene(base)
 
     def baseline(self):
-        return Case("unmutated input", [], [], data={"cmd": "select", "documented": False, "argv": [
-            "select", "{case}/scene", "{case}/session.json", "--group", "0", "--out", "{case}/points.ply", "--json"]})
+        return Case(
+            "unmutated input",
+            [],
+            [],
+            data={
+                "cmd": "select",
+                "documented": False,
+                "argv": [
+                    "select",
+                    "{case}/scene",
+                    "{case}/session.json",
+                    "--group",
+                    "0",
+                    "--out",
+                    "{case}/points.ply",
+                    "--json",
+                ],
+            },
+        )
 
     def mutate(self, rng, case, index):
         cmd = M.weighted(rng, [("info", 1), ("select", 2), ("fit", 3)])
@@ -1419,8 +1710,9 @@ class Cli(Target):
         if cmd == "info":
             argv = ["info", S] + (["--json"] if rng.random() < 0.5 else [])
         elif cmd == "select":
-            argv = ["select", S, J, "--group", "0", "--out", "{case}/points.ply"] + (["--json"] if rng.random() < 0.3
-                                                                                       else [])
+            argv = ["select", S, J, "--group", "0", "--out", "{case}/points.ply"] + (
+                ["--json"] if rng.random() < 0.3 else []
+            )
         else:
             argv = ["fit", S, J, "--out", "{case}/out", "--no-close", "--quiet"]
         desc, expect, documented = self._mutate_argv(rng, cmd, argv)
@@ -1435,19 +1727,68 @@ class Cli(Target):
 
     def _mutate_argv(self, rng, cmd, argv):
         S, J = "{case}/scene", "{case}/session.json"
-        paths = ["", "{case}/nope", J, S, "{case}/scene/images", "/dev/null", "{case}/scene/images/img_000.png",
-                 "{case}/scene/sparse/0/cameras.txt", "{case}/cloud.ply", "/proc/nope"]
-        outs = ["", J, S, "{case}/scene/images", "/dev/null/x", "/proc/nope/x", "{case}/new/deep/x",
-                "{case}/scene/sparse/0/points3D.txt", "{case}/scene/images/img_000.png", "{case}/x/",
-                "{case}/cloud.ply", "."]
+        paths = [
+            "",
+            "{case}/nope",
+            J,
+            S,
+            "{case}/scene/images",
+            "/dev/null",
+            "{case}/scene/images/img_000.png",
+            "{case}/scene/sparse/0/cameras.txt",
+            "{case}/cloud.ply",
+            "/proc/nope",
+        ]
+        outs = [
+            "",
+            J,
+            S,
+            "{case}/scene/images",
+            "/dev/null/x",
+            "/proc/nope/x",
+            "{case}/new/deep/x",
+            "{case}/scene/sparse/0/points3D.txt",
+            "{case}/scene/images/img_000.png",
+            "{case}/x/",
+            "{case}/cloud.ply",
+            ".",
+        ]
         if cmd == "info":
             op = rng.choice(["scene", "scene", "extra", "documented_cloud"])
         elif cmd == "select":
-            op = rng.choice(["scene", "session", "group", "group", "out", "out", "out", "mode", "drop", "dup",
-                             "extra", "documented_cloud"])
+            op = rng.choice(
+                [
+                    "scene",
+                    "session",
+                    "group",
+                    "group",
+                    "out",
+                    "out",
+                    "out",
+                    "mode",
+                    "drop",
+                    "dup",
+                    "extra",
+                    "documented_cloud",
+                ]
+            )
         else:
-            op = rng.choice(["scene", "session", "out", "out", "out", "depth", "texture", "texture_size", "drop",
-                             "extra", "documented_cloud", "documented_flag"])
+            op = rng.choice(
+                [
+                    "scene",
+                    "session",
+                    "out",
+                    "out",
+                    "out",
+                    "depth",
+                    "texture",
+                    "texture_size",
+                    "drop",
+                    "extra",
+                    "documented_cloud",
+                    "documented_flag",
+                ]
+            )
         if op == "scene":
             v = rng.choice(paths + ["{case}/scene/sparse/0"])
             argv[1] = v
@@ -1457,8 +1798,9 @@ class Cli(Target):
             argv[2] = v
             return f"SESSION = {v!r}", _path_expect(v, "SESSION"), False
         if op == "group":
-            v = rng.choice(["-1", "99", "1", "2147483648", "99999999999999999999", "1e3", "", "0x1", " 0",
-                            "\u0660", "nan", "-0"])
+            v = rng.choice(
+                ["-1", "99", "1", "2147483648", "99999999999999999999", "1e3", "", "0x1", " 0", "\u0660", "nan", "-0"]
+            )
             self._set_opt(argv, "--group", v)
             return f"--group {v!r}", [f"group {v.strip()}", "--group", "session.json"], False
         if op == "out":
@@ -1488,7 +1830,7 @@ class Cli(Target):
             opts = [a for a in argv if a.startswith("--") and a not in ("--quiet", "--no-close", "--json")]
             o = rng.choice(opts)
             i = argv.index(o)
-            del argv[i:i + 2]
+            del argv[i : i + 2]
             return f"{o} dropped", [o], False
         if op == "dup":
             argv += ["--group", "1"]

@@ -16,11 +16,11 @@ import time
 
 os.environ.setdefault("QT_API", "pyside6")
 
-import numpy as np  # noqa: E402
-from PySide6.QtCore import QSettings  # noqa: E402
-from PySide6.QtWidgets import QApplication  # noqa: E402
+import numpy as np
+from PySide6.QtCore import QSettings
+from PySide6.QtWidgets import QApplication
 
-from tests.gui.conftest import draw_mouse, pick_frames, surface_scribble  # noqa: E402
+from tests.gui.conftest import draw_mouse, pick_frames, surface_scribble
 
 
 def wait_until(app, cond, timeout=180.0):
@@ -39,8 +39,7 @@ def main() -> None:
     from sketchfit.gui.main_window import MainWindow
 
     app = QApplication.instance() or QApplication([])
-    w = MainWindow(settings=QSettings(ini, QSettings.Format.IniFormat), confirm_close=False,
-                   autosave_ms=delay_ms)
+    w = MainWindow(settings=QSettings(ini, QSettings.Format.IniFormat), confirm_close=False, autosave_ms=delay_ms)
     w.resize(1260, 820)
     w.show()
     loaded = []
@@ -77,26 +76,33 @@ def main() -> None:
 
     frames = pick_frames(w.scene, Path(scene_dir), "cylinder", body["params"], n=3, rng=rng)
     w.width_spin.setValue(6)
-    scribble("cylinder", body["params"], frames[:2])          # stroke A (two photos)
+    scribble("cylinder", body["params"], frames[:2])  # stroke A (two photos)
     fit("cylinder")
-    assert w.save_to(Path(scene_dir) / "session.json")        # saved: A and the cylinder
-    scribble("cylinder", body["params"], frames[2:3])         # stroke B, after the save
+    assert w.save_to(Path(scene_dir) / "session.json")  # saved: A and the cylinder
+    scribble("cylinder", body["params"], frames[2:3])  # stroke B, after the save
     settle()
     w.new_group()
     cframes = pick_frames(w.scene, Path(scene_dir), "ellipsoid", cap["params"], n=2, rng=rng)
-    scribble("ellipsoid", cap["params"], cframes)             # pen 2 (C), then its ellipsoid
+    scribble("ellipsoid", cap["params"], cframes)  # pen 2 (C), then its ellipsoid
     fit("ellipsoid")
     settle()
     state = {
         "strokes": [{"image": s.image, "group": s.group, "points": s.points.tolist()} for s in w.session.strokes],
-        "primitives": [{"kind": p.kind, "groups": list(p.groups), "params": p.result.report_params(),
-                        "rms": p.result.rms, "n_points": p.result.n_points}
-                       for p in w.session.primitives],
+        "primitives": [
+            {
+                "kind": p.kind,
+                "groups": list(p.groups),
+                "params": p.result.report_params(),
+                "rms": p.result.rms,
+                "n_points": p.result.n_points,
+            }
+            for p in w.session.primitives
+        ],
         "stale": sorted(w.workspace.stale()),
         "autosave": str(w.workspace.last_autosave),
     }
     print(json.dumps(state), flush=True)
-    while True:                                               # until SIGKILL
+    while True:  # until SIGKILL
         app.processEvents()
         time.sleep(0.02)
 

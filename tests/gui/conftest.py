@@ -156,10 +156,15 @@ def draw_mouse(canvas, image_points, button=None):
 def tablet_device(eraser: bool = False):
     from PySide6.QtGui import QInputDevice, QPointingDevice
 
-    return QPointingDevice("test eraser" if eraser else "test pen", 2 if eraser else 1,
-                           QInputDevice.DeviceType.Stylus,
-                           QPointingDevice.PointerType.Eraser if eraser else QPointingDevice.PointerType.Pen,
-                           QInputDevice.Capability.Position | QInputDevice.Capability.Pressure, 1, 3)
+    return QPointingDevice(
+        "test eraser" if eraser else "test pen",
+        2 if eraser else 1,
+        QInputDevice.DeviceType.Stylus,
+        QPointingDevice.PointerType.Eraser if eraser else QPointingDevice.PointerType.Pen,
+        QInputDevice.Capability.Position | QInputDevice.Capability.Pressure,
+        1,
+        3,
+    )
 
 
 def draw_tablet(canvas, image_points, pressures, eraser: bool = False):
@@ -173,20 +178,47 @@ def draw_tablet(canvas, image_points, pressures, eraser: bool = False):
     left, none = Qt.MouseButton.LeftButton, Qt.MouseButton.NoButton
     for k, (p, pr) in enumerate(zip(pts, pressures)):
         t = QEvent.Type.TabletPress if k == 0 else QEvent.Type.TabletMove
-        e = QTabletEvent(t, dev, p, QPointF(canvas.mapToGlobal(p.toPoint())), float(pr), 0.0, 0.0, 0.0, 0.0,
-                         0.0, Qt.KeyboardModifier.NoModifier, left if k == 0 else none, left)
+        e = QTabletEvent(
+            t,
+            dev,
+            p,
+            QPointF(canvas.mapToGlobal(p.toPoint())),
+            float(pr),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            Qt.KeyboardModifier.NoModifier,
+            left if k == 0 else none,
+            left,
+        )
         QApplication.sendEvent(canvas, e)
         assert e.isAccepted()
-    e = QTabletEvent(QEvent.Type.TabletRelease, dev, pts[-1], QPointF(canvas.mapToGlobal(pts[-1].toPoint())),
-                     0.0, 0.0, 0.0, 0.0, 0.0, 0.0, Qt.KeyboardModifier.NoModifier, left, none)
+    e = QTabletEvent(
+        QEvent.Type.TabletRelease,
+        dev,
+        pts[-1],
+        QPointF(canvas.mapToGlobal(pts[-1].toPoint())),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        Qt.KeyboardModifier.NoModifier,
+        left,
+        none,
+    )
     QApplication.sendEvent(canvas, e)
 
 
 # ----------------------------------------------------------------------------- where to draw
 
 
-def surface_scribble(view, kind: str, params: dict, rng, n_rows: int = 6, fill=(0.15, 0.85),
-                     half_angle_deg: float = 35.0) -> np.ndarray:
+def surface_scribble(
+    view, kind: str, params: dict, rng, n_rows: int = 6, fill=(0.15, 0.85), half_angle_deg: float = 35.0
+) -> np.ndarray:
     """A zig-zag scribble (pixels) over the part of a true cylinder / ellipsoid facing ``view``.
 
     Rows at heights (cylinder) or elevations (ellipsoid) in ``fill``; angles

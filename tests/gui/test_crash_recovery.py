@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +23,16 @@ DELAY_MS = 700
 
 def test_sigkill_after_save_loses_nothing(qtbot, window, scene_dir, tmp_path):
     env = dict(os.environ, XDG_CACHE_HOME=os.environ["XDG_CACHE_HOME"], PYTHONPATH=str(ROOT))
-    child = subprocess.Popen([sys.executable, "-m", "tests.gui._autosave_child", str(scene_dir),
-                              str(tmp_path / "child.ini"), str(DELAY_MS)],
-                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-m", "tests.gui._autosave_child", str(scene_dir), str(tmp_path / "child.ini"), str(DELAY_MS)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        line = child.stdout.readline()              # the child prints its state when ready
+        line = child.stdout.readline()  # the child prints its state when ready
         assert line, f"the child window failed: {child.stderr.read()[-3000:]}"
         state = json.loads(line)
     finally:
@@ -37,7 +41,7 @@ def test_sigkill_after_save_loses_nothing(qtbot, window, scene_dir, tmp_path):
     assert child.returncode == -signal.SIGKILL
     # Before the kill: strokes on both sides of the save, each older than the autosave delay.
     assert len(state["strokes"]) == 5 and [p["kind"] for p in state["primitives"]] == ["cylinder", "ellipsoid"]
-    assert state["stale"] == [0]                     # stroke B came after the cylinder's fit
+    assert state["stale"] == [0]  # stroke B came after the cylinder's fit
     saved = json.loads((scene_dir / "session.json").read_text())
     assert len(saved["strokes"]) == 2 and len(saved["primitives"]) == 1
 
@@ -62,6 +66,6 @@ def test_sigkill_after_save_loses_nothing(qtbot, window, scene_dir, tmp_path):
         r = p.result
         assert r is not None and r.ok and r.mesh is not None
         assert r.report_params() == want["params"] and r.rms == want["rms"] and r.n_points == want["n_points"]
-    assert sorted(w.workspace.stale()) == [0]                  # the cylinder is still marked stale
+    assert sorted(w.workspace.stale()) == [0]  # the cylinder is still marked stale
     assert w.notice.showing and "Recovered" in w.notice.text and "2 fits as they were" in w.notice.text
     shoot(w, "30_recovered_after_sigkill")

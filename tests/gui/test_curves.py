@@ -26,11 +26,11 @@ def test_two_curve_primitive(qtbot, window, tmp_path, name, kind):
     from sketchfit.synth import load_truth, make_scene, surface_metrics
 
     w = window
-    d = make_scene(name, tmp_path / name, seed=0)   # full size: at half size the edges are too coarse
+    d = make_scene(name, tmp_path / name, seed=0)  # full size: at half size the edges are too coarse
     truth = load_truth(d)
     session = json.loads((d / "session.json").read_text())
     prim = next(p for p in session["primitives"] if p["kind"] == kind)
-    open_and_wait(qtbot, w, d)   # the scene alone: the strokes are drawn here
+    open_and_wait(qtbot, w, d)  # the scene alone: the strokes are drawn here
     names = [v.name for v in w.scene.views]
     pens = []
     for g in prim["groups"]:

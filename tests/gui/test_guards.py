@@ -3,7 +3,6 @@ never hidden under old meshes, the export dialog can make a folder, bad scenes a
 
 from __future__ import annotations
 
-import json
 import shutil
 
 import numpy as np
@@ -66,8 +65,12 @@ def test_flat_ground_scribble_is_not_an_ellipsoid(qtbot, window, scene_dir, trut
     for i, v in enumerate(w.scene.views):
         pr = v.project(ground)
         pix = pr.pixels
-        if pr.in_front.all() and (pix > 10).all() and (pix[:, 0] < v.camera.width - 10).all() \
-                and (pix[:, 1] < v.camera.height - 10).all():
+        if (
+            pr.in_front.all()
+            and (pix > 10).all()
+            and (pix[:, 0] < v.camera.width - 10).all()
+            and (pix[:, 1] < v.camera.height - 10).all()
+        ):
             shown.append(i)
     assert len(shown) >= 2
     w.width_spin.setValue(6)
@@ -113,10 +116,10 @@ def test_other_pens_meshes_are_see_through_while_a_pen_is_worked_on(qtbot, windo
 
     scribble("cylinder", body["params"])
     k_body = fit("cylinder")
-    assert w.view3d.mesh_opacity(k_body) == 1.0        # its own pen: opaque
+    assert w.view3d.mesh_opacity(k_body) == 1.0  # its own pen: opaque
     g2 = w.new_group()
     qtbot.wait(50)
-    assert w.view3d.mesh_opacity(k_body) == 1.0        # a pen with no strokes yet: nothing to show through
+    assert w.view3d.mesh_opacity(k_body) == 1.0  # a pen with no strokes yet: nothing to show through
     scribble("ellipsoid", cap["params"])
     assert w.current_group == g2
     assert w.view3d.mesh_opacity(k_body) == pytest.approx(w.view3d.GHOST_OPACITY)
@@ -125,7 +128,7 @@ def test_other_pens_meshes_are_see_through_while_a_pen_is_worked_on(qtbot, windo
     assert w.view3d.mesh_opacity(k_cap) == 1.0
     assert w.view3d.mesh_opacity(k_body) == pytest.approx(w.view3d.GHOST_OPACITY)
     shoot(w, "43_new_cap_fit_in_front")
-    w.set_current_group(min(w.session.groups))         # back to the body's pen
+    w.set_current_group(min(w.session.groups))  # back to the body's pen
     qtbot.wait(50)
     assert w.view3d.mesh_opacity(k_body) == 1.0
     assert w.view3d.mesh_opacity(k_cap) == pytest.approx(w.view3d.GHOST_OPACITY)
@@ -146,7 +149,7 @@ def test_export_dialog_can_make_a_new_folder(qtbot, window, scene_dir, tmp_path)
     edit = dlg.findChild(QLineEdit, "fileNameEdit")
     assert edit.text() == "out/v2"
     edit.setText("renders_2026")
-    qtbot.wait(500)                                   # the folder listing fills in asynchronously
+    qtbot.wait(500)  # the folder listing fills in asynchronously
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     dlg.grab().save(str(SCREENSHOTS / "44_export_dialog.png"))
     dlg.accept()
@@ -176,14 +179,14 @@ def test_bad_scene_is_explained_and_the_window_keeps_its_scene(qtbot, window, sc
     lines = cams.read_text().splitlines()
     k = next(i for i, ln in enumerate(lines) if ln and not ln.startswith("#"))
     w_ = lines[k].split()
-    w_[4] = "0"                                       # zero focal length
+    w_[4] = "0"  # zero focal length
     lines[k] = " ".join(w_)
     cams.write_text("\n".join(lines) + "\n")
     with qtbot.waitSignal(w.load_failed, timeout=60_000) as sig:
         w.open_scene(bad)
     msg = sig.args[0]
     assert "cameras.txt" in msg and "\n" not in msg and "Traceback" not in msg
-    assert w.scene is not None and w.scene_path == scene_dir          # the open scene stays
+    assert w.scene is not None and w.scene_path == scene_dir  # the open scene stays
     box = w.prompts.box
     assert box is not None and box.isVisible() and "cameras.txt" in box.text()
     qtbot.waitExposed(box)

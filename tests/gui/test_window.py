@@ -61,8 +61,16 @@ def test_zoom_about_cursor_and_pan(qtbot, window, scene_dir):
     from PySide6.QtGui import QWheelEvent
     from PySide6.QtWidgets import QApplication
 
-    ev = QWheelEvent(pos, QPointF(c.mapToGlobal(pos.toPoint())), QPoint(0, 0), QPoint(0, 120),
-                     Qt.MouseButton.NoButton, Qt.KeyboardModifier.NoModifier, Qt.ScrollPhase.NoScrollPhase, False)
+    ev = QWheelEvent(
+        pos,
+        QPointF(c.mapToGlobal(pos.toPoint())),
+        QPoint(0, 0),
+        QPoint(0, 120),
+        Qt.MouseButton.NoButton,
+        Qt.KeyboardModifier.NoModifier,
+        Qt.ScrollPhase.NoScrollPhase,
+        False,
+    )
     QApplication.sendEvent(c, ev)
     assert c.scale > s
 
@@ -85,7 +93,7 @@ def test_tablet_pressure_and_eraser_end(qtbot, window, scene_dir):
     draw_tablet(c, pts[6:9], [0.5] * 3, eraser=True)
     assert len(w.session.strokes) == 2
     left, right = w.session.strokes
-    nl, nr = len(left.points) - 1, len(right.points) - 1      # the samples kept, then the cut's own
+    nl, nr = len(left.points) - 1, len(right.points) - 1  # the samples kept, then the cut's own
     assert nl >= 2 and nr >= 2
     assert np.array_equal(left.points[:nl], orig.points[:nl]) and np.array_equal(right.points[1:], orig.points[-nr:])
     assert np.array_equal(left.pressure[:nl], orig.pressure[:nl])
@@ -114,7 +122,7 @@ def test_eraser_tool_and_right_button(qtbot, window, scene_dir):
     assert len(w.session.strokes) == 2
     w.act_eraser.trigger()
     assert w.canvas.tool == "eraser"
-    draw_mouse(w.canvas, a)                      # along the whole of a: a goes, b stays
+    draw_mouse(w.canvas, a)  # along the whole of a: a goes, b stays
     assert len(w.session.strokes) == 1 and np.allclose(w.session.strokes[0].points, b)
     w.act_pen.trigger()
     draw_mouse(w.canvas, a)
@@ -246,8 +254,7 @@ def test_title_dirty_save_and_autosave_recovery(qtbot, window, scene_dir, tmp_pa
 
     from sketchfit.gui.main_window import MainWindow
 
-    w2 = MainWindow(settings=QSettings(str(tmp_path / "b.ini"), QSettings.Format.IniFormat),
-                    confirm_close=False)
+    w2 = MainWindow(settings=QSettings(str(tmp_path / "b.ini"), QSettings.Format.IniFormat), confirm_close=False)
     asked = []
     w2.prompts.offer_recovery = lambda path: asked.append(path) or True
     try:
@@ -318,17 +325,25 @@ def test_help_dialog_f1(qtbot, window):
 
 def test_shortcuts_are_bound(window):
     w = window
-    want = {"act_open": "Ctrl+O", "act_save": "Ctrl+S", "act_save_as": "Ctrl+Shift+S", "act_undo": "Ctrl+Z",
-            "act_redo": "Ctrl+Shift+Z", "act_export": "Ctrl+E", "act_fit": "F", "act_delete": "Del"}
+    want = {
+        "act_open": "Ctrl+O",
+        "act_save": "Ctrl+S",
+        "act_save_as": "Ctrl+Shift+S",
+        "act_undo": "Ctrl+Z",
+        "act_redo": "Ctrl+Shift+Z",
+        "act_export": "Ctrl+E",
+        "act_fit": "F",
+        "act_delete": "Del",
+    }
     for name, key in want.items():
         assert getattr(w, name).shortcut().toString() == key, name
 
 
 def test_example_location():
+    from pathlib import Path
+
     import sketchfit
     from sketchfit.gui.app import example_dir
-
-    from pathlib import Path
 
     assert example_dir() == Path(sketchfit.__file__).resolve().parents[1] / "examples" / "postbox"
 
@@ -347,7 +362,7 @@ def test_pen_lift_previews_on_the_lod_cloud_then_selects_all(qtbot, window, scen
     w.preview_shown.connect(lambda lat: shots.append(shoot(w, f"13_lod_preview_{len(shots) + 1}")))
     for st in strokes:
         w.set_frame(names.index(st["image"]))
-        qtbot.waitUntil(lambda: not w.workspace.selection.warmer.busy, timeout=60_000)   # the frame's depth buffers
+        qtbot.waitUntil(lambda: not w.workspace.selection.warmer.busy, timeout=60_000)  # the frame's depth buffers
         w.last_preview_latency = None
         with qtbot.waitSignal(w.preview_shown, timeout=60_000):
             with qtbot.waitSignal(w.selection_shown, timeout=120_000):

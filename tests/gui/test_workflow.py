@@ -85,11 +85,11 @@ def test_full_workflow(qtbot, window, scene_dir, truth, tmp_path):
     # --- undo / redo: the ellipsoid's fit (one step: the primitive with its result), then back
     n_strokes = len(w.session.strokes)
     assert w.session.undo_text == "Fit ellipsoid"
-    w.act_undo.trigger()      # the whole fit
+    w.act_undo.trigger()  # the whole fit
     qtbot.wait(50)
     assert len(w.session.primitives) == 1
     assert len(w.view3d.mesh_keys) == 1
-    w.act_undo.trigger()      # the last cap stroke
+    w.act_undo.trigger()  # the last cap stroke
     qtbot.wait(50)
     assert len(w.session.strokes) == n_strokes - 1
     for _ in range(2):
@@ -115,9 +115,23 @@ def test_full_workflow(qtbot, window, scene_dir, truth, tmp_path):
     assert w.save_to(saved)
     assert not w.isWindowModified() and "my_session.json" in w.windowTitle()
     cli_out = tmp_path / "cli"
-    proc = subprocess.run([sys.executable, "-m", "sketchfit", "fit", str(scene_dir), str(saved),
-                           "--out", str(cli_out), "--no-close", "--quiet"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sketchfit",
+            "fit",
+            str(scene_dir),
+            str(saved),
+            "--out",
+            str(cli_out),
+            "--no-close",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
     cli = json.loads((cli_out / "report.json").read_text())
     gui = [p.result for p in w.session.primitives]
@@ -131,8 +145,9 @@ def test_full_workflow(qtbot, window, scene_dir, truth, tmp_path):
         # nondeterminism.)
         for key in ("radius", "radii", "center", "point"):
             if key in ref:
-                np.testing.assert_allclose(np.asarray(entry["params"][key], float),
-                                           np.asarray(ref[key], float), rtol=5e-3, atol=1e-3)
+                np.testing.assert_allclose(
+                    np.asarray(entry["params"][key], float), np.asarray(ref[key], float), rtol=5e-3, atol=1e-3
+                )
 
 
 def test_failed_fit_on_sky_leaves_window_working(qtbot, window, scene_dir):
