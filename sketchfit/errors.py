@@ -47,3 +47,14 @@ class InputError(SketchfitError, ValueError):
 
 class Cancelled(SketchfitError):
     """Raised inside long work when the user (or a GUI worker) cancels it."""
+
+
+def short_value(value: object, limit: int = 60) -> str:
+    """A value as the user wrote it (JSON-like), truncated to ``limit`` characters, for messages."""
+    import json
+
+    try:
+        text = json.dumps(value, ensure_ascii=False)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -21,7 +21,6 @@ group no primitive uses yet.
 from __future__ import annotations
 
 import importlib
-import json
 import math
 import numbers
 from collections.abc import Callable, Iterable, Mapping
@@ -30,6 +29,7 @@ from types import MappingProxyType
 from typing import Any
 
 from sketchfit.errors import InputError
+from sketchfit.errors import short_value as _short
 
 __all__ = [
     "Param",
@@ -410,11 +410,3 @@ def _precision_ok(v: Any, in_range: Callable) -> bool:
     if all(_is_finite_number(x) for x in v):
         return all(in_range(x) for x in v)
     return all(isinstance(r, (list, tuple)) and len(r) == 6 and all(_is_finite_number(x) for x in r) for r in v)
-
-
-def _short(value: Any, limit: int = 60) -> str:
-    try:
-        text = json.dumps(value, ensure_ascii=False)
-    except (TypeError, ValueError):
-        text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."

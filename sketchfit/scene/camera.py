@@ -33,6 +33,18 @@ CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "VSFM_RADIAL": ("f", "cx", "cy", "r"),
 }
 
+#: Leading parameters of each model that are linear in pixels (focal lengths, principal point);
+#: the rest are distortion coefficients.
+N_LINEAR = {
+    "SIMPLE_PINHOLE": 3,
+    "PINHOLE": 4,
+    "SIMPLE_RADIAL": 3,
+    "RADIAL": 3,
+    "OPENCV": 4,
+    "FULL_OPENCV": 4,
+    "VSFM_RADIAL": 3,
+}
+
 # COLMAP's numeric model ids (used by the binary format).
 MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "FULL_OPENCV": 6}
 
@@ -93,29 +105,13 @@ class Camera:
         return self.model not in ("SIMPLE_PINHOLE", "PINHOLE") and bool(np.any(self._dist_params() != 0))
 
     def _dist_params(self) -> np.ndarray:
-        n = {
-            "SIMPLE_PINHOLE": 3,
-            "PINHOLE": 4,
-            "SIMPLE_RADIAL": 3,
-            "RADIAL": 3,
-            "OPENCV": 4,
-            "FULL_OPENCV": 4,
-            "VSFM_RADIAL": 3,
-        }[self.model]
+        n = N_LINEAR[self.model]
         return self.params[n:]
 
     def scaled(self, factor: float) -> Camera:
         """The same camera for an image resized by ``factor`` (COLMAP's rescale)."""
         p = self.params.copy()
-        n_lin = {
-            "SIMPLE_PINHOLE": 3,
-            "PINHOLE": 4,
-            "SIMPLE_RADIAL": 3,
-            "RADIAL": 3,
-            "OPENCV": 4,
-            "FULL_OPENCV": 4,
-            "VSFM_RADIAL": 3,
-        }[self.model]
+        n_lin = N_LINEAR[self.model]
         p[:n_lin] *= factor
         return Camera(self.model, int(round(self.width * factor)), int(round(self.height * factor)), p)
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from sketchfit import kinds as _kinds
 from sketchfit.errors import InputError
+from sketchfit.errors import short_value as _short
 
 __all__ = [
     "Stroke",
@@ -86,17 +87,6 @@ def groups_error(kind: str, groups: Any) -> tuple[int | None, str] | None:
     if len(groups) != n:
         return None, f"expected {want}, got {len(groups)}: {_short(list(groups))}"
     return None
-
-
-def _short(value: Any, limit: int = 60) -> str:
-    """A value as the user wrote it (JSON-like), truncated."""
-    import json
-
-    try:
-        text = json.dumps(value, ensure_ascii=False)
-    except (TypeError, ValueError):
-        text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _plain(value: Any) -> Any:
