@@ -123,7 +123,7 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 ours = fit_gtm(pts, outlier_fraction=0.0, init="pca", tol=0, max_iter=100, trim_threshold=0)
                 t_o = time.perf_counter() - t0
-                ll_o = log_likelihood(pts, ours.centres, ours.beta_inv) / len(pts)
+                ll_o = log_likelihood(pts, ours.centres, ours.sigma2) / len(pts)
                 e_o = curve_errors(ours.curve, true, length)
                 robust = fit_gtm(pts)
                 e_r = curve_errors(robust.curve, true, length)

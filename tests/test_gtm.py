@@ -109,7 +109,7 @@ def test_em_objective_never_decreases(ridge, outliers):
 def test_recorded_log_likelihood_matches_the_mixture():
     pts, _, _ = noisy_curve(arc, 5, outliers=0.0)
     fit = fit_gtm(pts, outlier_fraction=0.0)
-    assert fit.log_likelihood[-1] == pytest.approx(log_likelihood(pts, fit.centres, fit.beta_inv), rel=1e-9)
+    assert fit.log_likelihood[-1] == pytest.approx(log_likelihood(pts, fit.centres, fit.sigma2), rel=1e-9)
 
 
 def test_fit_is_equivariant_to_translation_and_scale():
@@ -118,63 +118,7 @@ def test_fit_is_equivariant_to_translation_and_scale():
     b = fit_gtm(pts * 1000.0 + 5e4)
     np.testing.assert_allclose(b.curve, a.curve * 1000.0 + 5e4, atol=1e-6 * 1000)
     assert b.sigma2 == pytest.approx(a.sigma2 * 1e6, rel=1e-6)
-    assert b.beta_inv == pytest.approx(a.beta_inv * 1e6, rel=1e-6)
     assert b.log_likelihood[-1] == pytest.approx(a.log_likelihood[-1] - 3 * len(pts) * np.log(1000.0), rel=1e-9)
-
-
-def clean_helix(seed, n=2000, noise=0.003, degrees=200.0, radius=2.0, rise=1.0):
-    """Points around a helix of ``degrees`` of turn (7.05 long), Gaussian noise ``noise`` per axis."""
-    rng = np.random.default_rng(seed)
-    u = rng.uniform(0, 1, n)
-    a = np.radians(degrees) * u
-    p = np.stack([radius * np.cos(a), radius * np.sin(a), rise * u], axis=1)
-    uu = np.linspace(0, 1, 4001)
-    aa = np.radians(degrees) * uu
-    true = np.stack([radius * np.cos(aa), radius * np.sin(aa), rise * uu], axis=1)
-    return p + rng.normal(scale=noise, size=p.shape), true
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_noise_variance_is_unbiased(seed):
-    # Issue 15: the conjugate ridge and the latent grid made sigma2 160x the
-    # noise variance here (62x without the ridge): with noise 0.003 the
-    # centres (0.14 apart) are beads.  sigma2 is now the spread across the
-    # curve (module notes, "Noise estimate"); beta_inv is still the mixture's.
-    pts, _ = clean_helix(seed)
-    fit = fit_gtm(pts)
-    assert fit, fit.reason
-    assert 0.85 < fit.sigma2 / 0.003**2 < 1.25  # measured 1.07-1.14 over 5 seeds
-    assert fit.beta_inv > 10 * fit.sigma2  # the bead floor, not the noise
-    # The ridge no longer adds into it.
-    assert fit_gtm(pts, ridge=0.0).sigma2 == pytest.approx(fit.sigma2, rel=0.05)
-
-
-def test_ridge_does_not_shorten_the_curve():
-    # The prior is on the curvature coefficients only: even a strong ridge
-    # leaves a straight stroke's length (the chord) alone.
-    rng = np.random.default_rng(0)
-    pts = np.outer(rng.uniform(-1, 1, 1000), [0.6, 0.8, 0.0]) + rng.normal(scale=0.01, size=(1000, 3))
-    free, strong = fit_gtm(pts, ridge=0.0), fit_gtm(pts, ridge=10.0)
-    assert polyline_length(strong.curve) == pytest.approx(polyline_length(free.curve), rel=2e-3)
-    assert strong.sigma2 == pytest.approx(free.sigma2, rel=0.02)
-
-
-@pytest.mark.parametrize("seed", [0, 4])
-def test_bead_floor_keeps_the_ends_of_a_clean_stroke(seed):
-    # Noise far below the centre spacing: without the floor on the mixture's
-    # variance the background took 4 % of these points, near the ends, and
-    # the ends fell 2.4 spacings (4.7 % of the length) short (module notes).
-    pts, true = clean_helix(seed, n=1000)
-    fit = fit_gtm(pts)
-    assert fit.outlier_fraction < 0.005
-    assert end_errors(fit.curve, true) < 0.03 * polyline_length(true)
-
-
-def test_rng_is_deprecated_and_has_no_effect():
-    pts, _, _ = noisy_curve(arc, 7, n=300)
-    with pytest.warns(DeprecationWarning, match="no effect"):
-        seeded = fit_gtm(pts, rng=3)
-    np.testing.assert_array_equal(seeded.curve, fit_gtm(pts).curve)
 
 
 def test_second_start_rescues_a_folded_pca_run():
@@ -280,7 +224,7 @@ def test_banded_estep_matches_dense(n, threads):
     y = fit.centres.T
     est = _EStep(z, threads)
     try:
-        for sigma2 in (fit.beta_inv, 25 * fit.beta_inv):
+        for sigma2 in (fit.sigma2, 25 * fit.sigma2):
             ref = _dense_estep(z, y, sigma2, 0.05, -1.0)
             for _ in range(2):
                 s, ll, bg = est(y, sigma2, 0.05, -1.0)
@@ -288,22 +232,22 @@ def test_banded_estep_matches_dense(n, threads):
                 assert ll == pytest.approx(ref[1], rel=1e-12)
                 assert bg == pytest.approx(ref[2], rel=1e-10)
                 est.resort()
-            if sigma2 == fit.beta_inv:
+            if sigma2 == fit.sigma2:
                 assert est.rows < 0.8  # the band did skip entries at the small sigma
         # Far outliers (hundreds of sigma: the background's log density is far
         # above the Gaussian part) keep an exact log-likelihood.
         zf = np.vstack([z, [[40.0, 0.0, 0.0], [0.0, -60.0, 5.0]]])
         far = _EStep(zf, 1)
-        ref = _dense_estep(zf, y, fit.beta_inv, 0.05, -1.0)
-        s, ll, bg = far(y, fit.beta_inv, 0.05, -1.0)
+        ref = _dense_estep(zf, y, fit.sigma2, 0.05, -1.0)
+        s, ll, bg = far(y, fit.sigma2, 0.05, -1.0)
         np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
         assert ll == pytest.approx(ref[1], rel=1e-12)
         assert bg == pytest.approx(ref[2], rel=1e-10)
         # Small steps reuse the last band detection (with a bound on the drift).
         for step in (1e-6, 2e-6, 1e-3):
             y2 = y + step * np.random.default_rng(1).normal(size=y.shape)
-            ref = _dense_estep(z, y2, fit.beta_inv, 0.05, -1.0)
-            s, ll, bg = est(y2, fit.beta_inv, 0.05, -1.0)
+            ref = _dense_estep(z, y2, fit.sigma2, 0.05, -1.0)
+            s, ll, bg = est(y2, fit.sigma2, 0.05, -1.0)
             np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
             assert ll == pytest.approx(ref[1], rel=1e-12)
     finally:
@@ -317,13 +261,13 @@ def test_banded_estep_without_background_matches_dense():
     fit = fit_gtm(z, init="pca", outlier_fraction=0.0, max_iter=30)
     y = fit.centres.T
     d2 = ((z[None, :, :] - y.T[:, None, :]) ** 2).sum(axis=2)
-    lg = -0.5 * d2 / fit.beta_inv - np.log(y.shape[1]) - 1.5 * np.log(2 * np.pi * fit.beta_inv)
+    lg = -0.5 * d2 / fit.sigma2 - np.log(y.shape[1]) - 1.5 * np.log(2 * np.pi * fit.sigma2)
     top = lg.max(axis=0)
     lp = top + np.log(np.exp(lg - top).sum(axis=0))
     ref = np.exp(lg - lp) @ np.column_stack([z, np.ones(len(z)), (z * z).sum(axis=1)])
     est = _EStep(z, 1)
     for _ in range(2):
-        s, ll, bg = est(y, fit.beta_inv, 0.0, -1.0)
+        s, ll, bg = est(y, fit.sigma2, 0.0, -1.0)
         np.testing.assert_allclose(s, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
         assert ll == pytest.approx(float(lp.sum()), rel=1e-12)
         assert bg == 0.0

@@ -21,48 +21,20 @@ Decisions where the paper is loose (each one is also noted where it is made):
 * **sigma^2 update.**  The paper prints ``sigma^2 = sum_d sum_n R_dn ||W phi_d - z_n||^2``;
   the maximum-likelihood update divides by the number of (soft) point
   coordinates, ``3 * sum_dn R_dn`` (``= 3 N`` without the background component).
-* **Ridge (GTM's weight prior).**  Bishop et al.'s prior
-  ``p(W) ~ exp(-alpha ||W''||^2 / 2)``, independent of ``sigma^2``, on the
-  curvature coefficients ``W''`` (``P_2..P_L``) only: the shift ``P_0`` and
-  the chord ``P_1`` (direction and length) are free, as shrinking the chord
-  only shortens the curve.  The W-step solves
-  ``(Phi G Phi^T + alpha sigma^2 I'') W^T = Phi R Z^T`` (Bishop's
-  ``lambda / beta``) at the current ``sigma^2``, the sigma-step is the plain
-  update above: EM (ECM) climbs ``F = log p(Z | W, sigma^2) - alpha ||W''||^2 / 2``.
-  ``alpha = ridge * N * mean_d ||phi_d||^2 / (L + 1)`` in the scaled frame, so
-  the ridge relative to ``Phi G Phi^T`` is ``ridge * sigma^2``: it steadies
-  the first iterations and very noisy strokes and fades on clean ones.  (The
-  conjugate prior used before, ``W' ~ N(0, sigma^2 / lambda)`` with ``P_1``
-  penalised, added ``lambda ||W'||^2 / (3 N)`` to ``sigma^2`` and shortened
-  the curve: on a 200-degree helix with noise 0.003, ``sigma^2`` was 160 times
-  the noise variance.)  ``CurveFit.objective`` records ``F`` per iteration
-  and ``CurveFit.log_likelihood`` the plain log-likelihood; F never decreases.
-* **Bead floor.**  The mixture approximates a continuous tube only while
-  neighbouring components overlap.  With noise below about a third of the
-  centre spacing ``h`` they become beads: the density between them drops,
-  the background component takes the points there, most at the stretched
-  ends, and the ends recede (on that helix at 1,000 points: up to 4 % of the
-  points in the background and ends up to 2.4 spacings short; with the
-  floor none and 1.2; the old ridge's inflated ``sigma^2`` partly hid it).
-  So ``sigma^2`` is kept at least ``(h0 / 2)^2``, ``h0 = sqrt(12) / D`` the
-  spacing for a straight stroke with the data's RMS radius (the scaled
-  frame's 1), fixed per fit so F still never decreases.  It binds only where
-  the noise is below ~1 % of the length.
-* **Noise estimate.**  EM's ``sigma^2`` (``CurveFit.beta_inv``) is the
-  mixture's variance, not the noise: at the bead floor, or, without it, at
-  ``~ (2 noise^2 + h^2 / 12) / 3`` (the points' spread along the curve
-  between beads; 62 times the noise variance on that helix).  Subtracting
-  ``h^2 / 36`` (Sheppard's correction) would cancel two nearly equal numbers
-  and needs the local ``h``; so ``CurveFit.sigma2`` is measured instead, as
-  the variance of the points across the curve:
-  ``sum_n r_n d_n^2 / (2 (sum_n r_n - (L + 1)))``, with ``r_n`` the point's
-  responsibility of the curve (1 minus the background's), ``d_n`` its
-  distance to the output curve extended by two spacings along its end
-  tangents (the end centres sit inside the points' ends, which is not
-  noise), and ``2 (L + 1)`` the curve's degrees of freedom across it.  It
-  includes the curve's own error, so it is the spread the callers' gates
-  need; on the helix it is within 15 % of the true noise variance
-  (``test_noise_variance_is_unbiased``).
+* **Ridge (GTM's weight prior).**  The M-step solves
+  ``(Phi G Phi^T + lambda I') W^T = Phi R Z^T`` with ``I'`` the identity
+  except for the constant coefficient (a shift of the whole curve is not
+  penalised), and ``lambda = ridge * N * mean_d ||phi_d||^2 / (L + 1)``, i.e.
+  ``ridge`` times the mean diagonal of ``Phi G Phi^T`` for uniform
+  responsibilities.  ``lambda`` is fixed during a fit, so EM climbs one fixed
+  objective, the penalised (MAP) log-likelihood
+  ``F = log p(Z | W, sigma^2) - lambda ||W'||^2 / (2 sigma^2)``
+  (the prior ``W' ~ N(0, sigma^2 / lambda)`` scales with the noise, a
+  conjugate choice that makes the W-step independent of ``sigma^2``); the
+  matching ``sigma^2`` update is
+  ``(sum_dn R_dn ||y_d - z_n||^2 + lambda ||W'||^2) / (3 sum_dn R_dn)``.
+  ``fit_gtm`` records ``F`` per iteration (``CurveFit.objective``) and the
+  plain log-likelihood (``CurveFit.log_likelihood``); F never decreases.
 * **Outliers.**  A stroke's selection always contains background points, and
   an isotropic GTM gives every outlier to its nearest centre however far away
   it is, which drags the curve.  We add one uniform background component over
@@ -118,7 +90,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -159,9 +130,6 @@ _THREADED_MIN = 16384
 # init="auto" on more than twice this many points chooses the start on a
 # subsample of about this size (module notes, "A second start").
 _CHOOSE_POINTS = 2000
-# The mixture's variance is kept at least (this x the centre spacing of a
-# straight stroke with the data's RMS radius)^2 (module notes, "Bead floor").
-_BEAD_FLOOR = 0.5
 
 
 @dataclass
@@ -179,14 +147,7 @@ class CurveFit:
     curve : (m, 3) float
         The trimmed curve, resampled uniformly by arc length, world frame.
     sigma2 : float
-        Noise variance per axis of the points about the curve, scene units
-        squared (module notes, "Noise estimate"): ``sqrt(2 sigma2)`` is their
-        RMS distance off the curve.
-    beta_inv : float
-        The mixture's shared variance EM fitted (Bishop's ``beta^-1``, at
-        least the bead floor), scene units squared: with ``centres`` the
-        mixture whose likelihood ``log_likelihood`` records.  Not the noise
-        (module notes, "Noise estimate").
+        Shared variance of the components, scene units squared.
     log_likelihood : list of float
         Log-likelihood of the points (world units) before each M-step and
         after the last one, so ``len == n_iter + 1``.
@@ -214,7 +175,6 @@ class CurveFit:
     centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     curve: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sigma2: float = float("nan")
-    beta_inv: float = float("nan")
     log_likelihood: list = field(default_factory=list)
     objective: list = field(default_factory=list)
     n_iter: int = 0
@@ -416,14 +376,6 @@ def log_likelihood(
 # --------------------------------------------------------------------------- EM pieces
 
 
-def _curvature_penalty(degree: int, alpha: float) -> np.ndarray:
-    """The prior's weight per Legendre coefficient: ``alpha`` on ``P_2..P_L``, 0 on
-    the shift ``P_0`` and the chord ``P_1`` (module notes, "Ridge")."""
-    pen = np.full(int(degree) + 1, float(alpha))
-    pen[:2] = 0.0
-    return pen
-
-
 def pca_init(points: np.ndarray, n_latent: int, degree: int) -> tuple[np.ndarray, float]:
     """The paper's PCA initialisation of W and sigma^2.
 
@@ -447,7 +399,7 @@ def pca_init(points: np.ndarray, n_latent: int, degree: int) -> tuple[np.ndarray
     W : (3, degree + 1) float
         Legendre coefficients of the initial curve.
     sigma2 : float
-        The middle eigenvalue of the covariance, floored at the squared
+        The smallest eigenvalue of the covariance, floored at the squared
         spacing of the initial centres (module notes) and at a tiny absolute
         value so it is never zero.
     """
@@ -488,7 +440,7 @@ def graph_init(
     n_latent, degree : int
         As in :func:`fit_gtm`.
     ridge : float
-        As in :func:`fit_gtm` (a plain ridge on the curvature coefficients here).
+        As in :func:`fit_gtm`.
     k : int
         Neighbours per point in the graph.
     max_points : int
@@ -536,7 +488,8 @@ def graph_init(
     if not np.isfinite(da).all() or da.max() <= 0:
         return None
     phi_n = basis(2.0 * da / da.max() - 1.0, degree)  # (L+1, n)
-    pen = _curvature_penalty(degree, ridge * float((phi_n * phi_n).sum()) / (degree + 1))
+    pen = np.full(degree + 1, ridge * float((phi_n * phi_n).sum()) / (degree + 1))
+    pen[0] = 0.0
     W = np.linalg.solve(phi_n @ phi_n.T + np.diag(pen), phi_n @ pts).T
     resid = float((((W @ phi_n).T - pts) ** 2).sum()) / (3 * len(pts))
     y = W @ basis(latent_points(n_latent), degree)
@@ -938,9 +891,8 @@ def fit_gtm(
         the wider margin from over-fitting.  Raise it for curves with more
         than about two turns or inflections.
     ridge : float
-        Strength of the weight prior on the curvature coefficients, relative
-        to the mean diagonal of ``Phi G Phi^T`` at unit noise variance (the
-        data scaled to unit RMS radius; module notes, "Ridge").  0 disables it.
+        Strength of the weight prior relative to the mean diagonal of
+        ``Phi G Phi^T`` (module notes).  0 disables it.
     max_iter : int
         Maximum number of EM iterations.
     tol : float
@@ -960,11 +912,9 @@ def fit_gtm(
         with the higher final MAP objective (default ``"auto"``, module notes;
         above 4,000 points the two are compared on a ~2,000-point subsample
         and only the winner runs on all points).
-    rng : None
-        Deprecated, no effect: nothing in the fit is random (the subsamples
-        are every k-th point), so there is nothing to seed.  Still accepted
-        because session files may carry it (``sketchfit.kinds``); anything
-        but None warns.
+    rng : None, int or numpy.random.Generator
+        Accepted for API symmetry with the other fits and ignored: the fit is
+        deterministic (no random sampling anywhere).
     threads : int, optional
         Threads for the E-step and the final distances (default: 2 if the
         machine has them; used from 16,384 points); the result is the same
@@ -977,12 +927,7 @@ def fit_gtm(
     CurveFit
         Falsy with a ``reason`` on degenerate input.
     """
-    if rng is not None:
-        warnings.warn(
-            "fit_gtm's rng has no effect (the fit is deterministic) and will be removed",
-            DeprecationWarning,
-            stacklevel=2,
-        )
+    del rng
     try:
         points = np.asarray(points, dtype=float)
     except (TypeError, ValueError):
@@ -1020,8 +965,10 @@ def fit_gtm(
 
     t = latent_points(n_latent)
     phi = basis(t, degree)  # (L+1, D+1)
-    # The prior's alpha per coefficient: `ridge` x the mean diagonal of Phi G Phi^T for uniform G.
-    pen = _curvature_penalty(degree, ridge * n * float((phi * phi).sum()) / (n_latent * (degree + 1)))
+    # Fixed ridge: `ridge` x the mean diagonal of Phi G Phi^T for uniform G.
+    lam = ridge * n * float((phi * phi).sum()) / (n_latent * (degree + 1))
+    pen = np.full(degree + 1, lam)
+    pen[0] = 0.0  # do not penalise a shift
 
     starts = []
     if init in ("pca", "auto"):
@@ -1044,8 +991,8 @@ def fit_gtm(
         if len(starts) > 1 and n > 2 * _CHOOSE_POINTS:
             # Choose the start on a deterministic subsample, then run EM on all
             # points once, from the chosen start (module notes).  The
-            # prior's alpha scales with the number of points, so it is scaled
-            # too and both runs climb the same objective per point.
+            # ridge scales with the number of points, so it is scaled too and
+            # both runs climb the same objective per point.
             zs = z[:: -(-n // _CHOOSE_POINTS)]
             pen_s = pen * (len(zs) / n)
             es = _EStep(zs, 1)
@@ -1080,15 +1027,12 @@ def fit_gtm(
     dense = (W @ basis(dense_t, degree)).T * scale + centre
     curve = resample_polyline(dense, n_samples)
     centres = (W @ phi).T * scale + centre
-    dist = distances_to_polyline(points, curve, threads=threads)
-    rms = float(np.sqrt(np.mean(dist**2)))
-    noise2 = _noise_variance(points, dist, dense, best["inlier"], kept.stop - kept.start, degree + 1)
+    rms = float(np.sqrt(np.mean(distances_to_polyline(points, curve, threads=threads) ** 2)))
     return CurveFit(
         ok=True,
         centres=centres,
         curve=curve,
-        sigma2=max(noise2, _SIGMA2_MIN * scale * scale),
-        beta_inv=sigma2 * scale * scale,
+        sigma2=sigma2 * scale * scale,
         log_likelihood=[v - log_jac for v in best["log_likelihood"]],
         objective=[v - log_jac for v in best["objective"]],
         n_iter=best["n_iter"],
@@ -1119,10 +1063,6 @@ def _run_em(
     ext = z.max(axis=0) - z.min(axis=0)
     ext = np.maximum(ext, 0.1 * ext.max())
     log_density_bg = -float(np.log(ext).sum())
-    # Bead floor (module notes), fixed for the run so that EM still climbs F:
-    # a straight stroke of unit RMS radius is sqrt(12) long.
-    floor = max((_BEAD_FLOOR * np.sqrt(12.0) / max(phi.shape[1] - 1, 1)) ** 2, _SIGMA2_MIN)
-    sigma2 = max(sigma2, floor)
     ll_hist: list[float] = []
     obj_hist: list[float] = []
     converged = False
@@ -1139,13 +1079,12 @@ def _run_em(
         # measured 0.2 s slower over 100 iterations for the same band width.
         resort = it < 4 or it % 32 == 0 or estep.rows > 1.1 * rows_sorted
         s, ll, bg = estep(y, sigma2, eps, log_density_bg, positions=resort)
-        order = estep.order  # the order of this call's per-point terms (resort permutes it)
         if sorted_last:
             rows_sorted = estep.rows
         sorted_last = resort
         if resort:
             estep.resort()
-        obj = ll - 0.5 * float((pen * (W * W).sum(axis=0)).sum())
+        obj = ll - 0.5 * float((pen * (W * W).sum(axis=0)).sum()) / sigma2
         ll_hist.append(ll)
         obj_hist.append(obj)
         if it > 0:
@@ -1155,55 +1094,29 @@ def _run_em(
             break
         if progress is not None and it % 10 == 0:
             report(progress, it / max(max_iter, 1), f"curve fit, iteration {it}")
-        # M-step: W^T = (Phi G Phi^T + sigma^2 A)^-1 Phi R Z^T (paper, plus the prior;
-        # with the current sigma^2, then sigma^2 given W: ECM, so F never decreases).
+        # M-step: W^T = (Phi G Phi^T + Lambda)^-1 Phi R Z^T (paper, plus the ridge).
         rz, g, rzz = s[:, :3], s[:, 3], s[:, 4]
-        W = np.linalg.solve((phi * g) @ phi.T + np.diag(sigma2 * pen), phi @ rz).T
+        W = np.linalg.solve((phi * g) @ phi.T + np.diag(pen), phi @ rz).T
         y = W @ phi
         # sum_dn R_dn |y_d - z_n|^2 in closed form from the statistics (no (K, N) pass).
         resid = float((g * (y * y).sum(axis=0)).sum() - 2.0 * (y * rz.T).sum() + rzz.sum())
-        sigma2 = max(resid / max(3.0 * float(g.sum()), 1e-300), floor)
+        resid += float((pen * (W * W).sum(axis=0)).sum())
+        sigma2 = max(resid / max(3.0 * float(g.sum()), 1e-300), _SIGMA2_MIN)
         if eps > 0:
             # Constrained M-step for the background weight: the objective is
             # concave in eps, so clipping gives the constrained maximiser.
             eps = float(np.clip(bg / n, 1e-6, 0.5))
         it += 1
-    # Each point's responsibility of the curve (1 minus the background's), input order.
-    inlier = np.ones(n)
-    if eps > 0:
-        inlier[order] = 1.0 - estep.q * estep.w
     return {
         "W": W,
         "sigma2": sigma2,
         "g": s[:, 3],
         "eps": eps,
         "n_iter": it,
-        "inlier": inlier,
         "converged": converged,
         "log_likelihood": ll_hist,
         "objective": obj_hist,
     }
-
-
-def _noise_variance(
-    points: np.ndarray, dist: np.ndarray, dense: np.ndarray, inlier: np.ndarray, n_kept: int, n_coef: int
-) -> float:
-    """Noise variance per axis of the points across the curve (module notes, "Noise estimate").
-
-    ``dist`` are the points' distances to the output curve, ``dense`` the kept
-    curve finely sampled (for the end tangents), world frame; ``inlier`` each
-    point's responsibility of the curve; ``n_kept`` the kept components (for
-    their spacing), ``n_coef = L + 1``.
-    """
-    h = polyline_length(dense) / max(n_kept - 1, 1)
-    d = dist
-    for a, b in ((dense[0], dense[1]), (dense[-1], dense[-2])):
-        u = a - b
-        tip = a + 2.0 * h * u / max(float(np.linalg.norm(u)), 1e-300)
-        # The extended curve's distance: the nearer of the curve and the end's tangent segment.
-        d = np.minimum(d, _segment_distances(points, np.stack([a, tip])))
-    w = float(inlier.sum())
-    return float(np.dot(inlier, d * d)) / (2.0 * max(w - n_coef, 0.5 * w, 1e-300))
 
 
 def trim_components(mean_resp: np.ndarray, threshold: float) -> slice:

@@ -322,17 +322,9 @@ def _continues(points: np.ndarray, curve: np.ndarray, noise: float) -> bool:
     from scipy.spatial import cKDTree
 
     dense = resample_polyline(curve, 400)
-    d, _ = cKDTree(dense).query(points)
+    d, idx = cKDTree(dense).query(points)
+    beyond = (idx <= 1) | (idx >= len(dense) - 2)
     on = d <= _REFIT_SIGMAS * noise
-    # Beyond an end means ahead of it, within 30 degrees of its tangent (or the noise of its
-    # line), not off to the side of it: a wall strand beside a path's end is no continuation.
-    beyond = np.zeros(len(points), bool)
-    for end, nxt in ((dense[0], dense[5]), (dense[-1], dense[-6])):
-        t = (end - nxt) / max(float(np.linalg.norm(end - nxt)), 1e-300)
-        v = points - end
-        along = v @ t
-        side = np.linalg.norm(v - along[:, None] * t, axis=1)
-        beyond |= (along > 0) & (side <= np.maximum(np.tan(np.radians(30.0)) * along, _REFIT_SIGMAS * noise))
     return bool(np.mean(beyond | on) > 0.5)
 
 
