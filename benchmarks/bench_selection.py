@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sketchfit.kinds import KINDS
+from sketchfit.kinds import WHOLE_SURFACE_KINDS, refine_args
 from sketchfit.selection import SelectionContext, log_mixture_direct, select_group
 from sketchfit.selection.strokes import stroke_gaussians
 
-WHOLE = {"ellipsoid", "cylinder", "plane"}
+WHOLE = set(WHOLE_SURFACE_KINDS)
 
 
 def load_strokes(session_path):
@@ -72,11 +72,7 @@ def group_table(scene_dir: Path):
         lab = label_of.get(g)
         n_true = int((labels == lab).sum())
         res = {}
-        ours = (
-            dict(mode="region", kind=kind, fit=KINDS[kind].fitter, distance=KINDS[kind].distance)
-            if kind in WHOLE
-            else dict(mode="tube")
-        )
+        ours = dict(mode="region", **refine_args(kind)) if kind in WHOLE else dict(mode="tube")
         for name, kw in (("paper", dict(mode="tube", visibility=False)), ("ours", dict(visibility=True, **ours))):
             t = time.perf_counter()
             r = select_group(ctx, sts, estimate_normals=False, **kw)

@@ -3,8 +3,9 @@
 Per kind (:class:`Kind`): its name, how many stroke groups it takes and what
 each means, whether it is a whole surface or made from curves, how its groups
 are selected, its GUI label, its ``primitives[].params`` schema
-(:class:`Param`) and, referenced by name and imported only when asked for,
-its fitter, mesher and distance function.  Nothing else lists kinds: the old
+(:class:`Param`), how a selection is refined against a fit of it
+(:class:`Refinement`) and, referenced by name and imported only when asked for,
+its fitter, mesher, distance and region-of-interest functions.  Nothing else lists kinds: the old
 names (``WHOLE_SURFACE_KINDS``, ``CURVE_KINDS``, ``KIND_GROUPS``,
 ``PRIMITIVE_KINDS``, ...) are views of :data:`KINDS`.
 
@@ -15,7 +16,9 @@ An import-linter contract in pyproject.toml keeps it so.
 
 One rule decides how a group's strokes select points (:func:`selection_mode`):
 ``"tube"`` when any curve kind uses the group, else ``"region"``, also for a
-group no primitive uses yet.
+group no primitive uses yet; one more which kind its selection is refined
+against (:func:`refine_kind`, its functions: :func:`refine_args`), from the
+kinds of the primitives that use the group (:func:`group_kinds`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from sketchfit.errors import short_value as _short
 
 __all__ = [
     "Param",
+    "Refinement",
     "Kind",
     "KINDS",
     "kind",
@@ -41,8 +45,10 @@ __all__ = [
     "KIND_GROUPS",
     "KIND_LABELS",
     "GROUP_ROLES",
+    "group_kinds",
     "selection_mode",
     "refine_kind",
+    "refine_args",
     "params_error",
     "validate_params",
 ]
@@ -134,6 +140,37 @@ class Param:
 
 
 @dataclass(frozen=True)
+class Refinement:
+    """How a group's selection is refined against a fit of a whole-surface kind.
+
+    Read by :func:`sketchfit.selection.select.select_group`, which passes them to
+    :func:`sketchfit.selection.refine.refine_to_surface` (selection then knows no kind's
+    parameters).
+
+    Attributes
+    ----------
+    roi_ref : str or None
+        ``"module:function"`` (:attr:`Kind.roi`): ``roi(points, params, coord, band) ->
+        indices`` of the cloud ``points`` inside the fitted primitive's plausible extent,
+        given the fit's ``params``, the distance function's ``coord`` of the points the
+        extent is taken from and the noise band.  None: the whole cloud.
+    fit_options : tuple of (str, value)
+        Fitter keywords for the refinement's fits.
+    refit : bool
+        Fit again to the points near the first fit (a least-squares fitter, pulled by spill).
+    veto : float or None
+        The growth may not enter points a marked view sees outside its strokes' outline
+        dilated by this many sigmas (a tangent surface is indistinguishable within the
+        noise); None: no such veto.
+    """
+
+    roi_ref: str | None = None
+    fit_options: tuple[tuple[str, Any], ...] = ()
+    refit: bool = False
+    veto: float | None = None
+
+
+@dataclass(frozen=True)
 class Kind:
     """One primitive kind (FORMATS.md section 2).
 
@@ -155,6 +192,8 @@ class Kind:
         fitters ``f(kind, points_a, points_b, normals_a, normals_b, **params)``.
     params : tuple of Param
         The ``primitives[].params`` keys it knows.
+    refinement : Refinement or None
+        How a selection is refined against a fit of it (None: it is not; the curve kinds).
     """
 
     name: str
@@ -165,6 +204,7 @@ class Kind:
     mesher_ref: str | None
     distance_ref: str | None
     params: tuple[Param, ...]
+    refinement: Refinement | None = None
 
     @property
     def n_groups(self) -> int:
@@ -196,6 +236,12 @@ class Kind:
     def distance(self) -> Callable | None:
         """The kind's distance function, or None while its fitter module does not define it yet."""
         return None if self.distance_ref is None else _resolve(self.distance_ref, missing_ok=True)
+
+    @property
+    def roi(self) -> Callable | None:
+        """The function giving a fit's region of interest for the refinement (:class:`Refinement`), or None."""
+        ref = self.refinement.roi_ref if self.refinement is not None else None
+        return None if ref is None else _resolve(ref)
 
     def param(self, key: str) -> Param | None:
         return next((p for p in self.params if p.name == key), None)
@@ -280,6 +326,9 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _F + "ellipsoid:ellipsoid_mesh",
                 _F + "ellipsoid:distance",
                 _ELLIPSOID,
+                # The quadric fit is least squares: refitted without the spill.  The veto: a dome on
+                # its walls.
+                Refinement(_F + "ellipsoid:region_of_interest", refit=True, veto=1.5),
             ),
             Kind(
                 "cylinder",
@@ -290,10 +339,21 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _F + "cylinder:cylinder_mesh",
                 _F + "cylinder:distance",
                 _CYLINDER,
+                Refinement(_F + "cylinder:region_of_interest", veto=4.0),  # (the veto: a postbox's cap on its body)
             ),
             # The plane's mesh is triangulated from its inliers' outline inside fit_plane.
             Kind(
-                "plane", "surface", ("surface",), "Plane", _F + "plane:fit_plane", None, _F + "plane:distance", _PLANE
+                "plane",
+                "surface",
+                ("surface",),
+                "Plane",
+                _F + "plane:fit_plane",
+                None,
+                _F + "plane:distance",
+                _PLANE,
+                # Anywhere, no veto (the rest of a wall the user did not scribble is meant); the outline
+                # is not used, and the convex one is the cheapest.
+                Refinement(fit_options=(("outline", "convex"),)),
             ),
             Kind(
                 "interpolate",
@@ -336,6 +396,11 @@ def kind(name: str) -> Kind:
         raise KeyError(f"unknown primitive kind {name!r} (known: {', '.join(KINDS)})") from None
 
 
+def group_kinds(primitives: Iterable, group: int) -> list[str]:
+    """The kinds of the ``primitives`` (objects with ``kind`` and ``groups``) that use ``group``, in order."""
+    return [p.kind for p in primitives if group in p.groups]
+
+
 def selection_mode(kinds: Iterable[str]) -> str:
     """How a group is selected, from the kinds of the primitives that use it.
 
@@ -352,14 +417,26 @@ def selection_mode(kinds: Iterable[str]) -> str:
 def refine_kind(kinds: Iterable[str]) -> str | None:
     """The whole-surface kind a group's selection may be refined against, or None.
 
-    The first whole-surface kind among ``kinds``, unless the group is selected
-    as a tube (:func:`selection_mode`): refining grows the selection over the
-    whole surface, which a curve kind sharing the group must not get.
+    The first kind among ``kinds`` with a :class:`Refinement` (the whole-surface kinds), unless
+    the group is selected as a tube (:func:`selection_mode`): refining grows the selection over
+    the whole surface, which a curve kind sharing the group must not get.
     """
     kinds = list(kinds)
     if selection_mode(kinds) != "region":
         return None
-    return next((k for k in kinds if k in KINDS and KINDS[k].whole_surface), None)
+    return next((k for k in kinds if k in KINDS and KINDS[k].refinement is not None), None)
+
+
+def refine_args(kind_name: str | None) -> dict[str, Any]:
+    """:func:`sketchfit.selection.select_group`'s refinement keywords for a kind (:func:`refine_kind`'s).
+
+    ``kind``, ``fit``, ``distance`` and ``roi``: the kind's name and its functions, imported now
+    (the selection imports no fitter, it is given them); all None for None.
+    """
+    if kind_name is None:
+        return {"kind": None, "fit": None, "distance": None, "roi": None}
+    k = kind(kind_name)
+    return {"kind": k.name, "fit": k.fitter, "distance": k.distance, "roi": k.roi}
 
 
 def params_error(kind_name: str, params: Mapping) -> tuple[str, str] | None:

@@ -9,13 +9,16 @@ keeps its thread.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
+import sys
 import threading
 
 import numpy as np
 
 _CONTROLLER = None
+_CONTROLLER_MODULES = -1  # len(sys.modules) when _CONTROLLER looked for the BLAS libraries
 _POOL = None
 _POOL_PREFIX = "sketchfit-mixture"
 #: Threads of the shared passes: measured on a 2-core machine, 1M points, 3 views' strokes new:
@@ -67,21 +70,23 @@ def _pool(threads: int):
 
 
 def one_blas_thread():
-    """A context limiting OpenBLAS to one thread.
+    """A context limiting every loaded BLAS library to one thread, for its duration (process-wide).
 
     Its threads on thin (rows x 4) products gain no time and spin the second core (measured: same
-    wall time, twice the CPU), which the GUI needs.  One ThreadpoolController is kept: finding the
-    BLAS libraries costs ~3 ms a call, setting the limit microseconds.
+    wall time, twice the CPU), which the GUI needs; on the ellipsoid refinement's (n, 9) SVDs they
+    were ~60x slower, and on the curve fits' EM 10-20x.  One ThreadpoolController is kept: finding
+    the BLAS libraries costs ~3 ms a call, setting the limit microseconds.  It is found again when
+    modules were imported since (scipy.linalg loads its own OpenBLAS beside numpy's: a controller
+    found before that would leave scipy's threads on).  Without threadpoolctl: no limit.
     """
-    global _CONTROLLER
+    global _CONTROLLER, _CONTROLLER_MODULES
     try:
         from threadpoolctl import ThreadpoolController
     except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        import contextlib
-
         return contextlib.nullcontext()
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
+    loaded = len(sys.modules)
+    if _CONTROLLER is None or loaded != _CONTROLLER_MODULES:
+        _CONTROLLER, _CONTROLLER_MODULES = ThreadpoolController(), loaded
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 

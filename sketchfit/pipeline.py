@@ -19,7 +19,7 @@ import numpy as np
 
 from sketchfit.errors import Cancelled, InputError
 from sketchfit.fitting import FitResult, fit_curves, fit_surface
-from sketchfit.kinds import KINDS, WHOLE_SURFACE_KINDS, selection_mode
+from sketchfit.kinds import KINDS, group_kinds, refine_args, refine_kind, selection_mode
 from sketchfit.progress import Progress, report
 
 if TYPE_CHECKING:
@@ -31,14 +31,15 @@ MIN_POINTS = 10
 
 def selection_mode_for(session, group: int) -> str:
     """``"tube"`` when a curve kind uses the group, else ``"region"`` (:func:`sketchfit.kinds.selection_mode`)."""
-    return selection_mode(p.kind for p in session.primitives if group in p.groups)
+    return selection_mode(group_kinds(session.primitives, group))
 
 
 def select_for_group(scene, session, group: int, *, mode: str | None = None, context=None, progress=None):
     """Select the cloud points under one group's strokes.
 
-    A group a whole-surface primitive uses is refined against that primitive: the
-    selection is given the kind's fitter and distance function (it imports no fitter).
+    A group a whole-surface primitive uses is refined against that primitive
+    (:func:`sketchfit.kinds.refine_kind`: not when a curve kind shares it): the selection
+    is given the kind's fitter, distance and region-of-interest functions (it imports no fitter).
 
     Returns
     -------
@@ -48,13 +49,9 @@ def select_for_group(scene, session, group: int, *, mode: str | None = None, con
 
     strokes = session.strokes_of_group(group)
     mode = mode or selection_mode_for(session, group)
-    kw = {"mode": mode, "progress": progress}
+    kw = {"mode": mode, "progress": progress, **refine_args(refine_kind(group_kinds(session.primitives, group)))}
     if context is not None:
         kw["context"] = context
-    kinds = [p.kind for p in session.primitives if group in p.groups and p.kind in WHOLE_SURFACE_KINDS]
-    if kinds:
-        spec = KINDS[kinds[0]]
-        kw.update(kind=spec.name, fit=spec.fitter, distance=spec.distance)
     return select_group(scene, strokes, **kw)
 
 
@@ -216,7 +213,7 @@ def close_results(
     kw: dict = {} if depth is None else {"depth": depth}
     closed = close_primitives(meshes, progress=progress.sub(0.0, 0.8) if progress else None, threads=threads, **kw)
     if closed and colour:
-        mesh: Any = closed.mesh  # (a trimesh.Trimesh: ClosureResult types it object)
+        mesh: Any = closed.mesh  # (its .visual is typed as a union; this one has vertex colours)
         cols = colour_mesh(mesh, scene, progress=progress.sub(0.8, 1.0) if progress else None)
         mesh.visual.vertex_colors = np.column_stack([cols, np.full(len(cols), 255, np.uint8)])
     return closed

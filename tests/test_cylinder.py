@@ -146,3 +146,25 @@ def test_bad_params_raise_input_error():
         fit_cylinder(P, radius=3.0)
     with pytest.raises(InputError, match="loss"):
         fit_cylinder(P, loss="l3")
+
+
+def test_the_shared_frame_and_local_normals():
+    """The cylinder's frame and local normals come from sketchfit.geometry: the frame is right-handed
+    and orthonormal (and the synthetic scenes' is the same one, normalising its axis first); the
+    local normals are pca_normals' up to sign and rounding (they skip its recentring and 1/k)."""
+    from sketchfit.geometry.frames import orthonormal_frame, perpendicular_frame
+    from sketchfit.geometry.normals import local_normals, pca_normals
+    from sketchfit.synth import primitives
+
+    rng = np.random.default_rng(0)
+    for d in [np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), *rng.normal(size=(20, 3))]:
+        d = d / np.linalg.norm(d)
+        u, v = perpendicular_frame(d)
+        np.testing.assert_allclose(np.array([u, v, d]) @ np.array([u, v, d]).T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(np.cross(u, v), d, atol=1e-12)
+        e1, e2, a = orthonormal_frame(3.0 * d)
+        np.testing.assert_allclose(np.array([e1, e2, a]), np.array([u, v, d]), atol=1e-12)
+    assert primitives.orthonormal_frame is orthonormal_frame
+    Q = rng.normal(size=(500, 3)) * [3.0, 1.0, 0.01]
+    n64, (n32, _) = local_normals(Q, 12), pca_normals(Q, 12)
+    assert n64.dtype == np.float64 and np.all(np.abs(np.abs(np.sum(n64 * n32, axis=1)) - 1) < 1e-5)

@@ -73,3 +73,27 @@ def test_distance_of_a_fit_is_its_own_residual_scale(kind):
     assert fit, fit.reason
     d, _, _ = KINDS[kind].distance(fit.params, pts)
     assert np.abs(d).max() < 5e-3
+
+
+def test_regions_of_interest_are_the_slab_and_the_box():
+    """Each kind's region of interest for the selection's refinement: the cylinder's axial stretch of
+    the seed +- 5 % within radius + band of the axis, the ellipsoid's box of the seed in its frame."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-4, 4, size=(20000, 3))
+    cyl = {"point": np.array([0.5, 0.0, 0.0]), "axis": np.array([0.0, 0.6, 0.8]), "radius": 1.0}
+    _, _, coord = cylinder.distance(cyl, pts[:300] * 0.2)
+    got = cylinder.region_of_interest(pts, cyl, coord, 0.25)
+    t0, t1 = coord[:, 0].min(), coord[:, 0].max()
+    t = (pts - cyl["point"]) @ cyl["axis"]
+    near = (t >= t0 - 0.05 * (t1 - t0)) & (t <= t1 + 0.05 * (t1 - t0))
+    radial = np.linalg.norm(pts - cyl["point"] - np.outer(t, cyl["axis"]), axis=1)
+    assert set(np.flatnonzero(near & (radial <= 1.25))) <= set(got) <= set(np.flatnonzero(near))
+    assert np.all(np.diff(got) > 0)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    ell = {"center": np.array([0.0, 1.0, 0.0]), "axes": q, "radii": np.array([3.0, 2.0, 1.0])}
+    _, _, y_seed = ellipsoid.distance(ell, pts[:300] * 0.3)
+    got = ellipsoid.region_of_interest(pts, ell, y_seed, 0.1)
+    lo = np.maximum(y_seed.min(axis=0) - 0.1 * ell["radii"] - 0.1, -ell["radii"] - 0.1)
+    hi = np.minimum(y_seed.max(axis=0) + 0.1 * ell["radii"] + 0.1, ell["radii"] + 0.1)
+    y = (pts - ell["center"]) @ q.T
+    assert np.array_equal(got, np.flatnonzero(np.all((y >= lo) & (y <= hi), axis=1)))

@@ -177,14 +177,46 @@ def _prims(*specs):
         ((("extrude", [1, 2]),), 0, "region", None),  # others' groups only
     ],
 )
-def test_one_selection_mode_rule(specs, group, mode, refine):
-    from sketchfit.pipeline import selection_mode_for
+def test_one_selection_mode_rule(specs, group, mode, refine, monkeypatch):
+    import sketchfit.selection
+    from sketchfit.app import jobs
+    from sketchfit.pipeline import select_for_group, selection_mode_for
 
     session = _prims(*specs)
     used = [p.kind for p in session.primitives if group in p.groups]
+    assert kinds.group_kinds(session.primitives, group) == used
     assert kinds.selection_mode(used) == mode
     assert kinds.refine_kind(used) == refine
     assert selection_mode_for(session, group) == mode
+    assert jobs.selection_mode(session, group) == mode  # the GUI's live selection: the same rule
+    # The pipeline refines against refine_kind's kind, given its functions (refine_args).
+    seen = {}
+    monkeypatch.setattr(sketchfit.selection, "select_group", lambda scene, strokes, **kw: seen.update(kw))
+    select_for_group(None, session, group)
+    assert seen["mode"] == mode
+    assert {k: seen[k] for k in ("kind", "fit", "distance", "roi")} == kinds.refine_args(refine)
+
+
+def test_each_surface_kind_names_how_its_selection_is_refined():
+    from sketchfit.fitting import cylinder, ellipsoid
+
+    assert [n for n, k in KINDS.items() if k.refinement is not None] == list(kinds.WHOLE_SURFACE_KINDS)
+    assert KINDS["cylinder"].roi is cylinder.region_of_interest
+    assert KINDS["ellipsoid"].roi is ellipsoid.region_of_interest
+    assert KINDS["plane"].roi is None and KINDS["extrude"].roi is None  # the plane: the whole cloud
+    assert dict(KINDS["plane"].refinement.fit_options) == {"outline": "convex"}
+    assert KINDS["ellipsoid"].refinement.refit and not KINDS["cylinder"].refinement.refit
+    assert (KINDS["plane"].refinement.veto, KINDS["cylinder"].refinement.veto) == (None, 4.0)
+    args = kinds.refine_args("cylinder")
+    assert args == {
+        "kind": "cylinder",
+        "fit": cylinder.fit_cylinder,
+        "distance": cylinder.distance,
+        "roi": cylinder.region_of_interest,
+    }
+    assert kinds.refine_args(None) == dict.fromkeys(("kind", "fit", "distance", "roi"))
+    with pytest.raises(KeyError, match="unknown primitive kind"):
+        kinds.refine_args("sphere")
 
 
 def test_the_select_command_uses_the_rule(tmp_path, monkeypatch, capsys):

@@ -80,7 +80,8 @@ def test_neighbours_are_ring_neighbours(small_scene):
 def test_pair_depth_matches_true_depth(small_scene):
     import cv2
 
-    from sketchfit.mvs.densify import _ref_rays, _Views, pair_depth
+    from sketchfit.geometry.depthmaps import reference_rays
+    from sketchfit.mvs.densify import _Views, pair_depth
     from sketchfit.scene.colmap import read_colmap
 
     root, info = small_scene
@@ -96,7 +97,7 @@ def test_pair_depth_matches_true_depth(small_scene):
     # true depth by ray casting the reference grid
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-    rays = _ref_rays(vs.cams[0]).reshape(-1, 3)
+    rays = reference_rays(vs.cams[0]).reshape(-1, 3)
     dirs = rays @ views[0].R
     loc, idx, _ = RayMeshIntersector(info["mesh"]).intersects_location(
         np.broadcast_to(views[0].center, dirs.shape), dirs, multiple_hits=False
@@ -110,21 +111,21 @@ def test_pair_depth_matches_true_depth(small_scene):
 
 
 def test_merge_pair_depths_is_a_median_of_valid():
-    from sketchfit.mvs.densify import _merge_pair_depths
+    from sketchfit.mvs.stereo import merge_pair_depths
 
     a = np.array([[1.0, 0.0, 2.0, 0.0]], np.float32)
     b = np.array([[3.0, 5.0, 0.0, 0.0]], np.float32)
     c = np.array([[2.0, 7.0, 0.0, 0.0]], np.float32)
-    m = _merge_pair_depths([a, b, c])
+    m = merge_pair_depths([a, b, c])
     np.testing.assert_allclose(m, [[2.0, 6.0, 2.0, 0.0]])
 
 
 def test_depth_normals_of_a_plane_face_the_camera():
-    from sketchfit.mvs.densify import _ref_rays, depth_normals
+    from sketchfit.geometry.depthmaps import depth_normals, reference_rays
     from sketchfit.scene.camera import Camera
 
     cam = Camera("PINHOLE", 80, 60, [70, 70, 40, 30])
-    rays = _ref_rays(cam)
+    rays = reference_rays(cam)
     n_true = np.array([0.3, -0.2, -1.0])
     n_true /= np.linalg.norm(n_true)
     # plane n . X = -2 (in front of the camera): depth = -2 / (n . ray)

@@ -350,6 +350,67 @@ def test_refinement_uses_the_fit_and_distance_it_is_given():
     assert not select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane").refinement
     with pytest.raises(ValueError, match="fit and distance"):
         select_group(ctx, strokes, mode="region", estimate_normals=False, kind="plane", refine=True)
+    # A kind whose refinement names a region of interest needs that function too.
+    with pytest.raises(ValueError, match=r"fit, distance and roi functions \(fit=, distance=, roi=\)"):
+        select_group(ctx, strokes, mode="region", estimate_normals=False, kind="cylinder", fit=fit, distance=fit)
+
+
+def test_refinement_takes_the_kinds_settings_from_the_registry(monkeypatch):
+    """select_group reads the kind's Refinement (fit options, refit, region of interest) from
+    sketchfit.kinds and passes them to refine_to_surface, which knows no kind."""
+    import sketchfit.selection.select as select_mod
+    from sketchfit.kinds import KINDS, refine_args
+
+    scene, labels = two_planes(2)
+    ctx = SelectionContext(scene)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    seen = {}
+
+    def fake_refine(ctx, mask, kind, fit, distance, **kw):
+        seen[kind] = (fit, distance, kw)
+        return mask, {"ok": False, "reason": "recorded"}
+
+    monkeypatch.setattr(select_mod, "refine_to_surface", fake_refine)
+    for name in ("plane", "cylinder", "ellipsoid"):
+        select_group(ctx, strokes, mode="region", estimate_normals=False, **refine_args(name))
+    for name, (fit, distance, kw) in seen.items():
+        how = KINDS[name].refinement
+        assert fit is KINDS[name].fitter and distance is KINDS[name].distance and kw["roi"] is KINDS[name].roi
+        assert (kw["fit_options"], kw["refit"]) == (dict(how.fit_options), how.refit)
+        assert (kw["blocked"] is None) == (how.veto is None)
+    assert seen["plane"][2]["roi"] is None and seen["plane"][2]["fit_options"] == {"outline": "convex"}
+    assert seen["ellipsoid"][2]["refit"] and not seen["cylinder"][2]["refit"]
+
+
+def test_refine_to_surface_uses_the_roi_options_and_refit_it_is_given():
+    """The refinement calls the region-of-interest function with the cloud, the fit's params, the
+    extent seed's coordinates and the band, and grows only inside what it returns."""
+    from sketchfit.fitting.plane import distance, fit_plane
+    from sketchfit.selection.refine import refine_to_surface
+
+    scene, labels = two_planes(2)
+    ctx = SelectionContext(scene)
+    strokes = [scribble(v, (0.0, 0.0, 1.0), 0.3) for v in scene.views]
+    mask = select_group(ctx, strokes, mode="region", estimate_normals=False).mask
+    fits, rois = [], []
+
+    def fit(points, normals, **options):
+        fits.append(options)
+        return fit_plane(points, normals, **options)
+
+    def roi(points, params, coord, band):
+        rois.append((points is ctx.points, set(params), coord.shape[1], band > 0))
+        return np.flatnonzero(mask)  # the selection itself: nothing to grow over
+
+    whole, info = refine_to_surface(ctx, mask, "plane", fit, distance, fit_options={"outline": "convex"})
+    assert info["ok"] and fits == [{"outline": "convex"}] * info["rounds"]
+    fits.clear()
+    inside, info2 = refine_to_surface(
+        ctx, mask, "plane", fit, distance, roi=roi, fit_options={"outline": "convex"}, refit=True
+    )
+    assert info2["ok"] and rois and all(r == (True, {"point", "normal", "axes", "extent"}, 3, True) for r in rois)
+    assert len(fits) == 2 * info2["rounds"]  # refit: a second fit each round
+    assert not (inside & ~mask).any() and (whole & ~mask).any()
 
 
 def test_select_fast_equals_direct_pressure():
@@ -503,3 +564,26 @@ def test_run_shared_keeps_order_propagates_errors_and_never_deadlocks():
     # Nested: each outer call (possibly on the pool's thread) runs its own inner calls.
     out = run_shared([lambda j=j: sum(run_shared([lambda i=i: i + j for i in range(4)], 2)) for j in range(3)], 2)
     assert out == [sum(i + j for i in range(4)) for j in range(3)]
+
+
+def test_one_blas_thread_limits_every_blas_loaded_so_far():
+    """The one BLAS limiter (sketchfit.parallel) also limits a BLAS library loaded after it first
+    looked (scipy.linalg brings its own OpenBLAS beside numpy's): its controller is found again."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    import sys
+
+    import scipy.linalg  # noqa: F401 - loads scipy's BLAS
+
+    from sketchfit import parallel
+
+    ctl = threadpoolctl.ThreadpoolController()
+    blas = [c for c in ctl.lib_controllers if c.user_api == "blas"]
+    # As if found before the last library was loaded:
+    parallel._CONTROLLER = ctl.select(filepath=blas[0].filepath)
+    parallel._CONTROLLER_MODULES = len(sys.modules) - 1
+    with parallel.one_blas_thread():
+        assert all(i["num_threads"] == 1 for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas")
+    before = parallel._CONTROLLER
+    with parallel.one_blas_thread():  # nothing imported since: the same controller
+        pass
+    assert parallel._CONTROLLER is before

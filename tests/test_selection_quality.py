@@ -51,10 +51,10 @@ def _load(folder):
 
 
 def _refine(kind):
-    """select_group's refinement arguments for a whole-surface kind: its fitter and distance."""
-    from sketchfit.kinds import KINDS
+    """select_group's refinement arguments for a whole-surface kind: its fitter, distance and region of interest."""
+    from sketchfit.kinds import refine_args
 
-    return {"kind": kind, "fit": KINDS[kind].fitter, "distance": KINDS[kind].distance}
+    return refine_args(kind)
 
 
 def _pr(mask, labels, lab):

@@ -8,13 +8,13 @@ before (and without) the fitting stack being imported.
 
 from __future__ import annotations
 
-import inspect
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from sketchfit.session import PRIMITIVE_KINDS, Primitive, Session
+from sketchfit import kinds
+from sketchfit.session import Primitive, Session
 
 
 def snapshot(session: Session, extra_primitive: Primitive | None = None) -> Session:
@@ -59,15 +59,13 @@ def load_session_for(scene, path):
 
 
 def make_context(scene, visibility_from=None):
-    """A selection cache for ``scene`` when the selection module offers one, else None.
+    """A selection cache for ``scene``, or None when it cannot be built (the selection then goes without).
 
     ``visibility_from``: the full cloud's context, for the level-of-detail cloud's (it borrows
     the full cloud's depth buffers, see :class:`sketchfit.selection.SelectionContext`).
     """
-    try:
-        from sketchfit.selection import SelectionContext
-    except ImportError:
-        return None
+    from sketchfit.selection import SelectionContext
+
     try:
         if visibility_from is not None:
             return SelectionContext(scene, visibility_from=visibility_from)
@@ -128,11 +126,12 @@ def warm_view(context, name: str, lod_context=None) -> str:
 
 
 def selection_mode(session: Session, group: int) -> str:
-    """``"tube"`` for a group a curve-kind primitive uses, else ``"region"`` (a surface scribble)."""
-    for p in session.primitives:
-        if group in p.groups and PRIMITIVE_KINDS.get(p.kind, 1) == 2:
-            return "tube"
-    return "region"
+    """``"tube"`` for a group a curve-kind primitive uses, else ``"region"`` (a surface scribble).
+
+    :func:`sketchfit.kinds.selection_mode`, as :func:`sketchfit.pipeline.selection_mode_for` (this
+    module imports the pipeline only when it fits: the window opens without the fitting stack).
+    """
+    return kinds.selection_mode(kinds.group_kinds(session.primitives, group))
 
 
 def select(scene, session: Session, group: int, context=None):
@@ -192,22 +191,12 @@ def fit(scene, session: Session, index: int, context=None, progress=None):
         return FitResult.failure(kind, e.message if e.message else str(e))
 
 
-def _accepts(fn, name: str) -> bool:
-    try:
-        sig = inspect.signature(fn)
-    except (TypeError, ValueError):
-        return False
-    return name in sig.parameters or any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
-
-
 def close(scene, results, depth=None, progress=None):
-    """The closure of the fitted ``results`` (a ClosureResult)."""
+    """The closure of the fitted ``results`` (a ClosureResult); ``depth`` None: the solver's default."""
     from sketchfit.pipeline import close_results
 
-    kw = {}
-    if depth is not None and _accepts(close_results, "depth"):
-        kw["depth"] = int(depth)
-    return close_results(scene, [r for r in results if r is not None and r.ok], progress=progress, **kw)
+    fitted = [r for r in results if r is not None and r.ok]
+    return close_results(scene, fitted, depth=None if depth is None else int(depth), progress=progress)
 
 
 def export(out_dir, session: Session, results, closed=None, scene=None, progress=None):

@@ -1,17 +1,26 @@
 """The workspace's long jobs: closure, export, textured export, photos to a scene, and their bookkeeping.
 
 :class:`LongWork` is a part of :class:`~sketchfit.app.workspace.Workspace` (a mixin: it uses the
-workspace's runner, scene, session, events and status): the jobs that show a progress bar and
-Cancel, and what is running.
+workspace's runner, scene, session, events and status, declared on it for the type checker): the
+jobs that show a progress bar and Cancel, and what is running.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sketchfit.app import jobs
 from sketchfit.app.runner import Handle
 from sketchfit.errors import Cancelled, InputError
+
+if TYPE_CHECKING:
+    from sketchfit.app.events import WorkspaceEvents
+    from sketchfit.app.live_selection import LiveSelection
+    from sketchfit.app.runner import Runner
+    from sketchfit.closure import ClosureResult
+    from sketchfit.scene import Scene
+    from sketchfit.session import Session
 
 __all__ = ["LongWork"]
 
@@ -22,6 +31,35 @@ def _reason(e: BaseException) -> str:
 
 class LongWork:
     """Closure, export and MVS jobs of a workspace, and the running-work state (see the module)."""
+
+    if TYPE_CHECKING:
+        # The workspace's state and methods this mixin uses (set and defined by Workspace).
+        runner: Runner
+        events: WorkspaceEvents
+        session: Session
+        scene: Scene | None
+        scene_path: Path | None
+        selection: LiveSelection
+        closed_result: ClosureResult | None
+        closure_depth: int
+        densify_resolution: int | None
+        densify_neighbours: int | None
+        tasks: dict[str, Handle | None]
+        running: dict[str, tuple[str, bool]]
+
+        def status(self, text: str, ms: int = 5000) -> None: ...
+
+        def error(self, title: str, text: str) -> None: ...
+
+        def install(
+            self,
+            scene_path,
+            session_path,
+            scene,
+            session: Session | None = None,
+            error=None,
+            keep_session: bool = False,
+        ) -> None: ...
 
     # ================================================================== closure, export
 
@@ -153,6 +191,7 @@ class LongWork:
         if self.scene is None or "densify" in self.tasks:
             return None
         scene_dir = self._scene_dir()
+        assert scene_dir is not None  # (the scene's own folder at least)
         return self._start_long(
             "densify",
             "Densifying",

@@ -12,13 +12,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-KIND_LABELS = {
-    "ellipsoid": "Ellipsoid",
-    "cylinder": "Cylinder",
-    "plane": "Plane",
-    "interpolate": "Interpolate (2 curves)",
-    "extrude": "Extrude (profile, path)",
-}
+from sketchfit.kinds import KIND_LABELS
 
 
 def kind_label(kind: str) -> str:

@@ -16,7 +16,7 @@ import itertools
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,8 +29,8 @@ from sketchfit.app.messages import describe_result, fit_failure, kind_label
 from sketchfit.app.runner import Handle, Runner
 from sketchfit.app.staleness import FitRecords
 from sketchfit.errors import Cancelled, InputError
+from sketchfit.kinds import CURVE_KINDS
 from sketchfit.session import (
-    PRIMITIVE_KINDS,
     Primitive,
     Session,
     Stroke,
@@ -41,6 +41,11 @@ from sketchfit.session import (
     save_session,
 )
 from sketchfit.session.erase import erase_from_strokes
+
+if TYPE_CHECKING:
+    from sketchfit.closure import ClosureResult
+    from sketchfit.scene import Scene
+    from sketchfit.selection import SelectionContext
 
 __all__ = ["Workspace", "scene_root_for", "AUTOSAVE_MS", "AUTOSAVE_MAX_WAIT"]
 
@@ -101,7 +106,7 @@ class Workspace(LongWork):
         The strokes each fit was made from (:meth:`stale`).
     fitting : set of int
         Primitives being re-fitted now.
-    tasks : dict of str to Handle
+    tasks : dict of str to Handle or None
         The long jobs running (``close``, ``texture``, ``reconstruct``, ``densify``).
     running : dict of str to (text, with progress)
         What is running, for the status bar.
@@ -130,16 +135,18 @@ class Workspace(LongWork):
         #: Dense stereo settings for densify (None: densify_scene's defaults).
         self.densify_resolution: int | None = None
         self.densify_neighbours: int | None = None
-        self.scene = None
+        self.scene: Scene | None = None
         self.scene_path: Path | None = None
-        self.context = self.lod_scene = self.lod_context = None
+        self.context: SelectionContext | None = None
+        self.lod_scene: Scene | None = None
+        self.lod_context: SelectionContext | None = None
         self.display: tuple | None = None
         self.current_group = 0
         self.frame_index = 0
-        self.closed_result = None
+        self.closed_result: ClosureResult | None = None
         self.records = FitRecords()
         self.fitting: set[int] = set()
-        self.tasks: dict[str, Handle] = {}
+        self.tasks: dict[str, Handle | None] = {}  # (None: submitted, its handle not returned yet)
         self.running: dict[str, tuple[str, bool]] = {}
         self.selection = LiveSelection(self)
         self.last_fit_error: str | None = None
@@ -310,6 +317,7 @@ class Workspace(LongWork):
         self.fit_unfitted()
 
     def _first_marked_frame(self) -> int:
+        assert self.scene is not None  # (called once a scene is installed)
         marked = set(self.session.marked_images())
         return next((i for i, n in enumerate(self.scene.image_names) if n in marked), 0)
 
@@ -506,7 +514,7 @@ class Workspace(LongWork):
             return None
         g = self.current_group
         groups = [g]
-        if PRIMITIVE_KINDS.get(kind, 1) == 2:
+        if kind in CURVE_KINDS:
             if second is None or second == g:
                 self._fit_failed(kind, "pick a second pen for a two-curve kind (the 'with' box)")
                 return None
@@ -515,7 +523,7 @@ class Workspace(LongWork):
         if missing:
             self._fit_failed(kind, f"{self.pen_name(missing[0])} has no strokes: draw on the photos first")
             return None
-        snap = jobs.snapshot(self.session, Primitive(kind=kind, groups=groups))
+        snap = jobs.snapshot(self.session, Primitive(kind=kind, groups=tuple(groups)))
         return self._start_fit(kind, groups, snap, len(snap.primitives) - 1, None)
 
     def refit(self, index: int) -> Handle | None:
@@ -570,6 +578,7 @@ class Workspace(LongWork):
             )
             self.events.emit("fit_done", index=-1, result=result)
             return
+        i: int | None
         if existing is None:
             # One undo step for the whole fit: the primitive arrives with its result.
             self.records.record(result, strokes)

@@ -133,7 +133,7 @@ def run_baseline(
         )
     except (ValueError, RuntimeError) as e:
         raise InputError(root, f"Poisson reconstruction failed: {e}") from None
-    mesh: Any = out.mesh  # (a trimesh.Trimesh: PoissonOutput types it object)
+    mesh: Any = out.mesh  # (its .visual is typed as a union; this one has vertex colours)
     if edge_factor is not None and len(mesh.faces):
         mesh = trim_long_edges(mesh, edge_factor)
     if len(mesh.faces) == 0:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -48,6 +48,9 @@ from sketchfit.closure.trim import (  # noqa: F401 - the trimming functions, als
 )
 from sketchfit.progress import Progress, report
 
+if TYPE_CHECKING:
+    import trimesh
+
 
 def _import_pymeshlab():
     # OpenMP threads that spin-wait steal the second core from everything else (and from
@@ -62,7 +65,7 @@ def _import_pymeshlab():
 class PoissonOutput(NamedTuple):
     """``(mesh, density)``: the Poisson surface and MeshLab's per-vertex density (vertex quality)."""
 
-    mesh: object
+    mesh: trimesh.Trimesh
     density: np.ndarray
 
 
@@ -82,7 +85,7 @@ class ClosureResult:
     """
 
     ok: bool
-    mesh: object = None
+    mesh: trimesh.Trimesh | None = None
     reason: str = ""
     stats: dict = field(default_factory=dict)
 
@@ -409,8 +412,8 @@ def close_primitives(
     report(progress, 0.87, "trimming")
     if density_trim is not None and 0 < density_trim < 1:
         mesh = trim_by_density(mesh, dens, density_trim)
-    e = _edge_lengths(mesh) if len(mesh.faces) else np.zeros((0, 3))
-    stats["median_edge"] = med = float(np.median(e)) if len(e) else 0.0
+    edges = _edge_lengths(mesh) if len(mesh.faces) else np.zeros((0, 3))
+    stats["median_edge"] = med = float(np.median(edges)) if len(edges) else 0.0
     keep = np.ones(len(mesh.faces), bool)
     closing = np.zeros(len(mesh.faces), bool)
     if near_factor is not None and len(mesh.faces):
@@ -431,7 +434,7 @@ def close_primitives(
     if edge_factor is not None and len(mesh.faces):
         # The paper's rule, except on the patches that close an opening: there the large
         # triangles are the prediction the closure is for.
-        long = long_edge_mask(e, edge_factor, med)
+        long = long_edge_mask(edges, edge_factor, med)
         stats["long_edge_faces_removed"] = int((keep & long & ~closing).sum())
         keep &= ~long | closing
     if len(mesh.faces):

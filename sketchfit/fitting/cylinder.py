@@ -37,20 +37,15 @@ import numpy as np
 from sketchfit.fitting.guards import ADVICE_CYLINDER_FLAT, ADVICE_FEW, ADVICE_LINE, refuse
 from sketchfit.fitting.meshing import angular_range, check_points, clean_mesh, reject_unknown, seen_from_inside
 from sketchfit.fitting.result import FitResult
+from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.geometry.grid import grid_faces
+from sketchfit.geometry.normals import local_normals
+from sketchfit.geometry.regions import axial_slab
 from sketchfit.kinds import KINDS
 
 _KNOWN = KINDS["cylinder"].param_names("fit")
 _LOSSES = next(p.choices for p in KINDS["cylinder"].params if p.name == "loss")
 _MAD = 1.4826
-
-
-def _frame(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors u, v with (u, v, d) right-handed and orthonormal."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, d)
-    u /= np.linalg.norm(u)
-    return u, np.cross(d, u)
 
 
 def _robust_scale(r: np.ndarray) -> float:
@@ -99,17 +94,6 @@ def _axis_from_normals(N: np.ndarray) -> np.ndarray | None:
     return v[:, 0] if w[0] < 0.5 * w[1] else None
 
 
-def _local_normals(Q: np.ndarray, k: int = 12) -> np.ndarray:
-    from scipy.spatial import cKDTree
-
-    k = min(k, len(Q))
-    _, idx = cKDTree(Q).query(Q, k=k)
-    nb = Q[idx] - Q[idx].mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", nb, nb)
-    _, v = np.linalg.eigh(cov)
-    return v[:, :, 0]
-
-
 def _quadric_axis(Q: np.ndarray, prior: bool) -> np.ndarray:
     from sketchfit.fitting.quadric import fit_quadric_lstsq, fit_quadric_map
 
@@ -125,7 +109,7 @@ def _axis_candidates(Q: np.ndarray, N: np.ndarray | None) -> list[np.ndarray]:
         a = _axis_from_normals(N)
         if a is not None:
             cands.append(a)
-    a = _axis_from_normals(_local_normals(Q))
+    a = _axis_from_normals(local_normals(Q))
     if a is not None:
         cands.append(a)
     for prior in (True, False):
@@ -188,11 +172,6 @@ def _circle_rj(theta, L, jac: bool = True):
 def _circle_residuals(theta, Q, d0, u0, v0):
     """Signed distances (n,) of the points to the cylinder ``theta`` (start frame d0, u0, v0)."""
     return _circle_rj(theta, _frame_coords(Q, d0, u0, v0), jac=False)
-
-
-def _circle_jacobian(theta, Q, d0, u0, v0):
-    """Analytic Jacobian of :func:`_circle_residuals`, (n, 5)."""
-    return _circle_rj(theta, _frame_coords(Q, d0, u0, v0))[1]
 
 
 def _ellipse_frame(theta, d0, u0, v0):
@@ -444,7 +423,7 @@ def fit_cylinder(
     starts, nfev = [], 0
     start_nfev = 25
     for d0 in _axis_candidates(Qs, Ns):
-        u0, v0 = _frame(d0)
+        u0, v0 = perpendicular_frame(d0)
         circ = taubin_circle(np.column_stack([Qs @ u0, Qs @ v0]))
         if circ is None or circ[2] > 1e6:
             continue
@@ -528,7 +507,7 @@ def fit_cylinder(
     # The cross-section's extent, and angles, from the inliers of the subsample.
     Ws = Q[sel[inliers[sel]]] - c if inliers[sel].any() else Q[sel] - c
     cross = Ws - np.outer(Ws @ d, d)
-    span = float(np.max(np.ptp(cross @ np.column_stack(_frame(d)), axis=0)))
+    span = float(np.max(np.ptp(cross @ np.column_stack(perpendicular_frame(d)), axis=0)))
     if not np.isfinite(r_big) or r_big > max_radius_ratio * max(span, 1e-12):
         return refuse(
             "cylinder",
@@ -551,7 +530,7 @@ def fit_cylinder(
     if elliptic:
         fu, fv = e1, np.cross(d, e1)
     else:
-        fu, fv = _frame(d)
+        fu, fv = perpendicular_frame(d)
     ang_range = None
     if angular_trim:
         Wa = Q[inliers] - c
@@ -637,7 +616,7 @@ def cylinder_mesh(
     trimesh.Trimesh or None
     """
     point, axis = np.asarray(point, dtype=float), np.asarray(axis, dtype=float)
-    u, v = _frame(axis) if frame is None else (np.asarray(frame[0], float), np.asarray(frame[1], float))
+    u, v = perpendicular_frame(axis) if frame is None else (np.asarray(frame[0], float), np.asarray(frame[1], float))
     radii = np.broadcast_to(np.asarray(radius, dtype=float), (2,))
     t0, t1 = float(extent[0]), float(extent[1])
     circumference = 2 * np.pi * float(np.mean(radii))
@@ -701,3 +680,20 @@ def distance(params: dict, points: np.ndarray):
         nrm = g[:, :1] * ax[0] + g[:, 1:] * ax[1]
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
     return d, nrm, np.column_stack([t, np.zeros(len(P)), np.zeros(len(P))])
+
+
+#: :func:`region_of_interest`: the axial extent it gives is the seed's +- this fraction of it.
+ROI_AXIAL_MARGIN = 0.05
+
+
+def region_of_interest(points: np.ndarray, params: dict, coord: np.ndarray, band: float) -> np.ndarray:
+    """Indices of the cloud ``points`` inside a fitted cylinder's plausible extent (the refinement's).
+
+    The stretch of axis that ``coord`` (:func:`distance`'s, of the points the extent is taken
+    from) covers, +- :data:`ROI_AXIAL_MARGIN` of it, within the radius (the larger semi-axis)
+    + ``band`` of the axis (:func:`sketchfit.selection.refine.refine_to_surface`).
+    """
+    t0, t1 = float(coord[:, 0].min()), float(coord[:, 0].max())
+    m = ROI_AXIAL_MARGIN * (t1 - t0)
+    r = float(params.get("radius", np.max(params.get("radii", [0.0])))) + band
+    return axial_slab(points, params["point"], params["axis"], t0 - m, t1 + m, r)

@@ -29,7 +29,9 @@ from sketchfit.fitting.meshing import (
 )
 from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
 from sketchfit.fitting.result import FitResult
+from sketchfit.geometry.regions import oriented_box
 from sketchfit.kinds import KINDS
+from sketchfit.parallel import one_blas_thread
 
 _KNOWN = KINDS["ellipsoid"].param_names("fit")
 
@@ -113,22 +115,6 @@ REFINE_MAX_POINTS = 3000
 #: a spread of the log radii of this much costs as much as one point at one noise
 #: scale.  See :func:`refine_ellipsoid` for the experiment behind it.
 REFINE_PRIOR_WIDTH = 0.1
-
-
-def _blas_one_thread():
-    """Limit BLAS to one thread for the refinement, if threadpoolctl is installed.
-
-    least_squares takes the SVD of the (n, 9) Jacobian every iteration; with
-    OpenBLAS's threads that thin product measured ~60x slower here (0.1 s
-    against 1.5 ms for 3000 x 9).  The limit is process-wide for its duration.
-    """
-    import contextlib
-
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # optional: without it the refinement is only slower
-        return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
 
 
 def _rotation(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -302,8 +288,10 @@ def refine_ellipsoid(
     f_scale = mad_scale(d_start)
     try:
         for _ in range(2):
+            # One BLAS thread: least_squares takes the SVD of the (n, 9) Jacobian every iteration, and
+            # OpenBLAS's threads made that thin product ~60x slower (0.1 s against 1.5 ms for 3000 x 9).
             # errstate: a diverging trial step may overflow exp(log r); the result is checked below.
-            with _blas_one_thread(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            with one_blas_thread(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 sol = run(theta, f_scale)
             theta, nfev, status = sol.x, nfev + sol.nfev, sol.status
             if not np.all(np.isfinite(theta)):
@@ -587,3 +575,22 @@ def distance(params: dict, points: np.ndarray):
     nrm = (y / rr**2) @ ax
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
     return d, nrm, y
+
+
+#: :func:`region_of_interest`: the seed's box is widened by this fraction of the radii.
+ROI_BOX_MARGIN = 0.10
+
+
+def region_of_interest(points: np.ndarray, params: dict, coord: np.ndarray, band: float) -> np.ndarray:
+    """Indices of the cloud ``points`` inside a fitted ellipsoid's plausible extent (the refinement's).
+
+    The box of ``coord`` (:func:`distance`'s principal coordinates of the points the extent is
+    taken from) along the principal axes, widened by :data:`ROI_BOX_MARGIN` of the radii and by
+    ``band``, and cut to the ellipsoid's own box + ``band``
+    (:func:`sketchfit.selection.refine.refine_to_surface`).
+    """
+    c, ax, rr = (np.asarray(params[k], float) for k in ("center", "axes", "radii"))
+    blo = coord.min(axis=0) - ROI_BOX_MARGIN * rr - band
+    bhi = coord.max(axis=0) + ROI_BOX_MARGIN * rr + band
+    blo, bhi = np.maximum(blo, -rr - band), np.minimum(bhi, rr + band)
+    return oriented_box(points, c, ax, blo, bhi)

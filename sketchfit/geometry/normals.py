@@ -39,13 +39,33 @@ def pca_normals(points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray
     for a in range(0, n, step):
         q = p[a : a + step]
         _, nb = tree.query(q, k=k, workers=-1)
-        nbp = p[nb]  # (m, k, 3)
-        nbp = nbp - nbp.mean(axis=1, keepdims=True)
-        cov = np.einsum("mki,mkj->mij", nbp, nbp) / k
-        w, v = np.linalg.eigh(cov)  # ascending eigenvalues
+        w, v = np.linalg.eigh(_scatter(p, nb) / k)  # ascending eigenvalues
         normals[a : a + step] = v[:, :, 0]
         variation[a : a + step] = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300)
     return normals, variation
+
+
+def _scatter(p: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """(m, 3, 3) scatter matrices of the neighbourhoods ``p[nb]`` ((m, k) indices) about their means."""
+    nbp = p[nb]  # (m, k, 3)
+    nbp = nbp - nbp.mean(axis=1, keepdims=True)
+    return np.einsum("mki,mkj->mij", nbp, nbp)
+
+
+def local_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """(n, 3) float64 unoriented unit PCA normals over the k nearest neighbours, in one pass.
+
+    :func:`pca_normals`' neighbourhoods and eigenvectors without what it adds for whole clouds:
+    recentring the cloud, dividing the scatter by k, passes of 200k points, the float32 result
+    and the guards for fewer than 3 points.  For small clouds that are centred and scaled
+    already (the cylinder fit's unit-RMS points, n >= 10), where recentring again and the
+    division would still change the normals' last bits, and with them the fits.
+    """
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(points))
+    _, nb = cKDTree(points).query(points, k=k)
+    return np.linalg.eigh(_scatter(points, nb))[1][:, :, 0]
 
 
 def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:

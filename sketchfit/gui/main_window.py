@@ -29,7 +29,7 @@ from sketchfit.gui.status import WorkStatus
 from sketchfit.gui.theme import apply_theme
 from sketchfit.gui.view3d import View3D
 from sketchfit.gui.workers import TaskRunner
-from sketchfit.session import PRIMITIVE_KINDS
+from sketchfit.kinds import CURVE_KINDS
 
 #: workspace events passed on as the window's Qt signals of the same names: {type: the event's fields}
 SIGNALS = {
@@ -452,7 +452,7 @@ class MainWindow(QMainWindow):
         """Fit ``kind`` (default: the panel's) to the current pen (and ``second``, default the
         panel's 'with' pen, for the two-curve kinds)."""
         kind = kind or self.prims_panel.current_kind
-        if second is None and PRIMITIVE_KINDS.get(kind, 1) == 2:
+        if second is None and kind in CURVE_KINDS:
             second = self.prims_panel.second.currentData()
         return self.workspace.fit(kind, second)
 

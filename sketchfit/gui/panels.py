@@ -28,6 +28,7 @@ from PySide6.QtWidgets import (
 
 from sketchfit.app.messages import KIND_LABELS, describe_result
 from sketchfit.gui.canvas import qimage_from_rgb
+from sketchfit.kinds import CURVE_KINDS
 
 __all__ = ["GroupPanel", "PrimitivePanel", "FrameStrip", "KIND_LABELS", "describe_result", "swatch"]
 
@@ -283,7 +284,7 @@ class PrimitivePanel(QWidget, _Bound):
         return self.list.currentRow()
 
     def _kind_changed(self) -> None:
-        two = self.current_kind in ("interpolate", "extrude")
+        two = self.current_kind in CURVE_KINDS
         self.second.setVisible(two)
         self.second_label.setVisible(two)
 

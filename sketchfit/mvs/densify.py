@@ -10,15 +10,14 @@ The method (no GPU, bounded memory, view by view)
    triangulation angle: angles under ~8 degrees give poor depth, angles over
    ~40 degrees make matching fail, both are down-weighted (as COLMAP's
    ``min/max_triangulation_angle`` heuristics do).
-2. **Pair depth.**  Each (view, partner) pair is rectified (Fusiello's
-   construction: both images reprojected onto a common image plane parallel to
-   the baseline, the baseline along +x, so the partner is always the "right"
-   image and disparities are positive).  The rectification maps are built with
-   sketchfit's own camera model, so lens distortion (any supported model) is
-   removed in the same resampling.  ``cv2.StereoSGBM`` then matches, its
-   disparity range *bounded by the sparse points* the two views share (their
-   disparities, with a margin).  The disparity is turned into depth along each
-   pixel ray of the view's undistorted reference grid.
+2. **Pair depth** (:mod:`sketchfit.mvs.stereo`).  Each photo is undistorted once
+   onto its pinhole grid with sketchfit's own camera model (any supported model).
+   Each (view, partner) pair is then rectified by homographies (Fusiello's
+   construction: a common image plane parallel to the baseline, the baseline along
+   +x, so the partner is always the "right" image and disparities are positive).
+   ``cv2.StereoSGBM`` matches, its disparity range *bounded by the sparse points*
+   the two views share (their disparities, with a margin).  The disparity is turned
+   into depth along each pixel ray of the view's undistorted reference grid.
 3. **Per-view depth.**  The pair depths of a view are merged by their median,
    cut to the view's sparse depth range, and stored in a temporary folder
    (float32 ``.npy``): at most a few depth maps are in memory at once.
@@ -29,7 +28,8 @@ The method (no GPU, bounded memory, view by view)
    estimates (a little less noise), and the neighbour pixels it agreed with are
    marked used, so a surface patch seen by several views is written once.
    Normals come from the gradients of the (lightly smoothed) depth map,
-   oriented towards the camera; colours from the photo.
+   oriented towards the camera (:func:`sketchfit.geometry.depthmaps.depth_normals`);
+   colours from the photo.
 
 All pixel coordinates follow COLMAP (the centre of the first pixel is
 (0.5, 0.5)); OpenCV's ``remap`` indexes pixel centres at integers, hence the
@@ -49,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
+from sketchfit.geometry.depthmaps import depth_normals, reference_rays
+from sketchfit.mvs.stereo import merge_pair_depths, pair_depth
 from sketchfit.progress import Progress, report
 from sketchfit.scene.camera import Camera, View
 
@@ -144,25 +146,6 @@ def select_neighbours(views: list[View], points: np.ndarray, point_views: list[n
 
 # ---------------------------------------------------------------------------------------
 # Images and grids
-def _pixel_grid(width: int, height: int) -> np.ndarray:
-    """(h*w, 2) COLMAP pixel-centre coordinates, row-major."""
-    xs, ys = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-    return np.stack([xs.ravel(), ys.ravel()], axis=1)
-
-
-def _ref_rays(cam: Camera) -> np.ndarray:
-    """(h, w, 3) camera-frame rays (z = 1) of the undistorted reference grid of ``cam``."""
-    fx, fy = cam.focal
-    cx, cy = cam.principal_point
-    xs = (np.arange(cam.width) + 0.5 - cx) / fx
-    ys = (np.arange(cam.height) + 0.5 - cy) / fy
-    r = np.empty((cam.height, cam.width, 3), np.float64)
-    r[:, :, 0] = xs[None, :]
-    r[:, :, 1] = ys[:, None]
-    r[:, :, 2] = 1.0
-    return r
-
-
 def _maps_for_rays(cam: Camera, rays_cam: np.ndarray, shape: tuple[int, int]):
     """cv2.remap maps sampling an image of ``cam`` along camera-frame rays.
 
@@ -189,7 +172,7 @@ class _Views:
             s = min(1.0, resolution / max(v.camera.width, v.camera.height))
             self.cams.append(v.camera.scaled(s) if s < 1.0 else v.camera)
         self._img: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._depth: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._depth: OrderedDict[int, np.ndarray | None] = OrderedDict()  # (None: the view has no depth map)
 
     def image(self, i: int) -> np.ndarray:
         """(h, w, 3) uint8 RGB at matching resolution, *undistorted* onto the pinhole grid of ``cams[i]``.
@@ -211,7 +194,7 @@ class _Views:
         if img.shape[1] != cam.width or img.shape[0] != cam.height:
             img = cv2.resize(img, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         if cam.has_distortion:
-            rays = _ref_rays(cam).reshape(-1, 3)
+            rays = reference_rays(cam).reshape(-1, 3)
             mx, my = _maps_for_rays(cam, rays, (cam.height, cam.width))
             img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         img = np.ascontiguousarray(img[:, :, ::-1])
@@ -233,252 +216,6 @@ class _Views:
         while len(self._depth) > 8:
             self._depth.popitem(last=False)
         return d
-
-
-# ---------------------------------------------------------------------------------------
-# Pair stereo
-def _rectifying_rotation(vi: View, vj: View) -> np.ndarray | None:
-    """(3, 3) world -> rectified rotation: x along the baseline C_i -> C_j (Fusiello 2000)."""
-    b = vj.center - vi.center
-    nb = np.linalg.norm(b)
-    if nb <= 0:
-        return None
-    x = b / nb
-    k = vi.viewing_direction + vj.viewing_direction
-    y = np.cross(k, x)
-    ny = np.linalg.norm(y)
-    if ny < 1e-6:  # looking along the baseline: no rectification
-        return None
-    y /= ny
-    z = np.cross(x, y)
-    return np.stack([x, y, z])
-
-
-def _K_cv(cam: Camera) -> np.ndarray:
-    """(3, 3) pinhole matrix in OpenCV pixel convention (pixel centres at integers)."""
-    K = cam.K.copy()
-    K[0, 2] -= 0.5
-    K[1, 2] -= 0.5
-    return K
-
-
-def pair_depth(
-    vi: View,
-    cam_i: Camera,
-    img_i: np.ndarray,
-    vj: View,
-    cam_j: Camera,
-    img_j: np.ndarray,
-    shared_points: np.ndarray,
-    depth_range: tuple[float, float],
-    block_size: int = 5,
-    max_grow: float = 2.5,
-) -> np.ndarray | None:
-    """Depth of view i's undistorted reference grid from the pair (i, j), by rectified SGBM.
-
-    Parameters
-    ----------
-    vi, vj : View
-        Poses (their cameras are ignored; ``cam_i``/``cam_j`` are used).
-    cam_i, cam_j : Camera
-        The cameras at matching resolution; only their pinhole part is used.
-    img_i, img_j : (h, w) uint8
-        Grey *undistorted* images on the pinhole grids of ``cam_i`` and ``cam_j``
-        (see :meth:`_Views.undistorted`).
-    shared_points : (m, 3) float
-        Sparse points seen by both views (bound the disparity search).
-    depth_range : (float, float)
-        View i's plausible depth range; depths outside are dropped.
-
-    Returns
-    -------
-    (h_i, w_i) float32 depth along view i's optical axis (0 where unknown), or None
-    when the pair cannot be rectified usefully.
-
-    Notes
-    -----
-    Both rectified images come from the undistorted ones by a homography
-    ``K_rect Rr R^T K^-1`` (OpenCV's ``warpPerspective``), and the disparity map
-    goes back to view i's grid by the same homography.  The partner's rectified
-    image is shifted by the smallest expected disparity ``lo``, so SGBM searches
-    ``[0, num)`` and its blank left band is only ``num`` columns wide.
-    """
-    import cv2
-
-    Rr = _rectifying_rotation(vi, vj)
-    if Rr is None:
-        return None
-    Ci, Cj = vi.center, vj.center
-    B = float(np.linalg.norm(Cj - Ci))
-    f = float(np.mean(cam_i.focal + cam_j.focal))
-    # The rectified image plane must face both cameras.
-    if Rr[2] @ vi.viewing_direction < 0.26 or Rr[2] @ vj.viewing_direction < 0.26:
-        return None
-    hi_, wi_ = img_i.shape[:2]
-    Ki, Kj = _K_cv(cam_i), _K_cv(cam_j)
-    Mi = Rr @ vi.R.T  # camera i -> rectified frame
-    Mj = Rr @ vj.R.T
-    # Where view i's image corners (and edge midpoints) land on the rectified plane.
-    xs = np.array([-0.5, wi_ / 2, wi_ - 0.5])
-    ys = np.array([-0.5, hi_ / 2, hi_ - 0.5])
-    cx, cy = np.meshgrid(xs, ys)
-    ci = np.stack([cx.ravel(), cy.ravel(), np.ones(cx.size)], axis=1) @ np.linalg.inv(Ki).T @ Mi.T
-    if np.any(ci[:, 2] <= 1e-3):
-        return None
-    xr, yr = f * ci[:, 0] / ci[:, 2], f * ci[:, 1] / ci[:, 2]
-    umin, umax, vmin, vmax = xr.min(), xr.max(), yr.min(), yr.max()
-    if (umax - umin) > max_grow * wi_ or (vmax - vmin) > max_grow * hi_:
-        return None
-
-    # Disparity bounds from the shared sparse points: d = x_i - x_j = f B / Z_rect > 0.
-    d = np.empty(0)
-    if len(shared_points) >= 10:
-        pi = (shared_points - Ci) @ Rr.T
-        pj = (shared_points - Cj) @ Rr.T
-        ok = (pi[:, 2] > 0) & (pj[:, 2] > 0)
-        d = f * (pi[ok, 0] / pi[ok, 2] - pj[ok, 0] / pj[ok, 2])
-        d = d[d > 0]
-    if len(d) >= 10:
-        lo, hi = np.percentile(d, [1, 99])
-        lo, hi = 0.8 * lo, 1.25 * hi
-    else:
-        # no shared points: view i's depth range, through the obliquity of the grid's centre
-        zr = np.array(depth_range) * float(np.median(ci[:, 2]))
-        lo, hi = f * B / zr[1], f * B / zr[0]
-    lo = max(0, int(np.floor(lo)) - 2)
-    num = int(np.ceil((hi - lo + 4) / 16.0)) * 16
-    num = max(16, min(num, 16 * int(np.ceil(0.75 * wi_ / 16))))
-    pad = num  # SGBM leaves the first numDisparities columns blank
-
-    # Rectified grids (OpenCV pixels): left = view i, right = view j shifted by lo.
-    cx_r = -umin + pad
-    cy_r = -vmin
-    W = int(np.ceil(umax - umin)) + pad + 1
-    H = int(np.ceil(vmax - vmin)) + 1
-    Kr = np.array([[f, 0, cx_r], [0, f, cy_r], [0, 0, 1.0]])
-    Kr_j = Kr.copy()
-    Kr_j[0, 2] += lo
-    Hi = Kr @ Mi @ np.linalg.inv(Ki)  # view i pixels -> rectified pixels
-    Hj = Kr_j @ Mj @ np.linalg.inv(Kj)
-    left = cv2.warpPerspective(img_i, Hi, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    right = cv2.warpPerspective(img_j, Hj, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-
-    bs = block_size
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=num,
-        blockSize=bs,
-        P1=8 * bs * bs,
-        P2=32 * bs * bs,
-        disp12MaxDiff=1,
-        preFilterCap=31,
-        uniquenessRatio=10,
-        speckleWindowSize=100,
-        speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-    raw = sgbm.compute(left, right)
-    disp = raw.astype(np.float32) / 16.0 + lo
-    disp[(raw < 0) | (left == 0)] = 0.0
-    del left, right, raw
-
-    # Back to view i's grid: nearest sample (no mixing across depth edges).
-    ds = cv2.warpPerspective(
-        disp,
-        Hi,
-        (wi_, hi_),
-        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
-    )
-    # z of each reference ray (z = 1 in camera i) in the rectified frame: linear in the pixel
-    a = Mi[2] @ np.linalg.inv(Ki)
-    mz = (
-        a[0] * np.arange(wi_, dtype=np.float32)[None, :] + a[1] * np.arange(hi_, dtype=np.float32)[:, None] + a[2]
-    ).astype(np.float32)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.where(ds > 0, (f * B) / ds / mz, 0.0).astype(np.float32)
-    depth[(depth < depth_range[0]) | (depth > depth_range[1]) | ~np.isfinite(depth)] = 0.0
-    return depth
-
-
-def _merge_pair_depths(depths: list[np.ndarray]) -> np.ndarray:
-    """Median of the valid (> 0) pair depths per pixel (0 where none)."""
-    if len(depths) == 1:
-        return depths[0]
-    st = np.stack(depths).astype(np.float32)
-    st[st <= 0] = np.inf  # sorts last
-    st.sort(axis=0)
-    cnt = np.sum(np.isfinite(st), axis=0)
-    lo = np.take_along_axis(st, np.maximum((cnt - 1) // 2, 0)[None], axis=0)[0]
-    hi = np.take_along_axis(st, np.maximum(cnt // 2, 0)[None], axis=0)[0]
-    med = np.where(cnt % 2 == 1, lo, 0.5 * (lo + hi))
-    med[cnt == 0] = 0.0
-    return med.astype(np.float32)
-
-
-# ---------------------------------------------------------------------------------------
-# Normals from a depth map
-def _normals_from_depth(z: np.ndarray, rays: np.ndarray, s: int) -> np.ndarray:
-    """Normals by central differences of half-width ``s``; zeros where a sample is unknown or torn."""
-    P = rays * z[:, :, None]
-    du = np.zeros_like(P)
-    dv = np.zeros_like(P)
-    du[:, s:-s] = P[:, 2 * s :] - P[:, : -2 * s]
-    dv[s:-s, :] = P[2 * s :, :] - P[: -2 * s, :]
-    zl, zr, zu, zd = (np.zeros_like(z) for _ in range(4))
-    zl[:, s:-s], zr[:, s:-s] = z[:, : -2 * s], z[:, 2 * s :]
-    zu[s:-s, :], zd[s:-s, :] = z[: -2 * s, :], z[2 * s :, :]
-    ok = (z > 0) & (zl > 0) & (zr > 0) & (zu > 0) & (zd > 0)
-    ok &= (np.abs(zl - zr) < 0.05 * z) & (np.abs(zu - zd) < 0.05 * z)
-    n = np.cross(du, dv)
-    nn = np.linalg.norm(n, axis=2, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.where(nn > 0, n / nn, 0.0)
-    # face the camera: the normal points against the viewing ray
-    n[np.sum(n * P, axis=2) > 0] *= -1
-    n[~ok] = 0
-    return n
-
-
-def depth_normals(depth: np.ndarray, cam: Camera, step: int = 2) -> np.ndarray:
-    """Camera-frame unit normals of a depth map, facing the camera.
-
-    Parameters
-    ----------
-    depth : (h, w) float
-        Depth along the optical axis of the undistorted grid of ``cam``; 0 = unknown.
-    cam : Camera
-    step : int
-        Half-width of the central differences, pixels.
-
-    Returns
-    -------
-    (h, w, 3) float32; zeros where the neighbourhood is unknown or torn (a depth
-    jump over 5 % between the samples).
-
-    Notes
-    -----
-    Where the whole 5 x 5 window around a pixel is known, the differences are
-    taken on the box-smoothed depth (SGBM's 1/16 px disparity steps make raw
-    gradients noisy); elsewhere (near holes, edges and the image border, where
-    a partial window would bias the smoothed value) on the raw depth.
-    """
-    import cv2
-
-    z = depth.astype(np.float32)
-    valid = (z > 0).astype(np.float32)
-    num = cv2.boxFilter(z * valid, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(valid, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    full = den > 24.5
-    zs = np.where(full, num / np.maximum(den, 1.0), 0.0).astype(np.float32)
-    rays = _ref_rays(cam).astype(np.float32)
-    n = _normals_from_depth(zs, rays, step)
-    missing = ~np.any(n != 0, axis=2)
-    if missing.any():
-        n_raw = _normals_from_depth(z, rays, 1)
-        n[missing] = n_raw[missing]
-    return n.astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------
@@ -569,7 +306,7 @@ def densify_scene(
             point_views.append(tracks.point[tracks.view == i])
         else:
             point_views.append(np.flatnonzero(v.project(points).in_image))
-    depth_ranges = []
+    depth_ranges: list[tuple[float, float] | None] = []
     for i, v in enumerate(views):
         idx = point_views[i] if len(point_views[i]) >= 10 else np.flatnonzero(v.project(points).in_front)
         z = v.cam_from_world(points[idx])[:, 2]
@@ -597,7 +334,8 @@ def densify_scene(
         done = 0
         sets = [np.unique(p) for p in point_views]
         for i in range(n):
-            if not nbs[i] or depth_ranges[i] is None:
+            depth_range = depth_ranges[i]
+            if not nbs[i] or depth_range is None:
                 continue
             gi = cv2.cvtColor(vs.image(i), cv2.COLOR_RGB2GRAY)
             pair = []
@@ -606,19 +344,19 @@ def densify_scene(
                 gj = cv2.cvtColor(vs.image(j), cv2.COLOR_RGB2GRAY)
                 shared = points[np.intersect1d(sets[i], sets[j], assume_unique=True)]
                 d = pair_depth(
-                    views[i], vs.cams[i], gi, views[j], vs.cams[j], gj, shared, depth_ranges[i], block_size=block_size
+                    views[i], vs.cams[i], gi, views[j], vs.cams[j], gj, shared, depth_range, block_size=block_size
                 )
                 if d is not None:
                     pair.append(d)
                 done += 1
             if pair:
-                vs.save_depth(i, _merge_pair_depths(pair))
+                vs.save_depth(i, merge_pair_depths(pair))
             del pair
         t_depth = time.perf_counter() - t1
 
         # -- pass 2: geometric consistency and fusion ------------------------------------------
         t2 = time.perf_counter()
-        used = [None] * n  # per view: pixels already written through another view
+        used: list[np.ndarray | None] = [None] * n  # per view: pixels already written through another view
         out_pts, out_nrm, out_col = [], [], []
         # the consistency partners: own neighbours plus the views that chose this one
         partners = [set(nbs[i]) for i in range(n)]
@@ -633,12 +371,13 @@ def densify_scene(
                 continue
             cam = vs.cams[i]
             h, w = D.shape
-            if used[i] is None:
-                used[i] = np.zeros((h, w), bool)
-            sel = (D > 0) & ~used[i]
+            used_i = used[i]
+            if used_i is None:
+                used_i = used[i] = np.zeros((h, w), bool)
+            sel = (D > 0) & ~used_i
             rows, cols = np.nonzero(sel)
             d = D[rows, cols].astype(np.float64)
-            rays = _ref_rays(cam)[rows, cols]
+            rays = reference_rays(cam)[rows, cols]
             Xc = rays * d[:, None]
             Xw = (Xc - views[i].t) @ views[i].R  # R^T (x - t)
             agree = np.zeros(len(d), np.int32)
@@ -667,9 +406,12 @@ def densify_scene(
             keep = agree >= min(min_consistent, max(1, len(partners[i])))
             for j, ok, rj, cj in hits:
                 m = ok & keep
-                if used[j] is None:
-                    used[j] = np.zeros(vs.depth(j).shape, bool)
-                used[j][rj[m], cj[m]] = True
+                used_j = used[j]
+                if used_j is None:
+                    Dj = vs.depth(j)
+                    assert Dj is not None  # (hits holds only the partners with a depth map)
+                    used_j = used[j] = np.zeros(Dj.shape, bool)
+                used_j[rj[m], cj[m]] = True
             d_f = d * ratio_sum / (1 + agree)
             nrm_cam = depth_normals(D, cam)[rows, cols]
             # pixels without a usable gradient: normal towards the camera along the ray
@@ -683,7 +425,7 @@ def densify_scene(
             out_pts.append(X.astype(np.float64))
             out_nrm.append(N.astype(np.float32))
             out_col.append(img[pr_, pc_])
-            used[i][rows[kk], cols[kk]] = True
+            used_i[rows[kk], cols[kk]] = True
             result_views.append({"name": views[i].name, "valid": int(len(d)), "kept": int(len(kk))})
         t_fuse = time.perf_counter() - t2
     finally:

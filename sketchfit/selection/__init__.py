@@ -3,9 +3,10 @@
 Pure numpy / scipy / OpenCV; imports no fitter and no Qt.  Public API::
 
     select_group(scene, strokes, mode="tube"|"region", visibility=True, method="fast"|"direct",
-                 kind=None, fit=None, distance=None, refine=None, agree=None, hidden=None, ...)
+                 kind=None, fit=None, distance=None, roi=None, refine=None, agree=None, hidden=None, ...)
     select_groups(scene, {group: strokes}, modes=..., kind=...)
-    refine_to_surface(ctx, mask, kind, fit, distance), surface_distance(distance, params, points)
+    refine_to_surface(ctx, mask, kind, fit, distance, roi=None, fit_options=None, refit=False, ...)
+    surface_distance(distance, params, points)
     SelectionResult, SelectionContext
     resample_stroke, stroke_gaussians
     log_mixture_direct, log_mixture_fast, log_mixture_near, grid_density

@@ -13,7 +13,7 @@ import sys
 import time
 
 from sketchfit.errors import InputError
-from sketchfit.kinds import KINDS, refine_kind, selection_mode
+from sketchfit.kinds import refine_args, refine_kind, selection_mode
 
 
 def read_strokes(path) -> tuple[list, dict]:
@@ -75,16 +75,9 @@ def _run_select(args, out) -> int:
         mode = selection_mode(kinds)
     t = time.perf_counter()
     try:
-        rk = refine_kind(kinds)
-        spec = KINDS.get(rk) if rk is not None else None  # (the refinement is given the kind's fitter and distance)
+        # (the refinement is given the kind's fitter, distance and region of interest)
         res = select_group(
-            scene,
-            [strokes[i] for i in idx_all],
-            mode=mode,
-            estimate_normals=False,
-            kind=refine_kind(kinds),
-            fit=spec and spec.fitter,
-            distance=spec and spec.distance,
+            scene, [strokes[i] for i in idx_all], mode=mode, estimate_normals=False, **refine_args(refine_kind(kinds))
         )
     except InputError as e:
         raise InputError(args.session, e.message, e.field) from None

@@ -1,22 +1,17 @@
 """Surface-aware refinement: trim a selection to its fitted primitive and grow it over that surface.
 
-The selection does not fit anything itself: the caller passes the kind's ``fit`` and
-``distance`` (e.g. :attr:`sketchfit.kinds.Kind.fitter` and :attr:`~sketchfit.kinds.Kind.distance`),
-so selection imports no fitter.  Each round fits a seeded subsample of the selection, keeps
-the cloud points within a few robust noise levels of the surface whose normals agree with it,
-inside the primitive's plausible extent, and keeps the voxel-connected components that hold
-the selection.  Design notes: ``docs/design/selection.md``.
+The selection does not fit anything itself, nor know any kind's parameters: the caller passes
+the kind's ``fit``, ``distance`` and ``roi`` functions (e.g. :func:`sketchfit.kinds.refine_args`)
+and its :class:`~sketchfit.kinds.Refinement` settings, so selection imports no fitter.  Each
+round fits a seeded subsample of the selection, keeps the cloud points within a few robust noise
+levels of the surface whose normals agree with it, inside the primitive's plausible extent, and
+keeps the voxel-connected components that hold the selection.  Design notes:
+``docs/design/selection.md``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-#: The kinds a selection can be refined against (the extent rules below know each).
-REFINABLE_KINDS = ("ellipsoid", "cylinder", "plane")
-#: Keyword options passed to ``fit`` per kind: the plane's outline is not used here, and the
-#: convex one is the cheapest.
-FIT_OPTIONS = {"plane": {"outline": "convex"}}
 
 REFINE_SIGMA = 3.0  # keep / grow within this many robust noise levels of the fitted surface
 REFINE_COS = 0.7  # |cos| between a point's normal and the surface normal, to be grown over
@@ -25,8 +20,6 @@ REFINE_FIT_POINTS = 2000  # seeded subsample the fits use (the fitters are robus
 REFINE_MIN_POINTS = 30  # fewer selected points: no refinement
 REFINE_VOXEL = 2.0  # connectivity: voxels of this many cloud spacings, 26-connected
 REFINE_MIN_COMPONENT = 0.02  # a grown component must hold this share of the kept selection
-REFINE_AXIAL_MARGIN = 0.05  # cylinder: axial extent of the selection +- this fraction of it
-REFINE_BOX_MARGIN = 0.10  # ellipsoid: the selection's box along the axes +- this fraction of the radii
 _MAD = 1.4826
 
 
@@ -60,46 +53,16 @@ def _robust_sigma(d: np.ndarray) -> float:
     return float(_MAD * np.median(np.abs(d - np.median(d)))) if len(d) else 0.0
 
 
-def _fit(fit, kind, pts, nrm, rng, max_points):
+def _fit(fit, kind, pts, nrm, rng, max_points, options):
     """``fit`` on a seeded subsample; an exception becomes a failed fit (the selection falls back)."""
     if len(pts) > max_points:
         sub = np.sort(rng.choice(len(pts), max_points, replace=False))
         pts, nrm = pts[sub], (None if nrm is None else nrm[sub])
     try:
-        result = fit(pts, nrm, **FIT_OPTIONS.get(kind, {}))
+        result = fit(pts, nrm, **options)
     except Exception as err:  # a fitter's InputError or numerical failure: fall back, explained
         return None, f"{kind}: {err}"
     return (result, "") if result else (None, getattr(result, "reason", ""))
-
-
-def _roi(ctx, kind, params, coord_seed, sigma_band):
-    """Indices of the cloud points inside the primitive's plausible extent (a cheap box first)."""
-    pts = ctx.points
-    if kind == "plane":
-        return np.arange(ctx.n)
-    if kind == "cylinder":
-        a = np.asarray(params["axis"], float)
-        p0 = np.asarray(params["point"], float)
-        t0, t1 = float(coord_seed[:, 0].min()), float(coord_seed[:, 0].max())
-        m = REFINE_AXIAL_MARGIN * (t1 - t0)
-        t0, t1 = t0 - m, t1 + m
-        r = float(params.get("radius", np.max(params.get("radii", [0.0])))) + sigma_band
-        ends = np.stack([p0 + t0 * a, p0 + t1 * a])
-        ext = r * np.sqrt(np.clip(1.0 - a * a, 0.0, 1.0))
-        lo, hi = ends.min(axis=0) - ext, ends.max(axis=0) + ext
-        box = np.flatnonzero(np.all((pts >= lo) & (pts <= hi), axis=1))
-        t = (pts[box] - p0) @ a
-        return box[(t >= t0) & (t <= t1)]
-    # Ellipsoid: the selection's box in the principal frame, widened.
-    c, ax, rr = (np.asarray(params[k], float) for k in ("center", "axes", "radii"))
-    blo = coord_seed.min(axis=0) - REFINE_BOX_MARGIN * rr - sigma_band
-    bhi = coord_seed.max(axis=0) + REFINE_BOX_MARGIN * rr + sigma_band
-    blo, bhi = np.maximum(blo, -rr - sigma_band), np.minimum(bhi, rr + sigma_band)
-    corners = np.array([[x, y, z] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])])
-    wc = c + corners @ ax
-    box = np.flatnonzero(np.all((pts >= wc.min(axis=0)) & (pts <= wc.max(axis=0)), axis=1))
-    y = (pts[box] - c) @ ax.T
-    return box[np.all((y >= blo) & (y <= bhi), axis=1)]
 
 
 def voxel_components(points: np.ndarray, cell: float) -> tuple[np.ndarray, int]:
@@ -154,6 +117,9 @@ def refine_to_surface(
     fit,
     distance,
     *,
+    roi=None,
+    fit_options=None,
+    refit: bool = False,
     blocked: np.ndarray | None = None,
     iterations: int = REFINE_ITER,
     n_sigma: float = REFINE_SIGMA,
@@ -168,15 +134,16 @@ def refine_to_surface(
     views.  Each round:
 
     1. ``fit`` a seeded subsample of the current selection (the cloud's
-       normals passed along; an ellipsoid is fitted again to the points near
-       the first fit, the quadric fit being least squares);
+       normals passed along; with ``refit``, fitted again to the points near
+       the first fit: the ellipsoid's quadric fit is least squares);
     2. the noise level ``sigma`` = 1.4826 MAD of the selection's signed
        distances to the fitted surface (robust to the spill);
     3. candidates: cloud points within ``n_sigma`` sigma of the surface, whose
        normal agrees with the surface's (``|cos| >= cos_min``: not the ground
-       at a wall's foot) and inside the primitive's plausible extent (plane:
-       anywhere; cylinder: the selection's axial extent +- 5 %; ellipsoid:
-       the selection's box along the principal axes +- 10 % of the radii);
+       at a wall's foot) and inside the primitive's plausible extent (``roi``,
+       from the first round's on-surface selection: cylinder: its axial extent
+       +- 5 %; ellipsoid: its box along the principal axes +- 10 % of the
+       radii; plane, no ``roi``: anywhere);
     4. connectivity over the candidates: voxels of 2 cloud spacings,
        26-connected (:func:`voxel_components`; a hash, no k-d tree, so it
        stays fast on big clouds); the new selection is the candidates in the
@@ -189,13 +156,24 @@ def refine_to_surface(
     ctx : SelectionContext
     mask : (n,) bool
         The region selection.
-    kind : {"plane", "cylinder", "ellipsoid"}
+    kind : str
+        The kind's name, for the messages (``"plane"``, ``"cylinder"``, ``"ellipsoid"``).
     fit : callable
-        ``fit(points (m, 3) float64, normals (m, 3) float64 or None, **FIT_OPTIONS[kind])``
+        ``fit(points (m, 3) float64, normals (m, 3) float64 or None, **fit_options)``
         -> a result, truthy on success, with ``params`` (else ``reason``), e.g.
         :attr:`sketchfit.kinds.Kind.fitter`.  An exception is a failed fit.
     distance : callable
         ``distance(params, points) -> (d, normal, coord)`` of the kind (:func:`surface_distance`).
+    roi : callable, optional
+        ``roi(points, params, coord, band) -> indices`` (ascending) of the cloud ``points``
+        inside the fitted primitive's plausible extent, given the fit's ``params``, the
+        ``coord`` of the points the extent is taken from and the noise ``band`` (scene units),
+        e.g. :attr:`sketchfit.kinds.Kind.roi`.  None: the whole cloud.
+    fit_options : dict, optional
+        Keywords for every ``fit`` call (:attr:`sketchfit.kinds.Refinement.fit_options`).
+    refit : bool
+        Fit again to the points near the first fit, each round
+        (:attr:`sketchfit.kinds.Refinement.refit`).
     blocked : (n,) bool, optional
         Points the growth may not enter.
     iterations, n_sigma, cos_min, seed
@@ -225,23 +203,24 @@ def refine_to_surface(
         info["reason"] = f"{len(sel)} selected points: too few to fit a {kind} (at least {REFINE_MIN_POINTS})"
         return base, info
     rng = np.random.default_rng(seed)
+    options = dict(fit_options or {})
     pts_all = ctx.points
     cur = sel
     out = None
     for rnd in range(max(1, int(iterations))):
         P = pts_all[cur].astype(np.float64)
         N = ctx.normals_of(cur)
-        result, why = _fit(fit, kind, P, N, rng, REFINE_FIT_POINTS)
+        result, why = _fit(fit, kind, P, N, rng, REFINE_FIT_POINTS, options)
         if result is None:
             info["reason"] = f"the {kind} fit failed: {why}"
             break
         d_sel, _, coord_sel = surface_distance(distance, result.params, P)
         sigma = _robust_sigma(d_sel)
-        if kind == "ellipsoid":
-            # The quadric fit is least squares: refit on the points near it (spill out).
+        if refit:
+            # A least-squares fit (the ellipsoid's quadric): refit on the points near it (spill out).
             near = np.abs(d_sel) <= n_sigma * max(sigma, 1e-12)
             if near.sum() >= REFINE_MIN_POINTS:
-                result2, _ = _fit(fit, kind, P[near], None if N is None else N[near], rng, REFINE_FIT_POINTS)
+                result2, _ = _fit(fit, kind, P[near], None if N is None else N[near], rng, REFINE_FIT_POINTS, options)
                 if result2 is not None:
                     result = result2
                     d_sel, _, coord_sel = surface_distance(distance, result.params, P)
@@ -256,10 +235,10 @@ def refine_to_surface(
         # The plausible extent comes from the first round's on-surface selection, so it does
         # not creep outwards with every round.
         _, _, coord_ext = surface_distance(distance, result.params, extent_seed)
-        roi = _roi(ctx, kind, result.params, coord_ext, band)
-        d, snrm, _ = surface_distance(distance, result.params, pts_all[roi])
+        inside = np.arange(ctx.n) if roi is None else roi(pts_all, result.params, coord_ext, band)
+        d, snrm, _ = surface_distance(distance, result.params, pts_all[inside])
         on = np.abs(d) <= band
-        cand = roi[on]
+        cand = inside[on]
         sn = snrm if snrm.ndim == 1 else snrm[on]
         if blocked is not None:
             free = ~blocked[cand]

@@ -4,9 +4,10 @@ A point's score is the paper's product over the marked views of each view's stro
 at its projection (:mod:`~sketchfit.selection.scoring`); the selection keeps the points above
 the mean probability.  With visibility a point must be seen under the tube by
 ``min(2, marked views)`` views; region mode adds the surface under the scribbles
-(:mod:`~sketchfit.selection.region`), and given the kind's fit and distance the selection is
-refined against the fitted primitive (:mod:`~sketchfit.selection.refine`).  The design and
-its measurements: ``docs/design/selection.md``.
+(:mod:`~sketchfit.selection.region`), and given the kind's fit, distance and region of interest
+the selection is refined against the fitted primitive (:mod:`~sketchfit.selection.refine`), as
+the kind's :class:`~sketchfit.kinds.Refinement` says.  The design and its measurements:
+``docs/design/selection.md``.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from sketchfit.errors import InputError
 from sketchfit.geometry.normals import estimate_normals as _pca_estimate_normals
 from sketchfit.geometry.normals import orient_normals_to_cameras
 from sketchfit.geometry.visibility import SEEN
+from sketchfit.kinds import KINDS
 from sketchfit.progress import report
 from sketchfit.selection.context import SelectionContext, as_context
-from sketchfit.selection.refine import REFINABLE_KINDS, refine_to_surface
+from sketchfit.selection.refine import refine_to_surface
 from sketchfit.selection.region import grow_region, region_veto
 from sketchfit.selection.scoring import tube_scores
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
@@ -31,9 +33,6 @@ from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
 TUBE_AGREE = 2
 #: With visibility, what a marked view that hides a point contributes to its score (see paper_scores).
 HIDDEN_RULE = "density"
-#: Refinement: points a marked view sees farther than this many sigmas outside the strokes' filled
-#: outline are not grown over (None: no such veto).
-REFINE_VETO = {"plane": None, "cylinder": 4.0, "ellipsoid": 1.5}
 
 
 @dataclass
@@ -105,6 +104,7 @@ def select_group(
     kind: str | None = None,
     fit=None,
     distance=None,
+    roi=None,
     refine: bool | None = None,
     agree: int | None = None,
     hidden: str | None = None,
@@ -132,20 +132,21 @@ def select_group(
     progress : Progress, optional
     context : SelectionContext, optional
         Same as passing it as ``scene``.
-    kind : {"plane", "cylinder", "ellipsoid"} or None
-        The whole-surface primitive the group is for (curve kinds and None:
-        no refinement).
-    fit, distance : callable, optional
-        The kind's fitter and distance function, for the refinement
-        (:func:`sketchfit.selection.refine.refine_to_surface`), e.g.
-        ``sketchfit.kinds.kind(kind).fitter`` and ``.distance``.
+    kind : str or None
+        The whole-surface primitive the group is for: a kind with a
+        :class:`~sketchfit.kinds.Refinement` in :data:`sketchfit.kinds.KINDS` (other kinds
+        and None: no refinement).
+    fit, distance, roi : callable, optional
+        The kind's fitter, distance and region-of-interest functions, for the refinement
+        (:func:`sketchfit.selection.refine.refine_to_surface`): ``**sketchfit.kinds.refine_args(kind)``.
+        ``roi`` only for a kind whose refinement names one (not the plane).
     refine : bool, optional
         Surface-aware refinement (:func:`sketchfit.selection.refine.refine_to_surface`):
         ``fit`` the kind to the selection, drop the points off it, grow over the
         cloud points on it that are connected to the selection.  Default: on
-        when ``kind`` is a whole-surface kind and ``fit`` and ``distance`` are
-        given; a failed fit falls back to the unrefined selection
-        (``refinement["reason"]`` says why).
+        when ``kind`` is refinable and ``fit`` and ``distance`` are given; a
+        failed fit falls back to the unrefined selection (``refinement["reason"]``
+        says why).
     agree : int, optional
         The number of marked views that must see a point under their tube
         (:func:`~sketchfit.selection.scoring.paper_scores`).  Default ``min(2, marked views)`` with
@@ -170,7 +171,8 @@ def select_group(
     InputError
         No strokes, a stroke on an image the scene does not have, a malformed stroke.
     ValueError
-        ``refine=True`` for a whole-surface kind without ``fit`` and ``distance``.
+        Refining (``refine=True``, or ``fit`` and ``distance`` given) without the kind's ``fit``,
+        ``distance`` or ``roi``.
     """
     t0 = time.perf_counter()
     ctx = context or as_context(scene)
@@ -178,10 +180,18 @@ def select_group(
         raise InputError(None, f"unknown selection mode {mode!r} (tube or region)", "mode")
     if method not in ("fast", "direct"):
         raise InputError(None, f"unknown method {method!r} (fast or direct)", "method")
+    kind_name = kind if isinstance(kind, str) else ""
+    how = KINDS[kind_name].refinement if kind_name in KINDS else None
     if refine is None:
-        refine = kind in REFINABLE_KINDS and fit is not None and distance is not None
-    if refine and kind in REFINABLE_KINDS and (fit is None or distance is None):
-        raise ValueError(f"refining a {kind} selection needs its fit and distance functions (fit=, distance=)")
+        refine = how is not None and fit is not None and distance is not None
+    if refine and how is not None:
+        needs = {"fit": fit, "distance": distance} | ({"roi": roi} if how.roi_ref is not None else {})
+        if any(f is None for f in needs.values()):
+            names = list(needs)
+            raise ValueError(
+                f"refining a {kind} selection needs its {', '.join(names[:-1])} and {names[-1]} functions"
+                f" ({', '.join(n + '=' for n in names)})"
+            )
     strokes = list(strokes)
     _validate(ctx.scene, strokes)
     groups = {int(getattr(s, "group", 0)) for s in strokes}
@@ -220,14 +230,23 @@ def select_group(
         mask = grow_region(ctx, mask, gauss, info["states"], by_img, visibility=visibility)
         timings["region"] = time.perf_counter() - t2
     refinement: dict = {}
-    if refine and kind in REFINABLE_KINDS and mask.any():
+    if refine and how is not None and mask.any():
         t2 = time.perf_counter()
         report(progress, 0.75, f"fitting a {kind} to refine")
         blocked = None
-        veto_dilate = REFINE_VETO.get(kind)
-        if veto_dilate is not None:
-            blocked = region_veto(ctx, by_img, visibility, dilate=veto_dilate) & ~mask
-        mask, refinement = refine_to_surface(ctx, mask, kind, fit, distance, blocked=blocked)
+        if how.veto is not None:
+            blocked = region_veto(ctx, by_img, visibility, dilate=how.veto) & ~mask
+        mask, refinement = refine_to_surface(
+            ctx,
+            mask,
+            kind_name,
+            fit,
+            distance,
+            roi=roi,
+            fit_options=dict(how.fit_options),
+            refit=how.refit,
+            blocked=blocked,
+        )
         timings["refine"] = time.perf_counter() - t2
     timings["select"] = time.perf_counter() - t0
     if not mask.any():
@@ -274,6 +293,7 @@ def select_groups(
     kind: dict | str | None = None,
     fit=None,
     distance=None,
+    roi=None,
     **kw,
 ) -> dict:
     """Select several groups in one call, sharing projections, depth buffers and normals.
@@ -284,7 +304,7 @@ def select_groups(
     strokes_by_group : dict group id -> sequence of strokes
     modes : dict group id -> mode, or one mode for all
     kind : dict group id -> primitive kind, or one kind for all, optional
-    fit, distance : dict group id -> callable, or one callable for all, optional
+    fit, distance, roi : dict group id -> callable, or one callable for all, optional
         Passed to :func:`select_group` (a whole-surface kind with its fit and
         distance turns on the refinement).
     **kw
@@ -301,7 +321,8 @@ def select_groups(
         k = kind.get(g) if isinstance(kind, dict) else kind
         f = fit.get(g) if isinstance(fit, dict) else fit
         d = distance.get(g) if isinstance(distance, dict) else distance
-        out[g] = select_group(ctx, sts, mode=m, kind=k, fit=f, distance=d, **kw)
+        r = roi.get(g) if isinstance(roi, dict) else roi
+        out[g] = select_group(ctx, sts, mode=m, kind=k, fit=f, distance=d, roi=r, **kw)
     return out
 
 

@@ -26,16 +26,15 @@ Dirty tracking
 ``dirty`` is relative to the history position saved by :meth:`Session.mark_saved`:
 undoing back to the saved state makes the session clean again.  A re-fit
 (``set_primitive_result``) is undoable but does not make the session dirty,
-because fit results are not written to the file.
+because fit results are not written to the file.  The undo stacks and the dirty
+flag are :class:`sketchfit.session.history.UndoHistory`, the base of :class:`Session`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
-from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping
 from os import PathLike
 from pathlib import Path
 from types import MappingProxyType
@@ -45,6 +44,7 @@ import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.session.events import Event, EventEmitter
+from sketchfit.session.history import Command, UndoHistory
 from sketchfit.session.values import (  # noqa: F401 - the values are re-exported here, where they always were
     _COLOR_RE,
     DEFAULT_PALETTE,
@@ -74,19 +74,7 @@ __all__ = [
 ]
 
 
-# --------------------------------------------------------------------------- history
-
-
-@dataclass
-class _Command:
-    text: str
-    apply: Callable[[], object]  # (return values ignored)
-    revert: Callable[[], object]
-    modifies_file: bool = True
-    serial: int = 0
-
-
-class Session:
+class Session(UndoHistory):
     """Strokes, pen groups and primitives, with undo/redo and change events.
 
     Parameters
@@ -126,20 +114,13 @@ class Session:
         extra: Mapping | None = None,
         history_limit: int = 1000,
     ):
+        super().__init__(history_limit)
         self.events = EventEmitter(self)
         self._strokes: list[Stroke] = []
         self._groups: dict[int, Group] = {}
         self._primitives: list[Primitive] = []
         self.path: Path | None = None
         self.extra: dict = {}
-        self.history_limit = int(history_limit)
-        self._undo: list[_Command] = []
-        self._redo: list[_Command] = []
-        self._serial = 0
-        self._base = 0  # the position of the oldest state still reachable by undo
-        self._saved = 0  # the position mark_saved() recorded
-        self._unsaved = False  # a change outside the history (visibility) since the save
-        self._busy = False
         self._set_content(strokes, primitives, groups, path, extra)
 
     def _set_content(self, strokes, primitives, groups, path, extra) -> None:
@@ -238,135 +219,19 @@ class Session:
             self._put_group(g)
         return g
 
-    # ------------------------------------------------------------------ history
-
-    @property
-    def can_undo(self) -> bool:
-        return bool(self._undo)
-
-    @property
-    def can_redo(self) -> bool:
-        return bool(self._redo)
-
-    @property
-    def undo_text(self) -> str:
-        """What :meth:`undo` would undo (``""`` if nothing), e.g. ``"Erase 3 strokes"``."""
-        return self._undo[-1].text if self._undo else ""
-
-    @property
-    def redo_text(self) -> str:
-        return self._redo[-1].text if self._redo else ""
-
-    def undo(self) -> bool:
-        """Undo the last command; False if there was nothing to undo."""
-        if not self._undo:
-            return False
-        with self._changing():
-            cmd = self._undo.pop()
-            cmd.revert()
-            self._redo.append(cmd)
-        self._emit("undo_changed")
-        return True
-
-    def redo(self) -> bool:
-        """Redo the last undone command; False if there was nothing to redo."""
-        if not self._redo:
-            return False
-        with self._changing():
-            cmd = self._redo.pop()
-            cmd.apply()
-            self._undo.append(cmd)
-        self._emit("undo_changed")
-        return True
-
-    def clear_history(self) -> None:
-        """Forget the undo/redo stacks (the dirty flag is kept)."""
-        with self._changing():
-            was_dirty = self.dirty
-            self._undo.clear()
-            self._redo.clear()
-            self._serial += 1
-            self._base = self._serial
-            if was_dirty:
-                self._unsaved = True
-            else:
-                self._saved = self._base
-        self._emit("undo_changed")
-
-    # ------------------------------------------------------------------ dirty
-
-    def _position(self) -> int:
-        return self._undo[-1].serial if self._undo else self._base
-
-    @property
-    def dirty(self) -> bool:
-        """True when the session differs from what was last saved (or loaded)."""
-        if self._unsaved:
-            return True
-        saved = self._saved
-        if saved == self._position():
-            return False
-        # The saved state is behind us (in the undo stack) or ahead (in the redo
-        # stack); dirty if a command in between changes what is written.
-        if saved == self._base:
-            between = self._undo
-        else:
-            undo_serials = [c.serial for c in self._undo]
-            redo_serials = [c.serial for c in self._redo]
-            if saved in undo_serials:
-                between = self._undo[undo_serials.index(saved) + 1 :]
-            elif saved in redo_serials:
-                between = self._redo[redo_serials.index(saved) :]
-            else:  # on a discarded redo branch, or older than the history kept
-                return True
-        return any(c.modifies_file for c in between)
+    # ------------------------------------------------------------------ saving
 
     def mark_saved(self, path: str | PathLike | None = None) -> None:
         """Record the current state as saved (to ``path`` if given): ``dirty`` becomes False."""
         with self._changing():
             if path is not None:
                 self.path = Path(path)
-            self._saved = self._position()
-            self._unsaved = False
-
-    def mark_modified(self) -> None:
-        """Make the session dirty without a command (e.g. it was recovered from an autosave)."""
-        with self._changing():
-            self._unsaved = True
+            self._record_saved()
 
     # ------------------------------------------------------------------ plumbing
 
     def _emit(self, type: str, **payload: Any) -> None:
         self.events.emit(Event(type, source=self, **payload))
-
-    @contextlib.contextmanager
-    def _changing(self) -> Iterator[None]:
-        # A callback that mutates the session while a change is being applied
-        # would interleave with it; refuse (the emitter logs the error and the
-        # change completes normally).
-        if self._busy:
-            raise RuntimeError("the session cannot be changed from inside one of its event callbacks")
-        was_dirty = self.dirty
-        self._busy = True
-        try:
-            yield
-        finally:
-            self._busy = False
-        if self.dirty != was_dirty:
-            self._emit("dirty_changed", value=self.dirty)
-
-    def _execute(self, cmd: _Command) -> None:
-        with self._changing():
-            cmd.apply()
-            self._serial += 1
-            cmd.serial = self._serial
-            self._undo.append(cmd)
-            self._redo.clear()
-            if len(self._undo) > self.history_limit > 0:
-                dropped = self._undo[: len(self._undo) - self.history_limit]
-                del self._undo[: len(dropped)]
-                self._base = dropped[-1].serial
-        self._emit("undo_changed")
 
     def _insert_strokes(self, pairs: list[tuple[int, Stroke]]) -> None:
         for i, s in sorted(pairs, key=lambda p: p[0]):
@@ -439,10 +304,6 @@ class Session:
                 changes.append(f.name)
         self._emit("primitive_changed", index=i, primitive=p, changes=tuple(changes))
 
-    def _check_busy(self) -> None:
-        if self._busy:
-            raise RuntimeError("the session cannot be changed from inside one of its event callbacks")
-
     def _group_or_raise(self, group: int) -> Group:
         try:
             return self._groups[group]
@@ -479,7 +340,7 @@ class Session:
             self._remove_strokes([i])
             self._drop_groups(created)
 
-        self._execute(_Command("Add stroke", apply, revert))
+        self._execute(Command("Add stroke", apply, revert))
         return i
 
     def erase_strokes(self, which: Iterable[int] | Callable[[Stroke], bool], text: str | None = None) -> list[int]:
@@ -510,7 +371,7 @@ class Session:
             return []
         pairs = [(i, self._strokes[i]) for i in idx]
         text = text or (f"Erase {len(idx)} strokes" if len(idx) > 1 else "Erase stroke")
-        self._execute(_Command(text, lambda: self._remove_strokes(idx), lambda: self._insert_strokes(pairs)))
+        self._execute(Command(text, lambda: self._remove_strokes(idx), lambda: self._insert_strokes(pairs)))
         return idx
 
     def cut_strokes(self, pieces: Mapping[int, Iterable[Stroke]], text: str | None = None) -> list[int]:
@@ -566,7 +427,7 @@ class Session:
 
         n_erased = sum(1 for v in cuts.values() if not v)
         default = "Erase" if n_erased < len(cuts) else ("Erase strokes" if n_erased > 1 else "Erase stroke")
-        self._execute(_Command(text or default, apply, revert))
+        self._execute(Command(text or default, apply, revert))
         return new_idx
 
     def clear_group(self, group: int) -> list[int]:
@@ -592,7 +453,7 @@ class Session:
             # an undo): replace it, and give it back on revert.
             old[0] = self._put_group(g)
 
-        self._execute(_Command(f"Add {g.name}", apply, lambda: self._restore_group(g.id, old[0])))
+        self._execute(Command(f"Add {g.name}", apply, lambda: self._restore_group(g.id, old[0])))
         return g
 
     def _change_group(self, group: int, text: str, **changes: Any) -> Group:
@@ -601,7 +462,7 @@ class Session:
         new = dataclasses.replace(old, **changes)
         if new == old:
             return old
-        self._execute(_Command(text, lambda: self._put_group(new), lambda: self._put_group(old)))
+        self._execute(Command(text, lambda: self._put_group(new), lambda: self._put_group(old)))
         return new
 
     def rename_group(self, group: int, name: str) -> Group:
@@ -647,7 +508,7 @@ class Session:
             if pairs:
                 self._insert_strokes(pairs)
 
-        self._execute(_Command(f"Remove {g.name}", apply, revert))
+        self._execute(Command(f"Remove {g.name}", apply, revert))
         return idx
 
     # ------------------------------------------------------------------ primitive commands
@@ -684,7 +545,7 @@ class Session:
             self._remove_primitive(i)
             self._drop_groups(created)
 
-        self._execute(_Command(f"{'Fit' if result is not None else 'Add'} {kind}", apply, revert))
+        self._execute(Command(f"{'Fit' if result is not None else 'Add'} {kind}", apply, revert))
         return i
 
     def set_primitive_result(self, index: int, result: Any) -> Primitive:
@@ -698,7 +559,7 @@ class Session:
         old = self._primitives[i]
         new = dataclasses.replace(old, result=result)
         self._execute(
-            _Command(
+            Command(
                 f"Fit {old.label}",
                 lambda: self._set_primitive(i, new),
                 lambda: self._set_primitive(i, old),
@@ -741,7 +602,7 @@ class Session:
             self._set_primitive(i, old)
             self._drop_groups(created)
 
-        self._execute(_Command(f"Edit {old.label}", apply, revert))
+        self._execute(Command(f"Edit {old.label}", apply, revert))
         return new
 
     def set_primitive_visible(self, index: int, visible: bool) -> Primitive:
@@ -761,7 +622,7 @@ class Session:
         i = self._primitive_index(index)
         p = self._primitives[i]
         self._execute(
-            _Command(f"Delete {p.label}", lambda: self._remove_primitive(i), lambda: self._insert_primitive(i, p))
+            Command(f"Delete {p.label}", lambda: self._remove_primitive(i), lambda: self._insert_primitive(i, p))
         )
         return p
 
@@ -776,10 +637,7 @@ class Session:
             raise TypeError(f"expected a Session, got {type(other).__name__}")
         with self._changing():
             self._set_content(other._strokes, other._primitives, other._groups.values(), other.path, other.extra)
-            self._undo.clear()
-            self._redo.clear()
-            self._serial += 1
-            self._base = self._saved = self._serial
+            self._restart_history()
             self._unsaved = other.dirty
             self._emit("reset")
         self._emit("undo_changed")

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from sketchfit.geometry.frames import orthonormal_frame
+
 
 @dataclass
 class Surface:
@@ -47,20 +49,6 @@ class Surface:
     label: int
     two_sided: bool = False
     extra: dict = field(default_factory=dict)
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v)
-
-
-def orthonormal_frame(axis) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Two unit vectors completing the unit ``axis`` to a right-handed frame (e1, e2, axis)."""
-    a = _unit(axis)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _unit(np.cross(helper, a))
-    e2 = np.cross(a, e1)
-    return e1, e2, a
 
 
 def grid_mesh(points: np.ndarray, periodic_u: bool = False, pole_end: bool = False) -> trimesh.Trimesh:
