@@ -5,10 +5,6 @@ import pytest
 
 from sketchfit.fitting.gtm import (
     CurveFit,
-    _EStep,
-    _inplace_exp,
-    _log,
-    _segment_distances,
     basis,
     distances_to_polyline,
     fit_gtm,
@@ -19,6 +15,8 @@ from sketchfit.fitting.gtm import (
     resample_polyline,
     trim_components,
 )
+from sketchfit.fitting.gtm_estep import EStep, _inplace_exp, _log
+from sketchfit.geometry.polyline import segment_distances
 
 
 def _rotation(seed):
@@ -222,7 +220,7 @@ def test_banded_estep_matches_dense(n, threads):
     z = (pts - pts.mean(axis=0)) / np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1).mean())
     fit = fit_gtm(z, init="pca", max_iter=30)
     y = fit.centres.T
-    est = _EStep(z, threads)
+    est = EStep(z, threads)
     try:
         for sigma2 in (fit.sigma2, 25 * fit.sigma2):
             ref = _dense_estep(z, y, sigma2, 0.05, -1.0)
@@ -237,7 +235,7 @@ def test_banded_estep_matches_dense(n, threads):
         # Far outliers (hundreds of sigma: the background's log density is far
         # above the Gaussian part) keep an exact log-likelihood.
         zf = np.vstack([z, [[40.0, 0.0, 0.0], [0.0, -60.0, 5.0]]])
-        far = _EStep(zf, 1)
+        far = EStep(zf, 1)
         ref = _dense_estep(zf, y, fit.sigma2, 0.05, -1.0)
         s, ll, bg = far(y, fit.sigma2, 0.05, -1.0)
         np.testing.assert_allclose(s, ref[0], rtol=1e-10, atol=1e-12 * np.abs(ref[0]).max())
@@ -265,7 +263,7 @@ def test_banded_estep_without_background_matches_dense():
     top = lg.max(axis=0)
     lp = top + np.log(np.exp(lg - top).sum(axis=0))
     ref = np.exp(lg - lp) @ np.column_stack([z, np.ones(len(z)), (z * z).sum(axis=1)])
-    est = _EStep(z, 1)
+    est = EStep(z, 1)
     for _ in range(2):
         s, ll, bg = est(y, fit.sigma2, 0.0, -1.0)
         np.testing.assert_allclose(s, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
@@ -318,7 +316,7 @@ def test_distances_to_polyline_is_exact():
     pts = np.vstack(
         [arc(rng.uniform(0, 1, 6000)) + rng.normal(scale=0.05, size=(6000, 3)), rng.uniform(-3, 3, (500, 3))]
     )
-    np.testing.assert_allclose(distances_to_polyline(pts, line), _segment_distances(pts, line), atol=1e-9)
+    np.testing.assert_allclose(distances_to_polyline(pts, line), segment_distances(pts, line), atol=1e-9)
 
 
 def test_auto_start_on_a_subsample_of_a_large_stroke():
@@ -330,3 +328,41 @@ def test_auto_start_on_a_subsample_of_a_large_stroke():
     np.testing.assert_allclose(auto.objective, fit_gtm(pts, init=auto.init).objective, rtol=1e-12)
     assert end_errors(auto.curve, true) < 0.03 * length
     assert np.sqrt(np.mean(distances_to_polyline(auto.curve, true) ** 2)) < 0.01 * length
+
+
+def clean_helix(seed, n=2000, noise=0.003, degrees=200.0, radius=2.0, rise=1.0):
+    """Points around a helix of ``degrees`` of turn (7.05 long), Gaussian noise ``noise`` per axis."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(0, 1, n)
+    a = np.radians(degrees) * u
+    p = np.stack([radius * np.cos(a), radius * np.sin(a), rise * u], axis=1)
+    return p + rng.normal(scale=noise, size=p.shape)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noise_variance_is_unbiased(seed):
+    # The mixture's sigma2 also holds the spread along the curve between its centres (0.14
+    # apart here, against noise 0.003): 87-90x the noise variance, 157-160x while the ridge
+    # penalised the chord.  noise_variance is measured across the curve instead.
+    fit = fit_gtm(clean_helix(seed))
+    assert fit, fit.reason
+    assert 0.8 < fit.noise_variance / 0.003**2 < 2.0  # measured 1.08-1.51 over seeds 0-4
+    assert fit.sigma2 > 20 * fit.noise_variance
+
+
+def test_noise_variance_follows_the_noise():
+    # Four times the noise, sixteen times the variance (within the estimator's spread).
+    a = fit_gtm(clean_helix(3, noise=0.01)).noise_variance
+    b = fit_gtm(clean_helix(3, noise=0.04)).noise_variance
+    assert 0.01**2 * 0.8 < a < 0.01**2 * 1.6
+    assert 10 < b / a < 20
+
+
+def test_ridge_does_not_shorten_the_curve():
+    # The prior is on the curvature coefficients only: even a strong ridge leaves a straight
+    # stroke's length (its chord) alone.  With the chord penalised, ridge 1 collapsed it to a point.
+    rng = np.random.default_rng(0)
+    pts = np.outer(rng.uniform(-1, 1, 1000), [0.6, 0.8, 0.0]) + rng.normal(scale=0.01, size=(1000, 3))
+    free, strong = fit_gtm(pts, ridge=0.0), fit_gtm(pts, ridge=10.0)
+    assert polyline_length(free.curve) == pytest.approx(2.0, rel=0.02)
+    assert polyline_length(strong.curve) >= 0.99 * polyline_length(free.curve)  # measured 1.010x

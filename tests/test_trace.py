@@ -9,7 +9,7 @@ import pytest
 
 from sketchfit.geometry import look_at
 from sketchfit.scene.camera import Camera, View
-from sketchfit.selection.trace import trace_curve_on_strokes
+from sketchfit.selection.trace import trace_curve_on_strokes, unhook
 
 
 def arc(u):
@@ -139,3 +139,29 @@ def test_pipeline_keeps_the_fit_when_tracing_fails(tmp_path, monkeypatch):
     assert plain, plain.reason
     assert "tracer bug" in plain.extra["curve_hook_a"]["error"]
     assert "tracer bug" in plain.extra["curve_hook_b"]["error"]
+
+
+def test_unhook_cuts_an_end_that_folds_back():
+    # A line from x = 0 to 2 whose start first runs out to x = -0.2 and back to -0.05 beside the
+    # line (a polynomial end curling round): the cut leaves the curve starting at the hook's apex.
+    line = np.stack([np.linspace(0.0, 2.0, 81), np.zeros(81), np.zeros(81)], 1)
+    out = np.stack([np.linspace(-0.05, -0.2, 7), np.full(7, 0.05), np.zeros(7)], 1)
+    back = np.stack([np.linspace(-0.18, -0.02, 7), np.full(7, 0.02), np.zeros(7)], 1)
+    hooked = np.vstack([out, back, line])
+    cut, (a, b) = unhook(hooked)
+    assert (a, b) == (6, 0)
+    np.testing.assert_allclose(cut[0], out[-1])
+    # The reversed curve is cut at its other end, the same samples.
+    cut_r, (a_r, b_r) = unhook(hooked[::-1])
+    assert (a_r, b_r) == (0, 6)
+    np.testing.assert_array_equal(cut_r, cut[::-1])
+
+
+@pytest.mark.parametrize("degrees", [0.0, 90.0, 180.0])
+def test_unhook_leaves_bends_alone(degrees):
+    # Straight, quarter and half circles: no tangent in the first 15 % points against the body's.
+    t = np.radians(degrees) * np.linspace(0.0, 1.0, 100) if degrees else np.linspace(0.0, 1.0, 100)
+    c = np.stack([np.cos(t), np.sin(t), 0 * t], 1) if degrees else np.stack([t, 0 * t, 0 * t], 1)
+    cut, n = unhook(c)
+    assert n == (0, 0)
+    np.testing.assert_array_equal(cut, c)

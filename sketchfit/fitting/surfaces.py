@@ -1,53 +1,14 @@
 """Surfaces from two fitted curves: interpolation and extrusion (paper, "Fitting a Latent Variable Model").
 
-The user draws two stroke groups; each is fitted with a curve
-(:func:`sketchfit.fitting.gtm.fit_gtm`), then
+Each stroke group's points are fitted with a curve (:func:`robust_curve_fit`,
+a GTM curve robust to stray strands of points behind the edge), then
 
-* ``interpolate``: the two curves are opposite edges of the surface, joined by
-  straight rulings (a ruled surface);
-* ``extrude``: the first group's curve (the profile) is swept along the
-  second group's curve (the path), as in 3-Sweep.
+* ``interpolate``: the two curves are opposite edges of a ruled surface;
+* ``extrude``: the first curve (the profile) is swept along the second (the
+  path), copied from where the two meet (``s_kj = q_k + p_j - p_a``).
 
-Decisions where the paper is loose:
-
-* **Orientation.**  ``p`` is reversed when ``||q_0 - p_D|| < ||q_0 - p_0||``
-  (the paper's rule), so both edges run the same way and the rulings do not
-  cross.  It matters only for interpolation; for extrusion reversing the path
-  only reverses the grid's second index.
-* **Extrusion.**  The paper prints ``s_kj = q_k + p_j - p_(j-1)``, which moves
-  each row by one step of the path only (every row but the first would lie
-  within one step of the profile).  What it describes -- the profile
-  "copied and translated according to the velocities" of the path -- is the
-  accumulated translation ``s_kj = s_k(j-1) + p_j - p_(j-1) = q_k + p_j - p_0``.
-  We use ``s_kj = q_k + (p_j - p_a)`` where the anchor ``p_a`` is the path
-  point nearest the profile (where the user drew the two curves meeting):
-  the profile stays where it was drawn and is copied along the path in both
-  directions from there.  With the profile at the path's start, ``a = 0`` and
-  this is exactly the accumulated form.
-* **Grid.**  Rows follow the first curve (``k``), columns the rulings or the
-  path (``j``).  Interpolation needs only two columns geometrically; by
-  default it uses about as many columns as keep the cells square, so the
-  later closure step sees an even mesh.
-* **Stray strands (issue 7).**  A tube selection around an edge stroke also
-  takes what lies behind the edge in each view (the wall behind a canopy's
-  front edge): a second, parallel strand of points.  The GTM's uniform
-  background cannot explain a dense strand, so the MAP curve folds to run
-  along both (measured on the canopy scene: 4.3 m of curve for a 1.7 m
-  edge, RMS 0.6 m off it).  :func:`robust_curve_fit` therefore splits the
-  points into strands (connected components at 3 x the median 8th-neighbour
-  distance, a data-derived scale a few times the noise), fits the largest,
-  keeps the other large strands only if they continue it (most of their
-  points lie beyond its ends or on it), and refits on the points within
-  ``_REFIT_SIGMAS`` noise radii of that curve.  The curve is never
-  extrapolated past the points: a stretch of edge with no selected points
-  stays uncovered.
-* **Degenerate pairs.**  Two groups that are the same curve give a
-  zero-area interpolated surface (and a meaningless sweep): detected when the
-  curves lie within the points' noise of each other (twice the RMS distance
-  of the points off their curve, ``sqrt(2 sigma^2)``), or when the
-  interpolated surface is no wider than that; a sweep whose profile and path
-  are (nearly) parallel folds onto itself (mean sine of the angle between them
-  below 0.05).  Each is returned as a failure with a reason.
+Pairs that give no surface (the same curve twice, a zero-area or folded
+sweep) fail with a reason.  Design notes: ``docs/design/curves.md``.
 """
 
 from __future__ import annotations
@@ -76,7 +37,7 @@ _SWEEP_MIN_SIN = 0.05
 # Curves closer than this many noise radii are "the same curve".
 _SAME_CURVE_NOISE = 2.0
 
-# Robust re-fit (module notes, "Stray strands"): strands are connected components
+# Robust re-fit (docs/design/curves.md, "Stray strands"): strands are connected components
 # at this many median 8th-neighbour distances ...
 _STRAND_RADIUS = 3.0
 # ... a strand other than the largest is "large" (tested for being a
@@ -165,7 +126,7 @@ def extrude_surface(profile, path, *, anchor: int | None = None) -> tuple[np.nda
         The path curve ``p`` (the second group), world frame.
     anchor : int, optional
         Index ``a`` of the path point that the profile passes through.
-        Default: the path point nearest the profile (see module notes).
+        Default: the path point nearest the profile (see docs/design/curves.md).
 
     Returns
     -------
@@ -443,7 +404,8 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
         ``params = {"curves": [curve_a, curve_b]}`` (``(m, 3)`` each, curve B
         reversed if interpolation oriented it), ``rms`` of both groups' points
         to their curves, ``mesh`` the triangulated grid.  ``extra`` holds
-        ``rms_a``/``rms_b``, ``sigma2_a``/``_b``, ``log_likelihood_a``/``_b``,
+        ``rms_a``/``rms_b``, ``sigma2_a``/``_b`` (the mixtures' variances),
+        ``noise_variance_a``/``_b`` (the points' noise across each curve), ``log_likelihood_a``/``_b``,
         ``n_iter_a``/``_b``, ``converged_a``/``_b``, ``outlier_fraction_a``/``_b``,
         ``n_dropped_a``/``_b`` (points left out by :func:`robust_curve_fit`; ``rms_a``/``_b``
         are over the kept points, ``rms`` weights them by the groups' sizes),
@@ -499,14 +461,15 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
     qa, qb = fa.curve, fb.curve
     report(progress, 0.9, "building the surface")
 
-    # The same curve twice: within the noise of the points of each other.
-    noise = float(np.sqrt(2.0 * max(fa.sigma2, fb.sigma2)))  # RMS distance off a curve, 2 of 3 axes
+    # The same curve twice: within the mixtures' radius of each other (it holds the curves' own
+    # discretisation as well as the points' noise: docs/design/curves.md, "Noise estimate").
+    noise = float(np.sqrt(2.0 * max(fa.sigma2, fb.sigma2)))
     size = max(polyline_length(qa), polyline_length(qb))
     sep = curve_separation(qa, qb)
     if sep <= max(_SAME_CURVE_NOISE * noise, 1e-3 * size):
         return refuse(
             kind,
-            f"the two groups give the same curve (mean separation {sep:.3g} is within the points' noise {noise:.3g})",
+            f"the two groups give the same curve (mean separation {sep:.3g} is within the points' spread {noise:.3g})",
             "Trace the second curve elsewhere with the second pen: "
             + ("along the opposite edge." if kind == "interpolate" else "the path, along the surface."),
             n_total,
@@ -559,6 +522,8 @@ def fit_curve_surface(kind: str, points_a, points_b, normals_a=None, normals_b=N
             "n_dropped_b": int(n_b - kept[1].sum()),
             "sigma2_a": fa.sigma2,
             "sigma2_b": fb.sigma2,
+            "noise_variance_a": fa.noise_variance,
+            "noise_variance_b": fb.noise_variance,
             "log_likelihood_a": fa.log_likelihood,
             "log_likelihood_b": fb.log_likelihood,
             "n_iter_a": fa.n_iter,

@@ -2,8 +2,9 @@
 
 The points a tube selects stop short of a traced edge wherever the cloud has a hole or sees
 the edge at a grazing angle; the strokes in two or more views still say where it runs.
-:func:`trace_curve_on_strokes` trims each end back to where ``agree`` marked views see the
-curve under their tube, optionally snaps it to the strokes' ridge (``snap``, off by default),
+:func:`trace_curve_on_strokes` cuts a hooked end (one that folds back along the curve, which
+would set the tracking off backwards: :func:`unhook`), trims each end back to where ``agree``
+marked views see the curve under their tube, optionally snaps it to the strokes' ridge (``snap``, off by default),
 tracks it on from each end along the ridge of the views' summed log mixtures while ``agree``
 views support each step (progress along the same stroke, away from its ends), then smooths
 the tracked stretches and resamples the curve by arc length.  The algorithm's reasons and
@@ -266,6 +267,39 @@ def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight
     return np.mean([pad[i : i + len(out)] for i in range(2 * k + 1)], axis=0)
 
 
+def _hook_end(c: np.ndarray, max_share: float = 0.3) -> int:
+    """Samples to cut at the start of ``c`` so that it does not fold back on itself.
+
+    The curve's direction over the stretch from 15 % to 30 % of its length is its body's; start
+    samples whose tangent points against it are a hook's outgoing leg (a polynomial end curling
+    round), and the cut goes to the last of them, the hook's apex.  An edge turns far less than
+    90 degrees over a fifth of its length, so a true bend is never cut.
+    """
+    s = _arc(c)
+    if s[-1] <= 0:
+        return 0
+    ref = (s >= 0.5 * max_share * s[-1]) & (s <= max_share * s[-1])
+    idx = np.flatnonzero(ref)
+    if len(idx) < 2:
+        return 0
+    body = c[idx[-1]] - c[idx[0]]
+    if not np.linalg.norm(body) > 0:
+        return 0
+    t = np.diff(c[: idx[0] + 1], axis=0)
+    back = np.flatnonzero(t @ body < 0)
+    return int(back[-1]) + 1 if len(back) else 0
+
+
+def unhook(curve: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+    """``curve`` with a hooked end cut at each end (see :func:`_hook_end`); and the samples cut."""
+    c = np.asarray(curve, float)
+    a = _hook_end(c)
+    b = _hook_end(c[::-1])
+    if a + b > len(c) - 3:
+        return c, (0, 0)
+    return c[a : len(c) - b], (a, b)
+
+
 def trace_curve_on_strokes(
     curve,
     strokes,
@@ -325,6 +359,10 @@ def trace_curve_on_strokes(
             f"{max(2, tube.agree)} (one view cannot place the edge in depth)"
         )
         return same
+    # 0. Cut a hook: an end that folds back along the curve (a polynomial end curling round) would
+    # give the tracking a start direction pointing back along the curve.
+    c, hooks = unhook(c)
+    length = float(_arc(c)[-1])
     _, und, _, _ = tube.score(c)
     under = np.flatnonzero(und.sum(axis=1) >= tube.agree)
     if len(under) == 0:
@@ -375,5 +413,5 @@ def trace_curve_on_strokes(
         ext,
         (len(start), len(end)),
         h,
-        {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views]},
+        {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views], "unhooked": list(hooks)},
     )
