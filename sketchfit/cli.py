@@ -36,6 +36,7 @@ TEXTURE_SIZE_RANGE = (64, 16384)
 RESOLUTION_RANGE = (64, 16384)  # densify: longest image side used for matching
 NEIGHBOURS_RANGE = (1, 32)  # densify: stereo partners per view
 SEED_RANGE = (0, 2**32 - 1)
+SCALE_RANGE = (0.1, 4.0)  # synth: image size factor
 
 
 def int_in(lo: int | None, hi: int | None):
@@ -63,6 +64,22 @@ def int_in(lo: int | None, hi: int | None):
     return parse
 
 
+def float_in(lo: float, hi: float):
+    """An argparse ``type=``: a finite number in [lo, hi], else a usage error naming the option."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(str(text).strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number from {lo} to {hi}, got {text!r}") from None
+        if not lo <= v <= hi:  # also refuses nan
+            raise argparse.ArgumentTypeError(f"must be a number from {lo} to {hi}, got {text}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
 def _cmd_info(args) -> int:
     from sketchfit.scene import load_scene
 
@@ -84,16 +101,34 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_synth(args) -> int:
-    from sketchfit.synth import SCENES, make_scene
+    """``sketchfit synth NAME [OUT] [--seed S]``, ``synth random OUT --seed S`` or ``synth --random S OUT``."""
+    from sketchfit.synth import SCENES
+    from sketchfit.synth.scenes import DESCRIPTIONS, RANDOM
 
-    if args.name == "list":
-        for name in SCENES:
-            print(name)
+    name, out, seed = args.name, args.out, args.seed
+    if args.random is not None:
+        # --random SEED: the positionals are [OUT] (or "random" [OUT]).
+        if name is not None and name != RANDOM:
+            if out is not None:
+                raise InputError(None, f"--random composes the scene from its seed: drop {name!r}", "NAME")
+            name, out = RANDOM, name
+        if seed is not None and seed != args.random:
+            raise InputError(None, f"--seed {seed} and --random {args.random} disagree: give one", "--seed")
+        name, seed = RANDOM, args.random
+    if name is None:
+        raise InputError(None, "which scene? give a NAME ('sketchfit synth list' lists them) or --random SEED", "NAME")
+    if name == "list":
+        for n in [*SCENES, RANDOM]:
+            print(f"{n:<8} {DESCRIPTIONS.get(n, '')}".rstrip())
         return EXIT_OK
-    if args.name not in SCENES:
-        raise InputError(None, f"unknown synthetic scene {args.name!r} (known: {', '.join(SCENES)})", "NAME")
-    make_scene(args.name, Path(args.out), seed=args.seed, detail=args.detail)
-    print(f"wrote {args.out}", file=sys.stderr)
+    if name not in SCENES and name != RANDOM:
+        known = ", ".join([*SCENES, RANDOM])
+        raise InputError(None, f"unknown synthetic scene {name!r} (known: {known})", "NAME")
+    from sketchfit.synth import make_scene
+
+    out = "." if out is None else out
+    make_scene(name, Path(out), seed=0 if seed is None else seed, scale=args.scale, detail=args.detail)
+    print(f"wrote {out}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -199,10 +234,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_baseline)
 
-    s = sub.add_parser("synth", help="write a synthetic scene with ground truth ('list' lists them)")
-    s.add_argument("name")
-    s.add_argument("out", nargs="?", default=".")
-    s.add_argument("--seed", type=int_in(*SEED_RANGE), default=0)
+    s = sub.add_parser(
+        "synth",
+        help="write a synthetic scene with ground truth ('list' lists them; 'random' or --random SEED: composed "
+        "from the seed)",
+    )
+    s.add_argument("name", nargs="?", help="a scene name, 'random' or 'list' (with --random: OUT)")
+    s.add_argument("out", nargs="?", default=None, help="the scene folder (default: the current folder)")
+    s.add_argument("--seed", type=int_in(*SEED_RANGE), default=None, help="default 0")
+    s.add_argument(
+        "--random",
+        type=int_in(*SEED_RANGE),
+        default=None,
+        metavar="SEED",
+        help="a random scene composed from SEED (as 'random --seed SEED')",
+    )
+    s.add_argument(
+        "--scale",
+        type=float_in(*SCALE_RANGE),
+        default=1.0,
+        help=f"image size factor (800 x 600 at 1; the cloud scales with its square), {SCALE_RANGE[0]}..{SCALE_RANGE[1]}",
+    )
     s.add_argument(
         "--detail",
         action="store_true",

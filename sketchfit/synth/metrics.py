@@ -6,7 +6,11 @@ surfaces at a distance threshold ``tau`` (scene units):
 - precision: share of area-uniform samples of the prediction within ``tau``
   of the truth.  With ``exclude_ground`` the samples within ``tau`` of the
   ground plane are left out (a closed mesh may legitimately lie on the
-  ground, which is no primitive);
+  ground, which is no primitive); with ``exclude_unsketched`` (the default)
+  also those within ``tau`` of an occluder (a bollard, a pillar: surfaces
+  nobody sketched, in ``Truth.occluder_meshes``), so a closed mesh and the
+  autonomous baseline, which reconstructs everything in the cloud, are scored
+  on the same surfaces;
 - recall: share of samples of the truth within ``tau`` of the prediction;
 - F-score: their harmonic mean;
 - hole recall: the recall restricted to truth samples farther than
@@ -260,6 +264,8 @@ def surface_metrics(
     ground: dict | None = None,
     hole_factor: float = 2.0,
     rng: int = 0,
+    exclude_unsketched: bool = True,
+    occluders: list | None = None,
 ) -> dict:
     """Precision, recall, F-score and hole recall of a predicted surface (see the module docstring).
 
@@ -281,16 +287,26 @@ def surface_metrics(
         ``{"point", "normal"}``; taken from ``truth_meshes`` when it is a :class:`Truth`.
     hole_factor : float
         Truth samples farther than ``hole_factor * tau`` from the cloud are "in a hole".
+    exclude_unsketched : bool
+        Leave prediction samples within ``tau`` of an occluder out of the precision
+        (equal terms for every method; False: the old score, occluders count as
+        false positives).
+    occluders : list of trimesh.Trimesh, optional
+        The unsketched surfaces; taken from ``truth_meshes`` when it is a :class:`Truth`.
 
     Returns
     -------
     dict with ``precision``, ``recall``, ``fscore``, ``hole_recall`` (None without
     a cloud or without holes), ``hole_fraction`` (share of the truth in holes),
-    ``tau`` and, when the prediction is empty, ``reason``.
+    ``excluded`` (share of the prediction's samples left out of the precision:
+    ground and occluders), ``tau`` and, when the prediction is empty or lies
+    wholly on unsketched surfaces, ``reason``.
     """
     if isinstance(truth_meshes, Truth):
         if ground is None:
             ground = truth_meshes.ground
+        if occluders is None:
+            occluders = truth_meshes.occluder_meshes
         truth_meshes = truth_meshes.meshes
     out: dict[str, Any] = {
         "precision": 0.0,
@@ -298,6 +314,7 @@ def surface_metrics(
         "fscore": 0.0,
         "hole_recall": None,
         "hole_fraction": None,
+        "excluded": 0.0,
         "tau": float(tau),
     }
     if not tau > 0:
@@ -318,7 +335,12 @@ def surface_metrics(
         if exclude_ground and ground is not None:
             g0, gn = np.asarray(ground["point"], float), np.asarray(ground["normal"], float)
             keep = np.abs((p_pts - g0) @ (gn / np.linalg.norm(gn))) >= tau
+        if exclude_unsketched and occluders:
+            keep &= ~(SurfaceDistance(list(occluders), rng=rng + 4)(p_pts, max_distance=3 * tau) < tau)
+        out["excluded"] = float(1.0 - np.mean(keep))
         out["precision"] = float(np.mean(d_pt[keep] < tau)) if keep.any() else 0.0
+        if not keep.any():
+            out["reason"] = "every sample of the prediction lies on an unsketched surface"
         d_tp = SurfaceDistance([pred_mesh], rng=rng + 3)(t_pts, max_distance=3 * tau)
         hit = d_tp < tau
         out["recall"] = float(np.mean(hit))

@@ -2,9 +2,12 @@
 
 World frame: metres, z up, the ground is the plane z = 0; cameras stand on an
 arc on the -y side of the object at human height and look at it.  The
-geometry of a scene depends only on its name; the seed changes the camera
-rig's jitter, the cloud's sampling and noise, the pixel noise and the
-simulated user.
+geometry of a named scene depends only on its name; the seed changes the
+camera rig's jitter, the cloud's sampling and noise, the pixel noise and the
+simulated user.  The scene ``"random"`` is composed from the seed instead
+(:mod:`sketchfit.synth.random`: families of surfaces, occluders, noise,
+holes, rig and the user's hand); its truth.json adds ``families`` and
+``composition``.
 
 Folder layout (the contract, see the package docstring)::
 
@@ -29,114 +32,56 @@ import json
 import os
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from sketchfit.errors import InputError
 from sketchfit.progress import Progress, report
 from sketchfit.synth import primitives as pm
+from sketchfit.synth.parts import (
+    BASE_POINTS,
+    BASE_SIZE,
+    BASE_SPARSE,
+    CURVE_LABEL_BASE,
+    GLASS,
+    NOISE,
+    OUTLIERS,
+    cylinder_prim,
+    ellipsoid_prim,
+    ground,
+    occluder,
+    plane_prim,
+    simulate,
+    texture_spec,
+)
+
+if TYPE_CHECKING:
+    from sketchfit.synth.cloud import Cloud
 from sketchfit.synth.primitives import Surface
 
-CURVE_LABEL_BASE = 100
-NOISE = 0.0035  # cloud noise sigma along the normal, fraction of the diagonal
-OUTLIERS = 0.03  # outlier fraction
-BASE_SIZE = (800, 600)  # image size at scale 1
-BASE_POINTS = 200_000  # cloud inliers at scale 1
-BASE_SPARSE = 3000
-
-_SHADING = {
-    "sun": (np.array([0.35, -0.55, 0.76]) / np.linalg.norm([0.35, -0.55, 0.76])).tolist(),
-    "ambient": 0.45,
-    "diffuse": 0.55,
-}
-_GROUND_TEX = {"c0": [0.42, 0.40, 0.37], "c1": [0.62, 0.60, 0.55], "period": 0.55}
-_OCCLUDER_TEX = {"c0": [0.55, 0.52, 0.20], "c1": [0.80, 0.76, 0.38], "period": 0.21}
-_GLASS = {"c0": [0.10, 0.14, 0.20], "c1": [0.20, 0.27, 0.36], "period": 0.9, "glass": True}
+MAX_SIZE_REJECTIONS = 10  # random scenes: compositions refused at the asked sizes before giving up
 
 
-def _ground(center_xy, half: float) -> Surface:
-    m = pm.plane_mesh([center_xy[0], center_xy[1], 0.0], [[1, 0, 0], [0, 1, 0]], [[-half, half], [-half, half]], 8)
-    return Surface("ground", m, -1, two_sided=True)
-
-
-def _plane_prim(name, group, point, normal, u, v, extent, n=24):
-    point, u, v = (np.asarray(x, float) for x in (point, u, v))
-    mesh = pm.plane_mesh(point, [u, v], extent, n)
-    return {
-        "name": name,
-        "kind": "plane",
-        "groups": [group],
-        "label": group,
-        "params": {
-            "point": point.tolist(),
-            "normal": list(map(float, normal)),
-            "axes": [u.tolist(), v.tolist()],
-            "extent": [list(map(float, e)) for e in extent],
-        },
-        "surface": Surface(name, mesh, group, two_sided=True),
-    }
-
-
-def _cylinder_prim(name, group, point, axis, radius, extent):
-    mesh = pm.cylinder_mesh(point, axis, radius, extent)
-    return {
-        "name": name,
-        "kind": "cylinder",
-        "groups": [group],
-        "label": group,
-        "params": {
-            "point": list(map(float, point)),
-            "axis": list(map(float, axis)),
-            "radius": float(radius),
-            "extent": list(map(float, extent)),
-        },
-        "surface": Surface(name, mesh, group),
-    }
-
-
-def _ellipsoid_prim(name, group, center, radii, phi0):
-    mesh = pm.ellipsoid_cap_mesh(center, radii, phi0)
-    return {
-        "name": name,
-        "kind": "ellipsoid",
-        "groups": [group],
-        "label": group,
-        "params": {
-            "center": list(map(float, center)),
-            "axes": np.eye(3).tolist(),
-            "radii": list(map(float, radii)),
-            # not a report.json key: the cap's extent (elevation range) on the ellipsoid
-            "elevation_range": [float(phi0), float(np.pi / 2)],
-        },
-        "surface": Surface(name, mesh, group),
-    }
-
-
-def _occluder(name, mesh) -> Surface:
-    return Surface(name, mesh, -3, extra={"flat": True})
-
-
-# ---------------------------------------------------------------------------------------
-# The scenes
 def _postbox():
     r_body, top = 0.25, 1.05
     cap_r, cap_h = 0.27, 0.20
     phi0 = -float(np.arccos(r_body / cap_r))  # the cap's rim meets the body exactly
     cap_c = [0.0, 0.0, top - cap_h * np.sin(phi0)]
     prims = [
-        _cylinder_prim("body", 0, [0, 0, 0], [0, 0, 1], r_body, [0.0, top]),
-        _ellipsoid_prim("cap", 1, cap_c, [cap_r, cap_r, cap_h], phi0),
+        cylinder_prim("body", 0, [0, 0, 0], [0, 0, 1], r_body, [0.0, top]),
+        ellipsoid_prim("cap", 1, cap_c, [cap_r, cap_r, cap_h], phi0),
     ]
-    occ = [_occluder("bollard", pm.bollard_mesh([0.05, -0.75, 0.0], 0.09, 0.75))]
+    occ = [occluder("bollard", pm.bollard_mesh([0.05, -0.75, 0.0], 0.09, 0.75))]
     tex = {
         "0": {"c0": [0.66, 0.07, 0.05], "c1": [0.86, 0.22, 0.12], "period": 0.23},
         "1": {"c0": [0.50, 0.05, 0.05], "c1": [0.72, 0.16, 0.10], "period": 0.17},
     }
-    regions = [dict(label=0, min=[-0.11, -0.30, 0.80], max=[0.11, -0.20, 0.90], **_GLASS)]
+    regions = [dict(label=0, min=[-0.11, -0.30, 0.80], max=[0.11, -0.20, 0.90], **GLASS)]
     return dict(
         prims=prims,
         occluders=occ,
-        ground=_ground([0, 0], 2.2),
+        ground=ground([0, 0], 2.2),
         tex=tex,
         regions=regions,
         groups=[{"id": 0, "name": "body"}, {"id": 1, "name": "cap"}],
@@ -148,20 +93,20 @@ def _postbox():
 
 def _portico():
     prims = [
-        _cylinder_prim(f"column_{i}", i, [x, 0.0, 0.0], [0, 0, 1], 0.2, [0.0, 2.8])
+        cylinder_prim(f"column_{i}", i, [x, 0.0, 0.0], [0, 0, 1], 0.2, [0.0, 2.8])
         for i, x in enumerate((-1.3, 0.0, 1.3))
     ]
-    prims.append(_plane_prim("wall", 3, [0, 0.7, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-2.2, 2.2], [0.0, 3.2]]))
+    prims.append(plane_prim("wall", 3, [0, 0.7, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-2.2, 2.2], [0.0, 3.2]]))
     tex = {str(i): {"c0": [0.74, 0.71, 0.62], "c1": [0.92, 0.89, 0.80], "period": 0.3 + 0.02 * i} for i in range(3)}
     tex["3"] = {"c0": [0.62, 0.36, 0.26], "c1": [0.82, 0.54, 0.40], "period": 0.45}
     regions = [
-        dict(label=3, min=[0.35, 0.6, 0.9], max=[1.0, 0.8, 2.2], **_GLASS),
-        dict(label=3, min=[-1.0, 0.6, 1.6], max=[-0.4, 0.8, 2.4], **_GLASS),
+        dict(label=3, min=[0.35, 0.6, 0.9], max=[1.0, 0.8, 2.2], **GLASS),
+        dict(label=3, min=[-1.0, 0.6, 1.6], max=[-0.4, 0.8, 2.4], **GLASS),
     ]
     return dict(
         prims=prims,
         occluders=[],
-        ground=_ground([0, 0.3], 4.0),
+        ground=ground([0, 0.3], 4.0),
         tex=tex,
         regions=regions,
         groups=[
@@ -178,19 +123,19 @@ def _portico():
 def _booth():
     h, s = 2.2, 0.45
     prims = [
-        _plane_prim("front wall", 0, [0, -s, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-s, s], [0, h]]),
-        _plane_prim("left wall", 1, [-s, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1], [[-s, s], [0, h]]),
-        _plane_prim("right wall", 2, [s, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [[-s, s], [0, h]]),
-        _ellipsoid_prim("dome", 3, [0, 0, h], [s, s, 0.35], 0.0),
+        plane_prim("front wall", 0, [0, -s, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        plane_prim("left wall", 1, [-s, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        plane_prim("right wall", 2, [s, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [[-s, s], [0, h]]),
+        ellipsoid_prim("dome", 3, [0, 0, h], [s, s, 0.35], 0.0),
     ]
-    occ = [_occluder("bin", pm.box_mesh([-0.35, -1.1, 0.45], [0.5, 0.4, 0.9]))]
+    occ = [occluder("bin", pm.box_mesh([-0.35, -1.1, 0.45], [0.5, 0.4, 0.9]))]
     tex = {str(i): {"c0": [0.12, 0.42, 0.28], "c1": [0.28, 0.60, 0.42], "period": 0.25} for i in range(3)}
     tex["3"] = {"c0": [0.10, 0.32, 0.22], "c1": [0.26, 0.50, 0.36], "period": 0.15}
-    regions = [dict(label=0, min=[-0.3, -0.5, 0.9], max=[0.3, -0.4, 1.9], **_GLASS)]
+    regions = [dict(label=0, min=[-0.3, -0.5, 0.9], max=[0.3, -0.4, 1.9], **GLASS)]
     return dict(
         prims=prims,
         occluders=occ,
-        ground=_ground([0, 0], 3.0),
+        ground=ground([0, 0], 3.0),
         tex=tex,
         regions=regions,
         groups=[
@@ -205,7 +150,7 @@ def _booth():
 
 
 def _canopy():
-    wall = _plane_prim("wall", 0, [0, 0, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-2.0, 2.0], [0.0, 3.2]])
+    wall = plane_prim("wall", 0, [0, 0, 0], [0, -1, 0], [1, 0, 0], [0, 0, 1], [[-2.0, 2.0], [0.0, 3.2]])
     t = np.linspace(0.0, np.pi / 2, 49)
     x0, x1, depth, z_wall, z_front = -0.85, 0.85, 0.9, 2.75, 2.35
     profile = np.stack([np.full_like(t, x0), -depth * np.sin(t), z_front + (z_wall - z_front) * np.cos(t)], 1)
@@ -220,7 +165,7 @@ def _canopy():
         "curves": [profile, path],
         "surface": Surface("canopy", pm.extrude_mesh(profile, path), label, two_sided=True),
     }
-    occ = [_occluder("lamp post", pm.bollard_mesh([0.5, -1.6, 0.0], 0.07, 3.0))]
+    occ = [occluder("lamp post", pm.bollard_mesh([0.5, -1.6, 0.0], 0.07, 3.0))]
     tex = {
         "0": {"c0": [0.80, 0.76, 0.66], "c1": [0.93, 0.90, 0.82], "period": 0.4},
         str(label): {"c0": [0.15, 0.30, 0.55], "c1": [0.35, 0.50, 0.75], "period": 0.2},
@@ -235,12 +180,12 @@ def _canopy():
             period=0.12,
             glass=False,
         ),
-        dict(label=0, min=[1.0, -0.1, 1.0], max=[1.6, 0.1, 2.0], **_GLASS),
+        dict(label=0, min=[1.0, -0.1, 1.0], max=[1.6, 0.1, 2.0], **GLASS),
     ]
     return dict(
         prims=[wall, canopy],
         occluders=occ,
-        ground=_ground([0, -0.5], 4.0),
+        ground=ground([0, -0.5], 4.0),
         tex=tex,
         regions=regions,
         groups=[{"id": 0, "name": "wall"}, {"id": 1, "name": "canopy profile"}, {"id": 2, "name": "canopy path"}],
@@ -272,13 +217,13 @@ def _ramp():
         pos = c + 1.95 * np.array([np.cos(a), np.sin(a), 0.0])
         w = (2.1 - 1.95) / (2.1 - 1.1)  # interpolation weight of radius 1.95 between the edges
         z = w * (0.05 + 0.85 * tt) + (1 - w) * (0.05 + 0.55 * tt)  # the ramp's height above the pillar
-        occ.append(_occluder(f"pillar_{i}", pm.bollard_mesh(pos, 0.06, float(z) - 0.01)))
-    occ.append(_occluder("planter", pm.box_mesh([-0.6, -1.2, 0.3], [0.6, 0.4, 0.6])))
+        occ.append(occluder(f"pillar_{i}", pm.bollard_mesh(pos, 0.06, float(z) - 0.01)))
+    occ.append(occluder("planter", pm.box_mesh([-0.6, -1.2, 0.3], [0.6, 0.4, 0.6])))
     tex = {str(label): {"c0": [0.55, 0.50, 0.62], "c1": [0.78, 0.72, 0.86], "period": 0.27}}
     return dict(
         prims=[ramp],
         occluders=occ,
-        ground=_ground([0, 0.8], 4.0),
+        ground=ground([0, 0.8], 4.0),
         tex=tex,
         regions=[],
         groups=[{"id": 0, "name": "inner edge"}, {"id": 1, "name": "outer edge"}],
@@ -288,24 +233,19 @@ def _ramp():
 
 
 SCENES = {"postbox": _postbox, "portico": _portico, "booth": _booth, "canopy": _canopy, "ramp": _ramp}
+RANDOM = "random"  # make_scene's name for a scene composed from the seed (sketchfit.synth.random)
+#: one line per scene name, for ``sketchfit synth list``
+DESCRIPTIONS = {
+    "postbox": "a pillar box: cylinder body and ellipsoid cap, a bollard in front",
+    "portico": "three columns before a wall with windows",
+    "booth": "three walls and a dome, a bin in front",
+    "canopy": "a wall and an extruded canopy, a lamp post in front",
+    "ramp": "an interpolated ramp between two edge curves, pillars and a planter",
+    RANDOM: "composed from the seed: columns, walls, curved and swept surfaces, caps, boulders, domes, occluders",
+}
 
 
 # ---------------------------------------------------------------------------------------
-def _texture(spec) -> dict:
-    from sketchfit.synth.render import TEXTURE_FORMULA
-
-    surfaces = dict(spec["tex"])
-    surfaces["-1"], surfaces["-3"] = _GROUND_TEX, _OCCLUDER_TEX
-    return {
-        "formula": TEXTURE_FORMULA,
-        "surfaces": {k: surfaces[k] for k in sorted(surfaces, key=int)},
-        "regions": spec["regions"],
-        "shading": _SHADING,
-        "image_noise_sigma": 1.5,
-        "python": "sketchfit.synth.albedo(points, labels, texture) / load_truth(dir).albedo(points, labels)",
-    }
-
-
 def _write_json(path: Path, obj, stroke_lines: bool = False) -> None:
     from sketchfit.io.ply import _atomic_write
 
@@ -340,7 +280,9 @@ def make_scene(
     Parameters
     ----------
     name : str
-        One of :data:`SCENES`.
+        One of :data:`SCENES`, or ``"random"``: the geometry, occluders, noise,
+        holes, rig and user are composed from the seed
+        (:func:`sketchfit.synth.random.random_spec`).
     out : path
         The scene folder (created; files this function writes are replaced).
     seed : int
@@ -370,58 +312,56 @@ def make_scene(
 
     from sketchfit.io.ply import _atomic_write, write_ply
     from sketchfit.scene.colmap import write_colmap_text
-    from sketchfit.synth.cloud import fuse, sparse_model
-    from sketchfit.synth.render import RayCaster, camera_rig, render_view
-    from sketchfit.synth.user import simulate_session
 
-    if name not in SCENES:
-        raise InputError(None, f"unknown synthetic scene {name!r} (known: {', '.join(SCENES)})", "NAME")
+    if name not in SCENES and name != RANDOM:
+        known = ", ".join([*SCENES, RANDOM])
+        raise InputError(None, f"unknown synthetic scene {name!r} (known: {known})", "NAME")
     if not scale > 0:
         raise InputError(None, f"scale must be positive, got {scale}", "scale")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder", "OUT")
-    spec = SCENES[name]()
-    rng = np.random.default_rng([seed, sum(map(ord, name))])
     n_views = 12 if n_views is None else int(n_views)
     if not 2 <= n_views <= 64:
         raise InputError(None, f"n_views must be in [2, 64], got {n_views}", "n_views")
     width, height = int(round(BASE_SIZE[0] * scale)), int(round(BASE_SIZE[1] * scale))
-    base_points = spec.get("n_points", BASE_POINTS)
-    n_points = int(round(base_points * scale * scale)) if n_points is None else int(n_points)
+    n_points_arg = n_points
     n_sparse = int(min(BASE_SPARSE, max(200, BASE_SPARSE * scale))) if n_sparse is None else int(n_sparse)
-    texture = _texture(spec)
-    if detail:
-        from sketchfit.synth.render import detail_spec
+    attempt, rejected = 0, cast(list[dict], [])
+    while True:
+        if name == RANDOM:
+            from sketchfit.synth.random import random_spec, scene_problem
 
-        texture["detail"] = detail_spec(seed)  # hashed from the seed: draws nothing from rng
-    prims = spec["prims"]
-    surfaces = [p["surface"] for p in prims] + spec["occluders"] + [spec["ground"]]
+            spec = random_spec(seed, first_attempt=attempt)
+            attempt = spec["composition"]["attempt"]
+            rng = np.random.default_rng([seed, sum(map(ord, name))] + ([attempt] if attempt else []))
+        else:
+            spec = SCENES[name]()
+            rng = np.random.default_rng([seed, sum(map(ord, name))])
+        base_points = spec.get("n_points", BASE_POINTS)
+        n_points = int(round(base_points * scale * scale)) if n_points_arg is None else int(n_points_arg)
+        texture = texture_spec(spec)
+        if detail:
+            from sketchfit.synth.render import detail_spec
 
-    # Scene diagonal: the primitives' true meshes (the ground is unbounded in spirit).
-    pv = np.vstack([np.asarray(p["surface"].mesh.vertices) for p in prims])
-    diagonal = float(np.linalg.norm(pv.max(0) - pv.min(0)))
-    allv = np.vstack([pv] + [np.asarray(o.mesh.vertices) for o in spec["occluders"]])
-    lo, hi = allv.min(0), allv.max(0)
-    bbox = np.stack([lo - 0.1 * diagonal, hi + 0.1 * diagonal])
-    bbox[0, 2] = max(bbox[0, 2], 0.0)
-
-    rig = spec["rig"]
-    views = camera_rig(
-        rng, rig["target"], rig["radius"], rig["arc_deg"], rig["heights"], n_views, width, height, rig["focal"] * scale
-    )
-    caster = RayCaster(surfaces)
-    report(progress, 0.02, "rendering")
-    renders = []
-    for k, v in enumerate(views):
-        renders.append(render_view(v, caster, texture, rng))
-        report(progress, 0.02 + 0.5 * (k + 1) / n_views, f"rendered {v.name}")
-
-    cloud = fuse(views, renders, caster, texture, n_points, diagonal, bbox, rng, noise=NOISE, outlier_fraction=OUTLIERS)
-    report(progress, 0.75, "fused the cloud")
-    sp_pts, sp_cols, tracks = sparse_model(views, cloud, n_sparse, rng)
-    session = simulate_session(views, renders, prims, spec["groups"], rng, spec["cross_occluder"])
-    report(progress, 0.85, "simulated the user")
+            texture["detail"] = detail_spec(seed)  # hashed from the seed: draws nothing from rng
+        sim = simulate(spec, rng, texture, n_views, width, height, scale, n_points, n_sparse, progress)
+        if name != RANDOM:
+            break
+        # The composition was checked on a reference rendering; these sizes must give a valid scene too
+        # (they almost always do: else the next composition that passes both).
+        problem = scene_problem(spec, sim)
+        if problem is None:
+            spec["composition"]["rejected"] = rejected + spec["composition"]["rejected"]
+            break
+        rejected += spec["composition"]["rejected"] + [{"attempt": attempt, "why": f"at these sizes: {problem}"}]
+        if sum(r["why"].startswith("at these sizes") for r in rejected) >= MAX_SIZE_REJECTIONS:
+            why = f"no valid random scene at scale {scale} with {n_views} views (last: {problem}); try a larger scale"
+            raise InputError(None, why, "scale")
+        attempt += 1
+    prims, views, renders, cloud, session = spec["prims"], sim.views, sim.renders, cast("Cloud", sim.cloud), sim.session
+    sp_pts, sp_cols, tracks = sim.sparse
+    diagonal = sim.diagonal
 
     # -- write --------------------------------------------------------------------------
     (out / "images").mkdir(parents=True, exist_ok=True)
@@ -472,6 +412,7 @@ def make_scene(
     truth = {
         "name": name,
         "seed": int(seed),
+        **({"families": spec["families"], "composition": spec["composition"]} if "families" in spec else {}),
         "diagonal": diagonal,
         "units": "metres, world frame z up",
         "sizes": {
@@ -487,9 +428,9 @@ def make_scene(
         "occluders": occ_entries,
         "labels": {k: labels_doc[k] for k in sorted(labels_doc, key=int)},
         "noise": {
-            "sigma_normal": NOISE * diagonal,
-            "sigma_tangent": NOISE * diagonal / 3,
-            "outlier_fraction": OUTLIERS,
+            "sigma_normal": spec.get("noise", NOISE) * diagonal,
+            "sigma_tangent": spec.get("noise", NOISE) * diagonal / 3,
+            "outlier_fraction": spec.get("outliers", OUTLIERS),
             "normal_sigma": 0.12,
         },
         "texture": texture,

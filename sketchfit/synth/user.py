@@ -11,7 +11,14 @@ front of it, so they cross the occluder as real users do.
 Curve groups (interpolate, extrude): the 3D edge curve is projected into the
 2-3 views where most of it is visible (depth test against the depth map, so
 occluded stretches are not traced) and traced with a slow wobble (~1.5 px)
-and per-sample jitter, ends trimmed a little.
+and per-sample jitter, ends trimmed a little; where the scene asks for it,
+the view where occluders hide most of the curve is traced straight across
+them, as a user guesses where the edge runs.
+
+A ``style`` (:data:`DEFAULT_STYLE` keys) sets the hand: stroke jitter and
+wobble, and looseness (0: strokes kept a brush width inside the surface; 1:
+reaching its edge and spilling ~0.3 brush widths over it).  The default is
+the named scenes' careful user.
 """
 
 from __future__ import annotations
@@ -36,6 +43,18 @@ PALETTE = (
     "#999933",
     "#882255",
 )
+
+
+#: the careful user of the named scenes; random scenes draw their own (sketchfit.synth.random)
+DEFAULT_STYLE = {
+    "jitter": 0.3,  # px, per-sample noise of a scribble
+    "wobble": 0.35,  # slow wobble amplitude of a scribble, in brush widths
+    "looseness": 0.0,  # 0 careful .. 1 loose (see the module docstring)
+    "curve_wobble": 1.5,  # px, slow wobble of a traced edge
+    "curve_jitter": 0.4,  # px, per-sample noise of a traced edge
+    "line_if_thin": False,  # one line along a surface too thin for a zig-zag (else no stroke there)
+    "cross_share": 0.5,  # the view drawn across an occluder shows at least this share of the best view's surface
+}
 
 
 def choose_views(scores: np.ndarray, n: int, min_sep: int) -> list[int]:
@@ -90,8 +109,26 @@ def erode(mask: np.ndarray, radius: float) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
 
+def dilate(mask: np.ndarray, radius: float) -> np.ndarray:
+    """Binary dilation by a disc of ``radius`` px (OpenCV)."""
+    import cv2
+
+    r = int(round(radius))
+    if r < 1:
+        return mask.copy()
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+
+
 def scribble(
-    region: np.ndarray, allowed: np.ndarray, width: float, rng: np.random.Generator, n_strokes: int
+    region: np.ndarray,
+    allowed: np.ndarray,
+    width: float,
+    rng: np.random.Generator,
+    n_strokes: int,
+    jitter: float = 0.3,
+    wobble: float = 0.35,
+    line_if_thin: bool = False,
 ) -> list[np.ndarray]:
     """Zig-zag strokes across a region of an image.
 
@@ -103,6 +140,10 @@ def scribble(
         Where stroke samples may land (``region``, or region plus an occluder).
     width : float
         Brush sigma (px); sets the zig-zag pitch.
+    jitter, wobble : float
+        Per-sample noise (px) and the slow wobble's amplitude (brush widths).
+    line_if_thin : bool
+        When no zig-zag stays inside (a thin surface), draw one line along its middle.
 
     Returns
     -------
@@ -151,16 +192,31 @@ def scribble(
         seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
         t = np.concatenate([[0.0], np.cumsum(seg)])
         lam, ph = rng.uniform(6, 12) * width, rng.uniform(0, 2 * np.pi)
-        dense = dense + (0.35 * width * np.sin(2 * np.pi * t / lam + ph))[:, None] * b
+        dense = dense + (wobble * width * np.sin(2 * np.pi * t / lam + ph))[:, None] * b
         pts = _resample(dense, rng)
-        pts = pts + rng.normal(0.0, 0.3, pts.shape)
+        pts = pts + rng.normal(0.0, jitter, pts.shape)
+        for a0, b0 in _runs(_inside(allowed, pts), 8):
+            strokes.append(pts[a0:b0])
+    if not strokes and line_if_thin:
+        sv = np.linspace(s_lo, s_hi, 40)
+        rv = 0.5 * (np.interp(sv, centres, lo) + np.interp(sv, centres, hi))
+        pts = _resample(mean + sv[:, None] * a + rv[:, None] * b, rng)
+        pts = pts + rng.normal(0.0, min(jitter, 0.3), pts.shape)
         for a0, b0 in _runs(_inside(allowed, pts), 8):
             strokes.append(pts[a0:b0])
     return strokes
 
 
 def trace_curve(
-    view: View, render: ViewRender, curve: np.ndarray, rng: np.random.Generator, depth_tol: float = 0.015
+    view: View,
+    render: ViewRender,
+    curve: np.ndarray,
+    rng: np.random.Generator,
+    depth_tol: float = 0.015,
+    *,
+    wobble: float = 1.5,
+    jitter: float = 0.4,
+    through_occluders: bool = False,
 ) -> list[np.ndarray]:
     """Strokes tracing the visible parts of a 3D curve in one view.
 
@@ -168,6 +224,10 @@ def trace_curve(
     ----------
     curve : (m, 3) float
         The edge polyline, world frame.
+    wobble, jitter : float
+        The slow wobble's amplitude and the per-sample noise, px.
+    through_occluders : bool
+        Also trace the stretches hidden only by an occluder (label -3).
     """
     seg = np.linalg.norm(np.diff(curve, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
@@ -186,6 +246,8 @@ def trace_curve(
         for dx in (-1, 0, 1):
             dmax = np.maximum(dmax, render.depth[np.clip(q[:, 1] + dy, 0, h - 1), np.clip(q[:, 0] + dx, 0, w - 1)])
     vis[idx] = dmax > pr.depth[idx] * (1 - depth_tol)
+    if through_occluders:
+        vis[idx] |= render.labels[q[:, 1], q[:, 0]] == -3
     strokes = []
     for a0, b0 in _runs(vis, 20):
         px = pr.pixels[a0:b0]
@@ -199,8 +261,8 @@ def trace_curve(
         nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
         t = np.arange(len(pts))
-        wob = 1.5 * np.sin(2 * np.pi * t / rng.uniform(25, 60) + rng.uniform(0, 2 * np.pi))
-        pts = pts + wob[:, None] * nrm + rng.normal(0.0, 0.4, pts.shape)
+        wob = wobble * np.sin(2 * np.pi * t / rng.uniform(25, 60) + rng.uniform(0, 2 * np.pi))
+        pts = pts + wob[:, None] * nrm + rng.normal(0.0, jitter, pts.shape)
         inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
         for a1, b1 in _runs(inside, 8):
             strokes.append(pts[a1:b1])
@@ -213,6 +275,20 @@ def curve_visibility(view: View, render: ViewRender, curve: np.ndarray) -> float
     return float(sum(np.linalg.norm(np.diff(s, axis=0), axis=1).sum() for s in strokes))
 
 
+def occluded_share(view: View, render: ViewRender, curve: np.ndarray, depth_tol: float = 0.015) -> float:
+    """Share of a 3D curve's in-image samples hidden by an occluder (label -3 in front) in a view."""
+    pr = view.project(np.asarray(curve, float))
+    idx = np.flatnonzero(pr.in_image)
+    if not len(idx):
+        return 0.0
+    h, w = render.depth.shape
+    q = np.floor(pr.pixels[idx]).astype(np.int64)
+    q[:, 0], q[:, 1] = np.clip(q[:, 0], 0, w - 1), np.clip(q[:, 1], 0, h - 1)
+    in_front = render.depth[q[:, 1], q[:, 0]] < pr.depth[idx] * (1 - depth_tol)
+    hidden = (render.labels[q[:, 1], q[:, 0]] == -3) & in_front
+    return float(hidden.sum()) / len(idx)
+
+
 def simulate_session(
     views: list[View],
     renders: list[ViewRender],
@@ -220,6 +296,7 @@ def simulate_session(
     groups: list[dict],
     rng: np.random.Generator,
     cross_occluder: tuple = (),
+    style: dict | None = None,
 ) -> dict:
     """The simulated user's session (FORMATS.md section 2 plus the ``groups`` key).
 
@@ -231,8 +308,14 @@ def simulate_session(
         ``{"id", "name"}`` per group; colours are assigned from :data:`PALETTE`.
     cross_occluder : tuple of int
         Groups whose strokes, in the chosen view where an occluder covers most
-        of the surface's bounding box, may cross that occluder.
+        of the surface's bounding box, may cross that occluder; for an edge
+        curve's group, the view where occluders hide most of the curve is
+        traced across them.
+    style : dict, optional
+        The hand (:data:`DEFAULT_STYLE` keys; missing keys take the default).
     """
+    st = dict(DEFAULT_STYLE, **(style or {}))
+    loose = float(st["looseness"])
     nv = len(views)
     min_sep = max(1, nv // 5)
     strokes = []
@@ -245,9 +328,10 @@ def simulate_session(
             if g in cross_occluder and chosen:
                 # Users also draw on the views where something stands in front of the surface, and
                 # draw over it: use the view where an occluder covers most of the surface's bounding
-                # box (among the views showing at least half as much of it as the best one).
+                # box (among the views showing at least half as much of it as the best one, or the
+                # style's cross_share).
                 overlap = np.zeros(nv)
-                for vi in np.flatnonzero(counts >= 0.5 * counts.max()):
+                for vi in np.flatnonzero(counts >= st["cross_share"] * counts.max()):
                     ys, xs = np.nonzero(renders[vi].labels == lab)
                     box = renders[vi].labels[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
                     overlap[vi] = (box == -3).sum()
@@ -267,12 +351,12 @@ def simulate_session(
                     box = np.zeros_like(mask)
                     box[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = True
                     mask = mask | (box & (renders[k].labels == -3))
-                region = erode(mask, 0.8 * width)
+                region = erode(mask, (0.8 - 0.6 * loose) * width)
                 if region.sum() < 0.25 * mask.sum():
-                    region = erode(mask, 0.3 * width)
-                allowed = region
+                    region = erode(mask, min(0.3, 0.8 - 0.6 * loose) * width)
+                allowed = region if loose <= 0 else region | dilate(mask, 0.3 * loose * width)
                 n_str = int(rng.integers(2, 4))
-                for s in scribble(region, allowed, width, rng, n_str):
+                for s in scribble(region, allowed, width, rng, n_str, st["jitter"], st["wobble"], st["line_if_thin"]):
                     strokes.append(
                         {
                             "image": views[k].name,
@@ -285,9 +369,29 @@ def simulate_session(
             for g, curve in zip(prim["groups"], prim["curves"]):
                 vis = np.array([curve_visibility(v, r, curve) for v, r in zip(views, renders)])
                 chosen = choose_views(vis, 3 if nv >= 8 else 2, min_sep)
+                cross = -1
+                if g in cross_occluder and chosen:
+                    # As for surfaces: the view (showing at least cross_share as much of the curve as
+                    # the best one) where occluders hide most of it is traced straight across them.
+                    hidden = np.zeros(nv)
+                    for vi in np.flatnonzero(vis >= st["cross_share"] * vis.max()):
+                        hidden[vi] = occluded_share(views[vi], renders[vi], curve)
+                    if hidden.max() > 0:
+                        cross = int(np.argmax(hidden))
+                        if cross not in chosen:
+                            chosen = sorted(chosen[:-1] + [cross]) if len(chosen) > 1 else sorted(chosen + [cross])
                 for k in chosen:
                     width = round(float(rng.uniform(5.0, 8.0)), 2)
-                    for s in trace_curve(views[k], renders[k], curve, rng):
+                    traced = trace_curve(
+                        views[k],
+                        renders[k],
+                        curve,
+                        rng,
+                        wobble=st["curve_wobble"],
+                        jitter=st["curve_jitter"],
+                        through_occluders=k == cross,
+                    )
+                    for s in traced:
                         strokes.append(
                             {"image": views[k].name, "group": int(g), "width": width, "points": np.round(s, 2).tolist()}
                         )
