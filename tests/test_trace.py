@@ -9,7 +9,7 @@ import pytest
 
 from sketchfit.geometry import look_at
 from sketchfit.scene.camera import Camera, View
-from sketchfit.selection.trace import trace_curve_on_strokes, unhook
+from sketchfit.selection.trace import trace_curve_on_strokes
 
 
 def arc(u):
@@ -141,27 +141,23 @@ def test_pipeline_keeps_the_fit_when_tracing_fails(tmp_path, monkeypatch):
     assert "tracer bug" in plain.extra["curve_hook_b"]["error"]
 
 
-def test_unhook_cuts_an_end_that_folds_back():
-    # A line from x = 0 to 2 whose start first runs out to x = -0.2 and back to -0.05 beside the
-    # line (a polynomial end curling round): the cut leaves the curve starting at the hook's apex.
-    line = np.stack([np.linspace(0.0, 2.0, 81), np.zeros(81), np.zeros(81)], 1)
-    out = np.stack([np.linspace(-0.05, -0.2, 7), np.full(7, 0.05), np.zeros(7)], 1)
-    back = np.stack([np.linspace(-0.18, -0.02, 7), np.full(7, 0.02), np.zeros(7)], 1)
-    hooked = np.vstack([out, back, line])
-    cut, (a, b) = unhook(hooked)
-    assert (a, b) == (6, 0)
-    np.testing.assert_allclose(cut[0], out[-1])
-    # The reversed curve is cut at its other end, the same samples.
-    cut_r, (a_r, b_r) = unhook(hooked[::-1])
-    assert (a_r, b_r) == (0, 6)
-    np.testing.assert_array_equal(cut_r, cut[::-1])
-
-
-@pytest.mark.parametrize("degrees", [0.0, 90.0, 180.0])
-def test_unhook_leaves_bends_alone(degrees):
-    # Straight, quarter and half circles: no tangent in the first 15 % points against the body's.
-    t = np.radians(degrees) * np.linspace(0.0, 1.0, 100) if degrees else np.linspace(0.0, 1.0, 100)
-    c = np.stack([np.cos(t), np.sin(t), 0 * t], 1) if degrees else np.stack([t, 0 * t, 0 * t], 1)
-    cut, n = unhook(c)
-    assert n == (0, 0)
-    np.testing.assert_array_equal(cut, c)
+def test_a_hooked_end_is_not_tracked_back_along_the_curve(scene_views):
+    # The fitted curve covers 0.35-0.85 of the arc but its start curls round: it runs from 0.55 out
+    # to 0.35 and back (4 cm beside itself), the way a polynomial end can.  Tracking that start along
+    # its own chord would run back along the strokes beside the curve (measured on a ramp: 2.75 m
+    # for a 2.8 m edge, a hairpin); the strokes' stretch the curve covers gives no support, so the
+    # start is not extended, while the end still is (to the strokes' end at 1.0).
+    vs, view_of = scene_views
+    rng = np.random.default_rng(3)
+    sts = strokes_for(vs, [(0.0, 1.0)] * 3, rng)
+    hook_out = arc(np.linspace(0.55, 0.35, 21))
+    hook_back = arc(np.linspace(0.36, 0.85, 50))
+    hook_back[:, :2] *= 0.96  # the return leg 4 cm inside the edge
+    fitted = np.vstack([hook_out, hook_back])
+    r = trace_curve_on_strokes(fitted, sts, view_of)
+    assert r.extended[0] < 0.05, r.extended
+    assert r.extended[1] > 0.3
+    # Nothing of the result runs beside the fitted hook beyond it: no point below u = 0.3.
+    true = arc(np.linspace(0, 1, 2001))
+    u = np.argmin(np.linalg.norm(true[None] - r.curve[:, None], axis=2), axis=1) / 2000
+    assert u.min() > 0.3

@@ -2,9 +2,8 @@
 
 The points a tube selects stop short of a traced edge wherever the cloud has a hole or sees
 the edge at a grazing angle; the strokes in two or more views still say where it runs.
-:func:`trace_curve_on_strokes` cuts a hooked end (one that folds back along the curve, which
-would set the tracking off backwards: :func:`unhook`), trims each end back to where ``agree``
-marked views see the curve under their tube, optionally snaps it to the strokes' ridge (``snap``, off by default),
+:func:`trace_curve_on_strokes` trims each end back to where ``agree`` marked views see the
+curve under their tube, optionally snaps it to the strokes' ridge (``snap``, off by default),
 tracks it on from each end along the ridge of the views' summed log mixtures while ``agree``
 views support each step (progress along the same stroke, away from its ends), then smooths
 the tracked stretches and resamples the curve by arc length.  The algorithm's reasons and
@@ -173,6 +172,7 @@ def _track(
     n_grid: int = 7,
     back: int = 4,
     max_turn_deg: float = 20.0,
+    covered: np.ndarray | None = None,
 ) -> np.ndarray:
     """Points tracked beyond pts[-1] (pts ordered towards the end being extended); (k, 3).
 
@@ -180,7 +180,10 @@ def _track(
     the track turns by at most that much per step (a tube is straight on the
     scale of one step); a step must move the track forward along the strokes
     of ``agree`` views (module notes), so it cannot circle in the blob at a
-    stroke's end nor walk along a line of sight.
+    stroke's end nor walk along a line of sight.  ``covered`` (views, strokes, 2), from
+    :func:`_covered`, holds each stroke's arc-length range that the fitted curve already
+    covers: a view supports a step only beyond it, so a track never runs back along the
+    curve (which a hooked curve end would otherwise start it on).
     """
 
     hist = [p for p in pts[-(back + 1) :]]
@@ -219,6 +222,8 @@ def _track(
             same = where[:, :, 0] == prev[None, :, 0]
             fwd = np.where(sign[None, :] == 0, np.abs(ds), ds * sign[None, :]) >= step_px[None, :]
             support = under & same & interior & fwd
+            if covered is not None:
+                support &= _beyond(covered, where)
             ok = support.sum(axis=1) >= tube.agree
             if ok.any():
                 break
@@ -236,6 +241,36 @@ def _track(
         if np.linalg.norm(chord) > 0:
             d = chord / np.linalg.norm(chord)
     return np.asarray(out).reshape(-1, 3)
+
+
+def _covered(tube: _Tube, curve: np.ndarray) -> np.ndarray:
+    """(views, strokes, 2) arc-length range, in pixels, of each stroke that ``curve`` covers:
+    the feet of its samples under the tubes of ``agree`` views, less one sigma at each end, so
+    that a curve end wavering within the stroke's width does not block its own tracking (NaN where no
+    sample is, or the range is shorter than that)."""
+    _, under, where, _ = tube.score(curve)
+    n_strokes = max((int(np.max(sid)) + 1 for sid in tube.sid if len(sid)), default=0)
+    out = np.full((len(tube.views), n_strokes, 2), np.nan)
+    agreed = under.sum(axis=1) >= tube.agree  # (a sample under one view's tube only may lie anywhere on its ray)
+    for k in range(len(tube.views)):
+        ok = under[:, k] & agreed & np.isfinite(where[:, k, 0])
+        for sid in np.unique(where[ok, k, 0]).astype(int):
+            a = where[ok, k, 1][where[ok, k, 0] == sid]
+            m = float(np.median(tube.sig[k]))
+            if a.max() - a.min() > 2.0 * m:
+                out[k, sid] = a.min() + m, a.max() - m
+    return out
+
+
+def _beyond(covered: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """(n, views) whether each foot ``where`` (n, views, 2) lies outside the covered range of its stroke."""
+    sid = where[:, :, 0]
+    ok = np.isfinite(sid)
+    k = np.broadcast_to(np.arange(covered.shape[0])[None, :], sid.shape)
+    j = np.where(ok, sid, 0).astype(int)
+    lo, hi = covered[k, j, 0], covered[k, j, 1]
+    inside = (where[:, :, 1] > lo) & (where[:, :, 1] < hi)  # (False where the range is NaN)
+    return ok & ~inside
 
 
 def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight: float = 0.5) -> np.ndarray:
@@ -265,39 +300,6 @@ def _snap(tube: _Tube, curve: np.ndarray, radius: float, n_grid: int = 9, weight
     k = 2
     pad = np.concatenate([np.repeat(out[:1], k, 0), out, np.repeat(out[-1:], k, 0)])
     return np.mean([pad[i : i + len(out)] for i in range(2 * k + 1)], axis=0)
-
-
-def _hook_end(c: np.ndarray, max_share: float = 0.3) -> int:
-    """Samples to cut at the start of ``c`` so that it does not fold back on itself.
-
-    The curve's direction over the stretch from 15 % to 30 % of its length is its body's; start
-    samples whose tangent points against it are a hook's outgoing leg (a polynomial end curling
-    round), and the cut goes to the last of them, the hook's apex.  An edge turns far less than
-    90 degrees over a fifth of its length, so a true bend is never cut.
-    """
-    s = _arc(c)
-    if s[-1] <= 0:
-        return 0
-    ref = (s >= 0.5 * max_share * s[-1]) & (s <= max_share * s[-1])
-    idx = np.flatnonzero(ref)
-    if len(idx) < 2:
-        return 0
-    body = c[idx[-1]] - c[idx[0]]
-    if not np.linalg.norm(body) > 0:
-        return 0
-    t = np.diff(c[: idx[0] + 1], axis=0)
-    back = np.flatnonzero(t @ body < 0)
-    return int(back[-1]) + 1 if len(back) else 0
-
-
-def unhook(curve: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
-    """``curve`` with a hooked end cut at each end (see :func:`_hook_end`); and the samples cut."""
-    c = np.asarray(curve, float)
-    a = _hook_end(c)
-    b = _hook_end(c[::-1])
-    if a + b > len(c) - 3:
-        return c, (0, 0)
-    return c[a : len(c) - b], (a, b)
 
 
 def trace_curve_on_strokes(
@@ -359,10 +361,6 @@ def trace_curve_on_strokes(
             f"{max(2, tube.agree)} (one view cannot place the edge in depth)"
         )
         return same
-    # 0. Cut a hook: an end that folds back along the curve (a polynomial end curling round) would
-    # give the tracking a start direction pointing back along the curve.
-    c, hooks = unhook(c)
-    length = float(_arc(c)[-1])
     _, und, _, _ = tube.score(c)
     under = np.flatnonzero(und.sum(axis=1) >= tube.agree)
     if len(under) == 0:
@@ -381,8 +379,9 @@ def trace_curve_on_strokes(
         return same
     h = float(step) if step else max(0.5 * radius, length / 1000.0)
     # 2. Track at both ends.
-    start = _track(tube, core[::-1], h, max_extend * length, radius, patience)[::-1]
-    end = _track(tube, core, h, max_extend * length, radius, patience)
+    covered = _covered(tube, core)
+    start = _track(tube, core[::-1], h, max_extend * length, radius, patience, covered=covered)[::-1]
+    end = _track(tube, core, h, max_extend * length, radius, patience, covered=covered)
     # 3. Smooth the tracked stretches (not the fitted part) and join.
     if snap:
         core = _snap(tube, core, radius)
@@ -413,5 +412,5 @@ def trace_curve_on_strokes(
         ext,
         (len(start), len(end)),
         h,
-        {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views], "unhooked": list(hooks)},
+        {"radius": float(radius), "agree": tube.agree, "views": [v.name for v in views]},
     )
