@@ -27,7 +27,18 @@ cylinder itself is fitted geometrically:
    The elliptic variant still uses ``scipy.optimize.least_squares``.
 
 Large clouds are subsampled for steps 2-3 (``max_points``) and the final
-refinement (``refine_points``), then every point is re-scored.
+refinement (``refine_points``, 30,000: the refinement's cost is a few vector
+operations per point, and a smaller subsample only adds scatter: at noise 16 %
+of a 0.18 m radius, 15,353 points on a 165-degree arc, 3000 gave radii -2.5 to
++1.9 % over six subsamples, all of them -0.09 to -0.07 %), then every point is
+re-scored.
+
+At noise above about a quarter of the radius on an arc of half a turn or less,
+the orthogonal-distance fit itself fails: a thick partial annulus is fitted
+better (lower residual variance) by a smaller circle whose centre moves towards
+the points, so the radius comes out 10-40 % low whatever the loss or the start
+(the true circle is not even a local minimum there).  ``benchmarks/bench_bias.py``
+shows it at its 1-2 % noise on thin columns (``docs/design/fitting.md``).
 """
 
 from __future__ import annotations
@@ -309,7 +320,7 @@ def fit_cylinder(
     f_scale: float | None = None,
     inlier_threshold: float = 3.0,
     max_points: int = 1000,
-    refine_points: int = 3000,
+    refine_points: int = 30000,
     max_radius_ratio: float = 20.0,
     seed: int = 0,
     **unknown,
@@ -348,7 +359,7 @@ def fit_cylinder(
         levels of the surface (default 3).
     max_points, refine_points : int
         Session keys: subsample sizes for the multi-start search (1000) and
-        the final refinement (3000); every point is re-scored at the end.
+        the final refinement (30,000); every point is re-scored at the end.
     max_radius_ratio : float
         Session key ``max_radius_ratio``: fail when the radius exceeds this
         many times the cross-section's extent (default 20): the points are

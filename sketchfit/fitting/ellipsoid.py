@@ -109,7 +109,14 @@ def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -
 
 
 #: Default number of points the geometric refinement uses (a seeded random subsample).
-REFINE_MAX_POINTS = 3000
+#: Not fewer: the size of a cap or a half-buried boulder is set by its curvature, which noisy
+#: points determine poorly, and the fit's error is then skewed towards larger ellipsoids, so a
+#: small subsample biases it, not only scatters it.  A boulder (radii 0.7, 0.5, 0.45 m, 2 % noise
+#: of the diagonal, sigma 7 % of the smallest radius), mean signed radius error over 5
+#: subsamples: 1000 points +17 %, 3000 +1.8 % (-1.8 to +14.5), 6000 +1.2 %, all 12,079 +1.1 %;
+#: on all true points of ``benchmarks/bench_bias.py``'s ellipsoids at 2 % noise, median
+#: +5.7 % at 3000, +0.8 % at 10,000 (the cost is linear: ~1 s at 10,000 points).
+REFINE_MAX_POINTS = 10000
 
 #: Width (standard deviation, in log radius) of the refinement's weak sphere prior:
 #: a spread of the log radii of this much costs as much as one point at one noise
@@ -193,7 +200,8 @@ def refine_ellipsoid(
         The start (the MAP ellipsoid).
     max_points : int
         A seeded random subsample of at most this many points is used (speed:
-        about 1 s for 3000 points on this machine's class of CPU).
+        about 0.1 ms a point on this machine's class of CPU; see :data:`REFINE_MAX_POINTS`
+        for why not fewer).
     prior_width : float
         ``w`` above; ``np.inf`` switches the prior off.
     rng : int or numpy.random.Generator

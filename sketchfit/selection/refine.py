@@ -11,6 +11,8 @@ keeps the voxel-connected components that hold the selection.  Design notes:
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 REFINE_SIGMA = 3.0  # keep / grow within this many robust noise levels of the fitted surface
@@ -120,7 +122,7 @@ def refine_to_surface(
     roi=None,
     fit_options=None,
     refit: bool = False,
-    blocked: np.ndarray | None = None,
+    blocked: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     iterations: int = REFINE_ITER,
     n_sigma: float = REFINE_SIGMA,
     cos_min: float = REFINE_COS,
@@ -174,8 +176,12 @@ def refine_to_surface(
     refit : bool
         Fit again to the points near the first fit, each round
         (:attr:`sketchfit.kinds.Refinement.refit`).
-    blocked : (n,) bool, optional
-        Points the growth may not enter.
+    blocked : (n,) bool or callable, optional
+        Points the growth may not enter; or ``blocked(idx, feet) -> (len(idx),) bool``, asked
+        each round about the candidates ``idx`` with their feet on the round's fit (the point
+        minus its signed distance along the surface normal), which may drop points of the
+        selection too (:func:`sketchfit.selection.region.symmetric_veto`: the veto of a cut in
+        the image, made symmetric in the noise across the fitted surface).
     iterations, n_sigma, cos_min, seed
         See the constants ``REFINE_*``; ``seed`` seeds the fits' subsamples.
 
@@ -241,7 +247,12 @@ def refine_to_surface(
         cand = inside[on]
         sn = snrm if snrm.ndim == 1 else snrm[on]
         if blocked is not None:
-            free = ~blocked[cand]
+            if callable(blocked):
+                # The feet on the fit (the point minus its normal offset): see region.symmetric_veto.
+                feet = pts_all[cand].astype(np.float64) - d[on][:, None] * sn
+                free = ~blocked(cand, feet)
+            else:
+                free = ~blocked[cand]
             cand = cand[free]
             sn = sn if sn.ndim == 1 else sn[free]
         cn = ctx.normals_of(cand)

@@ -3,7 +3,8 @@
 Per marked view, the strokes' *filled outline* (:func:`fill_mask`: the strokes rasterised,
 closed, holes filled) and a tolerance band around it.  The region is the tube's points plus
 every point a marked view sees inside its filled outline, minus the points some marked view
-sees outside its band (:func:`region_veto`: the user looked at them and did not mark them).
+sees outside its band (:func:`region_veto`: the user looked at them and did not mark them;
+:func:`symmetric_veto` is the refinement's form of it, decided across a fitted surface).
 Optional geometric growth into the points no marked view sees (``GROW``) is off by default.
 Design notes: ``docs/design/selection.md``.
 """
@@ -81,6 +82,62 @@ def region_veto(ctx, strokes_by_img: dict, visibility: bool = True, dilate: floa
         vd = ctx.view_data(name, visibility)
         veto[vd.seen_idx[~_lookup(dil, cell, vd.seen_pix)]] = True
     return veto
+
+
+def symmetric_veto(ctx, strokes_by_img: dict, visibility: bool = True, dilate: float = FILL_DILATE):
+    """:func:`region_veto` made symmetric in the noise across a fitted surface.
+
+    Returns ``vetoed(idx, feet) -> (len(idx),) bool``: point ``idx[i]`` is vetoed when a marked
+    view sees its foot ``feet[i]`` on the fitted surface (in the image, not behind the view's
+    depth buffer) and the point *or its mirror image through the foot* (``2 feet[i] - point``)
+    projects outside that view's strokes' filled outline dilated by ``dilate`` sigma (or
+    outside the image).
+
+    Why (``docs/design/fitting.md``, "Which side of the noise survives"): an outline is a cut
+    in the image, and on a convex surface noise along the normal moves a point's projection
+    away from the middle of the surface in every view (a column's point at angle phi from the
+    line of sight projects at ``rho sin(phi)`` from the axis).  A cut on the noisy points keeps
+    the inner side of the noise along the cut, and by a silhouette the depth test does the same
+    (noise inwards hides a point behind the surface's nearer points): refined selections of
+    caps and boulders sat 0.07-0.09 sigma inside their true surfaces, and the fits to them came
+    out 3 % (1 % noise) to 11 % (2 %) too small (``benchmarks/bench_bias.py``).  A point
+    and its mirror image have the same foot and opposite noise, so the rule treats both sides
+    of the surface alike; it vetoes everything the plain veto does (a cut at the foot alone
+    would not: spill from a neighbouring surface, a post under its cap, lies off the fit, and
+    its foot moves onto it).
+    """
+    from sketchfit.geometry.projection import project_points
+
+    views = []
+    for name, sts in strokes_by_img.items():
+        view = ctx.scene.view(name)
+        _, dil, cell = fill_mask(view, sts, dilate=dilate)
+        views.append((view, ctx.view_data(name, visibility), dil, cell))
+
+    def outside(view, dil, cell, pts: np.ndarray) -> np.ndarray:
+        pix, _, in_image = project_points(view, pts)
+        inside = np.zeros(len(pts), bool)
+        inside[in_image] = _lookup(dil, cell, pix[in_image])
+        return ~inside
+
+    def vetoed(idx: np.ndarray, feet: np.ndarray) -> np.ndarray:
+        feet = np.asarray(feet, np.float64)
+        pts = np.asarray(ctx.points[np.asarray(idx)], np.float64)
+        mirror = 2.0 * feet - pts
+        out = np.zeros(len(pts), bool)
+        for view, vd, dil, cell in views:
+            # Whether the view sees the foot: the point's own depth test is not symmetric either
+            # (by a silhouette, noise outwards leaves the point in front of the buffer, noise
+            # inwards puts it behind the surface's nearer points).
+            pix, depth, in_image = project_points(view, feet)
+            seen = in_image if vd.buffer is None else vd.buffer.visible(pix, depth, in_image)
+            k = np.flatnonzero(seen)
+            if len(k) == 0:
+                continue
+            out[k[outside(view, dil, cell, pts[k]) | outside(view, dil, cell, mirror[k])]] = True
+        return out
+
+    return vetoed
 
 
 def grow_region(

@@ -25,7 +25,7 @@ from sketchfit.kinds import KINDS
 from sketchfit.progress import report
 from sketchfit.selection.context import SelectionContext, as_context
 from sketchfit.selection.refine import refine_to_surface
-from sketchfit.selection.region import grow_region, region_veto
+from sketchfit.selection.region import grow_region, symmetric_veto
 from sketchfit.selection.scoring import tube_scores
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
 
@@ -235,7 +235,11 @@ def select_group(
         report(progress, 0.75, f"fitting a {kind} to refine")
         blocked = None
         if how.veto is not None:
-            blocked = region_veto(ctx, by_img, visibility, dilate=how.veto) & ~mask
+            # Asked each round about every candidate (the selection's own points too), decided by
+            # the point and its mirror image through the round's fit: the plain veto, a cut on the
+            # noisy points, keeps the inner side of the noise (region.symmetric_veto;
+            # docs/design/fitting.md, "Which side of the noise survives").
+            blocked = symmetric_veto(ctx, by_img, visibility, dilate=how.veto)
         mask, refinement = refine_to_surface(
             ctx,
             mask,
