@@ -12,6 +12,7 @@ Helpers are imported (``from tests.conftest import make_views``); fixtures are f
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,15 @@ MODEL_PARAMS = {
     "OPENCV": [700.0, 705.0, 321.0, 239.0, -0.12, 0.04, 0.001, -0.0015],
     "FULL_OPENCV": [700.0, 705.0, 321.0, 239.0, -0.12, 0.04, 0.001, -0.0015, 0.01, 0.002, -0.001, 0.0005],
 }
+
+
+def file_digests(folder: Path) -> dict:
+    """sha256 of every file below ``folder``, by its relative path."""
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def random_rotation(rng) -> np.ndarray:

@@ -1,8 +1,6 @@
 """Synthetic scenes with ground truth (sketchfit.synth): layout, determinism, consistency."""
 
-import hashlib
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,16 +13,9 @@ from sketchfit.synth import SCENES, load_truth, make_scene
 from sketchfit.synth.metrics import SurfaceDistance
 from sketchfit.synth.primitives import Surface
 from sketchfit.synth.render import RayCaster
+from tests.conftest import file_digests
 
 SMALL = dict(scale=0.3, n_views=6)
-
-
-def _digest(folder: Path) -> dict:
-    return {
-        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +48,9 @@ def test_layout(postbox):
 
 def test_same_seed_same_bytes_other_seed_differs(postbox, tmp_path):
     again = make_scene("postbox", tmp_path / "again", seed=0, **SMALL)
-    assert _digest(again) == _digest(postbox)
-    other = _digest(make_scene("postbox", tmp_path / "other", seed=1, **SMALL))
-    ref = _digest(postbox)
+    assert file_digests(again) == file_digests(postbox)
+    other = file_digests(make_scene("postbox", tmp_path / "other", seed=1, **SMALL))
+    ref = file_digests(postbox)
     for rel in ("images/000.jpg", "dense/fused.ply", "session.json", "sparse/0/images.txt", "truth/labels.npy"):
         assert other[rel] != ref[rel], rel
 

@@ -1,6 +1,5 @@
 """Random synthetic scenes (sketchfit.synth.random): deterministic, varied and valid; the CLI; equal-terms metrics."""
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -16,17 +15,10 @@ from sketchfit.synth.primitives import Surface
 from sketchfit.synth.random import FAMILIES, NOISE_RANGE
 from sketchfit.synth.render import RayCaster
 from sketchfit.synth.user import scribble
+from tests.conftest import file_digests
 
 SEEDS = range(10)
 SCALE = 0.25
-
-
-def _digest(folder: Path) -> dict:
-    return {
-        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +33,12 @@ def _truth_json(folder: Path) -> dict:
 
 def test_same_seed_same_bytes(scenes, tmp_path):
     again = make_scene("random", tmp_path / "again", seed=0, scale=SCALE)
-    first = _digest(scenes[0])
-    assert _digest(again) == first
+    first = file_digests(scenes[0])
+    assert file_digests(again) == first
     for rel in ("session.json", "truth/truth.json", "dense/fused.ply", "truth/labels.npy"):
         assert (again / rel).read_bytes() == (scenes[0] / rel).read_bytes(), rel
     # Another seed is another scene.
-    assert _digest(scenes[1])["truth/truth.json"] != first["truth/truth.json"]
+    assert file_digests(scenes[1])["truth/truth.json"] != first["truth/truth.json"]
 
 
 def test_seeds_compose_different_family_mixes(scenes):
@@ -145,9 +137,9 @@ def test_most_scenes_have_an_occluder_in_front_of_a_sketched_surface_and_strokes
 def test_cli_writes_a_random_scene_that_info_reads(scenes, tmp_path, capsys):
     out = tmp_path / "r5"
     assert main(["synth", "--random", "5", str(out), "--scale", str(SCALE)]) == 0
-    assert _digest(out) == _digest(scenes[5])  # the same scene as make_scene("random", seed=5)
+    assert file_digests(out) == file_digests(scenes[5])  # the same scene as make_scene("random", seed=5)
     assert main(["synth", "random", str(tmp_path / "r5b"), "--seed", "5", "--scale", str(SCALE)]) == 0
-    assert _digest(tmp_path / "r5b") == _digest(out)
+    assert file_digests(tmp_path / "r5b") == file_digests(out)
     capsys.readouterr()
     assert main(["info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
