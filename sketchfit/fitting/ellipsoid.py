@@ -18,6 +18,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from sketchfit.fitting.ellipsoid_refine import REFINE_MAX_POINTS as REFINE_MAX_POINTS
+from sketchfit.fitting.ellipsoid_refine import REFINE_PRIOR_WIDTH as REFINE_PRIOR_WIDTH
+from sketchfit.fitting.ellipsoid_refine import ellipsoid_closest_point as ellipsoid_closest_point
+from sketchfit.fitting.ellipsoid_refine import ellipsoid_distance as ellipsoid_distance
+from sketchfit.fitting.ellipsoid_refine import refine_ellipsoid as refine_ellipsoid
 from sketchfit.fitting.guards import ADVICE_FEW, ADVICE_FLAT, ADVICE_LINE, ADVICE_MORE_STROKES, SESSION_HINT, refuse
 from sketchfit.fitting.meshing import (
     check_points,
@@ -27,309 +32,12 @@ from sketchfit.fitting.meshing import (
     slice_by_slab,
     sphere_cap_grid,
 )
-from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_map
+from sketchfit.fitting.quadric import DEFAULT_SIGMA, fit_quadric_lstsq, fit_quadric_map
 from sketchfit.fitting.result import FitResult
 from sketchfit.geometry.regions import oriented_box
 from sketchfit.kinds import KINDS
-from sketchfit.parallel import one_blas_thread
 
 _KNOWN = KINDS["ellipsoid"].param_names("fit")
-
-
-def ellipsoid_closest_point(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point on an axis-aligned ellipse/ellipsoid, and the signed distance to it.
-
-    The closest point ``x_i = r_i^2 y_i / (t + r_i^2)`` is found by bisection
-    on the Lagrange parameter ``t`` (Eberly, "Distance from a point to an
-    ellipse, an ellipsoid, or a hyperellipsoid"), which is monotone and so
-    safe for any point.  Exact to rounding except on the measure-zero set of
-    inside points on the shortest axis's medial plane, where it is a close
-    upper bound.
-
-    Parameters
-    ----------
-    y : (n, k) float
-        Points in the ellipsoid's principal frame (centre at the origin), k = 2 or 3.
-    radii : (k,) float
-        Positive semi-axes.
-    iterations : int
-        Bisection steps (80 reach double precision).
-
-    Returns
-    -------
-    x : (n, k) float
-        Closest points on the surface, principal frame.
-    d : (n,) float
-        Signed distance ``|y - x|``, negative inside.
-    """
-    y = np.asarray(y, dtype=float)
-    r = np.asarray(radii, dtype=float)
-    scale = float(r.max())
-    ya, r = np.abs(y) / scale, r / scale
-    r2 = r * r
-    lo = np.max(-r2 + r * ya, axis=1)
-    hi = np.maximum(np.linalg.norm(ya, axis=1) * r.max(), lo)
-    tiny = 1e-300
-    ry = [r[i] * ya[:, i] for i in range(len(r))]  # per-axis 1-D arrays: much faster than 2-D reductions
-    for _ in range(iterations):
-        t = 0.5 * (lo + hi)
-        F = -1.0
-        for i in range(len(r)):
-            F = F + (ry[i] / np.maximum(t + r2[i], tiny)) ** 2
-        pos = F > 0
-        lo = np.where(pos, t, lo)
-        hi = np.where(pos, hi, t)
-    t = 0.5 * (lo + hi)
-    x = r2 * ya / np.maximum(t[:, None] + r2, tiny)
-    d = np.linalg.norm(ya - x, axis=1)
-    inside = np.sum((ya / r) ** 2, axis=1) < 1.0
-    return np.copysign(x, y) * scale, np.where(inside, -d, d) * scale
-
-
-def ellipsoid_distance(y: np.ndarray, radii: np.ndarray, iterations: int = 80) -> np.ndarray:
-    """Signed orthogonal distance of points to an axis-aligned ellipse/ellipsoid.
-
-    See :func:`ellipsoid_closest_point` (this returns its ``d`` only).
-
-    Parameters
-    ----------
-    y : (n, k) float
-        Points in the ellipsoid's principal frame (centre at the origin), k = 2 or 3.
-    radii : (k,) float
-        Positive semi-axes.
-    iterations : int
-        Bisection steps (80 reach double precision).
-
-    Returns
-    -------
-    d : (n,) float
-        Distance, negative inside.
-    """
-    return ellipsoid_closest_point(y, radii, iterations)[1]
-
-
-#: Default number of points the geometric refinement uses (a seeded random subsample).
-#: Not fewer: the size of a cap or a half-buried boulder is set by its curvature, which noisy
-#: points determine poorly, and the fit's error is then skewed towards larger ellipsoids, so a
-#: small subsample biases it, not only scatters it.  A boulder (radii 0.7, 0.5, 0.45 m, 2 % noise
-#: of the diagonal, sigma 7 % of the smallest radius), mean signed radius error over 5
-#: subsamples: 1000 points +17 %, 3000 +1.8 % (-1.8 to +14.5), 6000 +1.2 %, all 12,079 +1.1 %;
-#: on all true points of ``benchmarks/bench_bias.py``'s ellipsoids at 2 % noise, median
-#: +5.7 % at 3000, +0.8 % at 10,000 (the cost is linear: ~1 s at 10,000 points).
-REFINE_MAX_POINTS = 10000
-
-#: Width (standard deviation, in log radius) of the refinement's weak sphere prior:
-#: a spread of the log radii of this much costs as much as one point at one noise
-#: scale.  See :func:`refine_ellipsoid` for the experiment behind it.
-REFINE_PRIOR_WIDTH = 0.1
-
-
-def _rotation(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation matrix of a rotation vector and its left Jacobian ``J_l``.
-
-    ``exp([w + dw]x) = exp([J_l dw]x) exp([w]x)`` to first order.
-    """
-    th = float(np.linalg.norm(w))
-    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-8:
-        return np.eye(3) + W, np.eye(3) + 0.5 * W
-    a, b = np.sin(th) / th, (1 - np.cos(th)) / th**2
-    R = np.eye(3) + a * W + b * (W @ W)
-    J = np.eye(3) + b * W + ((th - np.sin(th)) / th**3) * (W @ W)
-    return R, J
-
-
-def refine_ellipsoid(
-    points,
-    center,
-    axes,
-    radii,
-    *,
-    max_points: int = REFINE_MAX_POINTS,
-    prior_width: float = REFINE_PRIOR_WIDTH,
-    rng=0,
-    max_nfev: int = 60,
-):
-    """Refine an ellipsoid by minimising robust true orthogonal distances.
-
-    The MAP quadric minimises an *algebraic* residual plus a sphere prior; both
-    bias the shape (the algebraic residual weighs points by the local gradient,
-    the prior pulls towards a sphere), badly so for a cap seen over a small
-    part of the surface (14 % radius error on the booth scene's dome).  This
-    starts from that fit and minimises, over the centre, a rotation vector of
-    the axes and the log radii ``l_k``,
-
-        sum_i f^2 rho(d_i^2 / f^2) + f^2 sum_k ((l_k - mean(l)) / w)^2
-
-    where ``d_i`` is the exact signed orthogonal distance
-    (:func:`ellipsoid_closest_point`, analytic Jacobian), ``rho`` the soft-L1
-    loss, ``f`` its scale (1.4826 x the MAD of the distances) and ``w`` =
-    ``prior_width``.  Two rounds: the second re-estimates ``f`` from the
-    first's residuals (the start's bias inflates the first estimate).
-
-    How the sphere prior's role is kept:
-
-    - log radii keep the surface an ellipsoid (never a hyperboloid or an open
-      quadric) whatever the data;
-    - the second term is a weak Bayesian sphere prior on the radii's ratios
-      (the geometric analogue of the paper's prior ``A ~ I``): three extra
-      residuals, each worth one point at the noise scale per ``w`` of log
-      spread.  With thousands of points it does not move a well-covered fit,
-      but it fixes the directions the data do not determine (on a small, nearly
-      flat cap a family of ellipsoids with the same curvature fits equally well).
-
-    Decision (measured, 5 seeds each; max radius error): a prior towards the
-    *MAP* radii (the brief's suggestion) was worse, because on caps the MAP
-    radii are the biased thing being corrected: a dome band (elevation 0-50
-    degrees, 1 % noise, 5 % outliers) 2.2-2.7 %, a 45 degree sphere cap
-    5-11 % at w = 0.1; the sphere prior gives 1.9-2.5 % and 1.2-3.8 %.  A prior
-    scaled with the number of points (a fixed fraction of the data cost) biased
-    quarter surfaces of 3:1:1 ellipsoids by 5 % at w = 1; this one keeps them
-    within 1.3 %.  Caps of ~10 degrees remain ill-posed (the radius is not
-    determined by the data at 0.5 % noise); the refinement then stays near
-    the MAP start and only lowers the distances.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-        World coordinates.
-    center : (3,) float
-    axes : (3, 3) float
-        Unit principal axes as rows (right-handed).
-    radii : (3,) float
-        The start (the MAP ellipsoid).
-    max_points : int
-        A seeded random subsample of at most this many points is used (speed:
-        about 0.1 ms a point on this machine's class of CPU; see :data:`REFINE_MAX_POINTS`
-        for why not fewer).
-    prior_width : float
-        ``w`` above; ``np.inf`` switches the prior off.
-    rng : int or numpy.random.Generator
-        Seed of the subsample.
-    max_nfev : int
-        Function evaluations per round.
-
-    Returns
-    -------
-    (center (3,), axes (3, 3), radii (3,), info dict) or str
-        Axes sorted by decreasing radius, right-handed.  ``info``:
-        ``f_scale`` (scene units), ``n_used``, ``nfev``, ``status``,
-        ``rms_start`` / ``rms`` over the subsample (a robust fit may raise the
-        plain RMS a little when there are outliers), ``prior_width``.  A str
-        says why the refinement failed (diverged, not finite).
-    """
-    from scipy.optimize import least_squares
-
-    P = np.asarray(points, dtype=float)
-    gen = np.random.default_rng(rng)
-    if len(P) > max_points:
-        P = P[np.sort(gen.choice(len(P), max_points, replace=False))]
-    n = len(P)
-    # Normalise: origin at the data's mean, unit RMS radius.
-    m = P.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1)))) or 1.0
-    Z = (P - m) / s
-    M0 = np.asarray(axes, dtype=float).T  # columns: axes (world from local)
-    l0 = np.log(np.asarray(radii, dtype=float) / s)
-    x0 = np.concatenate([(np.asarray(center, dtype=float) - m) / s, np.zeros(3), l0])
-    w_prior = 0.0 if not np.isfinite(prior_width) else 1.0 / float(prior_width)
-
-    def geometry(theta):
-        R, J = _rotation(theta[3:6])
-        M = R @ M0
-        r = np.exp(theta[6:9])
-        y = (Z - theta[:3]) @ M
-        # 48 bisection steps: 2^-48 of the radius, far below any noise, at 60 % of the cost of 80.
-        x, d = ellipsoid_closest_point(y, r, iterations=48)
-        return M, J, r, x, d
-
-    def distances(theta):
-        return geometry(theta)[4]
-
-    def run(x_start, f_scale):
-        k = f_scale * w_prior  # the prior's residuals, in the units of a distance
-
-        def fun(theta):
-            ell = theta[6:9]
-            return np.concatenate([distances(theta), k * (ell - ell.mean())])
-
-        def jac(theta):
-            M, J, r, x, d = geometry(theta)
-            nl = x / (r * r)
-            nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-300)
-            nw, xw = nl @ M.T, x @ M.T
-            out = np.zeros((n + 3, 9))
-            out[:n, :3] = -nw
-            out[:n, 3:6] = -np.cross(xw, nw) @ J
-            out[:n, 6:9] = -nl * x
-            out[n:, 6:9] = k * (np.eye(3) - 1.0 / 3.0)
-            return out
-
-        def loss(z):
-            # soft-L1 on the distances, plain squares on the prior's three residuals
-            rho = np.empty((3, len(z)))
-            t = 1.0 + z[:n]
-            rho[0, :n], rho[1, :n], rho[2, :n] = 2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5
-            rho[0, n:], rho[1, n:], rho[2, n:] = z[n:], 1.0, 0.0
-            return rho
-
-        return least_squares(
-            fun,
-            x_start,
-            jac=jac,
-            loss=loss,
-            f_scale=f_scale,
-            method="trf",
-            x_scale="jac",
-            max_nfev=max_nfev,
-            ftol=1e-6,
-            xtol=1e-6,
-        )
-
-    def mad_scale(d):
-        return max(1.4826 * float(np.median(np.abs(d - np.median(d)))), 1e-6)
-
-    d_start = distances(x0)
-    if not np.all(np.isfinite(d_start)):
-        return "the start ellipsoid gives non-finite distances"
-    theta, nfev, status = x0, 0, 0
-    f_scale = mad_scale(d_start)
-    try:
-        for _ in range(2):
-            # One BLAS thread: least_squares takes the SVD of the (n, 9) Jacobian every iteration, and
-            # OpenBLAS's threads made that thin product ~60x slower (0.1 s against 1.5 ms for 3000 x 9).
-            # errstate: a diverging trial step may overflow exp(log r); the result is checked below.
-            with one_blas_thread(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                sol = run(theta, f_scale)
-            theta, nfev, status = sol.x, nfev + sol.nfev, sol.status
-            if not np.all(np.isfinite(theta)):
-                return "the geometric refinement diverged (non-finite parameters)"
-            f_scale = mad_scale(distances(theta))
-    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as err:
-        return f"the geometric refinement failed: {err}"
-    M, _, r, _, d = geometry(theta)
-    c = theta[:3]
-    # Divergence: a radius or a centre far beyond anything the data (in unit RMS radius) support.
-    r_start = np.exp(l0)
-    if r.max() > 1e3 or r.max() > 50.0 * r_start.max() or np.linalg.norm(c) > 1e3 or r.min() < 1e-6:
-        return (
-            f"the geometric refinement diverged (radii {np.array2string(r * s, precision=3)} from "
-            f"{np.array2string(r_start * s, precision=3)})"
-        )
-    order = np.argsort(-r)
-    axes_out = M.T[order]
-    if np.linalg.det(axes_out) < 0:
-        axes_out[2] = -axes_out[2]
-    info = {
-        "f_scale": f_scale * s,
-        "n_used": n,
-        "nfev": int(nfev),
-        "status": int(status),
-        "rms_start": float(np.sqrt(np.mean(d_start**2))) * s,
-        "rms": float(np.sqrt(np.mean(d**2))) * s,
-        "prior_width": float(prior_width),
-    }
-    return m + s * c, axes_out, r[order] * s, info
 
 
 def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim: bool = True, inward: bool = False):
@@ -388,6 +96,41 @@ def ellipsoid_mesh(center, axes, radii, points=None, resolution: int = 48, trim:
     if inward:
         normals = -normals
     return clean_mesh(vertices, faces, normals), box
+
+
+#: When the paper's MAP quadric (prior ``sigma``) is not an ellipsoid, the refinement starts from
+#: the MAP fit with ``sigma / factor`` for the first factor that gives one (smaller is rounder), then
+#: from the algebraic sphere.  Random scenes' caps and half-buried boulders at 1-2 % noise (seeds
+#: 0-19): 7 of 19 MAP fits were hyperboloids; ``sigma / 3`` or ``/ 10`` gave an ellipsoid for all.
+ROUNDER_STARTS = (3.0, 10.0, 30.0)
+#: After a rounder start, the data are refused as not an ellipsoid when the refined ellipsoid's
+#: robust scatter (1.4826 x the median |distance|) is over this many times a free quadric's
+#: (:func:`~sketchfit.fitting.quadric.fit_quadric_lstsq`, Sampson distances).  Measured: saddles
+#: 6-24; the random scenes' hyperbolic MAP fits of noisy caps and boulders 0.7-2.1.
+NOT_ELLIPSOID_RATIO = 3.0
+
+
+def _robust_abs(d) -> float:
+    return 1.4826 * float(np.median(np.abs(d)))
+
+
+def sphere_start(points) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+    """The algebraic (Kasa) sphere through the points, as an ellipsoid start ``(center, axes, radii)``.
+
+    Linear least squares of ``|p|^2 = 2 c.p + k`` on centred, unit-RMS points; a str when the
+    points do not determine a sphere (coplanar within rounding: the radius is not finite).
+    """
+    P = np.asarray(points, dtype=float)
+    m = P.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1)))) or 1.0
+    Z = (P - m) / s
+    A = np.column_stack([2.0 * Z, np.ones(len(Z))])
+    sol, *_ = np.linalg.lstsq(A, np.sum(Z * Z, axis=1), rcond=None)
+    c = sol[:3]
+    r2 = float(sol[3] + c @ c)
+    if not np.isfinite(r2) or r2 <= 0 or not np.all(np.isfinite(c)):
+        return "not an ellipsoid: the points do not determine a sphere either"
+    return m + s * c, np.eye(3), np.full(3, s * np.sqrt(r2))
 
 
 def fit_ellipsoid(
@@ -474,6 +217,21 @@ def fit_ellipsoid(
 
         raise InputError(None, str(err), field="primitives[].params.prior_precision") from None
     ell = q.ellipsoid()
+    start = {"kind": "map", "sigma": float(sigma)}
+    if isinstance(ell, str) and refine:
+        # The MAP quadric of a noisy, partly seen cap or boulder is often a hyperboloid: start the
+        # geometric refinement (which keeps an ellipsoid whatever the data) from a rounder MAP fit,
+        # and from the algebraic sphere when even that is not an ellipsoid.  The refinement, not the
+        # start, decides the shape; see ROUNDER_STARTS.
+        why = ell
+        for factor in ROUNDER_STARTS:
+            ell = fit_quadric_map(P, sigma=float(sigma) / factor, prior_precision=prior_precision).ellipsoid()
+            if not isinstance(ell, str):
+                start = {"kind": "map", "sigma": float(sigma) / factor, "why": why}
+                break
+        else:
+            ell = sphere_start(P)
+            start = {"kind": "sphere", "sigma": None, "why": why}
     if isinstance(ell, str):
         return refuse(
             "ellipsoid",
@@ -495,7 +253,7 @@ def fit_ellipsoid(
     map_fit = {"center": center, "axes": axes, "radii": radii}
     info = None
     if refine:
-        out = refine_ellipsoid(P, center, axes, radii)
+        out = refine_ellipsoid(P, center, axes, radii, normals=N)
         if isinstance(out, str):
             return refuse(
                 "ellipsoid",
@@ -506,6 +264,21 @@ def fit_ellipsoid(
             )
         center, axes, radii, info = out
     d = ellipsoid_distance((P - center) @ axes.T, radii)
+    if "why" in start:
+        # A rounder start gives an ellipsoid for any data: refuse when the data are not one (a saddle,
+        # a hyperbolic roof), i.e. when a free quadric explains them far better.
+        free = _robust_abs(fit_quadric_lstsq(P).sampson_distance(P))
+        ratio = _robust_abs(d) / max(free, 1e-12 * extent)
+        start["vs_free_quadric"] = float(ratio)
+        if ratio > NOT_ELLIPSOID_RATIO:
+            return refuse(
+                "ellipsoid",
+                f"ellipsoid: {start['why']}; the nearest ellipsoid scatters {ratio:.1f} times as far from "
+                f"the points as a free quadric (at most {NOT_ELLIPSOID_RATIO:g})",
+                "Draw more strokes around the object and mark it on another photo, or try the cylinder or plane kind.",
+                n,
+                SESSION_HINT["ellipsoid"],
+            )
     outward = (((P - center) @ axes.T) / radii**2) @ axes
     inward = seen_from_inside(N, outward)
     mesh, box = ellipsoid_mesh(center, axes, radii, P, resolution=resolution, trim=trim, inward=inward)
@@ -523,6 +296,7 @@ def fit_ellipsoid(
             "map": map_fit,
             "refine": info,
             "sigma": float(sigma),
+            "start": start,
             "resolution": int(resolution),
             "distances": d,
             "trim_box": box,

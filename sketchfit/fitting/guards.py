@@ -12,7 +12,8 @@ compares the fitted primitive with the points it came from and with the scene:
 - **size against the scene**: the primitive's (or its mesh's) size over the
   cloud's bounding diagonal;
 - **thickness** (ellipsoid): its smallest radius over the points' robust
-  scatter about it; a few scatters thick, it is a flat disc through flat points;
+  scatter about it; a few scatters thick, and no better than a plane through the points, it is a
+  flat disc through flat points;
 - **scatter** (plane): the points' robust scatter off the plane over the
   plane's size; large when the points are a ball or a tube, not a plane.
 
@@ -67,6 +68,17 @@ def _robust_scale(r: np.ndarray) -> float:
     return float(_MAD * np.median(np.abs(r - np.median(r))))
 
 
+def _plane_scatter(points: np.ndarray) -> float:
+    """Robust scatter (1.4826 MAD) of the points' distances to their least-squares plane."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    P = P[np.isfinite(P).all(axis=1)]
+    if len(P) < 4:
+        return float("nan")
+    C = P - P.mean(axis=0)
+    _, v = np.linalg.eigh(C.T @ C)
+    return _robust_scale(C @ v[:, 0])
+
+
 def primitive_size(result: FitResult) -> float:
     """The fitted primitive's own size (scene units): what the guards compare.
 
@@ -118,7 +130,8 @@ def plausibility(result: FitResult, points: np.ndarray, scene_diagonal: float | 
         ratios ``size_vs_points``, ``mesh_vs_points``, ``size_vs_scene``,
         ``mesh_vs_scene``; ``noise``, the robust scale (1.4826 MAD) of the
         points' distances to the surface (ellipsoid, cylinder, plane); ellipsoid
-        ``thickness`` (smallest radius / noise), plane ``scatter`` (noise /
+        ``thickness`` (smallest radius / noise) and ``plane_vs_fit`` (the points' robust scatter
+        off their best plane / noise), plane ``scatter`` (noise /
         size).  NaN where undefined.
     """
     P = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -143,6 +156,8 @@ def plausibility(result: FitResult, points: np.ndarray, scene_diagonal: float | 
     out["noise"] = noise
     if result.kind == "ellipsoid" and "radii" in result.params:
         out["thickness"] = ratio(float(np.min(result.params["radii"])), noise)
+        out["plane_vs_fit"] = ratio(_plane_scatter(P), noise)
+        out["hidden_share"] = float((result.extra.get("refine") or {}).get("hidden_share", np.nan))
     elif result.kind == "plane":
         out["scatter"] = ratio(noise, size)
     return out
@@ -164,6 +179,18 @@ MAX_SIZE_VS_SCENE = 2.0
 #: An ellipsoid whose smallest radius is under this many times the points' scatter about it is a
 #: flat disc through flat points.  [scenes: 33 at the least; flat ground patches 1.7-2.7]
 MIN_ELLIPSOID_THICKNESS = 5.0
+#: ... unless the points are clearly curved: their robust scatter off their best plane is at least
+#: this many times their scatter about the ellipsoid, and the ellipsoid hides few of them from their
+#: cameras (:data:`MAX_HIDDEN_THIN`: so its two sheets do not share one flat band; without normals a
+#: thin ellipsoid is always refused).  A
+#: small, noisy boulder or cap is only a few noise levels thick (random scenes at 1-2 % noise:
+#: thickness 2-3) and no plane fits it.  [a flat ground patch's disc: ratio 1.65-1.72 but ~half
+#: its points hidden; curved caps and boulders at 1-2 % noise: 1.3-2.4, seed 0's boulder 1.35]
+MIN_PLANE_VS_ELLIPSOID = 1.2
+#: ... and the share of its points it hides from their cameras is at most this (or at least 1 - this:
+#: a bowl seen from inside).  [flat ground patches' discs 0.49-0.52; caps and boulders after the
+#: refinement's visibility solve 0.00-0.10]
+MAX_HIDDEN_THIN = 0.2
 #: A plane whose points scatter off it by more than this fraction of its size: they are not flat
 #: (a ball 0.19, a hemisphere 0.13).  A plane over a shallow cap (30 degrees: 0.036) is a fair
 #: approximation and kept.  [scenes: 0.034]
@@ -237,10 +264,18 @@ def _verdict(result: FitResult, m: dict, scene_diagonal) -> tuple[str, str] | No
             f"(at most {MAX_SIZE_VS_SCENE:g})",
             more,
         )
-    if kind == "ellipsoid" and np.isfinite(m.get("thickness", np.nan)) and m["thickness"] < MIN_ELLIPSOID_THICKNESS:
+    thin = np.isfinite(m.get("thickness", np.nan)) and m["thickness"] < MIN_ELLIPSOID_THICKNESS
+    # A thin ellipsoid is believed only when its sheets agree with what the cameras saw (few points
+    # hidden under a sheet facing away: not two sheets sharing a flat band) and no plane fits as well.
+    hidden = m.get("hidden_share", np.nan)
+    seen_right = hidden <= MAX_HIDDEN_THIN or hidden >= 1.0 - MAX_HIDDEN_THIN  # NaN: False
+    flat = not (seen_right and m.get("plane_vs_fit", np.nan) >= MIN_PLANE_VS_ELLIPSOID)
+    if kind == "ellipsoid" and thin and flat:
         return (
             f"ellipsoid: {_describe(result)}: a flat disc, its smallest radius only {m['thickness']:.1f} "
-            f"times the points' scatter (at least {MIN_ELLIPSOID_THICKNESS:g}): the points are flat",
+            f"times the points' scatter (at least {MIN_ELLIPSOID_THICKNESS:g}), and a plane fits them "
+            f"nearly as well ({m['plane_vs_fit']:.2f} times the scatter, at least {MIN_PLANE_VS_ELLIPSOID:g} "
+            f"for a curved surface): the points are flat",
             ADVICE_FLAT,
         )
     if kind == "plane" and over("scatter", MAX_PLANE_SCATTER):
@@ -262,7 +297,8 @@ def check_plausible(result: FitResult, points: np.ndarray, scene_diagonal: float
        (the surface lies far outside its points: they are a small patch of it);
     2. the primitive's or its mesh's size over ``scene_diagonal`` > ``MAX_SIZE_VS_SCENE``;
     3. ellipsoid: smallest radius under ``MIN_ELLIPSOID_THICKNESS`` times the points'
-       robust scatter about it (a flat disc through flat points);
+       robust scatter about it, and a plane fits them nearly as well (scatter under
+       ``MIN_PLANE_VS_ELLIPSOID`` times): a flat disc through flat points;
     4. plane: the points' robust scatter off it over its size > ``MAX_PLANE_SCATTER``.
 
     Parameters
