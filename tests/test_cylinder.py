@@ -168,3 +168,34 @@ def test_the_shared_frame_and_local_normals():
     Q = rng.normal(size=(500, 3)) * [3.0, 1.0, 0.01]
     n64, (n32, _) = local_normals(Q, 12), pca_normals(Q, 12)
     assert n64.dtype == np.float64 and np.all(np.abs(np.abs(np.sum(n64 * n32, axis=1)) - 1) < 1e-5)
+
+
+def _column_with_strays(seed, n=12000, strays=55):
+    """A 0.39 m column seen over 150 degrees (random scene 6), noise 5 mm, and a clump of stray
+    points 1.5-2.1 m from its axis in front of it at every height (outliers, an occluder's points
+    under the strokes)."""
+    rng = np.random.default_rng(seed)
+    a = np.radians(rng.uniform(-150.0, 0.0, n))
+    r = 0.39 + rng.normal(0.0, 0.005, n)
+    P = np.column_stack([0.77 + r * np.cos(a), -0.21 + r * np.sin(a), rng.uniform(0.2, 2.6, n)])
+    b, rr = np.radians(rng.uniform(-100.0, -40.0, strays)), rng.uniform(1.5, 2.1, strays)
+    S = np.column_stack([0.77 + rr * np.cos(b), -0.21 + rr * np.sin(b), rng.uniform(0.2, 2.6, strays)])
+    return np.vstack([P, S])
+
+
+def test_a_few_stray_points_do_not_turn_the_column_into_a_plane():
+    """0.45-0.8 % stray points: the plain Taubin start of the true axis was a 1 m circle, its
+    refinement a near-line, and the fit was refused as coplanar (every seed and count here, before);
+    the robust start (least median of squares, then trimmed Taubin) recovers the column."""
+    from sketchfit.fitting import cylinder as cyl
+
+    for seed in range(3):
+        for strays in (55, 100):
+            P = _column_with_strays(seed, strays=strays)
+            res = cyl.fit_cylinder(P)
+            assert res, res.reason
+            assert abs(res.params["radius"] / 0.39 - 1.0) < 0.005, res.params["radius"]
+            assert abs(abs(res.params["axis"][2]) - 1.0) < 1e-4
+            xy = P[:, :2] - P[:, :2].mean(axis=0)
+            start, robust = cyl.taubin_circle(xy), cyl.robust_taubin_circle(xy)
+            assert abs(robust[2] / 0.39 - 1.0) < 0.01 < 0.5 < abs(start[2] / 0.39 - 1.0), (start, robust)

@@ -13,7 +13,8 @@ cylinder itself is fitted geometrically:
    ``A`` of the MAP quadric and of the plain least-squares quadric, and the
    three principal directions of the points.
 3. For each candidate: an algebraic circle fit of the cross-section (Taubin,
-   which is nearly unbiased on short arcs, unlike Kasa), then a robust
+   which is nearly unbiased on short arcs, unlike Kasa; refitted to the points near
+   it, :func:`robust_taubin_circle`, so that a few stray points do not move it), then a robust
    refinement of the true orthogonal distances ``| |(q - p) x d| - r |``
    over axis, centre and radius (:func:`_irls_circle`: IRLS Gauss-Newton
    with Levenberg-Marquardt damping and the analytic Jacobian; it replaced
@@ -94,6 +95,75 @@ def taubin_circle(xy: np.ndarray) -> tuple[float, float, float] | None:
     if not np.isfinite(r2) or r2 <= 0:
         return None
     return float(cx), float(cy), float(np.sqrt(r2))
+
+
+#: :func:`robust_taubin_circle`: trimming rounds, the band kept (robust noise levels), and the
+#: least-median-of-squares search: random point triples tried, points scored per triple.
+TAUBIN_TRIM_ROUNDS, TAUBIN_TRIM_K = 3, 3.0
+LMEDS_TRIALS, LMEDS_SCORE_POINTS = 200, 2000
+
+
+def _circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(m, 3) circles (cx, cy, r) through point triples (m, 2) each; NaN rows for collinear triples."""
+    d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sa, sb, sc = (np.sum(v * v, axis=1) for v in (a, b, c))
+        ux = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / d
+        uy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / d
+    r = np.hypot(a[:, 0] - ux, a[:, 1] - uy)
+    out = np.column_stack([ux, uy, r])
+    out[~np.isfinite(out).all(axis=1)] = np.nan
+    return out
+
+
+def _trimmed_taubin(xy: np.ndarray, c) -> tuple[float, float, float] | None:
+    for _ in range(TAUBIN_TRIM_ROUNDS):
+        if c is None:
+            return None
+        r = np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]) - c[2]
+        dev = np.abs(r - np.median(r))
+        keep = dev <= TAUBIN_TRIM_K * max(_MAD * float(np.median(dev)), 1e-12)
+        if keep.all() or keep.sum() < 10:
+            break
+        c = taubin_circle(xy[keep])
+    return c
+
+
+def robust_taubin_circle(xy: np.ndarray) -> tuple[float, float, float] | None:
+    """A circle through the cross-section that a few stray points do not move.
+
+    An algebraic fit has no robust loss: on random scene 6, 53 stray points (0.45 %: outliers and an
+    occluder's points, 1.5-2 m from a 0.39 m column) turned the cross-section's Taubin circle into
+    one of radius 1.32 m, the refinement ran from there to a 134 m "line", and the fit was refused as
+    coplanar although the points held a clean 150-degree arc.  Two starts: :func:`taubin_circle` of
+    all the points, and the least-median-of-squares circle through ``LMEDS_TRIALS`` seeded random
+    point triples (scored on ``LMEDS_SCORE_POINTS`` of the points); each is refitted
+    (``TAUBIN_TRIM_ROUNDS`` times) to the points within ``TAUBIN_TRIM_K`` x 1.4826 MAD of its
+    residuals' median, and the one with the smaller median absolute residual is returned.
+    Trimming alone did not do: from a bad start with 0.8 % strays it drifted to a 7 m circle.
+    """
+    xy = np.asarray(xy, dtype=float)
+    n = len(xy)
+    starts = [taubin_circle(xy)]
+    if n >= 3:
+        gen = np.random.default_rng(0)
+        t = gen.integers(0, n, (LMEDS_TRIALS, 3))
+        circles = _circumcircles(xy[t[:, 0]], xy[t[:, 1]], xy[t[:, 2]])
+        circles = circles[np.isfinite(circles).all(axis=1)]
+        if len(circles):
+            S = xy[gen.choice(n, LMEDS_SCORE_POINTS, replace=False)] if n > LMEDS_SCORE_POINTS else xy
+            res = np.abs(np.hypot(S[:, 0] - circles[:, :1], S[:, 1] - circles[:, 1:2]) - circles[:, 2:])
+            best = circles[int(np.argmin(np.median(res, axis=1)))]
+            starts.append((float(best[0]), float(best[1]), float(best[2])))
+    best_c, best_score = None, np.inf
+    for c in starts:
+        c = _trimmed_taubin(xy, c)
+        if c is None:
+            continue
+        score = float(np.median(np.abs(np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]) - c[2])))
+        if score < best_score:
+            best_c, best_score = c, score
+    return best_c
 
 
 def _axis_from_normals(N: np.ndarray) -> np.ndarray | None:
@@ -435,7 +505,7 @@ def fit_cylinder(
     start_nfev = 25
     for d0 in _axis_candidates(Qs, Ns):
         u0, v0 = perpendicular_frame(d0)
-        circ = taubin_circle(np.column_stack([Qs @ u0, Qs @ v0]))
+        circ = robust_taubin_circle(np.column_stack([Qs @ u0, Qs @ v0]))
         if circ is None or circ[2] > 1e6:
             continue
         x = np.array([0.0, 0.0, circ[0], circ[1], circ[2]])
