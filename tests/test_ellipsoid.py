@@ -206,3 +206,55 @@ def test_trim_by_evidence_rejects_bad_tol():
     mesh, _ = ellipsoid_mesh(center, np.eye(3), radii, resolution=32, trim=False)
     with pytest.raises(ValueError):
         trim_by_evidence(mesh, views, cloud, tol=0.0)
+
+
+def test_evidence_trim_result_fills_a_hole_within_the_data():
+    """The wedge the cameras saw empty lies within the cap's data extent (the paper's trim box):
+    glass or a specular patch, a hole to fill, and the evidence trim keeps it (the plain
+    trim_by_evidence above removes it); the top is still predicted, nothing enters the body."""
+    views, cap, cloud, center, radii = _cap_scene(gap=True)
+    res = evidence_trim_result(fit_ellipsoid(cap), _Scene(views, cloud), cap)
+    rec = res.extra["evidence_trim"]
+    assert rec["within_box"] > 0 and rec["seen_empty"] > 0
+    tree = cKDTree(np.asarray(res.mesh.triangles_center))
+    hole = center + [0.0, -radii[0] * np.sqrt(1 - (0.085 / radii[2]) ** 2), 0.085]
+    assert tree.query(hole)[0] < 2 * rec["tol"]
+    assert tree.query(center + [0, 0, radii[2]])[0] < 2 * rec["tol"]
+    assert np.asarray(res.mesh.triangles_center)[:, 2].min() > TOP - 2 * rec["tol"]
+
+
+def test_evidence_trim_predicts_nothing_below_the_data():
+    """A dome standing on the ground, seen from one side: its back and top are predicted, its
+    underside (which faces no camera, with no ground under the dome to bury it) is not: nothing
+    below the lowest of its points (the world's up from the cameras, sketchfit.geometry.frames)."""
+    from sketchfit.geometry.frames import world_up
+    from sketchfit.synth.render import camera_rig
+
+    rng = np.random.default_rng(3)
+    radii = np.array([0.6, 0.5, 0.7])
+    views = camera_rig(rng, [0, 0, 0.4], 3.0, 120, (0.9, 1.4), 8, 200, 150, 175.0)
+    up = world_up(v.R for v in views)
+    assert up is not None and up @ [0, 0, 1] > 0.9999  # level cameras: exact, whatever their pitch
+    u = rng.normal(size=(80000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    u = u[u[:, 2] >= 0.02]
+    p, nrm = u * radii, u / radii
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    faced = np.zeros(len(p), bool)
+    for v in views:
+        ray = v.center - p
+        faced |= np.einsum("ij,ij->i", nrm, ray) > np.cos(np.radians(75)) * np.linalg.norm(ray, axis=1)
+    dome = p[faced] + rng.normal(size=(int(faced.sum()), 3)) * 0.002
+    th, rr = rng.uniform(0, 2 * np.pi, 30000), rng.uniform(0.75, 2.0, 30000)
+    ground = np.column_stack([rr * np.cos(th), rr * np.sin(th), rng.normal(0, 0.002, len(th))])
+    res = evidence_trim_result(fit_ellipsoid(dome), _Scene(views, np.vstack([ground, dome])), dome)
+    rec = res.extra["evidence_trim"]
+    c = np.asarray(res.mesh.triangles_center)
+    assert rec["below_data"] > 0
+    assert c[:, 2].min() > -2 * rec["tol"], c[:, 2].min()
+    tree = cKDTree(c)
+    assert tree.query([0, 0, radii[2]])[0] < 2 * rec["tol"]  # the top
+    assert tree.query([0, 0.95 * radii[1], 0.2])[0] < 3 * rec["tol"]  # the back (+y): no camera faces it
+    # cameras rolled every which way give no up, and then nothing is cut
+    rolled = [Rotation.random(random_state=i).as_matrix() @ v.R for i, v in enumerate(views)]
+    assert world_up(rolled) is None

@@ -220,6 +220,8 @@ def trim_by_evidence(
     support_points=None,
     grazing_deg: float = GRAZING_DEG,
     return_classes: bool = False,
+    keep_within=None,
+    exclude=None,
 ):
     """Trim an untrimmed primitive mesh to what the data support plus what no camera could see.
 
@@ -255,6 +257,14 @@ def trim_by_evidence(
         See :func:`classify_faces`.
     return_classes : bool
         Also return the classes of :func:`classify_faces` and the final mask.
+    keep_within : (k,) bool, optional
+        Faces kept whatever their class (still only in components with a supported face):
+        :func:`evidence_trim_result` passes the faces inside the paper's trim box, so that the
+        holes *within* the data's extent (glass the cameras saw empty, the shadow of an occluder
+        in front) are filled, as the paper's trim fills them.
+    exclude : (k,) bool, optional
+        Faces never kept unless supported (:func:`evidence_trim_result`: the prediction below
+        the data's lowest point).
 
     Returns
     -------
@@ -281,6 +291,10 @@ def trim_by_evidence(
         keep |= classes["unseen"]
     if keep_occluded:
         keep |= classes["occluded"] | classes["buried"]
+    if keep_within is not None:
+        keep |= np.asarray(keep_within, dtype=bool)
+    if exclude is not None:
+        keep &= ~np.asarray(exclude, dtype=bool) | classes["supported"]
     kept = _components_with(mesh, keep, classes["supported"])
     classes["kept"] = kept
     out = None
@@ -330,6 +344,7 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
         ``kept``, and ``paper_mesh`` (the mesh it replaced).
     """
     from sketchfit.fitting.ellipsoid import ellipsoid_mesh
+    from sketchfit.geometry.frames import world_up
     from sketchfit.geometry.visibility import cloud_spacing
 
     if not result or result.kind != "ellipsoid":
@@ -345,8 +360,32 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
     mesh, _ = ellipsoid_mesh(
         center, axes, radii, resolution=res, trim=False, inward=bool(result.extra.get("seen_from_inside", False))
     )
+    within = None
+    box = result.extra.get("trim_box")
+    if box is not None:
+        # The paper's trim box (the data's extent along the principal axes): what lies inside it is
+        # surface between the data, a hole to fill whatever the cameras saw there.
+        local = (np.asarray(mesh.triangles_center) - center) @ axes.T
+        box = np.asarray(box, dtype=float)
+        within = np.all((local >= box[:, 0]) & (local <= box[:, 1]), axis=1)
+    below = None
+    up = world_up(v.R for v in scene.views)
+    if up is not None:
+        # Objects stand on something: nothing is predicted below the lowest of the fit's points
+        # (the underside of a dome on the ground faces no camera, and the ground under it is not in
+        # the cloud, so nothing else says it is not there).
+        h = (np.asarray(mesh.triangles_center) - center) @ up
+        below = h < float(np.percentile((P - center) @ up, 1.0)) - tol
     trimmed, cls = trim_by_evidence(
-        mesh, scene.views, scene.points, tol=tol, keep_occluded=keep_occluded, support_points=P, return_classes=True
+        mesh,
+        scene.views,
+        scene.points,
+        tol=tol,
+        keep_occluded=keep_occluded,
+        support_points=P,
+        return_classes=True,
+        keep_within=within,
+        exclude=below,
     )
     record: dict = {
         "tol": float(tol),
@@ -356,6 +395,8 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
             k: int(np.count_nonzero(cls[k]))
             for k in ("supported", "seen_empty", "occluded", "buried", "unseen", "kept")
         },
+        "within_box": int(np.count_nonzero(within)) if within is not None else None,
+        "below_data": int(np.count_nonzero(below)) if below is not None else None,
     }
     if trimmed is None:
         record["reason"] = "no face is supported by the points: kept the paper's trim"
