@@ -162,12 +162,16 @@ class Refinement:
         The growth may not enter points a marked view sees outside its strokes' outline
         dilated by this many sigmas (a tangent surface is indistinguishable within the
         noise); None: no such veto.
+    bridge : float
+        The growth also keeps on-surface candidates joined to the kept ones on a connectivity
+        grid this many times coarser (``refine_to_surface``'s ``bridge``); 1: no second grid.
     """
 
     roi_ref: str | None = None
     fit_options: tuple[tuple[str, Any], ...] = ()
     refit: bool = False
     veto: float | None = None
+    bridge: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -352,8 +356,11 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _F + "plane:distance",
                 _PLANE,
                 # Anywhere, no veto (the rest of a wall the user did not scribble is meant); the outline
-                # is not used, and the convex one is the cheapest.
-                Refinement(fit_options=(("outline", "convex"),)),
+                # is not used, and the convex one is the cheapest.  The bridge: a wall's far part seen
+                # at a grazing angle (random scene 19: F 0.832 -> 0.976).  Not for the curved kinds: on
+                # random scenes 3, 8 and 17 it joined the spill at a boulder's or a cap's foot (F 0.811
+                # -> 0.623, 0.606 -> 0.536, 0.985 -> 0.972).
+                Refinement(fit_options=(("outline", "convex"),), bridge=3.0),
             ),
             Kind(
                 "interpolate",

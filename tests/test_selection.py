@@ -587,3 +587,30 @@ def test_one_blas_thread_limits_every_blas_loaded_so_far():
     with parallel.one_blas_thread():  # nothing imported since: the same controller
         pass
     assert parallel._CONTROLLER is before
+
+
+def test_refinement_grows_over_a_surface_that_thins_out():
+    """A wall whose far half a grazing camera saw sparsely (random scene 19: 2-5 points per
+    0.1 m square against 20-28 near the strokes; here 6.7 times sparser): at the cloud's typical spacing the sparse half
+    falls apart into crumbs the growth could not reach (the wall came out 44 % complete); the
+    coarser second grid (the plane kind's Refinement.bridge) joins them."""
+    import sketchfit.selection.refine as refine_mod
+    from sketchfit.fitting.plane import distance, fit_plane
+    from sketchfit.kinds import KINDS
+
+    rng = np.random.default_rng(4)
+    dense = np.column_stack([rng.uniform(0.0, 2.0, 40000), rng.uniform(0.0, 2.0, 40000), np.zeros(40000)])
+    sparse = np.column_stack([rng.uniform(2.0, 4.0, 6000), rng.uniform(0.0, 2.0, 6000), np.zeros(6000)])
+    pts = np.vstack([dense, sparse]) + rng.normal(0.0, 0.002, (46000, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    scene = Scene(Path("."), [], pts, np.full((len(pts), 3), 100, np.uint8), normals=normals)
+    ctx = SelectionContext(scene)
+    seed = (pts[:, 0] < 1.0) & (pts[:, 1] < 1.0)
+    far = pts[:, 0] > 2.5
+    bridge = KINDS["plane"].refinement.bridge
+    assert bridge > 1.0
+    grown, info = refine_mod.refine_to_surface(ctx, seed, "plane", fit_plane, distance, bridge=bridge)
+    assert info["ok"] and grown[far].mean() > 0.95, grown[far].mean()
+    single, _ = refine_mod.refine_to_surface(ctx, seed, "plane", fit_plane, distance)
+    assert single[far].mean() < 0.5, single[far].mean()
+    assert single[pts[:, 0] < 2.0].mean() > 0.99

@@ -125,6 +125,7 @@ def refine_to_surface(
     blocked: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     iterations: int = REFINE_ITER,
     n_sigma: float = REFINE_SIGMA,
+    bridge: float = 1.0,
     cos_min: float = REFINE_COS,
     seed: int = 0,
 ):
@@ -151,7 +152,9 @@ def refine_to_surface(
        stays fast on big clouds); the new selection is the candidates in the
        connected components that hold at least 2 % of the selection's
        points that passed step 3 (so: the selection minus its spill, plus
-       the surface's points connected to it).
+       the surface's points connected to it), and the candidates joined to
+       those on a grid ``bridge`` times coarser (where the surface thins
+       out at grazing views; the kind's :attr:`~sketchfit.kinds.Refinement.bridge`).
 
     Parameters
     ----------
@@ -184,6 +187,8 @@ def refine_to_surface(
         the image, made symmetric in the noise across the fitted surface).
     iterations, n_sigma, cos_min, seed
         See the constants ``REFINE_*``; ``seed`` seeds the fits' subsamples.
+    bridge : float
+        Second connectivity grid, this many times coarser (1: none).
 
     Returns
     -------
@@ -266,7 +271,17 @@ def refine_to_surface(
         is_seed = np.isin(cand, cur[keep_sel], assume_unique=True)
         counts = np.bincount(lab[is_seed], minlength=ncomp)
         keep_c = counts >= max(10, REFINE_MIN_COMPONENT * int(is_seed.sum()))
-        nxt = cand[keep_c[lab]]
+        kept = keep_c[lab]
+        if bridge > 1 and not kept.all():
+            # The surface thins out where the cameras see it at a grazing angle (random scene 19: a
+            # wall's far half at 2-5 points per 0.1 m square against 20-28 near the strokes): at the
+            # cloud's typical spacing its points fall apart into crumbs the growth cannot reach.  A
+            # coarser grid over the same on-surface candidates joins them to the kept components.
+            lab2, ncomp2 = voxel_components(pts_all[cand], bridge * REFINE_VOXEL * ctx.spacing)
+            joined = np.zeros(ncomp2, bool)
+            joined[lab2[kept]] = True
+            kept = joined[lab2]
+        nxt = cand[kept]
         if len(nxt) < REFINE_MIN_POINTS:
             info["reason"] = f"the grown {kind} selection is empty"
             break

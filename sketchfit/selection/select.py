@@ -250,6 +250,7 @@ def select_group(
             fit_options=dict(how.fit_options),
             refit=how.refit,
             blocked=blocked,
+            bridge=how.bridge,
         )
         timings["refine"] = time.perf_counter() - t2
     timings["select"] = time.perf_counter() - t0
