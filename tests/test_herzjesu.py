@@ -58,3 +58,22 @@ def test_fit_hand_drawn_session(dense_scene, tmp_path, capsys):
     assert np.degrees(np.arcsin(min(1.0, c))) < 5.0
     for i, p in enumerate(rep["primitives"]):
         assert (out / "primitives" / f"{i:03d}_{p['kind']}.ply").is_file()
+
+
+def test_world_up_from_the_real_cameras():
+    """The eight hand-held photos give the facade's vertical (the benchmark frame's z axis, which
+    points down there; the fitted columns' axes are within 1.5 degrees of it), signed so that the
+    cameras stand 0.5-2 m above the lowest sparse points (the pavement) and the facade rises
+    above them."""
+    from sketchfit.geometry.frames import world_up
+    from sketchfit.scene import load_scene
+
+    scene = load_scene(HERZJESU)
+    up = world_up(v.R for v in scene.views)
+    assert up is not None
+    assert np.degrees(np.arccos(abs(up[2]))) < 1.0, up
+    h = np.asarray(scene.points, dtype=float) @ up
+    ground, top = np.percentile(h, [1, 99])
+    cams = np.array([v.center @ up for v in scene.views]) - ground
+    assert np.all((cams > 0.5) & (cams < 2.0)), cams
+    assert top - ground > 5.0
