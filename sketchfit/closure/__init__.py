@@ -15,7 +15,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from sketchfit.closure.baseline import estimate_oriented_normals, run_baseline, run_baseline_cli
-from sketchfit.closure.colour import bilinear, colour_mesh
+from sketchfit.closure.colour import colour_mesh
 from sketchfit.closure.poisson import (
     DEFAULT_DEPTH,
     DEFAULT_EDGE_FACTOR,
@@ -34,6 +34,7 @@ from sketchfit.closure.poisson import (
     trim_unsupported,
     winding_number,
 )
+from sketchfit.geometry.projection import bilinear
 
 __all__ = [
     "close_primitives",

@@ -28,35 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sketchfit.geometry.projection import bilinear
 from sketchfit.progress import Progress, report
-
-
-def bilinear(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    """Sample an image bilinearly at pixel coordinates (COLMAP convention).
-
-    Parameters
-    ----------
-    image : (h, w, c) array
-    pixels : (n, 2) float
-        x right, y down; the centre of pixel (row i, column j) is (j + 0.5, i + 0.5).
-
-    Returns
-    -------
-    (n, c) float32; coordinates outside the image are clamped to the border.
-    """
-    h, w = image.shape[:2]
-    x = np.clip(np.asarray(pixels[:, 0], np.float64) - 0.5, 0.0, w - 1.0)
-    y = np.clip(np.asarray(pixels[:, 1], np.float64) - 0.5, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2 if w > 1 else 0)
-    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2 if h > 1 else 0)
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    fx = (x - x0)[:, None].astype(np.float32)
-    fy = (y - y0)[:, None].astype(np.float32)
-    img = image.reshape(h, w, -1)
-    top = img[y0, x0].astype(np.float32) * (1 - fx) + img[y0, x1].astype(np.float32) * fx
-    bot = img[y1, x0].astype(np.float32) * (1 - fx) + img[y1, x1].astype(np.float32) * fx
-    return top * (1 - fy) + bot * fy
 
 
 class _MeshOcclusion:

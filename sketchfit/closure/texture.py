@@ -314,7 +314,7 @@ def sample_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     -------
     (n, c) float32
     """
-    from sketchfit.closure.colour import bilinear
+    from sketchfit.geometry.projection import bilinear
 
     h, w = image.shape[:2]
     uv = np.asarray(uv, np.float64).reshape(-1, 2)

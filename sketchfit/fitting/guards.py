@@ -33,6 +33,18 @@ from sketchfit.fitting.result import FitResult
 _MAD = 1.4826
 
 
+def _principal_coords(points: np.ndarray) -> np.ndarray:
+    """(m, 3) coordinates of the finite points in their principal frame (centred; column 0 along the
+    smallest-variance direction, the best plane's normal)."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    P = P[np.isfinite(P).all(axis=1)]
+    if len(P) == 0:
+        return P
+    C = P - P.mean(axis=0)
+    _, v = np.linalg.eigh(C.T @ C)
+    return C @ v
+
+
 def robust_extent(points: np.ndarray, lo: float = 1.0, hi: float = 99.0) -> float:
     """The points' robust size: the diagonal of their percentile box in their principal frame.
 
@@ -49,13 +61,9 @@ def robust_extent(points: np.ndarray, lo: float = 1.0, hi: float = 99.0) -> floa
     float
         Scene units; 0 for fewer than 2 points.
     """
-    P = np.asarray(points, dtype=float).reshape(-1, 3)
-    P = P[np.isfinite(P).all(axis=1)]
-    if len(P) < 2:
+    proj = _principal_coords(points)
+    if len(proj) < 2:
         return 0.0
-    C = P - P.mean(axis=0)
-    _, v = np.linalg.eigh(C.T @ C)
-    proj = C @ v
     span = np.percentile(proj, hi, axis=0) - np.percentile(proj, lo, axis=0)
     return float(np.linalg.norm(span))
 
@@ -70,13 +78,8 @@ def _robust_scale(r: np.ndarray) -> float:
 
 def _plane_scatter(points: np.ndarray) -> float:
     """Robust scatter (1.4826 MAD) of the points' distances to their least-squares plane."""
-    P = np.asarray(points, dtype=float).reshape(-1, 3)
-    P = P[np.isfinite(P).all(axis=1)]
-    if len(P) < 4:
-        return float("nan")
-    C = P - P.mean(axis=0)
-    _, v = np.linalg.eigh(C.T @ C)
-    return _robust_scale(C @ v[:, 0])
+    proj = _principal_coords(points)
+    return _robust_scale(proj[:, 0]) if len(proj) >= 4 else float("nan")
 
 
 def primitive_size(result: FitResult) -> float:

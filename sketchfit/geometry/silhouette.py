@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sketchfit.geometry.projection import bilinear
+
 
 def cylinder_contours(point, axis, radius: float, extent, camera_centre) -> list[np.ndarray]:
     """The two contour generators of a finite cylinder seen from ``camera_centre``.
@@ -51,20 +53,6 @@ def cylinder_contours(point, axis, radius: float, extent, camera_centre) -> list
         q = p + radius * (c * e1 + sign * s * e2)
         out.append(np.array([q + lo * a, q + hi * a]))
     return out
-
-
-def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    h, w = img.shape
-    x = np.clip(x, 0.0, w - 1.001)
-    y = np.clip(y, 0.0, h - 1.001)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - x0, y - y0
-    return (
-        img[y0, x0] * (1 - fx) * (1 - fy)
-        + img[y0, x0 + 1] * fx * (1 - fy)
-        + img[y0 + 1, x0] * (1 - fx) * fy
-        + img[y0 + 1, x0 + 1] * fx * fy
-    )
 
 
 def image_gradients(gray: np.ndarray, blur_sigma: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -117,13 +105,11 @@ def silhouette_alignment(
         for (u, v), nv, good in zip(uv, nrm, ok):
             if not good:
                 continue
-            # COLMAP pixel coordinates: the centre of array element (r, c) is (c + 0.5, r + 0.5).
-            xs, ys = u - 0.5 + steps * nv[0], v - 0.5 + steps * nv[1]
-            inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-            if not inside.all():
+            pix = np.column_stack([u + steps * nv[0], v + steps * nv[1]])  # COLMAP pixel coordinates
+            if not ((pix >= 0.5).all() and (pix[:, 0] <= w - 0.5).all() and (pix[:, 1] <= h - 0.5).all()):
                 continue
             # the gradient's component across the line: an edge parallel to the contour
-            g = np.abs(_bilinear(gx, xs, ys) * nv[0] + _bilinear(gy, xs, ys) * nv[1])
+            g = np.abs(bilinear(gx, pix)[:, 0] * nv[0] + bilinear(gy, pix)[:, 0] * nv[1])
             offsets.append(float(steps[int(np.argmax(g))]))
     off = np.asarray(offsets, dtype=float)
     n = len(off)
