@@ -198,6 +198,14 @@ class Kind:
         The ``primitives[].params`` keys it knows.
     refinement : Refinement or None
         How a selection is refined against a fit of it (None: it is not; the curve kinds).
+    evidence_ref : str or None
+        ``"module:function"`` (:attr:`evidence_mesh`): ``f(result, tol) -> (mesh, within,
+        resolution)``, the fit's closed surface (faces of about ``tol``), the faces (bool, or
+        None) inside the data's extent and the mesh's segments per turn, which :func:`sketchfit.fitting.evidence.evidence_trim_result` trims by what
+        the cameras saw.  None: the fit's own mesh is final (cylinders, planes, boxes).
+    size_ref : str or None
+        ``"module:function"`` (:attr:`size`): ``f(params) -> float``, the primitive's size that
+        :func:`sketchfit.fitting.guards.primitive_size` compares; None: the guards' own rule.
     """
 
     name: str
@@ -209,6 +217,8 @@ class Kind:
     distance_ref: str | None
     params: tuple[Param, ...]
     refinement: Refinement | None = None
+    evidence_ref: str | None = None
+    size_ref: str | None = None
 
     @property
     def n_groups(self) -> int:
@@ -247,6 +257,16 @@ class Kind:
         ref = self.refinement.roi_ref if self.refinement is not None else None
         return None if ref is None else _resolve(ref)
 
+    @property
+    def evidence_mesh(self) -> Callable | None:
+        """The closed surface for the evidence trim (:attr:`evidence_ref`), or None."""
+        return None if self.evidence_ref is None else _resolve(self.evidence_ref)
+
+    @property
+    def size(self) -> Callable | None:
+        """The primitive's size from its params (:attr:`size_ref`), or None."""
+        return None if self.size_ref is None else _resolve(self.size_ref)
+
     def param(self, key: str) -> Param | None:
         return next((p for p in self.params if p.name == key), None)
 
@@ -277,16 +297,24 @@ _ELLIPSOID = (
     Param("trim", "bool"),
     Param("refine", "bool"),
 )
+# The robust geometric fits' common keys (cylinder, sphere, cone): scipy.optimize.least_squares'
+# robust losses, the loss's scale, the inlier band, the subsamples, the mesh resolution.
+_LOSS = Param("loss", "choice", choices=("soft_l1", "huber", "cauchy", "arctan", "linear"))
+_F_SCALE = Param("f_scale", nullable=True, **_POSITIVE)
+_INLIERS = Param("inlier_threshold", **_POSITIVE)
+_MAX_POINTS, _REFINE_POINTS = Param("max_points", "int", low=1), Param("refine_points", "int", low=1)
+_TURN_RESOLUTION = Param("resolution", "int", low=8, high=_MAX_RESOLUTION)
+_RADIUS_RATIO = Param("max_radius_ratio", **_POSITIVE)
 _CYLINDER = (
     Param("elliptic", "bool"),
     Param("angular_trim", "bool"),
-    Param("loss", "choice", choices=("soft_l1", "huber", "cauchy", "arctan", "linear")),
-    Param("resolution", "int", low=8, high=_MAX_RESOLUTION),
-    Param("f_scale", nullable=True, **_POSITIVE),
-    Param("inlier_threshold", **_POSITIVE),
-    Param("max_points", "int", low=1),
-    Param("refine_points", "int", low=1),
-    Param("max_radius_ratio", **_POSITIVE),
+    _LOSS,
+    _TURN_RESOLUTION,
+    _F_SCALE,
+    _INLIERS,
+    _MAX_POINTS,
+    _REFINE_POINTS,
+    _RADIUS_RATIO,
     _SEED,
 )
 _PLANE = (
@@ -296,6 +324,20 @@ _PLANE = (
     Param("resolution", "int", low=1, high=_MAX_RESOLUTION),
     Param("inlier_threshold", **_POSITIVE),
     Param("max_outline_points", "int", low=1),
+    _SEED,
+)
+_SPHERE = (_LOSS, _TURN_RESOLUTION, Param("trim", "bool"), _F_SCALE, _INLIERS, _REFINE_POINTS, _RADIUS_RATIO, _SEED)
+_HALF_ANGLE: dict[str, Any] = {"type": "number", "low": 0.0, "high": 90.0, "low_open": True, "high_open": True}
+_CONE = (
+    Param("angular_trim", "bool"),
+    _LOSS,
+    _TURN_RESOLUTION,
+    _F_SCALE,
+    _INLIERS,
+    _MAX_POINTS,
+    _REFINE_POINTS,
+    Param("min_half_angle", **_HALF_ANGLE),
+    Param("max_half_angle", **_HALF_ANGLE),
     _SEED,
 )
 #: Both curve kinds: sketchfit.fitting.gtm.fit_gtm's keys (applied to both curves; degree < n_latent
@@ -333,6 +375,7 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 # The quadric fit is least squares: refitted without the spill.  The veto: a dome on
                 # its walls.
                 Refinement(_F + "ellipsoid:region_of_interest", refit=True, veto=1.5),
+                evidence_ref=_F + "evidence:ellipsoid_evidence_mesh",
             ),
             Kind(
                 "cylinder",
@@ -361,6 +404,32 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 # random scenes 3, 8 and 17 it joined the spill at a boulder's or a cap's foot (F 0.811
                 # -> 0.623, 0.606 -> 0.536, 0.985 -> 0.972).
                 Refinement(fit_options=(("outline", "convex"),), bridge=3.0),
+            ),
+            Kind(
+                "sphere",
+                "surface",
+                ("surface",),
+                "Sphere",
+                _F + "sphere:fit_sphere",
+                _F + "sphere:sphere_mesh",
+                _F + "sphere:distance",
+                _SPHERE,
+                # A robust geometric fit (no refit); the veto as the ellipsoid's: a ball on its plinth.
+                Refinement(_F + "sphere:region_of_interest", veto=1.5),
+                evidence_ref=_F + "sphere:evidence_mesh",
+                size_ref=_F + "sphere:size",
+            ),
+            Kind(
+                "cone",
+                "surface",
+                ("surface",),
+                "Cone",
+                _F + "cone:fit_cone",
+                _F + "cone:cone_mesh",
+                _F + "cone:distance",
+                _CONE,
+                Refinement(_F + "cone:region_of_interest", veto=4.0),  # as the cylinder's
+                size_ref=_F + "cone:size",
             ),
             Kind(
                 "interpolate",

@@ -116,10 +116,11 @@ def fit_primitive(
         if spec.whole_surface:
             s = sels[0]
             result = fit_surface(kind, scene.points[s.indices], s.normals, **params)
-            if kind == "ellipsoid" and params.get("trim", True):
+            if spec.evidence_ref is not None and params.get("trim", True):
                 # Beyond the paper's min/max trim: keep what no camera could see (an unseen dome top
                 # is the hole to fill), cut what the cameras saw empty or what lies buried in other
-                # geometry.  See sketchfit.fitting.evidence.
+                # geometry.  The kinds with a closed surface to trim (kinds.Kind.evidence_ref); see
+                # sketchfit.fitting.evidence.
                 from sketchfit.fitting.evidence import evidence_trim_result
 
                 result = evidence_trim_result(result, scene, scene.points[s.indices])

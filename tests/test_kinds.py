@@ -19,7 +19,7 @@ from sketchfit.kinds import KINDS
 # FORMATS.md section 2, `primitives[].kind`: the contract's kinds, by family and group count.
 FORMATS_SURFACE_KINDS = ("ellipsoid", "cylinder", "plane", "sphere", "cone", "torus", "box")
 FORMATS_CURVE_KINDS = ("interpolate", "extrude")
-IMPLEMENTED = ("ellipsoid", "cylinder", "plane", "interpolate", "extrude")
+IMPLEMENTED = ("ellipsoid", "cylinder", "plane", "sphere", "cone", "interpolate", "extrude")
 FORMATS_MD = Path(__file__).resolve().parents[2] / "shared" / "FORMATS.md"
 
 
@@ -50,7 +50,7 @@ def test_every_old_name_is_a_view_of_the_registry():
     import sketchfit.session as session
     import sketchfit.session.model as model
 
-    assert fitting.WHOLE_SURFACE_KINDS is kinds.WHOLE_SURFACE_KINDS == ("ellipsoid", "cylinder", "plane")
+    assert fitting.WHOLE_SURFACE_KINDS is kinds.WHOLE_SURFACE_KINDS == IMPLEMENTED[:-2]
     assert fitting.CURVE_KINDS is kinds.CURVE_KINDS == ("interpolate", "extrude")
     assert fitting.KIND_GROUPS is kinds.KIND_GROUPS
     assert session.PRIMITIVE_KINDS is model.PRIMITIVE_KINDS is kinds.KIND_GROUPS
@@ -58,13 +58,13 @@ def test_every_old_name_is_a_view_of_the_registry():
     assert dict(kinds.KIND_GROUPS) == {n: k.n_groups for n, k in KINDS.items()}
     assert dict(kinds.KIND_LABELS)["extrude"] == "Extrude (profile, path)"
     with pytest.raises(TypeError):
-        kinds.KIND_GROUPS["sphere"] = 1  # views, not lists to patch
+        kinds.KIND_GROUPS["pyramid"] = 1  # views, not lists to patch
 
 
 def test_kind_errors_and_group_errors_list_the_registry():
     from sketchfit.session.model import groups_error, kind_error
 
-    assert kind_error("sphere") == f'unknown primitive kind "sphere"; expected one of {", ".join(sorted(KINDS))}'
+    assert kind_error("pyramid") == f'unknown primitive kind "pyramid"; expected one of {", ".join(sorted(KINDS))}'
     for name, k in KINDS.items():
         assert kind_error(name) is None
         assert groups_error(name, list(range(k.n_groups))) is None
@@ -216,7 +216,7 @@ def test_each_surface_kind_names_how_its_selection_is_refined():
     }
     assert kinds.refine_args(None) == dict.fromkeys(("kind", "fit", "distance", "roi"))
     with pytest.raises(KeyError, match="unknown primitive kind"):
-        kinds.refine_args("sphere")
+        kinds.refine_args("pyramid")
 
 
 def test_the_select_command_uses_the_rule(tmp_path, monkeypatch, capsys):

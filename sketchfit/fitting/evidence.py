@@ -310,27 +310,82 @@ def trim_by_evidence(
     return (out, classes) if return_classes else out
 
 
-def evidence_trim_result(result, scene, points_used, *, tol: float | None = None, keep_occluded: bool = False):
-    """Replace an ellipsoid FitResult's paper-trimmed mesh by the evidence-trimmed one.
+def closed_ellipsoid(center, axes, radii, tol: float, *, resolution: int = 48, box=None, inward: bool = False):
+    """A closed ellipsoid with faces of about ``tol`` and the faces inside a trim box.
 
-    Rebuilds the closed ellipsoid from ``result.params`` (finer than the fit's
-    mesh when needed, so faces are about ``tol``), trims it with
+    Parameters
+    ----------
+    center : (3,) float
+    axes : (3, 3) float
+        Unit rows.
+    radii : (3,) float
+    tol : float
+        Scene units: the grid gets ``2 pi max(radii) / tol`` segments per turn (within
+        [``resolution``, 192]).
+    box : (3, 2) float, optional
+        ``[lo, hi]`` along ``axes`` relative to ``center``: the data's extent (the paper's trim).
+    inward : bool
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+    within : (k,) bool or None
+        Faces whose centroid is inside ``box``: surface between the data, a hole to fill
+        whatever the cameras saw there.
+    resolution : int
+    """
+    from sketchfit.fitting.ellipsoid import ellipsoid_mesh
+
+    center, axes, radii = (np.asarray(v, dtype=float) for v in (center, axes, radii))
+    res = int(np.clip(np.ceil(2 * np.pi * radii.max() / tol), int(resolution), 192))
+    mesh, _ = ellipsoid_mesh(center, axes, radii, resolution=res, trim=False, inward=inward)
+    within = None
+    if box is not None:
+        local = (np.asarray(mesh.triangles_center) - center) @ axes.T
+        box = np.asarray(box, dtype=float)
+        within = np.all((local >= box[:, 0]) & (local <= box[:, 1]), axis=1)
+    return mesh, within, res
+
+
+def ellipsoid_evidence_mesh(result, tol: float):
+    """An ellipsoid fit's closed surface for :func:`evidence_trim_result` (the registry's ``evidence_ref``).
+
+    :func:`closed_ellipsoid` of ``result.params``, with the fit's ``trim_box``, ``resolution`` and side.
+    """
+    return closed_ellipsoid(
+        result.params["center"],
+        result.params["axes"],
+        result.params["radii"],
+        tol,
+        resolution=int(result.extra.get("resolution", 48)),
+        box=result.extra.get("trim_box"),
+        inward=bool(result.extra.get("seen_from_inside", False)),
+    )
+
+
+def evidence_trim_result(result, scene, points_used, *, tol: float | None = None, keep_occluded: bool = False):
+    """Replace a FitResult's paper-trimmed mesh by the evidence-trimmed one.
+
+    Rebuilds the closed surface from ``result.params`` by the kind's
+    :attr:`~sketchfit.kinds.Kind.evidence_mesh` (finer than the fit's mesh
+    when needed, so faces are about ``tol``), trims it with
     :func:`trim_by_evidence` against ``scene.points`` with ``points_used`` as
     the support, and records what it did in ``result.extra["evidence_trim"]``.
-    A failed result, another kind, or a trim that leaves nothing returns
-    ``result`` unchanged (the last with the reason recorded).
+    A failed result, a kind without an ``evidence_mesh`` (the registry's), or a
+    trim that leaves nothing returns ``result`` unchanged (the last with the
+    reason recorded).
 
     Parameters
     ----------
     result : FitResult
-        From :func:`sketchfit.fitting.ellipsoid.fit_ellipsoid`.
+        E.g. from :func:`sketchfit.fitting.ellipsoid.fit_ellipsoid`.
     scene : Scene
         ``views`` and ``points`` (the whole cloud).
     points_used : (m, 3) float
         The points the fit used.
     tol : float, optional
         Scene units; default ``max(3 * noise, 2 * spacing)`` with the noise the
-        refinement's robust scale (else the fit's RMS) and the spacing that of
+        refinement's robust scale (else ``extra["noise"]``, else the fit's RMS) and the spacing that of
         ``points_used``.
     keep_occluded : bool
         See :func:`trim_by_evidence`.
@@ -343,39 +398,27 @@ def evidence_trim_result(result, scene, points_used, *, tol: float | None = None
         ``supported``, ``seen_empty``, ``occluded``, ``buried``, ``unseen``,
         ``kept``, and ``paper_mesh`` (the mesh it replaced).
     """
-    from sketchfit.fitting.ellipsoid import ellipsoid_mesh
     from sketchfit.geometry.frames import world_up
     from sketchfit.geometry.visibility import cloud_spacing
+    from sketchfit.kinds import KINDS
 
-    if not result or result.kind != "ellipsoid":
+    closed = KINDS[result.kind].evidence_mesh if result and result.kind in KINDS else None
+    if closed is None:
         return result
     P = np.asarray(points_used, dtype=float).reshape(-1, 3)
-    center, axes, radii = (np.asarray(result.params[k], dtype=float) for k in ("center", "axes", "radii"))
     if tol is None:
         info = result.extra.get("refine") or {}
-        noise = float(info.get("f_scale", result.rms))
+        noise = float(info.get("f_scale", result.extra.get("noise", result.rms)))
         tol = max(3.0 * noise, 2.0 * cloud_spacing(P))
-    res = int(result.extra.get("resolution", 48))
-    res = int(np.clip(np.ceil(2 * np.pi * radii.max() / tol), res, 192))
-    mesh, _ = ellipsoid_mesh(
-        center, axes, radii, resolution=res, trim=False, inward=bool(result.extra.get("seen_from_inside", False))
-    )
-    within = None
-    box = result.extra.get("trim_box")
-    if box is not None:
-        # The paper's trim box (the data's extent along the principal axes): what lies inside it is
-        # surface between the data, a hole to fill whatever the cameras saw there.
-        local = (np.asarray(mesh.triangles_center) - center) @ axes.T
-        box = np.asarray(box, dtype=float)
-        within = np.all((local >= box[:, 0]) & (local <= box[:, 1]), axis=1)
+    mesh, within, res = closed(result, tol)
     below = None
     up = world_up(v.R for v in scene.views)
     if up is not None:
         # Objects stand on something: nothing is predicted below the lowest of the fit's points
         # (the underside of a dome on the ground faces no camera, and the ground under it is not in
         # the cloud, so nothing else says it is not there).
-        h = (np.asarray(mesh.triangles_center) - center) @ up
-        below = h < float(np.percentile((P - center) @ up, 1.0)) - tol
+        h = np.asarray(mesh.triangles_center) @ up
+        below = h < float(np.percentile(P @ up, 1.0)) - tol
     trimmed, cls = trim_by_evidence(
         mesh,
         scene.views,

@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from sketchfit.fitting.result import FitResult
+from sketchfit.kinds import KINDS
 
 _MAD = 1.4826
 
@@ -85,13 +86,17 @@ def _plane_scatter(points: np.ndarray) -> float:
 def primitive_size(result: FitResult) -> float:
     """The fitted primitive's own size (scene units): what the guards compare.
 
-    ellipsoid: its largest diameter (the whole ellipsoid: its radii are what
-    the data determines or not); cylinder: its diameter; plane: the diagonal
-    of its outline's extent; curve kinds: the diagonal of the mesh's bounds.
+    A kind's own ``size`` in the registry (:attr:`sketchfit.kinds.Kind.size`)
+    first; else ellipsoid: its largest diameter (the whole ellipsoid: its radii
+    are what the data determines or not); cylinder: its diameter; plane: the
+    diagonal of its outline's extent; curve kinds: the diagonal of the mesh's bounds.
     NaN when the parameters are missing.
     """
     p = result.params
+    spec = KINDS.get(result.kind)
     try:
+        if spec is not None and spec.size is not None:
+            return float(spec.size(p))
         if result.kind == "ellipsoid":
             return 2.0 * float(np.max(p["radii"]))
         if result.kind == "cylinder":
@@ -204,6 +209,8 @@ ADVICE_MORE_STROKES = {
     "ellipsoid": "Draw more strokes around the object, mark it on another photo, or try the cylinder or plane kind.",
     "cylinder": "Draw strokes around more of the cylinder, mark it on another photo, or try the plane kind.",
     "plane": "Draw the strokes over the flat surface only, and mark it on another photo.",
+    "sphere": "Draw strokes over more of the ball, mark it on another photo, or try the ellipsoid or plane kind.",
+    "cone": "Draw strokes around more of the cone, mark it on another photo, or try the cylinder or plane kind.",
     "interpolate": "Trace each edge again along its whole length on two or three photos, one pen per edge.",
     "extrude": "Trace the profile and the path again along their whole length on two or three photos, one pen each.",
 }

@@ -33,7 +33,7 @@ class FitResult:
     Attributes
     ----------
     kind : str
-        ``"ellipsoid"``, ``"cylinder"``, ``"plane"``, ``"interpolate"`` or ``"extrude"``.
+        A key of :data:`sketchfit.kinds.KINDS` (``"ellipsoid"``, ``"cylinder"``, ...).
     ok : bool
         False when the fit failed; ``reason`` then says why and ``mesh`` is None.
     reason : str
