@@ -57,9 +57,30 @@ def test_model_with_no_images(scene_dir, capsys):
 def test_unsupported_camera_model(scene_dir, capsys):
     p = scene_dir / "sparse" / "0" / "cameras.txt"
     lines = p.read_text().splitlines()
-    lines[3] = "1 THIN_PRISM_FISHEYE 640 480 " + " ".join(["0.1"] * 12)
+    # Every perspective COLMAP model is read (fisheye included); a spherical panorama is not.
+    lines[3] = "1 EQUIRECTANGULAR 640 480 640 480"
     p.write_text("\n".join(lines) + "\n")
-    assert_one_line(*run_info(scene_dir, capsys), "cameras.txt", "line 4", "THIN_PRISM_FISHEYE", "not supported")
+    assert_one_line(
+        *run_info(scene_dir, capsys), "cameras.txt", "line 4", "EQUIRECTANGULAR", "not supported", "perspective"
+    )
+
+
+@pytest.mark.parametrize("name", ["cameras.bin", "images.bin", "points3D.bin"])
+@pytest.mark.parametrize("keep", [0.5, 0.97])
+def test_truncated_binary_names_its_file(tmp_path, capsys, name, keep):
+    # Each file's size is checked against its counts before pycolmap reads it (issue 18): a short
+    # images.bin is named, not the points3D.bin pycolmap would stumble on next.
+    rng = np.random.default_rng(0)
+    views = make_views(rng, ["PINHOLE", "OPENCV"], 3)
+    pts = rng.normal(size=(300, 3))
+    model = tmp_path / "sparse" / "0"
+    write_colmap_binary(model, views, pts, np.zeros((300, 3), np.uint8), make_tracks(views, pts))
+    b = (model / name).read_bytes()
+    (model / name).write_bytes(b[: int(len(b) * keep)])
+    code, err = run_info(tmp_path, capsys)
+    assert_one_line(code, err, name, "truncated or corrupt")
+    others = {"cameras.bin", "images.bin", "points3D.bin"} - {name}
+    assert not any(o in err for o in others), err
 
 
 def test_malformed_text_line(scene_dir, capsys):

@@ -1,4 +1,4 @@
-"""Cameras and vectorised projection, following COLMAP's conventions.
+"""Cameras and projection, following COLMAP's conventions and using COLMAP's own camera code.
 
 Frames
 ------
@@ -8,45 +8,76 @@ Frames
 - pixel: x to the right, y down, the top-left corner of the image is (0, 0), so
   the centre of the first pixel is (0.5, 0.5) (COLMAP).
 
-Projection applies the camera model's lens distortion, because strokes are
-drawn on the photos as they are on disk.  It agrees with pycolmap's
-``Camera.img_from_cam`` to well below 1e-6 px (tested).
+Every perspective camera model COLMAP defines is supported, fisheye ones included
+(:data:`CAMERA_MODELS`).  Their projection and unprojection are pycolmap's own
+(``pycolmap.Camera.img_from_cam`` / ``cam_from_img``, vectorised in C++): a second
+implementation in numpy was 1.5-4x slower and could only ever agree with it.
+Projection applies the lens distortion, because strokes are drawn on the photos
+as they are on disk.  ``VSFM_RADIAL`` (VisualSFM's measurement distortion, used for
+NVM scenes) is not a COLMAP model and is computed here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-# Parameter names per model, in COLMAP's order.
-CAMERA_MODELS: dict[str, tuple[str, ...]] = {
-    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
-    "PINHOLE": ("fx", "fy", "cx", "cy"),
-    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
-    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
-    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
-    "FULL_OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
-    # VisualSFM's single radial term acts on the *measured* (distorted) normalised
-    # coordinates: x_undistorted = x_distorted * (1 + r * |x_distorted|^2) (PBA's
-    # "measurement distortion").  Not a COLMAP model; used for NVM scenes.
-    "VSFM_RADIAL": ("f", "cx", "cy", "r"),
+# COLMAP's perspective camera models: name -> (COLMAP's model id, parameter names in COLMAP's
+# order, fisheye).  The first one or two parameters are focal lengths, the next two the principal
+# point; the rest are distortion coefficients.  EQUIRECTANGULAR (id 17, a spherical panorama
+# with no focal length) is left out: every part of sketchfit needs a focal length.
+_COLMAP_MODELS: dict[str, tuple[int, tuple[str, ...], bool]] = {
+    "SIMPLE_PINHOLE": (0, ("f", "cx", "cy"), False),
+    "PINHOLE": (1, ("fx", "fy", "cx", "cy"), False),
+    "SIMPLE_RADIAL": (2, ("f", "cx", "cy", "k"), False),
+    "RADIAL": (3, ("f", "cx", "cy", "k1", "k2"), False),
+    "OPENCV": (4, ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"), False),
+    "OPENCV_FISHEYE": (5, ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"), True),
+    "FULL_OPENCV": (6, ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"), False),
+    "FOV": (7, ("fx", "fy", "cx", "cy", "omega"), False),
+    "SIMPLE_RADIAL_FISHEYE": (8, ("f", "cx", "cy", "k"), True),
+    "RADIAL_FISHEYE": (9, ("f", "cx", "cy", "k1", "k2"), True),
+    "THIN_PRISM_FISHEYE": (10, ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1"), True),
+    "RAD_TAN_THIN_PRISM_FISHEYE": (
+        11,
+        ("fx", "fy", "cx", "cy", "k0", "k1", "k2", "k3", "k4", "k5", "p0", "p1", "s0", "s1", "s2", "s3"),
+        True,
+    ),
+    "SIMPLE_DIVISION": (12, ("f", "cx", "cy", "k"), False),
+    "DIVISION": (13, ("fx", "fy", "cx", "cy", "k"), False),
+    "SIMPLE_FISHEYE": (14, ("f", "cx", "cy"), True),
+    "FISHEYE": (15, ("fx", "fy", "cx", "cy"), True),
+    "EUCM": (16, ("fx", "fy", "cx", "cy", "alpha", "beta"), False),
 }
+
+#: Parameter names per model, in COLMAP's order.
+CAMERA_MODELS: dict[str, tuple[str, ...]] = {name: p for name, (_, p, _) in _COLMAP_MODELS.items()}
+# VisualSFM's single radial term acts on the *measured* (distorted) normalised coordinates:
+# x_undistorted = x_distorted * (1 + r * |x_distorted|^2) (PBA's "measurement distortion").
+# Not a COLMAP model; used for NVM scenes.
+CAMERA_MODELS["VSFM_RADIAL"] = ("f", "cx", "cy", "r")
+
+#: COLMAP's numeric model ids (the binary format's).
+MODEL_IDS: dict[str, int] = {name: mid for name, (mid, _, _) in _COLMAP_MODELS.items()}
+
+#: The fisheye models: their projection is not a pinhole's even with every coefficient zero.
+FISHEYE_MODELS = frozenset(name for name, (_, _, fisheye) in _COLMAP_MODELS.items() if fisheye)
+
+#: Number of focal lengths of each model (1: f, 2: fx, fy).
+N_FOCAL: dict[str, int] = {name: 1 if p[0] == "f" else 2 for name, p in CAMERA_MODELS.items()}
 
 #: Leading parameters of each model that are linear in pixels (focal lengths, principal point);
 #: the rest are distortion coefficients.
-N_LINEAR = {
-    "SIMPLE_PINHOLE": 3,
-    "PINHOLE": 4,
-    "SIMPLE_RADIAL": 3,
-    "RADIAL": 3,
-    "OPENCV": 4,
-    "FULL_OPENCV": 4,
-    "VSFM_RADIAL": 3,
-}
+N_LINEAR: dict[str, int] = {name: n + 2 for name, n in N_FOCAL.items()}
 
-# COLMAP's numeric model ids (used by the binary format).
-MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "FULL_OPENCV": 6}
+#: A pixel's ray is kept when projecting it back lands within this of the pixel (COLMAP's own
+#: undistortion converges far below it).  Beyond a fisheye's 90 degrees, or where a strong
+#: distortion polynomial folds back, pycolmap returns a ray that does not project back: NaN here.
+RAY_TOLERANCE_PX = 1e-4
+
+_PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 
 
 @dataclass
@@ -67,6 +98,9 @@ class Camera:
     width: int
     height: int
     params: np.ndarray
+    # pycolmap's camera for these intrinsics, rebuilt when they change (see _colmap_camera).
+    _pc: Any = field(default=None, init=False, repr=False, compare=False)
+    _pc_key: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         self.params = np.asarray(self.params, dtype=np.float64).reshape(-1)
@@ -78,20 +112,24 @@ class Camera:
                 f"parameters ({', '.join(CAMERA_MODELS[self.model])}), got {self.params.size}"
             )
 
+    def __getstate__(self):
+        # pycolmap objects are rebuilt on demand, not pickled (worker processes, deep copies).
+        state = dict(self.__dict__)
+        state["_pc"] = state["_pc_key"] = None
+        return state
+
     # -- intrinsics -----------------------------------------------------------------------
     @property
     def focal(self) -> tuple[float, float]:
         p = self.params
-        if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "VSFM_RADIAL"):
+        if N_FOCAL[self.model] == 1:
             return float(p[0]), float(p[0])
         return float(p[0]), float(p[1])
 
     @property
     def principal_point(self) -> tuple[float, float]:
-        p = self.params
-        if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "VSFM_RADIAL"):
-            return float(p[1]), float(p[2])
-        return float(p[2]), float(p[3])
+        n = N_FOCAL[self.model]
+        return float(self.params[n]), float(self.params[n + 1])
 
     @property
     def K(self) -> np.ndarray:
@@ -101,67 +139,83 @@ class Camera:
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     @property
+    def is_fisheye(self) -> bool:
+        return self.model in FISHEYE_MODELS
+
+    @property
     def has_distortion(self) -> bool:
-        return self.model not in ("SIMPLE_PINHOLE", "PINHOLE") and bool(np.any(self._dist_params() != 0))
+        """False when the projection is a pinhole's (no model distortion, or all its coefficients zero)."""
+        if self.model in _PINHOLE_MODELS:
+            return False
+        return self.is_fisheye or bool(np.any(self._dist_params() != 0))
 
     def _dist_params(self) -> np.ndarray:
-        n = N_LINEAR[self.model]
-        return self.params[n:]
+        return self.params[N_LINEAR[self.model] :]
 
     def scaled(self, factor: float) -> Camera:
         """The same camera for an image resized by ``factor`` (COLMAP's rescale)."""
         p = self.params.copy()
-        n_lin = N_LINEAR[self.model]
-        p[:n_lin] *= factor
+        p[: N_LINEAR[self.model]] *= factor
         return Camera(self.model, int(round(self.width * factor)), int(round(self.height * factor)), p)
+
+    def _colmap_camera(self):
+        """pycolmap's camera for the current intrinsics (cached; rebuilt if they were changed in place)."""
+        key = (self.model, self.width, self.height, self.params.tobytes())
+        if self._pc_key != key:
+            import pycolmap
+
+            self._pc = pycolmap.Camera(
+                model=self.model, width=int(self.width), height=int(self.height), params=self.params.tolist()
+            )
+            self._pc_key = key
+        return self._pc
 
     # -- distortion in normalised coordinates ---------------------------------------------
     def distort(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Apply the lens distortion to normalised coordinates (x/z, y/z)."""
-        m, d = self.model, self._dist_params()
-        if m in ("SIMPLE_PINHOLE", "PINHOLE"):
-            return u, v
-        if m == "VSFM_RADIAL":
-            # Solve rd * (1 + r rd^2) = ru for the distorted radius rd (Newton, from rd = ru).
-            r = d[0]
-            ru = np.sqrt(u * u + v * v)
-            rd = ru.copy()
-            for _ in range(8):
-                rd = rd - (rd * (1 + r * rd * rd) - ru) / (1 + 3 * r * rd * rd)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                s = np.where(ru > 0, rd / np.where(ru > 0, ru, 1.0), 1.0)
-            return u * s, v * s
-        uu, vv, uv = u * u, v * v, u * v
-        r2 = uu + vv
-        if m == "SIMPLE_RADIAL":
-            radial = d[0] * r2
-            return u + u * radial, v + v * radial
-        if m == "RADIAL":
-            radial = d[0] * r2 + d[1] * r2 * r2
-            return u + u * radial, v + v * radial
-        k1, k2, p1, p2 = d[:4]
-        if m == "OPENCV":
-            radial = k1 * r2 + k2 * r2 * r2
-        else:  # FULL_OPENCV
-            k3, k4, k5, k6 = d[4:8]
-            r4, r6 = r2 * r2, r2 * r2 * r2
-            radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6) - 1
-        du = u * radial + 2 * p1 * uv + p2 * (r2 + 2 * uu)
-        dv = v * radial + 2 * p2 * uv + p1 * (r2 + 2 * vv)
-        return u + du, v + dv
+        """Apply the lens distortion to normalised coordinates (x/z, y/z) of points in front.
 
-    def undistort(self, ud: np.ndarray, vd: np.ndarray, iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
-        """Invert :meth:`distort` by fixed-point iteration (as COLMAP does)."""
+        The result, scaled by the focal lengths and offset by the principal point, is the
+        pixel (for a fisheye model: its distorted angle-proportional coordinates).
+        """
+        if self.model in _PINHOLE_MODELS:
+            return u, v
+        if self.model == "VSFM_RADIAL":
+            return self._vsfm_distort(u, v)
+        u = np.asarray(u, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        pts = np.empty((u.size, 3))
+        pts[:, 0] = u.ravel()
+        pts[:, 1] = v.ravel()
+        pts[:, 2] = 1.0
+        px = self._colmap_camera().img_from_cam(pts)
+        fx, fy = self.focal
+        cx, cy = self.principal_point
+        return ((px[:, 0] - cx) / fx).reshape(u.shape), ((px[:, 1] - cy) / fy).reshape(v.shape)
+
+    def undistort(self, ud: np.ndarray, vd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Invert :meth:`distort` (NaN where no ray in front of the camera gives that point)."""
         if not self.has_distortion:
             return ud, vd
         if self.model == "VSFM_RADIAL":
             s = 1 + self.params[3] * (ud * ud + vd * vd)
             return ud * s, vd * s
-        u, v = ud.copy(), vd.copy()
-        for _ in range(iterations):
-            du, dv = self.distort(u, v)
-            u, v = u - (du - ud), v - (dv - vd)
-        return u, v
+        ud = np.asarray(ud, dtype=np.float64)
+        fx, fy = self.focal
+        cx, cy = self.principal_point
+        px = np.column_stack([fx * ud.ravel() + cx, fy * np.asarray(vd, dtype=np.float64).ravel() + cy])
+        r = self.cam_from_img(px)
+        return r[:, 0].reshape(ud.shape), r[:, 1].reshape(ud.shape)
+
+    def _vsfm_distort(self, u, v):
+        # Solve rd * (1 + r rd^2) = ru for the distorted radius rd (Newton, from rd = ru).
+        r = self.params[3]
+        ru = np.sqrt(u * u + v * v)
+        rd = ru.copy()
+        for _ in range(8):
+            rd = rd - (rd * (1 + r * rd * rd) - ru) / (1 + 3 * r * rd * rd)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(ru > 0, rd / np.where(ru > 0, ru, 1.0), 1.0)
+        return u * s, v * s
 
     # -- projection -----------------------------------------------------------------------
     def img_from_cam(self, points_cam: np.ndarray) -> np.ndarray:
@@ -170,33 +224,54 @@ class Camera:
         Parameters
         ----------
         points_cam : (n, 3) float
-            Points in the camera frame; z must be non-zero (callers mask z <= 0).
+            Points in the camera frame.
 
         Returns
         -------
-        (n, 2) float pixel coordinates.
+        (n, 2) float pixel coordinates; NaN for points not in front of the camera (z below
+        machine epsilon: COLMAP's cheirality test).
         """
-        pc = np.asarray(points_cam, dtype=np.float64)
+        pc = np.ascontiguousarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        if self.model != "VSFM_RADIAL":
+            return self._colmap_camera().img_from_cam(pc)
         z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u, v = pc[:, 0] / z, pc[:, 1] / z
-        u, v = self.distort(u, v)
+        front = z >= np.finfo(np.float64).eps
+        zs = np.where(front, z, 1.0)
+        u, v = self._vsfm_distort(pc[:, 0] / zs, pc[:, 1] / zs)
         fx, fy = self.focal
         cx, cy = self.principal_point
-        return np.stack([fx * u + cx, fy * v + cy], axis=1)
+        out = np.stack([fx * u + cx, fy * v + cy], axis=1)
+        out[~front] = np.nan
+        return out
 
     def cam_from_img(self, pixels: np.ndarray) -> np.ndarray:
         """Rays (normalised coordinates, z = 1) through pixel coordinates.
 
         Returns
         -------
-        (n, 3) float, the camera-frame direction [x/z, y/z, 1] of each pixel.
+        (n, 3) float, the camera-frame direction [x/z, y/z, 1] of each pixel; NaN rows for
+        pixels no ray in front of the camera projects to (a fisheye's pixels beyond 90
+        degrees from the axis, the outside of a distortion that folds back): checked by
+        projecting each ray back (:data:`RAY_TOLERANCE_PX`).
         """
-        px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-        fx, fy = self.focal
-        cx, cy = self.principal_point
-        u, v = self.undistort((px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy)
-        return np.stack([u, v, np.ones_like(u)], axis=1)
+        px = np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2)
+        if not self.has_distortion:
+            fx, fy = self.focal
+            cx, cy = self.principal_point
+            return np.column_stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))])
+        if self.model == "VSFM_RADIAL":
+            fx, fy = self.focal
+            cx, cy = self.principal_point
+            u, v = self.undistort((px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy)
+            return np.column_stack([u, v, np.ones(len(px))])
+        pc = self._colmap_camera()
+        rays = np.ones((len(px), 3))
+        rays[:, :2] = pc.cam_from_img(px)
+        back = pc.img_from_cam(rays)
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(back - px).max(axis=1) <= RAY_TOLERANCE_PX)
+        rays[bad] = np.nan
+        return rays
 
 
 def quat_to_rotation(qvec: np.ndarray) -> np.ndarray:
@@ -239,7 +314,7 @@ class Projection:
     Attributes
     ----------
     pixels : (n, 2) float
-        Pixel coordinates (COLMAP convention); undefined where ``in_front`` is False.
+        Pixel coordinates (COLMAP convention); undefined (NaN or not) where ``in_front`` is False.
     depth : (n,) float
         Camera-frame z (distance along the optical axis), scene units.
     in_front : (n,) bool
@@ -278,10 +353,28 @@ class View:
     image_id: int = 0
     camera_id: int = 0
     extra: dict = field(default_factory=dict)
+    # pycolmap's rigid transform for the current pose, rebuilt when it changes (see _colmap_pose).
+    _pose: Any = field(default=None, init=False, repr=False, compare=False)
+    _pose_key: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         self.R = np.asarray(self.R, dtype=np.float64).reshape(3, 3)
         self.t = np.asarray(self.t, dtype=np.float64).reshape(3)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_pose"] = state["_pose_key"] = None
+        return state
+
+    def _colmap_pose(self):
+        """pycolmap's ``Rigid3d`` for the current pose (3x faster than a numpy (n, 3) @ (3, 3))."""
+        key = (self.R.tobytes(), self.t.tobytes())
+        if self._pose_key != key:
+            import pycolmap
+
+            self._pose = pycolmap.Rigid3d(pycolmap.Rotation3d(self.R), self.t)
+            self._pose_key = key
+        return self._pose
 
     @property
     def center(self) -> np.ndarray:
@@ -299,8 +392,10 @@ class View:
         return self.camera.K @ np.hstack([self.R, self.t[:, None]])
 
     def cam_from_world(self, points: np.ndarray) -> np.ndarray:
-        """(n, 3) world points to the camera frame."""
-        return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
+        """(n, 3) world points to the camera frame, float64 (float32 clouds too: 1e-6 px needs it)."""
+        a = np.asarray(points)
+        out = np.asarray(self._colmap_pose() * np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3))
+        return out.reshape(3) if a.ndim == 1 else out
 
     def project(self, points: np.ndarray, min_depth: float = 1e-9) -> Projection:
         """Project world points into this view, with the lens distortion.
@@ -312,23 +407,21 @@ class View:
         min_depth : float
             Points with camera z at or below this are "behind" the camera.
         """
-        pts = np.asarray(points)
-        # float32 clouds are projected in float64: 1e-6 px agreement needs it.
-        pc = pts.astype(np.float64, copy=False) @ self.R.T + self.t
+        pc = self.cam_from_world(points)
         depth = pc[:, 2]
         in_front = depth > min_depth
-        safe = np.where(in_front, depth, 1.0)
-        u, v = pc[:, 0] / safe, pc[:, 1] / safe
-        u, v = self.camera.distort(u, v)
-        fx, fy = self.camera.focal
-        cx, cy = self.camera.principal_point
-        x = fx * u + cx
-        y = fy * v + cy
-        in_image = in_front & (x >= 0) & (x < self.camera.width) & (y >= 0) & (y < self.camera.height)
-        return Projection(np.stack([x, y], axis=1), depth, in_front, in_image)
+        pixels = self.camera.img_from_cam(pc)
+        x, y = pixels[:, 0], pixels[:, 1]
+        with np.errstate(invalid="ignore"):  # NaN behind the camera
+            in_image = in_front & (x >= 0) & (x < self.camera.width) & (y >= 0) & (y < self.camera.height)
+        return Projection(pixels, depth, in_front, in_image)
 
     def rays(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World-frame rays through pixels: (origin (3,), unit directions (n, 3))."""
+        """World-frame rays through pixels: (origin (3,), unit directions (n, 3)).
+
+        NaN directions for pixels no ray in front of the camera reaches (see
+        :meth:`Camera.cam_from_img`).
+        """
         d_cam = self.camera.cam_from_img(pixels)
         d = d_cam @ self.R  # R^T applied to row vectors
         d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -379,7 +472,7 @@ def intrinsics_problem(model: str, width, height, params) -> str | None:
         if not np.isfinite(val):
             return f"camera parameter {name} is {float(val)}: every parameter must be a finite number"
     if model in CAMERA_MODELS:
-        n_focal = 1 if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "VSFM_RADIAL") else 2
+        n_focal = N_FOCAL[model]
         for name, val in zip(names[:n_focal], p[:n_focal]):
             if not val > 0:
                 return f"focal length {name} = {float(val)!r} must be positive"
@@ -410,6 +503,26 @@ def pose_problem(R, t) -> str | None:
     if err > ROTATION_TOLERANCE or np.linalg.det(R) <= 0:
         return f"the rotation is not a rotation matrix (|R R^T - I| = {err:.3g}, det {np.linalg.det(R):.3g})"
     return None
+
+
+#: A 3x3 rotation written as 9 numbers in a text file (NVM_V3_R9T, Bundler) this close to a
+#: rotation is snapped to the nearest one (writers print 6 to 10 digits); farther is corrupt.
+ROTATION_SNAP_TOLERANCE = 1e-3
+
+
+def rotation_from_matrix(m) -> tuple[np.ndarray | None, str | None]:
+    """The rotation nearest a 3x3 matrix read from a file (row by row), or (None, what is wrong)."""
+    R = np.asarray(m, dtype=np.float64).reshape(3, 3)
+    if not np.all(np.isfinite(R)):
+        return None, "the rotation matrix is not 9 finite numbers"
+    u, _, vt = np.linalg.svd(R)
+    Rn = u @ vt
+    err = float(np.abs(R - Rn).max())
+    if np.linalg.det(Rn) < 0 or err > ROTATION_SNAP_TOLERANCE:
+        return None, (
+            f"the 3x3 matrix is not a rotation (|R - nearest rotation| = {err:.3g}, det {np.linalg.det(R):.3g})"
+        )
+    return Rn, None
 
 
 def check_camera(camera: Camera, path, field: str | None) -> None:

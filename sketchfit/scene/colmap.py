@@ -34,8 +34,19 @@ from sketchfit.scene.camera import (
 )
 from sketchfit.scene.scene import Tracks
 
-# The models COLMAP itself knows (VSFM_RADIAL is sketchfit's own, for NVM scenes).
+# The models COLMAP itself knows (VSFM_RADIAL is sketchfit's own, for NVM scenes): every
+# perspective one, fisheye included.
 COLMAP_MODELS = {k: v for k, v in CAMERA_MODELS.items() if k != "VSFM_RADIAL"}
+
+
+def unsupported_model(model: str) -> str:
+    """The message for a camera model sketchfit cannot use (an unknown name, or a spherical panorama)."""
+    if model == "EQUIRECTANGULAR":
+        why = "a spherical panorama has no focal length; sketchfit needs perspective cameras"
+    else:
+        why = "not a COLMAP camera model"
+    return f"camera model {model!r} is not supported ({why}; supported: {', '.join(COLMAP_MODELS)})"
+
 
 MODEL_FILES = ("cameras", "images", "points3D")
 # COLMAP 4 also writes these; pycolmap reads them when present.
@@ -170,9 +181,7 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
                 cams, f"expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {s[:80]!r}", f"line {i}"
             ) from None
         if model not in COLMAP_MODELS:
-            raise InputError(
-                cams, f"camera model {model!r} is not supported (supported: {', '.join(COLMAP_MODELS)})", f"line {i}"
-            )
+            raise InputError(cams, unsupported_model(model), f"line {i}")
         if cid in cam_line:
             raise InputError(cams, f"camera id {cid} is already used on line {cam_line[cid]}", f"line {i}")
         msg = intrinsics_problem(model, width, height, params)
@@ -301,19 +310,17 @@ def check_text_model(model_dir: Path) -> dict[int, int]:
 
 
 def _guess_bad_binary(model_dir: Path, message: str) -> Path:
-    """Best guess of which .bin file pycolmap choked on (for the message)."""
+    """Best guess of which .bin file pycolmap choked on (for the message), else the model folder.
+
+    Rarely needed: :func:`~sketchfit.scene.colmap_binary.validate_binary_model` has already
+    checked every file's size against its counts, so a truncated file is named before pycolmap
+    reads it.
+    """
     low = message.lower()
     for n in ("points3D", "images", "cameras", "frames", "rigs"):
         if n.lower() in low:
             return model_dir / f"{n}.bin"
-    # A truncated file usually shows up as a missing id in a later file: check sizes.
-    for n in ("cameras", "images", "points3D"):
-        p = model_dir / f"{n}.bin"
-        with open(p, "rb") as f:
-            head = f.read(8)
-        if len(head) < 8:
-            return p
-    return model_dir / "points3D.bin"
+    return model_dir
 
 
 def read_colmap(model_dir: Path, image_dir: Path | None = None):
@@ -394,11 +401,7 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
         if im.camera_id not in cameras:
             cam = rec.cameras[im.camera_id]
             model = str(cam.model.name) if hasattr(cam.model, "name") else str(cam.model)
-            raise InputError(
-                cam_file,
-                f"camera model {model!r} is not supported (supported: {', '.join(COLMAP_MODELS)})",
-                cam_field(im.camera_id),
-            )
+            raise InputError(cam_file, unsupported_model(model), cam_field(im.camera_id))
         pose = im.cam_from_world()
         R = np.asarray(pose.rotation.matrix())
         t = np.asarray(pose.translation)

@@ -42,28 +42,15 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
+from sketchfit.scene.camera import CAMERA_MODELS, MODEL_IDS, N_FOCAL
 
 # COLMAP's camera models: id -> (name, number of parameters, indices of the focal lengths).
+# EQUIRECTANGULAR (w, h: no focal length) is a valid COLMAP model that sketchfit refuses later,
+# naming the camera.
 CAMERA_MODEL_IDS: dict[int, tuple[str, int, tuple[int, ...]]] = {
-    0: ("SIMPLE_PINHOLE", 3, (0,)),
-    1: ("PINHOLE", 4, (0, 1)),
-    2: ("SIMPLE_RADIAL", 4, (0,)),
-    3: ("RADIAL", 5, (0,)),
-    4: ("OPENCV", 8, (0, 1)),
-    5: ("OPENCV_FISHEYE", 8, (0, 1)),
-    6: ("FULL_OPENCV", 12, (0, 1)),
-    7: ("FOV", 5, (0, 1)),
-    8: ("SIMPLE_RADIAL_FISHEYE", 4, (0,)),
-    9: ("RADIAL_FISHEYE", 5, (0,)),
-    10: ("THIN_PRISM_FISHEYE", 12, (0, 1)),
-    11: ("RAD_TAN_THIN_PRISM_FISHEYE", 16, (0, 1)),
-    12: ("SIMPLE_DIVISION", 4, (0,)),
-    13: ("DIVISION", 5, (0, 1)),
-    14: ("SIMPLE_FISHEYE", 3, (0,)),
-    15: ("FISHEYE", 4, (0, 1)),
-    16: ("EUCM", 6, (0, 1)),
-    17: ("EQUIRECTANGULAR", 2, ()),
+    MODEL_IDS[name]: (name, len(CAMERA_MODELS[name]), tuple(range(N_FOCAL[name]))) for name in MODEL_IDS
 }
+CAMERA_MODEL_IDS[17] = ("EQUIRECTANGULAR", 2, ())
 MAX_IMAGE_SIDE = 100_000  # pixels; anything larger is a corrupt width or height
 MIN_QUATERNION_NORM = 1e-6  # shorter is no rotation (COLMAP would make it the identity or NaNs)
 SENSOR_CAMERA, SENSOR_IMU = 0, 1
