@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sketchfit.errors import InputError
 from sketchfit.io.ply import read_ply, write_ply
 from sketchfit.scene import Camera, View, load_scene
 from sketchfit.scene.camera import quat_to_rotation, rotation_to_quat
@@ -273,3 +274,113 @@ def test_cli_info_json_herzjesu(capsys):
     info = json.loads(capsys.readouterr().out)
     assert set(info) >= {"images", "images_missing", "cameras", "camera_models", "points", "dense", "cloud", "bounds"}
     assert info["images"] == 8 and info["cloud"] == "sparse/0/points3D.txt"
+
+
+# --------------------------------------------------------------------------- NVM_V3_R9T, FixedK (issue 18)
+
+
+def _nvm_text(views, points, header="NVM_V3", r9t=False, digits=None, names=None):
+    """An NVM file of ``views`` written by hand: measurements relative to each camera's principal point."""
+    fmt = repr if digits is None else (lambda x: f"{x:.{digits}g}")
+    lines = [header, "", str(len(views))]
+    for k, v in enumerate(views):
+        name = names[k] if names else v.name
+        f, r = v.camera.params[0], v.camera.params[3] if v.camera.model == "VSFM_RADIAL" else 0.0
+        pose = [*v.R.ravel(), *v.t] if r9t else [*rotation_to_quat(v.R), *v.center]
+        lines.append(" ".join([name, repr(float(f))] + [fmt(float(x)) for x in pose] + [repr(float(r)), "0"]))
+    tracks = make_tracks(views, points)
+    lines += ["", str(len(points))]
+    for i, p in enumerate(points):
+        sel = np.flatnonzero(tracks.point == i)
+        row = [repr(float(x)) for x in p] + ["10", "20", "30", str(len(sel))]
+        for j in sel:
+            k = int(tracks.view[j])
+            cx, cy = views[k].camera.principal_point
+            row += [str(k), str(j), repr(float(tracks.xy[j, 0] - cx)), repr(float(tracks.xy[j, 1] - cy))]
+        lines.append(" ".join(row))
+    return "\n".join(lines + ["", "0", ""])
+
+
+def _nvm_views(rng, cx=320.0, cy=240.0, radial=(0.02, 0.0, -0.03)):
+    views = []
+    for k, r in enumerate(radial):
+        R = random_rotation(rng)
+        c = R.T @ np.array([0.0, 0.0, -5.0])
+        cam = Camera("VSFM_RADIAL", 640, 480, [650.0 + 10 * k, cx, cy, r])
+        views.append(View(f"v{k}.jpg", cam, R, -R @ c, image_id=k + 1, camera_id=k + 1))
+    return views
+
+
+def _assert_projects_like(scene, views, points, tol=1e-6):
+    for v, ref in zip(scene.views, views):
+        assert np.abs(v.project(points).pixels - ref.project(points).pixels).max() < tol
+    for k, v in enumerate(scene.views):  # the measurements land where the cameras project the points
+        m = scene.tracks.view == k
+        assert np.abs(v.project(scene.points[scene.tracks.point[m]]).pixels - scene.tracks.xy[m]).max() < tol
+
+
+def test_nvm_r9t(tmp_path):
+    """NVM_V3_R9T (R as 9 numbers, then the translation t): the same scene as the quaternion form."""
+    rng = np.random.default_rng(21)
+    views = _nvm_views(rng)
+    points = rng.normal(size=(150, 3))
+    _write_images(tmp_path, views)
+    (tmp_path / "scene.nvm").write_text(_nvm_text(views, points, "NVM_V3_R9T", r9t=True))
+    scene = load_scene(tmp_path / "scene.nvm")
+    _assert_projects_like(scene, views, points)
+    for v, ref in zip(scene.views, views):
+        np.testing.assert_allclose(v.center, ref.center, atol=1e-12)
+    # Written with 7 digits, R is snapped to the nearest rotation (|R R^T - I| ~ 1e-7 otherwise).
+    (tmp_path / "scene.nvm").write_text(_nvm_text(views, points, "NVM_V3_R9T", r9t=True, digits=7))
+    scene = load_scene(tmp_path / "scene.nvm")
+    for v in scene.views:
+        assert np.abs(v.R @ v.R.T - np.eye(3)).max() < 1e-14
+    _assert_projects_like(scene, views, points, tol=0.05)
+
+
+def test_nvm_r9t_bad_matrix(tmp_path):
+    rng = np.random.default_rng(22)
+    views = _nvm_views(rng)
+    points = rng.normal(size=(20, 3))
+    lines = _nvm_text(views, points, "NVM_V3_R9T", r9t=True).splitlines()
+    w = lines[4].split()
+    w[2] = "1.5"  # R[0, 0]
+    lines[4] = " ".join(w)
+    (tmp_path / "scene.nvm").write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as e:
+        load_scene(tmp_path / "scene.nvm")
+    assert "scene.nvm" in str(e.value) and "line 5" in str(e.value) and "not a rotation" in str(e.value)
+
+
+def test_nvm_fixedk_keeps_each_cameras_focal_and_distortion(tmp_path):
+    """FixedK gives the principal point (and fy / fx); each camera keeps its own focal length and
+    radial distortion (issue 18: they were dropped)."""
+    rng = np.random.default_rng(23)
+    views = _nvm_views(rng, cx=331.5, cy=236.0)
+    points = rng.normal(size=(150, 3))
+    _write_images(tmp_path, views)
+    (tmp_path / "scene.nvm").write_text(_nvm_text(views, points, "NVM_V3 FixedK 660 331.5 660 236"))
+    scene = load_scene(tmp_path / "scene.nvm")
+    assert [v.camera.model for v in scene.views] == ["VSFM_RADIAL", "PINHOLE", "VSFM_RADIAL"]
+    for v, ref in zip(scene.views, views):
+        assert v.camera.focal == ref.camera.focal  # 650, 660, 670: not FixedK's 660 for all
+        assert v.camera.principal_point == (331.5, 236.0)
+    np.testing.assert_allclose([v.camera.params[3] for v in scene.views[::2]], [0.02, -0.03])
+    _assert_projects_like(scene, views, points)
+    # fx != fy in FixedK: a camera without distortion keeps the ratio; with one it is refused, naming it.
+    text = _nvm_text(views, points, "NVM_V3 FixedK 660 331.5 693 236 0").replace("0.02 0", "0.0 0", 1)
+    (tmp_path / "scene.nvm").write_text(text)
+    with pytest.raises(InputError) as e:
+        load_scene(tmp_path / "scene.nvm")
+    assert "line 6" in str(e.value) and "fx != fy" in str(e.value)
+
+
+def test_nvm_names_with_spaces(tmp_path):
+    """VisualSFM writes a space in a name as '"'; some exporters quote the whole name."""
+    rng = np.random.default_rng(24)
+    views = _nvm_views(rng)
+    points = rng.normal(size=(30, 3))
+    names = ['my"photo.jpg', '"other photo.jpg"', "plain.jpg"]
+    (tmp_path / "scene.nvm").write_text(_nvm_text(views, points, names=names))
+    got, *_ = read_nvm(tmp_path / "scene.nvm")
+    assert [v.name for v in got] == ["my photo.jpg", "other photo.jpg", "plain.jpg"]

@@ -1,4 +1,4 @@
-"""Open a scene from disk: a COLMAP folder or a VisualSFM ``.nvm`` file (FORMATS.md section 1)."""
+"""Open a scene from disk: a COLMAP folder, a VisualSFM ``.nvm`` or a Bundler ``.out`` file (FORMATS.md section 1)."""
 
 from __future__ import annotations
 
@@ -55,12 +55,13 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
     ----------
     path : path
         A COLMAP scene folder (``images/`` + ``sparse/0`` or ``sparse``, optional
-        dense cloud), a COLMAP model folder itself, or a ``.nvm`` file.
+        dense cloud), a COLMAP model folder itself, a ``.nvm`` file, or a Bundler ``.out``
+        file (or a folder holding ``bundle.out`` or ``bundle/bundle.out`` and ``list.txt``).
     cloud : path, optional
         Use this PLY as the cloud instead of the lookup order.
 
     Every reader validates what it reads (intrinsics, poses, names, points, counts;
-    see :mod:`sketchfit.scene.colmap`, :mod:`sketchfit.scene.nvm`,
+    see :mod:`sketchfit.scene.colmap`, :mod:`sketchfit.scene.nvm`, :mod:`sketchfit.scene.bundler`,
     :func:`sketchfit.io.ply.read_ply`), and the size of every photo present on
     disk is checked against its camera (:func:`~sketchfit.scene.scene.check_photos`,
     headers only; missing photos are allowed and listed by ``images_missing``).
@@ -75,21 +76,29 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
     if not path.exists():
         raise InputError(path, "no such file or folder")
     if path.is_file():
-        if path.suffix.lower() != ".nvm":
-            raise InputError(path, "a scene is a COLMAP folder or a VisualSFM .nvm file")
-        scene = _load_nvm(path)
+        if path.suffix.lower() == ".out":
+            scene = _load_bundler(path)
+        elif path.suffix.lower() == ".nvm":
+            scene = _load_nvm(path)
+        else:
+            raise InputError(path, "a scene is a COLMAP folder, a VisualSFM .nvm file or a Bundler .out file")
     else:
         nvms = sorted(path.glob("*.nvm"))
         from sketchfit.scene.colmap import find_model_dir
 
         model_dir = find_model_dir(path)
+        from sketchfit.scene.bundler import find_bundle_file
+
+        bundle = find_bundle_file(path) if model_dir is None and not nvms else None
         if model_dir is None and nvms:
             scene = _load_nvm(nvms[0])
+        elif bundle is not None:
+            scene = _load_bundler(bundle)
         elif model_dir is None:
             raise InputError(
                 path,
                 "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, "
-                "images, points3D as .txt or .bin) and no .nvm file",
+                "images, points3D as .txt or .bin), no .nvm file and no Bundler bundle.out",
             )
         else:
             scene = _load_colmap(path, model_dir)
@@ -129,6 +138,19 @@ def _load_colmap(root: Path, model_dir: Path) -> Scene:
     for rel in DENSE_CANDIDATES:
         if (root / rel).is_file():
             _attach_cloud(scene, root / rel, dense=True)
+            break
+    return scene
+
+
+def _load_bundler(path: Path) -> Scene:
+    from sketchfit.scene.bundler import read_bundler
+
+    views, points, colors, tracks, root = read_bundler(path)
+    scene = Scene(root, views, points, colors, None, path, False, root, tracks, "bundler", path)
+    # PMVS output (pmvs/models/*.ply) or the usual dense clouds, beside the image list.
+    for c in [*sorted(root.glob("pmvs/models/*.ply")), *(root / rel for rel in DENSE_CANDIDATES)]:
+        if c.is_file():
+            _attach_cloud(scene, c, dense=True)
             break
     return scene
 

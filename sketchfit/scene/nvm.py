@@ -1,10 +1,12 @@
 """VisualSFM NVM_V3 models: read and write.
 
-Format (Changchang Wu's description of NVM_V3; only the first model is read)::
+Format (Changchang Wu's description of NVM_V3, and PBA's ``LoadNVM``; only the first model
+is read)::
 
-    NVM_V3 [optional calibration line]
+    NVM_V3 [FixedK fx cx fy cy [r]]      (or NVM_V3_R9T: rotations as 3x3 matrices)
     <number of cameras>
     <file name> <focal length> <qw qx qy qz> <camera centre x y z> <radial distortion> 0
+    <file name> <focal length> <R, 9 numbers row by row> <translation t> <radial distortion> 0  (R9T)
     ...
     <number of points>
     <x y z> <r g b> <number of measurements> (<image index> <feature index> <x> <y>)...
@@ -12,15 +14,22 @@ Format (Changchang Wu's description of NVM_V3; only the first model is read)::
     0                                   (a model with zero cameras ends the file)
 
 Decisions, where the description is loose:
-- The quaternion is the world-to-camera rotation R (x_cam = R (X - C)), the
-  centre C is in world coordinates, so t = -R C.
-- Measurements are in pixels relative to the image centre, which is also the
-  principal point (NVM has no principal point); the image size comes from
-  the photo on disk (the header of the file), else from twice the largest
-  measurement.
-- The radial term r is VisualSFM/PBA's measurement distortion on
-  normalised coordinates: x_u = x_d (1 + r |x_d|^2); kept exactly as the
+- NVM_V3: the quaternion is the world-to-camera rotation R (x_cam = R (X - C)), the
+  centre C is in world coordinates, so t = -R C.  NVM_V3_R9T: R and t as such
+  (x_cam = R X + t, PBA's ``SetMatrixRotation`` / ``SetTranslation``); a matrix written
+  with few digits is snapped to the nearest rotation.
+- A file name is one word; VisualSFM writes a space in it as ``"``, and some exporters
+  quote the whole name (``"my photo.jpg"``): both read back as the name with spaces.
+- Measurements are in pixels relative to the principal point: the image centre, or
+  FixedK's (cx, cy).  The image size comes from the photo on disk (the header of the
+  file), else from twice the largest measurement.
+- The radial term r is VisualSFM/PBA's measurement distortion on normalised
+  coordinates: x_u = x_d (1 + r |x_d|^2); kept exactly as the
   :data:`~sketchfit.scene.camera.CAMERA_MODELS` entry ``VSFM_RADIAL``.
+- FixedK (VisualSFM's "set fixed calibration") gives the principal point and the ratio
+  fy / fx; each camera keeps its own focal length (fx = its focal, fy = fx * fy / fx of
+  FixedK) and its own distortion, as written on its line.  A trailing r on the FixedK line
+  (some exporters write one) is ignored: the per-camera value is the one VisualSFM used.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from sketchfit.errors import InputError
+from sketchfit.io.atomic import atomic_write_bytes
 from sketchfit.scene.camera import (
     MAX_IMAGE_SIDE,
     Camera,
@@ -38,12 +48,13 @@ from sketchfit.scene.camera import (
     intrinsics_problem,
     quat_to_rotation,
     quaternion_problem,
+    rotation_from_matrix,
     rotation_to_quat,
 )
 from sketchfit.scene.scene import Tracks
 
 
-class _Tokens:
+class TextLines:
     """The data lines of a text file with their line numbers (for messages)."""
 
     def __init__(self, path: Path):
@@ -97,8 +108,57 @@ class _Tokens:
         return InputError(self.path, message, f"line {line if line is not None else self.li}")
 
 
+def image_size(photo: Path, centred: np.ndarray) -> tuple[tuple[int, int], str]:
+    """(width, height) of a photo and where it came from: its header, else its measurements.
+
+    NVM and Bundler files hold no image size.  Without the photo on disk it is taken as
+    twice the largest measurement from the principal point (``centred``, (m, 2) pixels),
+    which bounds the image from inside; the second value says which ("its photo", ...),
+    for messages.
+    """
+    from sketchfit.scene.scene import photo_size
+
+    size = photo_size(photo)
+    if size is not None:
+        return size, "its photo"
+    half = np.abs(centred).max(axis=0) if len(centred) else np.array([0.5, 0.5])
+    # Bounded first: a measurement of 1e300 must not become a 1e300-pixel image (or overflow int()).
+    half = np.minimum(half, 2.0 * MAX_IMAGE_SIDE)
+    return (int(np.ceil(2 * half[0])) or 1, int(np.ceil(2 * half[1])) or 1), (
+        "twice its largest measurement (no photo on disk)"
+    )
+
+
+def _fixed_k(path: Path, head: list[str]) -> tuple[float, float, float, float] | None:
+    """FixedK's (fx, cx, fy, cy) from the header line, or None without it."""
+    if len(head) < 2 or head[1] != "FixedK":
+        return None
+    try:
+        fx, cx, fy, cy = (float(x) for x in head[2:6])
+        [float(x) for x in head[6:7]]  # the optional r some exporters write: a number, or malformed
+    except ValueError:
+        raise InputError(path, "malformed FixedK calibration (expected 'FixedK fx cx fy cy [r]')", "line 1") from None
+    if len(head) > 7 or not all(np.isfinite([fx, cx, fy, cy])):
+        raise InputError(path, "malformed FixedK calibration (expected 'FixedK fx cx fy cy [r]')", "line 1")
+    if not (fx > 0 and fy > 0):
+        raise InputError(path, f"FixedK focal lengths fx = {fx:g}, fy = {fy:g} must be positive", "line 1")
+    return fx, cx, fy, cy
+
+
+def _camera_name(words: list[str]) -> tuple[str, list[str]]:
+    """The file name of a camera line and the words after it.
+
+    VisualSFM writes a space in a name as ``"``; some exporters quote the whole name instead.
+    """
+    if words[0].startswith('"'):
+        for j, w in enumerate(words):
+            if w.endswith('"') and (j > 0 or len(w) > 1):
+                return " ".join(words[: j + 1])[1:-1], words[j + 1 :]
+    return words[0].replace('"', " "), words[1:]
+
+
 def read_nvm(path: str | os.PathLike):
-    """Read the first model of a VisualSFM NVM_V3 file.
+    """Read the first model of a VisualSFM NVM_V3 or NVM_V3_R9T file (FixedK or not).
 
     Every count is checked against the lines left in the file before anything is
     allocated; intrinsics (:func:`~sketchfit.scene.camera.intrinsics_problem`, once
@@ -114,60 +174,60 @@ def read_nvm(path: str | os.PathLike):
     colors : (n, 3) uint8
     tracks : Tracks
     """
-    from sketchfit.scene.scene import photo_size
-
     path = Path(path)
-    tok = _Tokens(path)
+    tok = TextLines(path)
     head = tok.next_line()
-    if not head or head[0] != "NVM_V3":
+    if not head or head[0] not in ("NVM_V3", "NVM_V3_R9T"):
         first = (head[0] if head else "")[:40]
-        raise InputError(path, f"not an NVM_V3 file (first word {first!r})", "line 1")
-    fixed_k = None
-    if len(head) >= 2 and head[1] == "FixedK":
-        try:
-            fixed_k = [float(x) for x in head[2:6]]  # fx cx fy cy
-            if len(fixed_k) != 4:
-                raise ValueError
-        except ValueError:
-            raise InputError(path, "malformed FixedK calibration (expected 'FixedK fx cx fy cy')", "line 1") from None
+        raise InputError(path, f"not an NVM_V3 file (first word {first!r}; expected NVM_V3 or NVM_V3_R9T)", "line 1")
+    r9t = head[0] == "NVM_V3_R9T"
+    fixed_k = _fixed_k(path, head)
     n_cams = tok.count("cameras")
     if n_cams == 0:
         raise InputError(path, "the model has no cameras", tok.where())
     views: list[View] = []
     cam_lines: list[int] = []
     name_line: dict[str, int] = {}
+    n_pose = 12 if r9t else 7
+    layout = "<R: 9 numbers> <t: 3 numbers>" if r9t else "<qw qx qy qz> <cx cy cz>"
     for k in range(n_cams):
-        w = tok.next_line()
+        name, w = _camera_name(tok.next_line())
         try:
-            name = w[0]
-            f = float(w[1])
-            q = np.array([float(x) for x in w[2:6]])
-            c = np.array([float(x) for x in w[6:9]])
-            r = float(w[9])
-            if len(w) < 11:
+            f = float(w[0])
+            pose = np.array([float(x) for x in w[1 : 1 + n_pose]])
+            r = float(w[1 + n_pose])
+            if len(w) < 3 + n_pose:
                 raise IndexError
         except (ValueError, IndexError):
             raise tok.error(
-                f"expected '<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0', got {' '.join(w)[:80]!r}"
+                f"expected '<file> <focal> {layout} <radial> 0', got {' '.join([name, *w])[:80]!r}"
             ) from None
         if not (np.isfinite(f) and f > 0):
             raise tok.error(f"camera {k} ({name}): focal length {f} must be a positive number")
-        msg = quaternion_problem(q)
-        if msg is not None:
-            raise tok.error(f"camera {k} ({name}): {msg}")
-        if not (np.all(np.isfinite(c)) and np.isfinite(r)):
-            raise tok.error(f"camera {k} ({name}): the centre and the radial distortion must be finite numbers")
+        if r9t:
+            R, msg = rotation_from_matrix(pose[:9])
+            if R is None:
+                raise tok.error(f"camera {k} ({name}): {msg}")
+            t = pose[9:12]
+        else:
+            msg = quaternion_problem(pose[:4])
+            if msg is not None:
+                raise tok.error(f"camera {k} ({name}): {msg}")
+            R = quat_to_rotation(pose[:4])
+            t = -R @ pose[4:7]
+        if not (np.all(np.isfinite(pose[-3:])) and np.isfinite(r)):
+            what = "translation" if r9t else "centre"
+            raise tok.error(f"camera {k} ({name}): the {what} and the radial distortion must be finite numbers")
         if name in name_line:
             raise tok.error(f"image name {name!r} is already used on line {name_line[name]}")
         name_line[name] = tok.li
         cam_lines.append(tok.li)
-        R = quat_to_rotation(q)
         views.append(
             View(
                 name,
                 Camera("VSFM_RADIAL", 0, 0, np.array([f, 0.0, 0.0, r])),
                 R,
-                -R @ c,
+                t,
                 image_id=k + 1,
                 camera_id=k + 1,
                 extra={"camera_ref": f"{path.name} line {tok.li}"},
@@ -213,27 +273,28 @@ def read_nvm(path: str | os.PathLike):
     txy_a = np.asarray(txy, np.float64).reshape(-1, 2)
     root = path.parent
     for k, v in enumerate(views):
-        size = photo_size(root / v.name)
-        source = "its photo"
-        if size is None:
-            sel = txy_a[tv_a == k]
-            half = np.abs(sel).max(axis=0) if len(sel) else np.array([0.5, 0.5])
-            # Bounded first: a measurement of 1e300 must not become a 1e300-pixel image (or overflow int()).
-            half = np.minimum(half, 2.0 * MAX_IMAGE_SIDE)
-            size = (int(np.ceil(2 * half[0])) or 1, int(np.ceil(2 * half[1])) or 1)
-            source = "twice its largest measurement (no photo on disk)"
-        W, H = size
-        p = v.camera.params
-        if fixed_k is not None:
-            fx, cx, fy, cy = fixed_k
-            v.camera = Camera("PINHOLE", W, H, np.array([fx, fy, cx, cy]))
-            where = 1
+        (W, H), source = image_size(root / v.name, txy_a[tv_a == k])
+        f, r = v.camera.params[0], v.camera.params[3]
+        where = cam_lines[k]
+        if fixed_k is None:
+            v.camera = Camera("VSFM_RADIAL", W, H, np.array([f, W / 2.0, H / 2.0, r]))
         else:
-            v.camera = Camera("VSFM_RADIAL", W, H, np.array([p[0], W / 2.0, H / 2.0, p[3]]))
-            where = cam_lines[k]
+            fx, cx, fy, cy = fixed_k
+            if r == 0:
+                v.camera = Camera("PINHOLE", W, H, np.array([f, f * fy / fx, cx, cy]))
+            elif abs(fx - fy) <= 1e-9 * fx:
+                v.camera = Camera("VSFM_RADIAL", W, H, np.array([f, cx, cy, r]))
+            else:
+                raise tok.error(
+                    f"camera {k} ({v.name}): a radial distortion ({r:g}) with FixedK's fx != fy "
+                    f"({fx:g}, {fy:g}): VisualSFM's measurement distortion takes one focal length",
+                    where,
+                )
         msg = intrinsics_problem(v.camera.model, W, H, v.camera.params)
         if msg is not None:
             raise tok.error(f"camera {k} ({v.name}, image size from {source}): {msg}", where)
+        if fixed_k is not None:
+            v.extra["fixed_k"] = "line 1"
     # Measurements are relative to the image centre: convert to COLMAP pixels.
     if len(txy_a):
         centres = np.array([v.camera.principal_point for v in views])
@@ -287,6 +348,4 @@ def write_nvm(
             row += [str(vi), str(j), repr(float(x - cx)), repr(float(y - cy))]
         lines.append(" ".join(row))
     lines += ["", "0", ""]
-    from sketchfit.io.ply import _atomic_write
-
-    _atomic_write(path, "\n".join(lines).encode("utf-8"))
+    atomic_write_bytes(path, "\n".join(lines).encode("utf-8"))

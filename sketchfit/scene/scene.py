@@ -306,7 +306,7 @@ class Scene:
     tracks : Tracks or None
         Observations of the points (sparse model cloud only).
     source : str
-        ``"colmap-txt"``, ``"colmap-bin"``, ``"nvm"`` or ``"synthetic"``.
+        ``"colmap-txt"``, ``"colmap-bin"``, ``"nvm"``, ``"bundler"`` or ``"synthetic"``.
     """
 
     root: Path
