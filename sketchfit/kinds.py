@@ -340,6 +340,17 @@ _CONE = (
     Param("max_half_angle", **_HALF_ANGLE),
     _SEED,
 )
+_TORUS = (
+    _LOSS,
+    _TURN_RESOLUTION,
+    Param("trim", "bool"),
+    _F_SCALE,
+    _INLIERS,
+    _MAX_POINTS,
+    _REFINE_POINTS,
+    _RADIUS_RATIO,
+    _SEED,
+)
 #: Both curve kinds: sketchfit.fitting.gtm.fit_gtm's keys (applied to both curves; degree < n_latent
 #: is checked by the fit), n_across (interpolate's grid columns) and the pipeline's stroke tracing.
 _CURVES = (
@@ -430,6 +441,19 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _CONE,
                 Refinement(_F + "cone:region_of_interest", veto=4.0),  # as the cylinder's
                 size_ref=_F + "cone:size",
+            ),
+            Kind(
+                "torus",
+                "surface",
+                ("surface",),
+                "Torus",
+                _F + "torus:fit_torus",
+                _F + "torus:torus_mesh",
+                _F + "torus:distance",
+                _TORUS,
+                Refinement(_F + "torus:region_of_interest", veto=4.0),  # as the cylinder's: a tube
+                evidence_ref=_F + "torus:evidence_mesh",
+                size_ref=_F + "torus:size",
             ),
             Kind(
                 "interpolate",

@@ -1,4 +1,4 @@
-"""The whole-surface kinds of issue 19: sphere, cone (torus, box), from points with ground truth.
+"""The whole-surface kinds of issue 19: sphere, cone, torus (box), from points with ground truth.
 
 Each kind: its parameters recovered within tolerances from seeded partial surfaces at a few noise
 levels (with outliers), exactly from noise-free ones, an explained failure (a falsy FitResult, not
@@ -18,7 +18,7 @@ from sketchfit.fitting import fit_surface
 from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.kinds import KINDS
 
-NEW_KINDS = ("sphere", "cone")
+NEW_KINDS = ("sphere", "cone", "torus")
 
 
 def _angle_deg(a, b) -> float:
@@ -159,6 +159,78 @@ def test_cone_distance_and_mesh_agree_with_the_truth():
     assert abs(mesh.area - np.pi * np.tan(np.radians(30.0)) / np.cos(np.radians(30.0)) * (1.5**2 - 0.5**2)) < 0.01
 
 
+# ------------------------------------------------------------------------------------------- torus
+
+TORUS_C = np.array([0.3, -0.2, 1.0])
+TORUS_AXIS = np.array([0.1, 0.3, 1.0]) / np.linalg.norm([0.1, 0.3, 1.0])
+TORUS_R, TORUS_RT = 1.0, 0.25
+
+
+def torus_points(rng, ring_deg, tube_deg=(-180.0, 180.0), n=6000, noise=0.0, outliers=0.0):
+    """Points on ``ring_deg`` of the ring and ``tube_deg`` (from outward towards the axis) of the tube."""
+    u, v = perpendicular_frame(TORUS_AXIS)
+    phi = rng.uniform(0.0, np.radians(ring_deg), n)
+    psi = rng.uniform(*np.radians(tube_deg), n)
+    e = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
+    normal = np.cos(psi)[:, None] * e + np.sin(psi)[:, None] * TORUS_AXIS
+    P = TORUS_C + TORUS_R * e + (TORUS_RT + noise * TORUS_RT * rng.normal(size=(n, 1))) * normal
+    return _with_outliers(rng, P, outliers, TORUS_R), normal
+
+
+# (ring, tube) seen: a third of the ring all round the tube; half a ring seen from outside (an
+# arch from the front: a quarter of the surface); the whole ring's top third; a quarter ring's
+# upper half.  Noise in minor radii.
+@pytest.mark.parametrize(
+    "ring_deg, tube_deg",
+    [(120.0, (-180.0, 180.0)), (180.0, (-90.0, 90.0)), (360.0, (-60.0, 60.0)), (90.0, (0.0, 180.0))],
+)
+@pytest.mark.parametrize("noise", [0.01, 0.03])
+def test_torus_from_a_partial_ring_and_tube_with_outliers(ring_deg, tube_deg, noise):
+    rng = np.random.default_rng([int(ring_deg), int(100 * noise)])
+    P, _ = torus_points(rng, ring_deg, tube_deg, noise=noise, outliers=0.03)
+    r = fit_surface("torus", P)
+    assert r, r.reason
+    p = r.params
+    assert abs(p["major_radius"] / TORUS_R - 1) < 0.01 and abs(p["minor_radius"] / TORUS_RT - 1) < 0.05
+    assert _angle_deg(p["axis"], TORUS_AXIS) < 1.0 and np.linalg.norm(p["center"] - TORUS_C) < 0.01
+    # The fit's mesh: the whole tube over the seen stretch of ring.
+    full = 2 * np.pi * TORUS_R * 2 * np.pi * TORUS_RT
+    assert abs(r.mesh.area / full - min(ring_deg / 360.0, 1.0)) < 0.1
+
+
+def test_torus_is_exact_on_noise_free_points():
+    P, normal = torus_points(np.random.default_rng(13), 150.0, (-120.0, 120.0), n=800)
+    for N in (None, normal):
+        r = fit_surface("torus", P, N)
+        assert r, r.reason
+        assert abs(r.params["major_radius"] - TORUS_R) < 1e-9 and abs(r.params["minor_radius"] - TORUS_RT) < 1e-9
+        assert np.allclose(r.params["center"], TORUS_C, atol=1e-9) and _angle_deg(r.params["axis"], TORUS_AXIS) < 1e-6
+
+
+def test_the_normal_lines_meet_the_axis():
+    from sketchfit.fitting.torus import axis_from_normal_lines
+
+    P, normal = torus_points(np.random.default_rng(14), 100.0, (-40.0, 40.0), n=300)
+    p0, d = axis_from_normal_lines(P, normal * np.sign(np.random.default_rng(0).normal(size=(300, 1))))
+    assert _angle_deg(d, TORUS_AXIS) < 1e-6
+    assert np.linalg.norm(np.cross(p0 - TORUS_C, TORUS_AXIS)) < 1e-8  # the point is on the axis
+
+
+def test_torus_distance_and_mesh_agree_with_the_truth():
+    from sketchfit.fitting.torus import distance, torus_mesh
+
+    params = {"center": TORUS_C, "axis": TORUS_AXIS, "major_radius": TORUS_R, "minor_radius": TORUS_RT}
+    P, normal = torus_points(np.random.default_rng(15), 360.0, n=300)
+    off = np.linspace(-0.2, 0.2, 300)
+    d, n, coord = distance(params, P + off[:, None] * normal)
+    assert np.allclose(d, off) and np.allclose(n, normal)
+    mesh = torus_mesh(TORUS_C, TORUS_AXIS, TORUS_R, TORUS_RT, 96)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert abs(mesh.area / (4 * np.pi**2 * TORUS_R * TORUS_RT) - 1) < 0.01
+    dv, nv, _ = distance(params, np.asarray(mesh.vertices))
+    assert np.abs(dv).max() < 1e-12 and np.allclose(nv, mesh.vertex_normals)
+
+
 # ------------------------------------------------------------------------------- explained failures
 
 
@@ -198,6 +270,20 @@ def test_a_cone_that_is_a_cylinder_or_a_plane_is_refused_as_such():
         assert not r and "a plane is not a cone" in r.reason and "plane kind" in r.extra["advice"]
     # The thresholds are the session's: a 0.2-degree cone is fitted when asked for.
     assert fit_surface("cone", thin, min_half_angle=0.05)
+
+
+def test_a_torus_without_a_hole_or_a_bend_is_refused_as_such():
+    rng = np.random.default_rng(16)
+    v = rng.normal(size=(3000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    r = fit_surface("torus", 0.5 * v[v[:, 2] > -0.2] + 0.002 * rng.normal(size=(np.sum(v[:, 2] > -0.2), 3)))
+    assert not r and "the ring has no hole" in r.reason and "sphere" in r.extra["advice"]
+    t, ph = rng.uniform(0, 3, 3000), rng.uniform(0, np.pi, 3000)
+    tube = np.column_stack([0.3 * np.cos(ph), 0.3 * np.sin(ph), t]) + 0.002 * rng.normal(size=(3000, 3))
+    r = fit_surface("torus", tube)
+    assert not r and "a cylinder is not a torus" in r.reason and "cylinder kind" in r.extra["advice"]
+    r = fit_surface("torus", _flat(rng))
+    assert not r and "flat" in r.reason and "plane kind" in r.extra["advice"]
 
 
 @pytest.mark.parametrize("kind", NEW_KINDS)
@@ -261,11 +347,12 @@ def test_a_session_with_the_new_kinds_round_trips(tmp_path):
 
 # ------------------------------------------------------------------------- sketchfit fit on a scene
 
-#: The scene's shapes: a ball on a plinth-less stand (centre 0.55 m up) and a cone standing on its
-#: base (a bollard's cap, a traffic cone), photographed from one side (a 100-degree arc): each is
-#: seen on well under 60 % of its surface.
-BALL = {"center": [-0.45, 0.0, 0.55], "radius": 0.35}
-CONE = {"apex": [0.45, 0.1, 0.9], "axis": [0.0, 0.0, -1.0], "half_angle": float(np.radians(22.0))}
+#: The scene's shapes: a ball on a stand (its centre 0.55 m up), a cone standing on its base (a
+#: bollard's cap, a traffic cone) and a ring standing upright behind them (a lifebuoy on a post),
+#: photographed from one side (a 100-degree arc): each is seen on well under 60 % of its surface.
+BALL = {"center": [-0.75, 0.0, 0.55], "radius": 0.35}
+CONE = {"apex": [0.75, 0.1, 0.9], "axis": [0.0, 0.0, -1.0], "half_angle": float(np.radians(22.0))}
+RING = {"center": [0.0, 0.6, 0.65], "axis": [0.0, 1.0, 0.0], "major_radius": 0.45, "minor_radius": 0.14}
 
 
 def _scene_spec():
@@ -278,27 +365,18 @@ def _scene_spec():
     ball.apply_translation(BALL["center"])
     cone = trimesh.creation.cone(0.9 * np.tan(CONE["half_angle"]), 0.9, sections=256)  # base on z = 0
     cone.apply_translation([CONE["apex"][0], CONE["apex"][1], 0.0])
+    ring = trimesh.creation.torus(RING["major_radius"], RING["minor_radius"], 256, 64)  # axis z
+    ring.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    ring.apply_translation(RING["center"])
+    shapes = (("ball", "sphere", BALL, ball), ("cone", "cone", CONE, cone), ("ring", "torus", RING, ring))
     prims = [
-        {
-            "name": "ball",
-            "kind": "sphere",
-            "groups": [0],
-            "label": 0,
-            "params": BALL,
-            "surface": Surface("ball", ball, 0),
-        },
-        {
-            "name": "cone",
-            "kind": "cone",
-            "groups": [1],
-            "label": 1,
-            "params": CONE,
-            "surface": Surface("cone", cone, 1),
-        },
+        {"name": n, "kind": k, "groups": [g], "label": g, "params": p, "surface": Surface(n, m, g)}
+        for g, (n, k, p, m) in enumerate(shapes)
     ]
     tex = {
         "0": {"c0": [0.66, 0.07, 0.05], "c1": [0.86, 0.22, 0.12], "period": 0.13},
         "1": {"c0": [0.10, 0.30, 0.60], "c1": [0.30, 0.50, 0.80], "period": 0.11},
+        "2": {"c0": [0.85, 0.45, 0.10], "c1": [0.95, 0.85, 0.75], "period": 0.07},
     }
     return dict(
         prims=prims,
@@ -306,7 +384,7 @@ def _scene_spec():
         ground=ground([0, 0], 2.0),
         tex=tex,
         regions=[],
-        groups=[{"id": 0, "name": "ball"}, {"id": 1, "name": "cone"}],
+        groups=[{"id": 0, "name": "ball"}, {"id": 1, "name": "cone"}, {"id": 2, "name": "ring"}],
         rig=dict(target=[0, 0, 0.45], radius=2.4, arc_deg=100, heights=(0.9, 1.3), focal=700),
         cross_occluder=(),
         noise=0.002,
@@ -325,7 +403,7 @@ def shapes_scene(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("shapes")
     spec = _scene_spec()
-    sim = simulate(spec, np.random.default_rng(0), texture_spec(spec), 8, 240, 180, 0.3, 30000, 300)
+    sim = simulate(spec, np.random.default_rng(0), texture_spec(spec), 8, 240, 180, 0.3, 60000, 300)
     (root / "images").mkdir()
     for v, r in zip(sim.views, sim.renders):
         cv2.imwrite(str(root / "images" / v.name), np.ascontiguousarray(r.image[:, :, ::-1]))
@@ -347,22 +425,29 @@ def test_fit_writes_the_new_kinds_meshes_and_params(shapes_scene, tmp_path):
     code = main(["fit", str(shapes_scene), str(shapes_scene / "session.json"), "--out", str(out)])
     assert code == 0
     rep = json.loads((out / "report.json").read_text("utf-8"))
-    ball, cone = rep["primitives"]
-    assert (ball["kind"], cone["kind"]) == ("sphere", "cone") and "error" not in ball and "error" not in cone
+    ball, cone, ring = rep["primitives"]
+    assert [p["kind"] for p in rep["primitives"]] == ["sphere", "cone", "torus"]
+    assert not [p["error"] for p in rep["primitives"] if "error" in p]
     assert set(ball["params"]) == {"center", "radius"}
     assert set(cone["params"]) == {"apex", "axis", "half_angle", "extent"}
+    assert set(ring["params"]) == {"center", "axis", "major_radius", "minor_radius"}
     assert abs(ball["params"]["radius"] / BALL["radius"] - 1) < 0.01
     assert np.linalg.norm(np.subtract(ball["params"]["center"], BALL["center"])) < 0.01
     assert _angle_deg(cone["params"]["axis"], CONE["axis"]) < 1.0 and cone["params"]["axis"][2] < 0
     assert abs(np.degrees(cone["params"]["half_angle"] - CONE["half_angle"])) < 0.5
-    for entry in (ball, cone):
+    assert abs(ring["params"]["major_radius"] / RING["major_radius"] - 1) < 0.01
+    assert abs(ring["params"]["minor_radius"] / RING["minor_radius"] - 1) < 0.05
+    assert _angle_deg(ring["params"]["axis"], RING["axis"]) < 1.0
+    for entry in (ball, cone, ring):
         mesh = read_ply(out / entry["mesh"])
         assert len(mesh.faces) > 100 and mesh.normals is not None
-    # The ball's mesh is trimmed by evidence: its unseen back is kept, what lies below its
-    # lowest point (the stand's side, the ground) is not.
+    # The ball's mesh is trimmed by evidence: its back, which no camera faces (they are all on -y),
+    # is kept as the prediction; nothing is predicted below its lowest points (the cameras look
+    # down on it: what lies under it is not in the cloud).
     m = trimesh.load(out / ball["mesh"], process=False)
-    z = np.asarray(m.vertices)[:, 2]
-    assert m.area > 0.6 * 4 * np.pi * BALL["radius"] ** 2 and z.min() > 0.15
+    v = np.asarray(m.vertices) - BALL["center"]
+    assert v[:, 1].max() > 0.95 * BALL["radius"] and m.area > 0.5 * 4 * np.pi * BALL["radius"] ** 2
+    assert v[:, 2].min() > -0.95 * BALL["radius"]
     # The closure takes their meshes.
     assert rep["closed"]["faces"] > 1000
     closed = trimesh.load(out / "closed.ply", process=False)

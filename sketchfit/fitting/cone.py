@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from sketchfit.fitting.guards import ADVICE_FEW, ADVICE_LINE, refuse
-from sketchfit.fitting.meshing import angular_range, check_points, clean_mesh, reject_unknown, seen_from_inside
+from sketchfit.fitting.guards import ADVICE_FEW, refuse
+from sketchfit.fitting.meshing import angular_range, clean_mesh, reject_unknown, seen_from_inside
 from sketchfit.fitting.result import FitResult
-from sketchfit.fitting.sphere import refine_robust, robust_scale
+from sketchfit.fitting.sphere import best_start, centred_points, refine_robust
 from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.geometry.grid import grid_faces
 from sketchfit.geometry.normals import local_normals
@@ -207,53 +207,28 @@ def fit_cone(
         For an unknown or invalid session parameter.
     """
     reject_unknown("cone", unknown, _KNOWN)
-    values = dict(
-        angular_trim=angular_trim,
-        loss=loss,
-        resolution=resolution,
-        f_scale=f_scale,
-        inlier_threshold=inlier_threshold,
-        max_points=max_points,
-        refine_points=refine_points,
-        min_half_angle=min_half_angle,
-        max_half_angle=max_half_angle,
-        seed=seed,
-    )
-    validate_params("cone", values, "primitives[].params")
-    P, N, reason = check_points("cone", points, normals, min_points=10)
-    if reason:
-        return refuse("cone", reason, ADVICE_FEW, 0 if P is None else len(P))
+    given = locals()  # the keyword arguments: validated against the registry's schema
+    validate_params("cone", {k: given[k] for k in _KNOWN}, "primitives[].params")
+    prep = centred_points("cone", points, normals, ADVICE_CONE_FLAT)
+    if isinstance(prep, FitResult):
+        return prep
+    P, N, m, s, Q = prep
     n = len(P)
-    m = P.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
-    Q = (P - m) / s
-    sv = np.linalg.svd(Q[:: max(1, n // 20000)], compute_uv=False)
-    if sv[1] <= 1e-6 * sv[0]:
-        return refuse("cone", "cone: the points are collinear", ADVICE_LINE, n)
-    if sv[2] <= 1e-9 * sv[0]:
-        return refuse("cone", "cone: the points are coplanar: a plane is not a cone", ADVICE_CONE_FLAT, n)
-
-    from scipy.optimize import least_squares
-
     rng = np.random.default_rng(seed)
     sub = rng.choice(n, size=max_points, replace=False) if n > max_points else np.arange(n)
     Qs, Ns = Q[sub], (None if N is None else N[sub])
     fs = None if f_scale is None else float(f_scale) / s
-    starts, nfev = [], 0
-    for d0 in _axis_candidates(Qs, Ns):
-        x = _linear_start(Qs, d0)
-        if x is None or not np.all(np.isfinite(x)):
-            continue
-        frame = (d0, *perpendicular_frame(d0))
-        scale = fs or max(robust_scale(_cone_residuals(x, Qs, *frame)), 1e-6)
-        sol = least_squares(_cone_residuals, x, args=(Qs, *frame), loss=loss, f_scale=scale, x_scale="jac", max_nfev=25)
-        nfev += int(sol.nfev)
-        starts.append((sol.x, frame, _cone_residuals(sol.x, Qs, *frame)))
-    if not starts:
+    cands = _axis_candidates(Qs, Ns)
+    best = best_start(
+        _cone_residuals,
+        ((_linear_start(Qs, d0), (d0, *perpendicular_frame(d0))) for d0 in cands),
+        Qs,
+        loss=loss,
+        f_scale=fs,
+    )
+    if best is None:
         return refuse("cone", "cone: no cone fits the points for any axis guess", ADVICE_CONE_MORE, n)
-    f_common = fs or max(min(robust_scale(st[2]) for st in starts), 1e-6)
-    costs = [np.sum(np.log1p((st[2] / f_common) ** 2)) for st in starts]
-    x, frame, _ = starts[int(np.argmin(costs))]
+    x, frame, nfev, n_starts = best
     x, r, noise, inliers, k = refine_robust(
         lambda th, q: _cone_residuals(th, q, *frame),
         x,
@@ -324,7 +299,7 @@ def fit_cone(
             "noise": s * noise,
             "n_inliers": int(np.count_nonzero(inliers)),
             "iterations": nfev,
-            "candidates": len(starts),
+            "candidates": n_starts,
             "angular_range": ang_range,
             "frame": np.vstack([fu, fv]),
             "seen_from_inside": inward,

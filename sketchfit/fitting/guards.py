@@ -211,6 +211,7 @@ ADVICE_MORE_STROKES = {
     "plane": "Draw the strokes over the flat surface only, and mark it on another photo.",
     "sphere": "Draw strokes over more of the ball, mark it on another photo, or try the ellipsoid or plane kind.",
     "cone": "Draw strokes around more of the cone, mark it on another photo, or try the cylinder or plane kind.",
+    "torus": "Draw strokes around more of the ring and across its tube, and mark it on another photo.",
     "interpolate": "Trace each edge again along its whole length on two or three photos, one pen per edge.",
     "extrude": "Trace the profile and the path again along their whole length on two or three photos, one pen each.",
 }

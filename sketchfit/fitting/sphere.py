@@ -129,6 +129,68 @@ def refine_robust(
     return x, r, noise, inliers, nfev
 
 
+def centred_points(kind: str, points, normals, advice_flat: str):
+    """The fit's input checked, centred on its mean and divided by its RMS radius.
+
+    Returns
+    -------
+    (P, N, mean, scale, Q) or FitResult
+        ``P`` (n, 3) world points, ``N`` unit normals or None, ``Q = (P - mean) / scale``; or the
+        refusal (with ``advice_flat`` for coplanar points) of fewer than 10 points, identical,
+        collinear or coplanar ones.
+    """
+    P, N, reason = check_points(kind, points, normals, min_points=10)
+    if reason:
+        return refuse(kind, reason, ADVICE_FEW, 0 if P is None else len(P))
+    n = len(P)
+    m = P.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
+    Q = (P - m) / s
+    sv = np.linalg.svd(Q[:: max(1, n // 20000)], compute_uv=False)
+    if sv[1] <= 1e-6 * sv[0]:
+        return refuse(kind, f"{kind}: the points are collinear", ADVICE_LINE, n)
+    if sv[2] <= 1e-9 * sv[0]:
+        return refuse(kind, f"{kind}: the points are coplanar: a plane is not a {kind}", advice_flat, n)
+    return P, N, m, s, Q
+
+
+def best_start(fun, starts, Q: np.ndarray, *, loss: str, f_scale: float | None, max_nfev: int = 25):
+    """The start with the lowest robust cost after a short refinement of each (the cylinder's ranking).
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(x, Q, *args) -> (m,)`` orthogonal distances.
+    starts : iterable of (x0, args)
+        Non-finite starts are skipped.
+    Q : (m, 3) float
+        The (subsampled) points the starts are ranked on.
+    loss, f_scale
+        As :func:`refine_robust`'s; each start is refined with its own robust scale, then all are
+        scored (Cauchy) at the smallest of those scales.
+
+    Returns
+    -------
+    (x, args, nfev, n_starts) or None
+        None when no start was finite.
+    """
+    from scipy.optimize import least_squares
+
+    done, nfev = [], 0
+    for x0, args in starts:
+        if x0 is None or not np.all(np.isfinite(x0)):
+            continue
+        scale = f_scale or max(robust_scale(fun(x0, Q, *args)), 1e-6)
+        sol = least_squares(fun, x0, args=(Q, *args), loss=loss, f_scale=scale, x_scale="jac", max_nfev=max_nfev)
+        nfev += int(sol.nfev)
+        done.append((sol.x, args, fun(sol.x, Q, *args)))
+    if not done:
+        return None
+    common = f_scale or max(min(robust_scale(r) for _, _, r in done), 1e-6)
+    k = int(np.argmin([np.sum(np.log1p((r / common) ** 2)) for _, _, r in done]))
+    return done[k][0], done[k][1], nfev, len(done)
+
+
 def kasa_sphere(Q: np.ndarray) -> tuple[np.ndarray, float] | None:
     """The algebraic sphere ``|q|^2 = 2 c.q + k`` of centred, scaled points: ``(c, r)``, or None.
 
@@ -261,32 +323,13 @@ def fit_sphere(
         For an unknown or invalid session parameter.
     """
     reject_unknown("sphere", unknown, _KNOWN)
-    validate_params(
-        "sphere",
-        {
-            "loss": loss,
-            "resolution": resolution,
-            "trim": trim,
-            "f_scale": f_scale,
-            "inlier_threshold": inlier_threshold,
-            "refine_points": refine_points,
-            "max_radius_ratio": max_radius_ratio,
-            "seed": seed,
-        },
-        "primitives[].params",
-    )
-    P, N, reason = check_points("sphere", points, normals, min_points=10)
-    if reason:
-        return refuse("sphere", reason, ADVICE_FEW, 0 if P is None else len(P))
+    given = locals()  # the keyword arguments: validated against the registry's schema
+    validate_params("sphere", {k: given[k] for k in _KNOWN}, "primitives[].params")
+    prep = centred_points("sphere", points, normals, ADVICE_SPHERE_FLAT)
+    if isinstance(prep, FitResult):
+        return prep
+    P, N, m, s, Q = prep
     n = len(P)
-    m = P.mean(axis=0)
-    s = float(np.sqrt(np.mean(np.sum((P - m) ** 2, axis=1))))
-    Q = (P - m) / s
-    sv = np.linalg.svd(Q[:: max(1, n // 20000)], compute_uv=False)
-    if sv[1] <= 1e-6 * sv[0]:
-        return refuse("sphere", "sphere: the points are collinear", ADVICE_LINE, n)
-    if sv[2] <= 1e-9 * sv[0]:
-        return refuse("sphere", "sphere: the points are coplanar: a plane is not a sphere", ADVICE_SPHERE_FLAT, n)
     start = robust_sphere_start(Q)
     if start is None:
         return refuse("sphere", "sphere: the points do not determine a sphere", ADVICE_SPHERE_FLAT, n)
