@@ -83,7 +83,7 @@ def float_in(lo: float, hi: float):
 def _cmd_info(args) -> int:
     from sketchfit.scene import load_scene
 
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, cloud=args.cloud)
     info = scene.info()
     if args.json:
         print(json.dumps(info))
@@ -164,8 +164,20 @@ def _cmd_densify(args) -> int:
 
 def _cmd_gui(args) -> int:
     from sketchfit.gui.app import run_gui
+    from sketchfit.scene.loader import given_cloud
 
-    return run_gui(args.scene, args.session)
+    with given_cloud(args.scene, args.cloud):  # the window loads the scene (and reloads it) with that cloud
+        return run_gui(args.scene, args.session)
+
+
+def _add_cloud(s: argparse.ArgumentParser) -> None:
+    """``--cloud FILE`` (FORMATS.md section 1): another cloud for the scene's cameras."""
+    s.add_argument(
+        "--cloud",
+        metavar="FILE",
+        default=None,
+        help="use this cloud (.ply, .las, .laz or .e57, in the cameras' frame) instead of the scene's",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -182,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("info", help="describe a scene")
     s.add_argument("scene")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_cloud(s)
     s.set_defaults(func=_cmd_info)
 
     s = sub.add_parser("select", help="select one group's points")
@@ -196,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="selection mode (default auto: tube for a group a curve kind uses, else region)",
     )
+    _add_cloud(s)
     s.set_defaults(func=_cmd_select)
 
     s = sub.add_parser("fit", help="replay a session headlessly and write every mesh")
@@ -223,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"texture side in pixels, {TEXTURE_SIZE_RANGE[0]}..{TEXTURE_SIZE_RANGE[1]} (default 2048)",
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_cloud(s)
     s.set_defaults(func=_cmd_fit)
 
     s = sub.add_parser("baseline", help="the autonomous pipeline (normals + screened Poisson)")
@@ -232,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--depth", type=int_in(*DEPTH_RANGE), default=None, help=f"Poisson depth, {DEPTH_RANGE[0]}..{DEPTH_RANGE[1]}"
     )
     s.add_argument("--quiet", action="store_true")
+    _add_cloud(s)
     s.set_defaults(func=_cmd_baseline)
 
     s = sub.add_parser(
@@ -294,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         gui = argparse.ArgumentParser(prog="sketchfit")
         gui.add_argument("scene", nargs="?")
         gui.add_argument("session", nargs="?")
+        _add_cloud(gui)
         args = gui.parse_args(argv)
         args.func = _cmd_gui
     else:

@@ -371,12 +371,13 @@ class FitRun:
     timings: dict = field(default_factory=dict)
 
 
-def load_inputs(scene_path, session_path):
-    """Load and cross-check a scene and a session; raises InputError naming the file and field."""
+def load_inputs(scene_path, session_path, cloud=None):
+    """Load and cross-check a scene (with another ``cloud`` file: ``--cloud``) and a session; raises
+    InputError naming the file and field."""
     from sketchfit.scene import load_scene
     from sketchfit.session import load_session, validate_against_images
 
-    scene = load_scene(scene_path)
+    scene = load_scene(scene_path, cloud=cloud)
     session = load_session(session_path)
     sizes = {v.name: (int(v.camera.width), int(v.camera.height)) for v in scene.views}
     validate_against_images(session, scene.image_names, session_path, sizes=sizes)
@@ -442,7 +443,7 @@ def run_fit(args) -> int:
     out = OutputDir(args.out, replace=True, inputs=[args.scene, args.session, getattr(args, "cloud", None)])
     with out:  # before any work: a file in the way, a read-only or full disk, another run's lock
         t0 = time.perf_counter()
-        scene, session = load_inputs(args.scene, args.session)
+        scene, session = load_inputs(args.scene, args.session, cloud=getattr(args, "cloud", None))
         t_load = time.perf_counter() - t0
         prog = TqdmProgress("fit", disable=True if getattr(args, "quiet", False) else None)
         watch(prog)  # SIGTERM / SIGINT cancel it (sketchfit.cli)
@@ -500,12 +501,28 @@ def run_fit(args) -> int:
 
 
 def run_select(args) -> int:
+    from sketchfit.scene.loader import given_cloud
     from sketchfit.selection.cli import run_select as _run
 
-    return _run(args)
+    cloud = getattr(args, "cloud", None)
+    _not_over_cloud(cloud, args.out)
+    with given_cloud(args.scene, cloud):  # --cloud FILE: the scene loaded inside reads it
+        return _run(args)
 
 
 def run_baseline(args) -> int:
     from sketchfit.closure.baseline import run_baseline_cli
+    from sketchfit.scene.loader import given_cloud
 
-    return run_baseline_cli(args)
+    cloud = getattr(args, "cloud", None)
+    _not_over_cloud(cloud, Path(args.out) / "poisson.ply")
+    with given_cloud(args.scene, cloud):
+        return run_baseline_cli(args)
+
+
+def _not_over_cloud(cloud, output) -> None:
+    """Refuse an output that is the ``--cloud`` file itself (the output checks know only the scene's files)."""
+    if cloud is not None and os.path.exists(cloud) and os.path.exists(output) and os.path.samefile(cloud, output):
+        raise InputError(
+            output, "is one of this run's inputs (the --cloud file): writing there would destroy it", "--out"
+        )
