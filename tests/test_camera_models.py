@@ -5,23 +5,29 @@ tested here is everything around it: the parameter tables, the world -> camera -
 of ``View.project`` against pycolmap's own pose and projection, the normalised-plane path
 (``Camera.distort``) that ``project_points`` and the depth maps use, the rays (and the pixels
 that have none), closed-form lens formulas for the models that have one, and text and binary
-models of every camera model read back by ``load_scene``.
+models of every camera model read back by ``load_scene``, and real models made by other projects
+(``tests/data/colmap_models``) counted and reprojected as pycolmap does.
 """
 
 from __future__ import annotations
 
 import json
+import lzma
 import pickle
+import struct
+from pathlib import Path
 
 import numpy as np
 import pycolmap
 import pytest
 
 from sketchfit.cli import main
+from sketchfit.errors import InputError
 from sketchfit.geometry.projection import project_points
 from sketchfit.scene import Camera, View, load_scene
 from sketchfit.scene.camera import CAMERA_MODELS, FISHEYE_MODELS, MODEL_IDS, N_FOCAL
-from sketchfit.scene.colmap import COLMAP_MODELS, write_colmap_binary, write_colmap_text
+from sketchfit.scene.colmap import COLMAP_MODELS, read_colmap, write_colmap_binary, write_colmap_text
+from sketchfit.scene.colmap_binary import validate_binary_model
 from tests.conftest import MODEL_PARAMS, random_rotation
 
 W, H = 640, 480
@@ -258,3 +264,89 @@ def test_text_and_binary_models_of_every_camera_model(tmp_path, fmt, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["camera_models"] == sorted(MODELS)
     assert info["cameras"] == info["images"] == len(MODELS)
+
+
+# --------------------------------------------------------------------------- real models
+
+REAL = Path(__file__).parent / "data" / "colmap_models"  # see tests/data/README.md: sources, commits
+REAL_MODELS = sorted(p.name for p in REAL.iterdir() if p.is_dir() and p.name != "fisheye_cameras")
+
+
+def unpack(name: str, dest: Path) -> Path:
+    """A real model's files, decompressed (they are stored xz-compressed, byte for byte)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in (REAL / name).glob("*.xz"):
+        (dest / f.stem).write_bytes(lzma.decompress(f.read_bytes()))
+    return dest
+
+
+def test_there_are_five_real_models():
+    assert len(REAL_MODELS) >= 5
+
+
+@pytest.mark.parametrize("name", REAL_MODELS)
+def test_real_model_counts_agree_with_pycolmap(name, tmp_path, capsys):
+    """Models other projects made (COLMAP 3 binary and an ARKit export in text): ``sketchfit info
+    --json`` counts what pycolmap reads, and the tracks reproject with pycolmap's mean error."""
+    model = unpack(name, tmp_path / "sparse" / "0")
+    rec = pycolmap.Reconstruction(str(model))
+    registered = [im for im in rec.images.values() if im.has_pose]
+    expected = {
+        "images": len(registered),
+        "cameras": len({im.camera_id for im in registered}),
+        "points": rec.num_points3D(),
+        "camera_models": sorted({rec.cameras[im.camera_id].model.name for im in registered}),
+    }
+    views, points, _, tracks, _ = read_colmap(model)
+    got = {
+        "images": len(views),
+        "cameras": len({v.camera_id for v in views}),
+        "points": len(points),
+        "camera_models": sorted({v.camera.model for v in views}),
+    }
+    assert got == expected
+    if expected["points"] == 0:  # (the ARKit export has cameras only: a scene needs a cloud)
+        assert main(["info", str(tmp_path), "--json"]) == 2
+        assert "no points" in capsys.readouterr().err
+        return
+    assert main(["info", str(tmp_path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert {k: info[k] for k in expected} == expected
+    # Every track element reprojected with sketchfit's cameras and poses: per point, the mean over its
+    # track, then the mean over points, is pycolmap's mean reprojection error (recomputed by pycolmap).
+    err = np.linalg.norm(
+        np.concatenate([views[v].project(points[tracks.point[tracks.view == v]]).pixels for v in range(len(views))])
+        - np.concatenate([tracks.xy[tracks.view == v] for v in range(len(views))]),
+        axis=1,
+    )
+    order = np.concatenate([np.flatnonzero(tracks.view == v) for v in range(len(views))])
+    per_point = np.bincount(tracks.point[order], err, len(points)) / np.bincount(tracks.point, minlength=len(points))
+    rec.update_point_3d_errors()
+    assert float(per_point.mean()) == pytest.approx(rec.compute_mean_reprojection_error(), rel=1e-9)
+
+
+def test_real_fisheye_cameras(tmp_path):
+    """A real SIMPLE_RADIAL_FISHEYE calibration (79 cameras of a fisheye video, cameras.bin as COLMAP
+    wrote it; its images and points are not published): it is read, not refused, and every camera
+    projects and unprojects as pycolmap's over its whole image."""
+    model = unpack("fisheye_cameras", tmp_path)
+    for f in ("images.bin", "points3D.bin"):  # empty files: zero records
+        (model / f).write_bytes(struct.pack("<Q", 0))
+    validate_binary_model(model)  # sketchfit's own walk of the bytes accepts every camera
+    rec = pycolmap.Reconstruction(str(model))
+    assert rec.num_cameras() == 79
+    px = None
+    for cid, pc in rec.cameras.items():
+        assert pc.model.name == "SIMPLE_RADIAL_FISHEYE"
+        cam = Camera(pc.model.name, pc.width, pc.height, np.array(pc.params))
+        if px is None:
+            gx, gy = np.meshgrid(np.linspace(0, pc.width, 97), np.linspace(0, pc.height, 55))
+            px = np.column_stack([gx.ravel(), gy.ravel()])
+        rays = cam.cam_from_img(px)
+        assert np.isfinite(rays).all(), cid  # corners included: this lens sees < 90 degrees there
+        assert np.abs(pc.img_from_cam(rays) - px).max() < TOL_PX
+        pts = rays * 3.0
+        assert np.abs(cam.img_from_cam(pts) - pc.img_from_cam(pts)).max() < TOL_PX
+    with pytest.raises(InputError) as e:  # a model without images is refused, naming images.bin
+        read_colmap(model)
+    assert "images.bin" in str(e.value)
