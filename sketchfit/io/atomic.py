@@ -1,7 +1,7 @@
 """Atomic file and folder writes: a crash or an error never leaves a file half-written.
 
-Everything sketchfit writes for the user (sessions, autosaves, ``sketchfit fit
---out DIR``) goes through these helpers.  The pattern is the usual one: write
+Everything sketchfit writes for the user (sessions, autosaves, PLY files, ``sketchfit
+fit --out DIR``) goes through these helpers.  The pattern is the usual one: write
 into a temporary file *in the same folder* (so the final step is a rename on
 one file system), ``fsync`` it, then :func:`os.replace` it onto the target.
 Readers see either the old file or the new one, never a mixture; on any
@@ -117,16 +117,23 @@ def atomic_path(path: str | PathLike) -> Iterator[Path]:
     _fsync_dir(target.parent)
 
 
-def atomic_write_bytes(path: str | PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
+def atomic_write_bytes(path: str | PathLike, data: bytes, *, parents: bool = False) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`).
+
+    The one whole-file writer of the package (PLY clouds and meshes, NVM files, JSON):
+    ``parents=True`` creates the missing folders first, as writers of a scene's
+    ``dense/fused.ply`` need.
+    """
+    if parents:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
 
 
-def atomic_write_text(path: str | PathLike, text: str, encoding: str = "utf-8") -> None:
+def atomic_write_text(path: str | PathLike, text: str, encoding: str = "utf-8", *, parents: bool = False) -> None:
     """Write ``text`` to ``path`` atomically, encoded, newlines untranslated."""
-    atomic_write_bytes(path, text.encode(encoding))
+    atomic_write_bytes(path, text.encode(encoding), parents=parents)
 
 
 @contextlib.contextmanager
