@@ -224,8 +224,83 @@ def primitive_file_name(index: int, kind: str) -> str:
     return f"{index:03d}_{kind}.ply"
 
 
-def build_report(session, results: list[FitResult], closed=None, timings: dict | None = None) -> dict:
-    """The ``report.json`` object of FORMATS.md section 3."""
+#: report.json's ``format`` and ``version`` (FORMATS.md section 3); sketchfit.io.outdir accepts
+#: a folder holding such a report (or an older one, without these keys) as a sketchfit output
+REPORT_FORMAT, REPORT_VERSION = "sketchfit-report", 1
+#: report.json's ``units_note`` when the scene does not know its unit (``units`` is then null)
+UNITS_UNKNOWN = (
+    "unknown: the scene's model carries no scale (structure from motion fixes it only up to a factor); "
+    "lengths are in the model's own units, metres only if the model was scaled to metres"
+)
+#: the ``fit`` options recorded in report.json's ``settings`` when the command line has them
+FIT_SETTINGS = ("no_close", "depth", "cloud", "up", "usd")
+
+
+def report_json(rep: dict) -> str:
+    """The text of report.json, which ``fit --json`` also prints: the same bytes."""
+    return json.dumps(rep, indent=2) + "\n"
+
+
+def describe_scene(scene) -> dict:
+    """report.json's ``units`` (and ``units_note``) and ``frame``: what the scene model knows.
+
+    ``units`` is a unit symbol (``"m"``) when the scene's loader knows it
+    (``scene.extra["units"]``), else null, and ``units_note`` says why.  ``frame``: positions
+    are in the scene model's own world frame, right-handed (COLMAP's and VisualSFM's);
+    ``source`` the model's format, ``model`` its path relative to the scene; ``up`` the
+    world's up direction as the cameras' level horizons give it
+    (:func:`sketchfit.geometry.frames.world_up`; ``up_source`` "cameras"), or null when
+    the cameras do not agree on one.  An estimate: a model is not aligned to gravity.
+    """
+    from sketchfit.geometry.frames import world_up
+
+    units = scene.extra.get("units") if isinstance(getattr(scene, "extra", None), dict) else None
+    out: dict = {"units": units} if units else {"units": None, "units_note": UNITS_UNKNOWN}
+    up = world_up([v.R for v in scene.views]) if scene.views else None
+    model = getattr(scene, "model_path", None)
+    if model is not None:
+        try:
+            model = Path(model).relative_to(scene.root)
+        except ValueError:
+            pass
+    out["frame"] = {
+        "source": scene.source or None,
+        "model": None if model is None else Path(model).as_posix(),
+        "handedness": "right",
+        "up": None if up is None else [round(float(x), 6) for x in up],
+        "up_source": None if up is None else "cameras",
+    }
+    return out
+
+
+def build_report(
+    session,
+    results: list[FitResult],
+    closed=None,
+    timings: dict | None = None,
+    *,
+    scene=None,
+    inputs: dict | None = None,
+    settings: dict | None = None,
+) -> dict:
+    """The ``report.json`` object of FORMATS.md section 3.
+
+    ``inputs``: ``{"scene": path, "session": path}`` as the user gave them (default: the
+    scene's root and the session's file); written as given and, under ``resolved``, absolute.
+    ``settings``: the options the outputs depend on (``depth``, ``texture``, ...).
+    """
+    from sketchfit import __version__
+
+    out: dict = {"format": REPORT_FORMAT, "version": REPORT_VERSION, "sketchfit_version": __version__}
+    given = {"scene": getattr(scene, "root", None), "session": getattr(session, "path", None), **(inputs or {})}
+    given = {k: None if v is None else os.fspath(v) for k, v in given.items()}
+    out.update(given)
+    out["resolved"] = {k: None if v is None else str(Path(v).resolve()) for k, v in given.items()}
+    if scene is not None:
+        cloud = scene.info()["cloud"] if getattr(scene, "cloud_path", None) is not None else None
+        out["cloud"] = cloud
+        out.update(describe_scene(scene))
+    out["settings"] = dict(settings or {})
     prims = []
     for i, (p, r) in enumerate(zip(session.primitives, results)):
         entry = {"index": i, "kind": p.kind, "groups": list(p.groups)}
@@ -233,7 +308,7 @@ def build_report(session, results: list[FitResult], closed=None, timings: dict |
         if r and r.mesh is not None:
             entry["mesh"] = f"primitives/{primitive_file_name(i, p.kind)}"
         prims.append(entry)
-    out: dict = {"primitives": prims}
+    out["primitives"] = prims
     if closed is not None and closed:
         m = closed.mesh
         out["closed"] = {
@@ -258,6 +333,8 @@ def export_results(
     texture: str | None = None,
     texture_size: int | None = None,
     progress: Progress | None = None,
+    inputs: dict | None = None,
+    settings: dict | None = None,
 ) -> dict:
     """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then swap).
 
@@ -273,6 +350,9 @@ def export_results(
     baked from the photos, ``closed.obj`` (+ ``closed.mtl``, ``closed.png``) or ``closed.glb``
     (:func:`sketchfit.closure.texture.export_textured`).  If that fails, everything else is still
     written and ``report["closed"]["texture_error"]`` says why (a full disk, though, fails the whole export).
+
+    ``inputs`` and ``settings``: the report's (:func:`build_report`); ``texture`` and its
+    ``texture_size`` (the default filled in) are added to ``settings`` here.
 
     Returns the report dict that was written.
     """
@@ -301,7 +381,7 @@ def export_results(
                 write_mesh_ply(tmp / "closed.ply", closed.mesh)
                 if texture and scene is not None:
                     _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress)
-            (tmp / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+            (tmp / "report.json").write_text(report_json(rep))
         except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output, never a traceback
             import re
 
@@ -318,14 +398,19 @@ def export_results(
                 out.shown, f"cannot write {what}: {e.strerror or e}; nothing was changed there", out.option
             ) from None
 
-    rep = build_report(session, results, closed, timings)
+    from sketchfit.closure.atlas import DEFAULT_TEXTURE_SIZE
+
+    used = {"texture": texture, "texture_size": (texture_size or DEFAULT_TEXTURE_SIZE) if texture else None}
+    rep = build_report(
+        session, results, closed, timings, scene=scene, inputs=inputs, settings={**(settings or {}), **used}
+    )
     if texture not in (None, "obj", "glb"):
         raise InputError(None, f"unknown texture format {texture!r} (obj or glb)", "texture")
     if isinstance(out_dir, OutputDir):
         write_into(out_dir)
         return rep
-    inputs = [p for p in (getattr(scene, "root", None), getattr(session, "path", None)) if p is not None]
-    with OutputDir(Path(out_dir), replace=True, option=None, inputs=inputs) as out:
+    read = [p for p in (getattr(scene, "root", None), getattr(session, "path", None)) if p is not None]
+    with OutputDir(Path(out_dir), replace=True, option=None, inputs=read) as out:
         write_into(out)
     return rep
 
@@ -425,11 +510,23 @@ def run_session(
 
 # ---------------------------------------------------------------------------------------------
 # Command-line entry points (sketchfit.cli wires these)
+def fit_settings(args) -> dict:
+    """report.json's ``settings`` from ``fit``'s options (:data:`FIT_SETTINGS`; the texture's are
+    added by :func:`export_results`): ``depth`` is the one used (the default filled in), null
+    with ``no_close``."""
+    from sketchfit.closure.defaults import DEFAULT_DEPTH
+
+    out = {k: getattr(args, k) for k in FIT_SETTINGS if hasattr(args, k)}
+    out["no_close"] = bool(getattr(args, "no_close", False))
+    out["depth"] = None if out["no_close"] else (DEFAULT_DEPTH if args.depth is None else int(args.depth))
+    return out
+
+
 def run_fit(args) -> int:
     """``sketchfit fit``: the output folder is checked and locked before any work (InputError: exit 2),
     written into a temporary folder beside it, and swapped in whole at the end (:mod:`sketchfit.io.outdir`)."""
     from sketchfit.io.outdir import OutputDir, watch
-    from sketchfit.progress import TqdmProgress
+    from sketchfit.progress import TqdmProgress, detail
 
     # argparse checks these (sketchfit.cli.DEPTH_RANGE, TEXTURE_SIZE_RANGE: the same figures; the core
     # may not import the cli); again here for callers that build ``args`` themselves (a depth below 1
@@ -469,12 +566,18 @@ def run_fit(args) -> int:
                 texture=texture,
                 texture_size=getattr(args, "texture_size", None),
                 progress=prog,
+                inputs={"scene": args.scene, "session": args.session},
+                settings=fit_settings(args),
             )
         finally:
             prog.close()
+    if getattr(args, "json", False):  # report.json's bytes; stdout holds nothing else
+        sys.stdout.write(report_json(rep))
+        sys.stdout.flush()
+    detail("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in rep["timings_s"].items()))
     failed = [(i, r) for i, r in enumerate(run.results) if not r]
     for i, r in enumerate(run.results):
-        if r:
+        if r and not getattr(args, "quiet", False):
             print(f"  {i:03d} {r.kind:<11} {r.n_points:>7} points  rms {r.rms:.4g}", file=sys.stderr)
     if run.closed is not None and not run.closed:
         print(f"sketchfit: closure failed: {run.closed.reason}", file=sys.stderr)
@@ -492,6 +595,8 @@ def run_fit(args) -> int:
             file=sys.stderr,
         )
         return 2
+    if getattr(args, "quiet", False):
+        return 0
     print(
         f"wrote {args.out} ({len(run.results)} primitives"
         f"{', closed mesh ' + str(rep['closed']['faces']) + ' faces' if 'closed' in rep and rep['closed'].get('faces') else ''})",

@@ -458,26 +458,34 @@ def densify_scene(
 
 
 def run_densify(args) -> int:
-    """The ``sketchfit densify SCENE`` command: returns the exit code.
+    """The ``sketchfit densify SCENE [--out FILE] [--force]`` command: returns the exit code.
 
-    ``SCENE/dense/fused.ply`` is checked and locked before any work (a folder in its place, a
-    read-only or full disk, another run writing it: InputError, exit 2), written beside it and
-    renamed onto it at the end (:class:`sketchfit.io.outdir.OutputFile`).
+    The output (``--out FILE``, default ``SCENE/dense/fused.ply``) is checked and locked before
+    any work (a folder in its place, a read-only or full disk, another run writing it: InputError,
+    exit 2), written beside it and renamed onto it at the end
+    (:class:`sketchfit.io.outdir.OutputFile`).  An existing file there (COLMAP's own fused
+    cloud, an earlier run's) is refused before any work unless ``--force``.
     """
     from sketchfit.io.outdir import OutputFile, watch
-    from sketchfit.progress import TqdmProgress
+    from sketchfit.progress import TqdmProgress, detail
     from sketchfit.scene.colmap import find_model_dir
 
     root = Path(args.scene)
     if not root.is_dir():
         raise InputError(root, "not a scene folder")
-    if find_model_dir(root) is None:
+    model_dir = find_model_dir(root)
+    if model_dir is None:
         raise InputError(root, "not a scene: no COLMAP model (sparse/0/ or sparse/ with cameras, images, points3D)")
     if root.name == "0" and root.parent.name == "sparse":  # as densify_scene: SCENE/sparse/0 given
         root = root.parent.parent
-    final = root / "dense" / "fused.ply"
-    out = OutputFile(final, option=None)
+    given = getattr(args, "out", None)
+    final = Path(given) if given is not None else root / "dense" / "fused.ply"
+    out = OutputFile(final, option="--out" if given is not None else None)
     with out:  # open: checked and locked before any work; committed (moved into place) at the end
+        if final.resolve().parent == Path(model_dir).resolve():
+            raise InputError(final, "is in the scene's sparse model: give --out a file outside it", "--out")
+        if final.is_file() and not getattr(args, "force", False):
+            raise InputError(final, "exists: give --force to replace it, or --out FILE to write elsewhere")
         prog = TqdmProgress("densify", disable=None)
         watch(prog)
         try:
@@ -494,6 +502,7 @@ def run_densify(args) -> int:
         finally:
             prog.close()
     t = res.timings_s
+    detail("timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
     print(
         f"wrote {final}: {res.n_points} points "
         f"(depth {t['depth']:.1f} s, fusion {t['fuse']:.1f} s, resolution {res.resolution})",
