@@ -305,6 +305,12 @@ def test_negative_length_and_bad_index_in_varying_faces(tmp_path):
     with pytest.raises(InputError) as e:
         read_ply(p)
     one_line(e, p, "element face", "a face refers to a vertex that does not exist")
+    # the first index out of range: the scan skips such offsets, and says so when a record has one
+    p.write_bytes(head + verts + struct.pack(">b3i", 3, 0, 1, 2) + struct.pack(">b4i", 4, 9, 1, 2, 3)
+                  + struct.pack(">b3i", 3, 3, 2, 1))  # fmt: skip
+    with pytest.raises(InputError) as e:
+        read_ply(p)
+    one_line(e, p, "element face", "a face refers to a vertex that does not exist")
     p.write_bytes(head + verts + struct.pack(">b3i", 3, 0, 1, 2) + struct.pack(">b4i", 4, 0, 1, 2, 3)
                   + struct.pack(">b3i", 3, 3, 2, 1))  # fmt: skip
     assert read_ply(p).faces.tolist() == [[0, 1, 2], [0, 1, 2], [0, 2, 3], [3, 2, 1]]

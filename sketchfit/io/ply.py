@@ -418,7 +418,7 @@ def _aligned(block: np.ndarray) -> np.ndarray:
     faster on 5M vertices.
     """
     dt = block.dtype
-    fields = [dt.fields[k] for k in dt.names or ()]
+    fields = list(dt.fields.values()) if dt.fields else []
     base = block.ctypes.data
     if all(dt.itemsize % f[0].alignment == 0 and (base + f[1]) % f[0].alignment == 0 for f in fields):
         return block
@@ -548,7 +548,8 @@ def _read_binary(path, header: PlyHeader, f: io.BufferedReader, size: int):
         if tail is None:
             f.seek(offset)
             tail, tail_at = np.frombuffer(f.read(), np.uint8), offset
-        columns, end = _read_list_element(path, el, endian, tail, offset - tail_at)
+        known = sink.n if sink is not None and el.name == "face" else None
+        columns, end = _read_list_element(path, el, endian, tail, offset - tail_at, known)
         offset = tail_at + end
         if el.name == "vertex":
             sink = _VertexSink(path, el)
@@ -575,11 +576,14 @@ def _read_blocks(path, el: PlyElement, f: io.BufferedReader, dt: np.dtype, sink:
         sink.take(block[:m], a, m)
 
 
-def _read_list_element(path, el: PlyElement, endian: str, buf: np.ndarray, start: int) -> tuple[dict, int]:
+def _read_list_element(
+    path, el: PlyElement, endian: str, buf: np.ndarray, start: int, n_vertices: int | None = None
+) -> tuple[dict, int]:
     """The columns of an element with list properties, read from ``buf[start:]``, and where it ends.
 
     Columns: scalar properties as (n,) arrays; lists as (n, k) arrays when every record's
     list has the length of the first record's (checked on every record), else _Ragged.
+    ``n_vertices``: the vertices read so far, for the faces' scan (:func:`_record_starts`).
     """
     n = el.count
     if n == 0:
@@ -594,7 +598,7 @@ def _read_list_element(path, el: PlyElement, endian: str, buf: np.ndarray, start
             table = np.frombuffer(buf, dt, n, offset=start)
             if all((table[name] == k).all() for name, k in lengths):
                 return {p.name: table[p.name] for p in el.properties}, start + n * dt.itemsize
-    starts, end = _record_starts(path, el, endian, buf, start)
+    starts, end = _record_starts(path, el, endian, buf, start, n_vertices)
     _, _, columns = _walk(buf, starts, el, endian, collect=True)
     return columns, end
 
@@ -632,9 +636,8 @@ def _gather(buf: np.ndarray, o: np.ndarray, dt: np.dtype) -> tuple[np.ndarray, n
     ok = (o >= 0) & (o <= len(buf) - size)
     if len(buf) < size:
         return np.zeros(len(o), dt), ok
-    i = np.where(ok, o, 0)
-    raw = buf[i] if size == 1 else buf[i[:, None] + np.arange(size)]
-    return raw.view(dt).reshape(-1), ok
+    every = np.ndarray((len(buf) - size + 1,), dt, buffer=buf, strides=(1,))  # the value at each byte offset
+    return every[np.where(ok, o, 0)], ok
 
 
 def _walk(buf: np.ndarray, o: np.ndarray, el: PlyElement, endian: str, collect: bool):
@@ -675,17 +678,22 @@ def _walk(buf: np.ndarray, o: np.ndarray, el: PlyElement, endian: str, collect: 
     return o, ok, columns
 
 
-def _record_starts(path, el: PlyElement, endian: str, buf: np.ndarray, start: int) -> tuple[np.ndarray, int]:
+def _record_starts(
+    path, el: PlyElement, endian: str, buf: np.ndarray, start: int, n_vertices: int | None = None
+) -> tuple[np.ndarray, int]:
     """Where each of ``el``'s records starts when list lengths vary, and where the element ends.
 
     A record's start depends on every length before it, so the records are found a
-    window of _SCAN_WINDOW bytes at a time: the successor of every byte offset of the
-    window (the end of a record read there) is computed at once (:func:`_walk`), and
-    the chain of successors from the window's first record is followed by pointer
-    doubling: 2**k records per step, log2(records in the window) steps, with no
-    Python loop per record.
+    window of _SCAN_WINDOW bytes at a time: a record is read at every byte offset of the
+    window at once (:func:`_walk`), which gives each offset's successor, and the chain
+    of successors from the window's first record is followed by pointer doubling
+    (2**j records per step, log2(records in the window) steps), with no Python loop per
+    record.  For faces (``n_vertices`` known), the doubling runs only over the offsets
+    whose record's first index is a vertex: the true records and, in random bytes, a
+    few in a thousand others, which makes the doubling negligible beside the reading.
     """
     n, size = el.count, len(buf)
+    probe = _index_probe(el, endian) if n_vertices is not None else None
     starts = np.empty(n, np.int64)
     k, p = 0, start
     while k < n:
@@ -694,19 +702,30 @@ def _record_starts(path, el: PlyElement, endian: str, buf: np.ndarray, start: in
         a, b = p, min(size, p + _SCAN_WINDOW)
         m = b - a
         end, ok, _ = _walk(buf, np.arange(a, b), el, endian, collect=False)
-        jump = np.full(m + 1, m, np.int64)  # m: the chain leaves the window (or breaks)
-        inside = ok & (end < b)
-        jump[:m][inside] = end[inside] - a
+        good = ok
+        if probe is not None and n_vertices is not None:
+            off, cdt, idt = probe
+            c, _ = _gather(buf, np.arange(a, b) + off, cdt)
+            first, _ = _gather(buf, np.arange(a, b) + off + cdt.itemsize, idt)
+            good = ok & ((c == 0) | ((first >= 0) & (first < n_vertices)))
+        if not good[0]:  # a record whose lists run past the end, or whose first vertex does not exist
+            if ok[0]:
+                raise InputError(path, "a face refers to a vertex that does not exist", "element face")
+            _explain(path, el, endian, buf, a, k)
+        nodes = np.flatnonzero(good)  # whole records only; nodes[0] == 0, the window's first
+        node_of = np.full(m + 1, len(nodes), np.int64)  # len(nodes): no node (or outside the window)
+        node_of[nodes] = np.arange(len(nodes))
+        jump = np.append(node_of[np.minimum(end[nodes] - a, m)], len(nodes))
         chain = np.zeros(1, np.int64)
         while len(chain) < n - k:
             nxt = jump[chain]  # the records 2**j further on
-            out = np.flatnonzero(nxt == m)
+            out = np.flatnonzero(nxt == len(nodes))
             if len(out):
                 chain = np.concatenate([chain, nxt[: out[0]]])
                 break
             chain = np.concatenate([chain, nxt])
             jump = jump[jump]
-        chain = chain[: n - k]
+        chain = nodes[chain[: n - k]]
         starts[k : k + len(chain)] = chain + a
         k += len(chain)
         last = int(chain[-1])
@@ -714,6 +733,20 @@ def _record_starts(path, el: PlyElement, endian: str, buf: np.ndarray, start: in
             _explain(path, el, endian, buf, a + last, k - 1)
         p = int(end[last])
     return starts, p
+
+
+def _index_probe(el: PlyElement, endian: str) -> tuple[int, np.dtype, np.dtype] | None:
+    """Where a face record's index list starts, and its count and item types, if at a fixed offset."""
+    off = 0
+    for p in el.properties:
+        if p.name in _FACE_KEYS and p.count_dtype is not None:
+            if p.dtype[0] not in "iu":
+                return None
+            return off, np.dtype(endian + p.count_dtype), np.dtype(endian + p.dtype)
+        if p.count_dtype is not None:
+            return None  # after another list: not at a fixed offset
+        off += np.dtype(p.dtype).itemsize
+    return None
 
 
 def _explain(path, el: PlyElement, endian: str, buf: np.ndarray, at: int, row: int) -> None:
