@@ -309,7 +309,8 @@ def write_nvm(
 
     Every camera must be SIMPLE_PINHOLE, or PINHOLE with fx == fy, or
     VSFM_RADIAL, with the principal point at the image centre (NVM has no
-    principal point).  Floats are written with ``repr`` precision.
+    principal point).  Floats are written with ``repr`` precision; the folder is created if
+    needed and the file written atomically (a crash leaves the old file or the new one).
     """
     path = Path(path)
     lines = ["NVM_V3", "", str(len(views))]
@@ -348,4 +349,5 @@ def write_nvm(
             row += [str(vi), str(j), repr(float(x - cx)), repr(float(y - cy))]
         lines.append(" ".join(row))
     lines += ["", "0", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, "\n".join(lines).encode("utf-8"))
