@@ -207,6 +207,10 @@ def test_las_intensity_as_grey_and_8bit_colours(ply, tmp_path):
     las.red, las.green, las.blue = ply.colors[:5000].T.astype(np.uint16)  # 0..255 in 16-bit fields
     las.write(str(tmp_path / "8bit.las"))
     np.testing.assert_array_equal(read_cloud(tmp_path / "8bit.las").colors, ply.colors[:5000])
+    # colour fields left black by an exporter: the intensity is shown instead
+    write_las(tmp_path / "black.las", p, colors=np.zeros((5000, 3), np.uint8), intensity=inten)
+    cloud = read_cloud(tmp_path / "black.las")
+    assert cloud.colour_source == "intensity" and cloud.colors[:, 0].max() > 200
 
 
 def _fit(tmp_path, name, cloud=None) -> list[dict]:
@@ -311,6 +315,10 @@ def _bad_files(ply, d):
     blob = (d / "whole.laz").read_bytes()
     (d / "truncated.laz").write_bytes(blob[: len(blob) // 2])
     cases["truncated LAZ"] = (d / "truncated.laz", "point data")
+    blob = bytearray(blob)
+    blob[107:111] = (2**32 - 1).to_bytes(4, "little")  # LAS 1.2's point count: 4.3 billion in a small file
+    (d / "count.laz").write_bytes(bytes(blob))
+    cases["LAZ with an absurd count"] = (d / "count.laz", "more than")
     with pye57.E57(str(d / "empty.e57"), "w"):
         pass
     cases["E57 without points"] = (d / "empty.e57", "no points")
@@ -343,6 +351,7 @@ BAD = [
     "truncated LAS",
     "LAS cut in its header",
     "truncated LAZ",
+    "LAZ with an absurd count",
     "E57 without points",
     "truncated E57",
     "unknown extension",

@@ -104,7 +104,7 @@ def _read_las(path: Path) -> Cloud:
         reader = laspy.open(path)
     except laspy.errors.LaspyException as e:
         raise InputError(path, f"not a readable LAS/LAZ file ({_one_line(e)})", "header") from None
-    except (ValueError, EOFError, OSError) as e:  # a header cut short, garbage where a VLR should be
+    except Exception as e:  # a header cut short, garbage where a VLR should be (struct, value, EOF errors)
         raise InputError(path, f"the header cannot be read ({_one_line(e)}): truncated or corrupt", "header") from None
     with reader:
         header = reader.header
@@ -118,6 +118,14 @@ def _read_las(path: Path) -> Cloud:
                     "the points are LAZ-compressed and no LAZ backend is installed (pip install 'laspy[lazrs]')",
                     "point data",
                 )
+            # LAZ packs a point in a few bytes, never in under one bit: a larger count is a corrupt
+            # header, refused before laspy allocates the records it declares.
+            if n > 8 * size:
+                raise InputError(
+                    path,
+                    f"the header declares {n} points, more than a {size}-byte LAZ file can hold",
+                    "header point count",
+                )
         else:
             # laspy reads a short file into a confusing "buffer size" error: say what is short, before reading.
             start, record = int(header.offset_to_point_data), int(header.point_format.size)
@@ -129,15 +137,20 @@ def _read_las(path: Path) -> Cloud:
                     f"({need} bytes), the file has {size} bytes ({max(size - start, 0) // record} whole points)",
                     "header point count",
                 )
-        try:
-            records = reader.read_points(n)
-        except Exception as e:  # lazrs.LazrsError, laspy's own errors: a corrupt or truncated chunk
-            raise InputError(
-                path, f"the point data cannot be read ({_one_line(e)}): truncated or corrupt", "point data"
-            ) from None
-    if len(records) < n:
-        raise InputError(path, f"truncated: the header declares {n} points, {len(records)} could be read", "point data")
-    arr = records.array
+            # Uncompressed records are mapped, not read: the conversion below is then the only pass
+            # over them (laspy would first copy the whole file into memory).
+            arr = np.memmap(path, dtype=header.point_format.dtype(), mode="r", offset=start, shape=(n,))
+        if header.are_points_compressed:
+            try:
+                arr = reader.read_points(n).array
+            except Exception as e:  # lazrs.LazrsError, laspy's own errors: a corrupt or truncated chunk
+                raise InputError(
+                    path, f"the point data cannot be read ({_one_line(e)}): truncated or corrupt", "point data"
+                ) from None
+            if len(arr) < n:
+                raise InputError(
+                    path, f"truncated: the header declares {n} points, {len(arr)} could be read", "point data"
+                )
     names = set(arr.dtype.names or ())
     folded = {name.lower().replace("_", "").replace(" ", ""): name for name in names}
     normal_names = next(
@@ -162,7 +175,7 @@ def _read_las(path: Path) -> Cloud:
             for k, c in enumerate(normal_names):
                 normals[rows, k] = block[c]
     colors, source = None, None
-    if rgb16 is not None:
+    if rgb16 is not None and rgb16.any():  # all black: an exporter's empty colour fields
         colors, source = _rgb16_to_uchar(rgb16), "rgb"
     elif "intensity" in names and arr["intensity"].any():
         colors, source = _grey(arr["intensity"]), "intensity"
