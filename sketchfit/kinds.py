@@ -351,6 +351,15 @@ _TORUS = (
     _RADIUS_RATIO,
     _SEED,
 )
+_BOX = (
+    _LOSS,
+    Param("resolution", "int", low=1, high=_MAX_RESOLUTION),
+    _F_SCALE,
+    _INLIERS,
+    _REFINE_POINTS,
+    _SEED,
+    Param("unseen_margin", "number", low=0.0),
+)
 #: Both curve kinds: sketchfit.fitting.gtm.fit_gtm's keys (applied to both curves; degree < n_latent
 #: is checked by the fit), n_across (interpolate's grid columns) and the pipeline's stroke tracing.
 _CURVES = (
@@ -454,6 +463,21 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 Refinement(_F + "torus:region_of_interest", veto=4.0),  # as the cylinder's: a tube
                 evidence_ref=_F + "torus:evidence_mesh",
                 size_ref=_F + "torus:size",
+            ),
+            Kind(
+                "box",
+                "surface",
+                ("surface",),
+                "Box",
+                _F + "box:fit_box",
+                _F + "box:box_mesh",
+                _F + "box:distance",
+                _BOX,
+                # Fitted with its unseen sides moved out (box.fit_box's unseen_margin), so that the growth
+                # runs on along each seen face to its real edge.  The veto as the cylinder's (a box is a
+                # solid: what touches it is another object).
+                Refinement(_F + "box:region_of_interest", fit_options=(("unseen_margin", 0.5),), veto=4.0),
+                size_ref=_F + "box:size",
             ),
             Kind(
                 "interpolate",

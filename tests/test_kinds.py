@@ -19,7 +19,7 @@ from sketchfit.kinds import KINDS
 # FORMATS.md section 2, `primitives[].kind`: the contract's kinds, by family and group count.
 FORMATS_SURFACE_KINDS = ("ellipsoid", "cylinder", "plane", "sphere", "cone", "torus", "box")
 FORMATS_CURVE_KINDS = ("interpolate", "extrude")
-IMPLEMENTED = ("ellipsoid", "cylinder", "plane", "sphere", "cone", "torus", "interpolate", "extrude")
+IMPLEMENTED = ("ellipsoid", "cylinder", "plane", "sphere", "cone", "torus", "box", "interpolate", "extrude")
 FORMATS_MD = Path(__file__).resolve().parents[2] / "shared" / "FORMATS.md"
 
 

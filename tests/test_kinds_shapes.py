@@ -1,4 +1,4 @@
-"""The whole-surface kinds of issue 19: sphere, cone, torus (box), from points with ground truth.
+"""The whole-surface kinds of issue 19: sphere, cone, torus, box, from points with ground truth.
 
 Each kind: its parameters recovered within tolerances from seeded partial surfaces at a few noise
 levels (with outliers), exactly from noise-free ones, an explained failure (a falsy FitResult, not
@@ -18,7 +18,7 @@ from sketchfit.fitting import fit_surface
 from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.kinds import KINDS
 
-NEW_KINDS = ("sphere", "cone", "torus")
+NEW_KINDS = ("sphere", "cone", "torus", "box")
 
 
 def _angle_deg(a, b) -> float:
@@ -231,6 +231,106 @@ def test_torus_distance_and_mesh_agree_with_the_truth():
     assert np.abs(dv).max() < 1e-12 and np.allclose(nv, mesh.vertex_normals)
 
 
+# --------------------------------------------------------------------------------------------- box
+
+BOX_C, BOX_H = np.array([0.5, 1.0, -0.3]), np.array([0.6, 0.35, 0.2])
+BOX_AXES = np.linalg.qr(np.random.default_rng(17).normal(size=(3, 3)))[0].T  # a seeded random frame
+
+
+def box_points(rng, faces, n=6000, noise=0.0, outliers=0.0):
+    """Points on the box's ``faces`` ((axis, side) pairs), spread by area; normal noise, outliers."""
+    area = np.array([BOX_H[(a + 1) % 3] * BOX_H[(a + 2) % 3] for a, _ in faces])
+    P, N = [], []
+    for (a, side), k in zip(faces, rng.multinomial(n, area / area.sum())):
+        y = rng.uniform(-BOX_H, BOX_H, (k, 3))
+        y[:, a] = side * BOX_H[a] + noise * rng.normal(size=k)
+        nrm = np.zeros((k, 3))
+        nrm[:, a] = side
+        P.append(BOX_C + y @ BOX_AXES)
+        N.append(nrm @ BOX_AXES)
+    return _with_outliers(rng, np.vstack(P), outliers, 1.0), np.vstack(N)
+
+
+def _box_errors(params):
+    """(largest axis angle in degrees, largest relative size error), axes matched to the truth's."""
+    A = np.asarray(params["axes"])
+    match = np.argmax(np.abs(A @ BOX_AXES.T), axis=1)
+    assert sorted(match) == [0, 1, 2]
+    angle = max(_angle_deg(A[i], BOX_AXES[match[i]]) for i in range(3))
+    return angle, float(np.abs(np.asarray(params["half_sizes"]) / BOX_H[match] - 1).max())
+
+
+# Seen: three faces meeting at a corner (a photo's view of a crate), two faces, four (both ends of one
+# axis).  Noise in scene units (the box is 1.2 x 0.7 x 0.4).
+@pytest.mark.parametrize("faces", [[(0, -1), (1, -1), (2, 1)], [(0, 1), (2, 1)], [(0, -1), (1, 1), (2, 1), (1, -1)]])
+@pytest.mark.parametrize("noise", [0.003, 0.01])
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_box_from_its_seen_faces(faces, noise, with_normals):
+    rng = np.random.default_rng([len(faces), int(1000 * noise)])
+    P, N = box_points(rng, faces, noise=noise, outliers=0.03)
+    r = fit_surface("box", P, N if with_normals else None)
+    assert r, r.reason
+    angle, size_err = _box_errors(r.params)
+    assert angle < 1.0 and size_err < 0.02
+    assert np.linalg.norm(r.params["center"] - BOX_C) < 0.02
+    assert len(r.extra["unseen"]) == 6 - len(faces)
+    A = np.asarray(r.params["axes"])
+    assert np.allclose(A @ A.T, np.eye(3), atol=1e-9) and np.linalg.det(A) > 0
+    # The mesh is the whole, closed box.
+    assert abs(r.mesh.area / (8 * (BOX_H[0] * BOX_H[1] + BOX_H[1] * BOX_H[2] + BOX_H[0] * BOX_H[2])) - 1) < 0.05
+
+
+def test_box_is_exact_on_noise_free_points():
+    P, N = box_points(np.random.default_rng(18), [(0, 1), (1, -1), (2, -1)], n=1500)
+    r = fit_surface("box", P, N)
+    assert r, r.reason
+    angle, size_err = _box_errors(r.params)
+    # The seen faces exactly (rms); the unseen sides where the seen faces' random points end (1500
+    # points: within 0.2 %).
+    assert angle < 1e-6 and r.rms < 1e-9 and size_err < 0.005
+
+
+def test_a_box_seen_on_one_face_only_is_refused():
+    rng = np.random.default_rng(19)
+    for P in (box_points(rng, [(2, 1)], n=3000, noise=0.003)[0], box_points(rng, [(1, 1)], n=2000)[0]):
+        r = fit_surface("box", P)
+        assert not r and ("only one face" in r.reason or "coplanar" in r.reason), r.reason
+        assert "two or three faces" in r.extra["advice"]
+
+
+def test_box_distance_and_mesh_agree_with_the_truth():
+    from sketchfit.fitting.box import box_mesh, distance
+
+    params = {"center": BOX_C, "axes": BOX_AXES, "half_sizes": BOX_H}
+    rng = np.random.default_rng(20)
+    P, N = box_points(rng, [(a, s) for a in range(3) for s in (-1, 1)], n=300)
+    off = rng.uniform(-0.05, 0.05, 300)
+    d, n, coord = distance(params, P + off[:, None] * N)
+    # Inside within 0.05 of an edge, the nearest face is the other one: left out.
+    gap = BOX_H - np.abs((P - BOX_C) @ BOX_AXES.T)  # 0 along the point's own face's axis
+    near_edge = np.sort(gap, axis=1)[:, 1] < 0.06
+    assert np.allclose(d[~near_edge], off[~near_edge]) and np.allclose(n[~near_edge], N[~near_edge])
+    corner = BOX_C + (BOX_H + [0.03, 0.04, 0.0]) @ BOX_AXES
+    assert np.isclose(distance(params, corner[None])[0][0], 0.05)
+    mesh = box_mesh(BOX_C, BOX_AXES, BOX_H, 8)
+    dv, nv, _ = distance(params, np.asarray(mesh.triangles_center))
+    assert np.abs(dv).max() < 1e-12 and np.allclose(nv, mesh.face_normals)
+    assert np.isclose(mesh.area, 8 * (BOX_H[0] * BOX_H[1] + BOX_H[1] * BOX_H[2] + BOX_H[0] * BOX_H[2]))
+
+
+def test_the_refinement_fits_a_box_open_on_its_unseen_sides():
+    P, _ = box_points(np.random.default_rng(21), [(0, 1), (2, 1)], noise=0.003)
+    shut = fit_surface("box", P)
+    opened = fit_surface("box", P, **dict(KINDS["box"].refinement.fit_options))
+    grow = 0.5 * 2 * BOX_H.max()  # half the longest edge
+    # Four unseen sides moved out, two (the seen faces) kept: the volume grows on those axes only.
+    A = np.asarray(shut.params["axes"])
+    moved = (np.asarray(opened.params["half_sizes"]) - np.asarray(shut.params["half_sizes"])) * 2
+    seen_axes = {int(np.argmax(np.abs(A @ BOX_AXES[a]))) for a in (0, 2)}
+    for i in range(3):
+        assert np.isclose(moved[i], grow * (1 if i in seen_axes else 2), rtol=0.02), (i, moved)
+
+
 # ------------------------------------------------------------------------------- explained failures
 
 
@@ -292,7 +392,7 @@ def test_bad_params_raise_input_errors_naming_the_field(kind):
 
     P, _ = sphere_points(np.random.default_rng(11), n=100)
     with pytest.raises(InputError) as err:
-        fit_surface(kind, P, resolution=4)
+        fit_surface(kind, P, resolution=0)
     assert err.value.field == "primitives[].params.resolution"
     with pytest.raises(InputError) as err:
         fit_surface(kind, P, colour="red")
@@ -353,6 +453,13 @@ def test_a_session_with_the_new_kinds_round_trips(tmp_path):
 BALL = {"center": [-0.75, 0.0, 0.55], "radius": 0.35}
 CONE = {"apex": [0.75, 0.1, 0.9], "axis": [0.0, 0.0, -1.0], "half_angle": float(np.radians(22.0))}
 RING = {"center": [0.0, 0.6, 0.65], "axis": [0.0, 1.0, 0.0], "major_radius": 0.45, "minor_radius": 0.14}
+_C30, _S30 = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+#: ... and a crate on the ground in front of the ring, turned 30 degrees: two sides and its top seen.
+CRATE = {
+    "center": [0.0, -0.7, 0.2],
+    "axes": [[_C30, _S30, 0.0], [-_S30, _C30, 0.0], [0.0, 0.0, 1.0]],
+    "half_sizes": [0.25, 0.18, 0.2],
+}
 
 
 def _scene_spec():
@@ -368,7 +475,16 @@ def _scene_spec():
     ring = trimesh.creation.torus(RING["major_radius"], RING["minor_radius"], 256, 64)  # axis z
     ring.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     ring.apply_translation(RING["center"])
-    shapes = (("ball", "sphere", BALL, ball), ("cone", "cone", CONE, cone), ("ring", "torus", RING, ring))
+    crate = trimesh.creation.box(extents=2 * np.asarray(CRATE["half_sizes"]))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.asarray(CRATE["axes"]).T, CRATE["center"]
+    crate.apply_transform(T)
+    shapes = (
+        ("ball", "sphere", BALL, ball),
+        ("cone", "cone", CONE, cone),
+        ("ring", "torus", RING, ring),
+        ("crate", "box", CRATE, crate),
+    )
     prims = [
         {"name": n, "kind": k, "groups": [g], "label": g, "params": p, "surface": Surface(n, m, g)}
         for g, (n, k, p, m) in enumerate(shapes)
@@ -377,6 +493,7 @@ def _scene_spec():
         "0": {"c0": [0.66, 0.07, 0.05], "c1": [0.86, 0.22, 0.12], "period": 0.13},
         "1": {"c0": [0.10, 0.30, 0.60], "c1": [0.30, 0.50, 0.80], "period": 0.11},
         "2": {"c0": [0.85, 0.45, 0.10], "c1": [0.95, 0.85, 0.75], "period": 0.07},
+        "3": {"c0": [0.45, 0.30, 0.15], "c1": [0.70, 0.55, 0.35], "period": 0.09},
     }
     return dict(
         prims=prims,
@@ -384,7 +501,7 @@ def _scene_spec():
         ground=ground([0, 0], 2.0),
         tex=tex,
         regions=[],
-        groups=[{"id": 0, "name": "ball"}, {"id": 1, "name": "cone"}, {"id": 2, "name": "ring"}],
+        groups=[{"id": g, "name": n} for g, n in enumerate(("ball", "cone", "ring", "crate"))],
         rig=dict(target=[0, 0, 0.45], radius=2.4, arc_deg=100, heights=(0.9, 1.3), focal=700),
         cross_occluder=(),
         noise=0.002,
@@ -425,8 +542,8 @@ def test_fit_writes_the_new_kinds_meshes_and_params(shapes_scene, tmp_path):
     code = main(["fit", str(shapes_scene), str(shapes_scene / "session.json"), "--out", str(out)])
     assert code == 0
     rep = json.loads((out / "report.json").read_text("utf-8"))
-    ball, cone, ring = rep["primitives"]
-    assert [p["kind"] for p in rep["primitives"]] == ["sphere", "cone", "torus"]
+    ball, cone, ring, crate = rep["primitives"]
+    assert [p["kind"] for p in rep["primitives"]] == ["sphere", "cone", "torus", "box"]
     assert not [p["error"] for p in rep["primitives"] if "error" in p]
     assert set(ball["params"]) == {"center", "radius"}
     assert set(cone["params"]) == {"apex", "axis", "half_angle", "extent"}
@@ -438,7 +555,12 @@ def test_fit_writes_the_new_kinds_meshes_and_params(shapes_scene, tmp_path):
     assert abs(ring["params"]["major_radius"] / RING["major_radius"] - 1) < 0.01
     assert abs(ring["params"]["minor_radius"] / RING["minor_radius"] - 1) < 0.05
     assert _angle_deg(ring["params"]["axis"], RING["axis"]) < 1.0
-    for entry in (ball, cone, ring):
+    assert set(crate["params"]) == {"center", "axes", "half_sizes"}
+    got, want = np.asarray(crate["params"]["axes"]), np.asarray(CRATE["axes"])
+    match = np.argmax(np.abs(got @ want.T), axis=1)
+    assert sorted(match) == [0, 1, 2] and max(_angle_deg(got[i], want[match[i]]) for i in range(3)) < 1.0
+    assert np.abs(np.asarray(crate["params"]["half_sizes"]) / np.asarray(CRATE["half_sizes"])[match] - 1).max() < 0.02
+    for entry in (ball, cone, ring, crate):
         mesh = read_ply(out / entry["mesh"])
         assert len(mesh.faces) > 100 and mesh.normals is not None
     # The ball's mesh is trimmed by evidence: its back, which no camera faces (they are all on -y),

@@ -98,12 +98,13 @@ def _linear_start(Q, d0) -> np.ndarray | None:
     return x
 
 
-#: :func:`contiguous_extent`: a gap this many times the median spacing splits the values.
-EXTENT_GAP = 50.0
+#: :func:`contiguous_extent`: a gap this many times the median spacing, and this share of the
+#: values' 1-99 % range, splits the values.
+EXTENT_GAP, EXTENT_MIN_GAP = 50.0, 0.01
 
 
 def contiguous_extent(t: np.ndarray) -> tuple[float, float]:
-    """The range of the run of sorted ``t`` around their median with no gap over ``EXTENT_GAP`` spacings.
+    """The range of the run of sorted ``t`` around their median with no gap over the threshold.
 
     An inlier is any point near the fitted surface, and the infinite surface passes near a few
     stray points far beyond the data (3 % outliers in a cube about a cone of height 1: inliers
@@ -113,7 +114,10 @@ def contiguous_extent(t: np.ndarray) -> tuple[float, float]:
     if len(ts) < 3:
         return float(ts[0]), float(ts[-1])
     gaps = np.diff(ts)
-    big = np.flatnonzero(gaps > EXTENT_GAP * max(float(np.median(gaps)), 1e-12 * (ts[-1] - ts[0] + 1e-300)))
+    # At least EXTENT_MIN_GAP of the values' robust range: near a face's edge a cloud thins out (the
+    # lowest 2 cm of a crate's sides: gaps 50 times the median), and that is still the face.
+    spread = float(np.percentile(ts, 99) - np.percentile(ts, 1))
+    big = np.flatnonzero(gaps > max(EXTENT_GAP * float(np.median(gaps)), EXTENT_MIN_GAP * spread, 1e-300))
     mid = len(ts) // 2
     lo = big[big < mid]
     hi = big[big >= mid]

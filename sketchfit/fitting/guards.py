@@ -212,6 +212,7 @@ ADVICE_MORE_STROKES = {
     "sphere": "Draw strokes over more of the ball, mark it on another photo, or try the ellipsoid or plane kind.",
     "cone": "Draw strokes around more of the cone, mark it on another photo, or try the cylinder or plane kind.",
     "torus": "Draw strokes around more of the ring and across its tube, and mark it on another photo.",
+    "box": "Draw strokes over two or three faces of the box, on photos that show them.",
     "interpolate": "Trace each edge again along its whole length on two or three photos, one pen per edge.",
     "extrude": "Trace the profile and the path again along their whole length on two or three photos, one pen each.",
 }
