@@ -393,6 +393,8 @@ class _VertexSink:
                 self._groups.append((arr, names))
         if self.colours is not None and self.colour_names is not None:
             self._groups.append((self.colours, self.colour_names))
+        #: every position (normal) decoded so far is finite: checked per block, while it is in cache
+        self.finite_points = self.finite_normals = True
 
     def take(self, block, start: int, m: int) -> None:
         """Copy the ``m`` records of ``block`` into rows ``start:start + m``."""
@@ -407,6 +409,10 @@ class _VertexSink:
                 # (whose inner loop is 3 long) measured 1.3-1.4x slower on 5M vertices.
                 for i, k in enumerate(names):
                     dst[:, i] = block[k]
+        if self.points is not None:
+            self.finite_points = self.finite_points and bool(np.isfinite(self.points[start : start + m]).all())
+        if self.normals is not None:
+            self.finite_normals = self.finite_normals and bool(np.isfinite(self.normals[start : start + m]).all())
 
 
 def _aligned(block: np.ndarray) -> np.ndarray:
@@ -444,14 +450,14 @@ def _finish(path, sink: _VertexSink | None, faces: np.ndarray | None, require_ve
     points = sink.points
     if require_vertices and len(points) == 0:
         raise InputError(path, "the cloud has no vertices", "element vertex")
-    if not np.isfinite(points).all():
+    if not sink.finite_points:
         bad = ~np.isfinite(points).all(axis=1)
         i = int(np.flatnonzero(bad)[0])
         raise InputError(
             path, f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {i})", "element vertex"
         )
     normals = sink.normals
-    if normals is not None and not np.isfinite(normals).all():
+    if normals is not None and not sink.finite_normals:
         badn = ~np.isfinite(normals).all(axis=1)
         i = int(np.flatnonzero(badn)[0])
         raise InputError(
