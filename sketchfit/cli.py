@@ -342,6 +342,19 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print report.json's object on stdout (progress and messages stay on stderr)",
     )
+    s.add_argument(
+        "--usd",
+        action="store_true",
+        help="also write DIR/scene.usdc: the primitives as UsdGeom prims beside their meshes, the closed "
+        "mesh (with --texture, its material and DIR/scene_texture.png) and the cameras",
+    )
+    s.add_argument(
+        "--up",
+        choices=["y", "z"],
+        default="y",
+        help="the up axis of closed.glb and scene.usdc (y: glTF's own); the scene's up, from the cameras "
+        "or its +z, is rotated to it at the files' root node, the vertices stay in the scene's frame",
+    )
     _add_cloud(s)
     s.set_defaults(func=_cmd_fit)
 

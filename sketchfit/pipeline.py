@@ -11,6 +11,7 @@ import json
 import os
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -335,6 +336,8 @@ def export_results(
     progress: Progress | None = None,
     inputs: dict | None = None,
     settings: dict | None = None,
+    usd: bool = False,
+    up: str = "y",
 ) -> dict:
     """Write FORMATS.md section 3's files into ``out_dir`` atomically (temp folder, then swap).
 
@@ -354,6 +357,12 @@ def export_results(
     ``inputs`` and ``settings``: the report's (:func:`build_report`); ``texture`` and its
     ``texture_size`` (the default filled in) are added to ``settings`` here.
 
+    ``usd``: also ``scene.usdc`` (:func:`sketchfit.closure.usd.export_usd`: the primitives as UsdGeom
+    prims beside their meshes, the closed mesh, with the .glb/.obj's bake as its material, and the
+    cameras; ``scene_texture.png`` beside it).  ``up`` ("y" or "z"): the .glb's and the stage's up
+    axis, a rotation at their root node (:mod:`sketchfit.geometry.upaxis`), described in
+    ``report["output_frame"]``; a USD failure is ``report["usd_error"]`` as the texture's is.
+
     Returns the report dict that was written.
     """
     from sketchfit.io.outdir import OutputDir
@@ -363,6 +372,7 @@ def export_results(
         from sketchfit.io.ply import write_mesh_ply
 
         tmp = Path(out.tmp)
+        baked = None  # the texture's (atlas, image), for the USD stage too
         try:
             (tmp / "primitives").mkdir(parents=True, exist_ok=True)
             for i, (p, r) in enumerate(zip(session.primitives, results)):
@@ -380,7 +390,9 @@ def export_results(
             if closed is not None and closed:
                 write_mesh_ply(tmp / "closed.ply", closed.mesh)
                 if texture and scene is not None:
-                    _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress)
+                    baked = _export_texture(tmp, closed.mesh, scene, texture, texture_size, rep, progress, up)
+            if usd:
+                _export_usd(tmp, scene, results, closed.mesh if closed else None, baked, up, rep)
             (tmp / "report.json").write_text(report_json(rep))
         except OSError as e:  # ENOSPC, EIO, a quota...: one line naming the output, never a traceback
             import re
@@ -406,6 +418,8 @@ def export_results(
     )
     if texture not in (None, "obj", "glb"):
         raise InputError(None, f"unknown texture format {texture!r} (obj or glb)", "texture")
+    if up not in ("y", "z"):
+        raise InputError(None, f"unknown up axis {up!r} (y or z)", "up")
     if isinstance(out_dir, OutputDir):
         write_into(out_dir)
         return rep
@@ -415,35 +429,71 @@ def export_results(
     return rep
 
 
-def _export_texture(folder: Path, mesh, scene, fmt: str, size: int | None, rep: dict, progress) -> None:
-    """The textured closed mesh into ``folder``; records the files (or the error) and time in ``rep``."""
-    from sketchfit.closure.texture import DEFAULT_TEXTURE_SIZE, export_textured
+def _export_texture(folder: Path, mesh, scene, fmt: str, size: int | None, rep: dict, progress, up: str = "y"):
+    """The textured closed mesh into ``folder``; records the files (or the error) and time in ``rep``.
+
+    Returns the bake, ``(atlas, image)``, or None when it failed."""
+    from sketchfit.closure.texture import DEFAULT_TEXTURE_SIZE, bake, export_textured
 
     t0 = time.perf_counter()
     vc = getattr(mesh.visual, "vertex_colors", None)
     vc = np.asarray(vc)[:, :3] if vc is not None and len(vc) == len(mesh.vertices) else None
-    try:
-        files = export_textured(
-            folder / f"closed.{fmt}",
+    baked = None
+    with _failure_recorded(rep["closed"], "texture_error"):
+        at, image = bake(
             mesh,
             scene,
             texture_size=size or DEFAULT_TEXTURE_SIZE,
             vertex_colours=vc,
-            progress=progress,
+            progress=progress.sub(0.0, 0.9) if progress is not None else None,
         )
+        files = export_textured(folder / f"closed.{fmt}", mesh, atlas_=at, texture=image, up=up, scene=scene)
+        baked = (at, image)
         rep["closed"]["texture"] = [f.name for f in files]
+        if fmt == "glb":
+            _record_frame(rep, scene, up)
+    rep["timings_s"]["texture"] = round(time.perf_counter() - t0, 4)
+    return baked
+
+
+@contextmanager
+def _failure_recorded(record: dict, key: str):
+    """An optional output (the texture, the USD stage): its error becomes ``record[key]`` and the other
+    files are still written.  A cancel is raised, and so is an OSError that says the output itself
+    cannot be written (a full disk, ...): export_results reports that one."""
+    import errno
+
+    try:
+        yield
     except Cancelled:
         raise
     except OSError as e:
-        import errno
-
-        # The output itself cannot be written (not: this one texture failed): export_results reports it.
         if e.errno in {getattr(errno, n, None) for n in ("ENOSPC", "EDQUOT", "EROFS", "EIO", "EFBIG", "EACCES")}:
             raise
-        rep["closed"]["texture_error"] = f"{type(e).__name__}: {e}"
-    except Exception as e:  # the geometry and the report are still written
-        rep["closed"]["texture_error"] = f"{type(e).__name__}: {e}"
-    rep["timings_s"]["texture"] = round(time.perf_counter() - t0, 4)
+        record[key] = f"{type(e).__name__}: {e}"
+    except Exception as e:
+        record[key] = f"{type(e).__name__}: {e}"
+
+
+def _record_frame(rep: dict, scene, up: str) -> None:
+    """``report["output_frame"]``: the rotation the .glb and the USD stage carry at their root."""
+    from sketchfit.geometry.upaxis import output_frame
+
+    rep["output_frame"] = output_frame([v.R for v in getattr(scene, "views", None) or []], up).describe()
+
+
+def _export_usd(folder: Path, scene, results, mesh, baked, up: str, rep: dict) -> None:
+    """``scene.usdc`` (and its texture) into ``folder``; records the files (or the error) and time in ``rep``.
+
+    metersPerUnit 1.0: COLMAP and VisualSFM models carry no unit (``report["units"]``)."""
+    from sketchfit.closure.usd import export_usd
+
+    t0 = time.perf_counter()
+    with _failure_recorded(rep, "usd_error"):
+        files = export_usd(folder / "scene.usdc", scene, results, mesh, up=up, meters_per_unit=1.0, texture=baked)
+        rep["usd"] = {"files": [f.name for f in files], "up_axis": up.upper(), "meters_per_unit": 1.0}
+        _record_frame(rep, scene, up)
+    rep["timings_s"]["usd"] = round(time.perf_counter() - t0, 4)
 
 
 @dataclass
@@ -568,6 +618,8 @@ def run_fit(args) -> int:
                 progress=prog,
                 inputs={"scene": args.scene, "session": args.session},
                 settings=fit_settings(args),
+                usd=bool(getattr(args, "usd", False)),
+                up=getattr(args, "up", None) or "y",
             )
         finally:
             prog.close()
@@ -594,6 +646,9 @@ def run_fit(args) -> int:
             f"sketchfit: error: texture: {rep['closed']['texture_error']} (everything else was written)",
             file=sys.stderr,
         )
+        return 2
+    if rep.get("usd_error"):
+        print(f"sketchfit: error: usd: {rep['usd_error']} (everything else was written)", file=sys.stderr)
         return 2
     if getattr(args, "quiet", False):
         return 0

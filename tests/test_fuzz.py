@@ -35,10 +35,10 @@ DEADLINE_S = 90
 HARD = ("traceback", "crash", "hang", "memory", "fuzzer_error")
 #: asserted zero too: bad_message, accepted_nonsense, damaged_files
 CONTRACT = tuple(c for c in FAILURES if c not in HARD and c != "contract")
-#: options FORMATS.md documents that this version does not have yet:
-#: --usd, --up (issue 21).  The fuzzer finds them rejected as usage errors; any other documented
-#: option rejected fails the test, and so does one of these once it is implemented (update the set).
-NOT_YET = {"--usd", "--up"}
+#: options FORMATS.md documents that this version does not have yet: none (--usd and --up came with
+#: issue 21).  The fuzzer finds such options rejected as usage errors; any other documented option
+#: rejected fails the test, and so does one of these once it is implemented (update the set).
+NOT_YET: set[str] = set()
 
 _rows: list[dict] = []
 

@@ -15,7 +15,10 @@
    farther out take the mean colour.
 3. :func:`export_textured`: ``.obj`` (+ ``.mtl`` + ``.png`` beside it) or ``.glb`` (binary
    glTF, the PNG embedded), every file written atomically: on any error none of them is
-   left, partial or whole.
+   left, partial or whole.  A .glb's positions are relative to a node translation, and with
+   ``up`` a root node rotates the scene's frame to glTF's Y-up (or Z-up): the vertices are
+   never rotated (:mod:`sketchfit.geometry.upaxis`).  :func:`bake` gives the atlas and the image
+   for writers of the same bake (the USD stage, :mod:`sketchfit.closure.usd`).
 
 UV convention: as :mod:`sketchfit.closure.atlas` (origin bottom left; trimesh flips v to
 glTF's top-left origin when it writes a .glb).  The baked image is stored top row first.
@@ -47,6 +50,7 @@ __all__ = [
     "atlas",
     "rasterise",
     "bake_texture",
+    "bake",
     "export_textured",
     "sample_texture",
     "render_textured",
@@ -384,6 +388,47 @@ def _obj_text(mesh_v, mesh_n, atlas_: Atlas, mtl_name: str) -> str:
     return "".join(parts)
 
 
+def bake(
+    mesh,
+    scene,
+    *,
+    atlas_: Atlas | None = None,
+    texture_size: int = DEFAULT_TEXTURE_SIZE,
+    padding: int = DEFAULT_PADDING,
+    mode: str = "blend",
+    chart_area: float | str | None = "auto",
+    vertex_colours: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> tuple[Atlas, np.ndarray]:
+    """The UV atlas of ``mesh`` (:func:`atlas`, unless ``atlas_`` is given) and the texture baked
+    into it from the photos (:func:`bake_texture`): what :func:`export_textured` writes, for callers
+    that write one bake twice (a .glb and a USD stage).
+
+    Returns
+    -------
+    atlas_ : Atlas
+    texture : (T, T, 3) uint8, row 0 the top
+    """
+    if atlas_ is None:
+        atlas_ = atlas(
+            mesh,
+            texture_size=texture_size,
+            padding=padding,
+            chart_area=chart_area,
+            progress=progress.sub(0.0, 1 / 3) if progress is not None else None,
+        )
+    img = bake_texture(
+        mesh,
+        atlas_,
+        scene,
+        mode=mode,
+        padding=padding,
+        vertex_colours=vertex_colours,
+        progress=progress.sub(1 / 3, 1.0) if progress is not None else None,
+    )
+    return atlas_, img
+
+
 def export_textured(
     path: str | PathLike,
     mesh,
@@ -396,13 +441,22 @@ def export_textured(
     vertex_colours: np.ndarray | None = None,
     atlas_: Atlas | None = None,
     texture: np.ndarray | None = None,
+    up: str | None = None,
     progress: Progress | None = None,
 ) -> list[Path]:
     """Write ``mesh`` with a texture baked from the photos; the format from the suffix.
 
     - ``name.obj``: writes ``name.obj`` (v, vt, vn, f v/vt/vn), ``name.mtl`` (``map_Kd name.png``) and
-      ``name.png`` beside it;
-    - ``name.glb``: binary glTF 2.0, the PNG embedded as the PBR base colour texture.
+      ``name.png`` beside it, in the scene's frame (OBJ has no transform to carry a rotation);
+    - ``name.glb``: binary glTF 2.0, the PNG embedded as the PBR base colour texture.  The positions
+      are the scene's, relative to their bounding box's centre, which is the translation of the mesh's
+      node ``closed`` (float32 positions keep a georeferenced scene's millimetres); with ``up`` that
+      node hangs under a root node ``sketchfit_frame`` whose matrix is the rotation of
+      :func:`sketchfit.geometry.upaxis.output_frame` (scene frame to glTF's: the scene's up, from the
+      cameras or +z, becomes +Y for ``"y"``, +Z for ``"z"``), and whose ``extras`` say so
+      (:meth:`OutputFrame.describe`).  The vertices themselves are never rotated: a reader that
+      applies node transforms (every glTF viewer) shows the model upright, and the inverse of one
+      matrix gives the scene's frame back.
 
     Every file is written to a temporary beside it and renamed only when all of them are complete:
     on any error (or :class:`Cancelled`) none of them is created or changed.
@@ -414,13 +468,16 @@ def export_textured(
     mesh : trimesh.Trimesh
         World frame, scene units.
     scene : Scene, optional
-        The photos; not needed when ``atlas_`` and ``texture`` are given.
+        The photos; not needed when ``atlas_`` and ``texture`` are given.  Its cameras give the up.
     texture_size, padding, chart_area
         As :func:`atlas`.
     mode, vertex_colours
         As :func:`bake_texture`.
     atlas_, texture : optional
-        A ready atlas and its baked image (skips those steps).
+        A ready atlas and its baked image (skips those steps; :func:`bake` makes both).
+    up : ``"y"``, ``"z"`` or None
+        The .glb's up axis ("y" is glTF's, what ``sketchfit fit`` writes by default); None: no
+        rotation node, the scene's frame as it is.  Ignored for .obj.
     progress : Progress, optional
 
     Returns
@@ -442,38 +499,40 @@ def export_textured(
         )
     if not path.parent.is_dir():
         raise InputError(path, "the output folder does not exist")
+    if up is not None and up not in ("y", "z"):
+        raise ValueError(f"up must be 'y', 'z' or None, got {up!r}")
     try:
         v, f, _ = _check_mesh(mesh, path)
     except InputError as e:
         raise InputError(path, e.message, e.field) from None
     if texture is not None and atlas_ is None:
         raise ValueError("texture= needs the atlas_ it was baked for")
-    if atlas_ is None:
-        try:
-            atlas_ = atlas(
-                mesh,
-                texture_size=texture_size,
-                padding=padding,
-                chart_area=chart_area,
-                progress=progress.sub(0.0, 0.3) if progress is not None else None,
-            )
-        except InputError as e:
-            raise InputError(path, e.message, e.field) from None
     if texture is None:
         if scene is None:
             raise ValueError("export_textured needs the scene (photos) to bake the texture")
-        texture = bake_texture(
-            mesh,
-            atlas_,
-            scene,
-            mode=mode,
-            padding=padding,
-            vertex_colours=vertex_colours,
-            progress=progress.sub(0.3, 0.9) if progress is not None else None,
-        )
+        try:
+            atlas_, texture = bake(
+                mesh,
+                scene,
+                atlas_=atlas_,
+                texture_size=texture_size,
+                padding=padding,
+                mode=mode,
+                chart_area=chart_area,
+                vertex_colours=vertex_colours,
+                progress=progress.sub(0.0, 0.9) if progress is not None else None,
+            )
+        except InputError as e:
+            raise InputError(path, e.message, e.field) from None
+    assert atlas_ is not None  # (given with the texture, or made by bake)
     texture = np.ascontiguousarray(np.asarray(texture, np.uint8)[:, :, :3])
     report(progress, 0.9, f"texture: writing {path.name}")
     vn = _vertex_normals(mesh, v, f)
+    frame = None
+    if up is not None and suffix == ".glb":
+        from sketchfit.geometry.upaxis import output_frame
+
+        frame = output_frame([view.R for view in scene.views] if scene is not None else [], up)
     from sketchfit.io.atomic import atomic_path
 
     written: list[Path]
@@ -492,14 +551,23 @@ def export_textured(
             written = [path, mtl, png]
         else:
             t_glb = stack.enter_context(atomic_path(path))
-            t_glb.write_bytes(_glb_bytes(atlas_, vn[atlas_.vmapping], texture))
+            t_glb.write_bytes(_glb_bytes(atlas_, vn[atlas_.vmapping], texture, frame))
             written = [path]
     report(progress, 1.0, f"texture: wrote {', '.join(p.name for p in written)}")
     return written
 
 
-def _glb_bytes(atlas_: Atlas, normals: np.ndarray, texture: np.ndarray) -> bytes:
-    """Binary glTF of the atlas mesh with the texture as PBR base colour (trimesh's exporter)."""
+#: the .glb's node names: the root that carries the up rotation, and the mesh's (its translation)
+GLB_FRAME_NODE, GLB_MESH_NODE = "sketchfit_frame", "closed"
+
+
+def _glb_bytes(atlas_: Atlas, normals: np.ndarray, texture: np.ndarray, frame=None) -> bytes:
+    """Binary glTF of the atlas mesh with the texture as PBR base colour (trimesh's exporter).
+
+    The scene graph: node :data:`GLB_MESH_NODE` (translation: the bounding box centre; positions
+    relative to it) under :data:`GLB_FRAME_NODE` (matrix: ``frame.rotation``) when a ``frame``
+    (:class:`sketchfit.geometry.upaxis.OutputFrame`) is given, else a root itself.
+    """
     import io
 
     import trimesh
@@ -511,13 +579,27 @@ def _glb_bytes(atlas_: Atlas, normals: np.ndarray, texture: np.ndarray) -> bytes
     img = Image.open(io.BytesIO(_png_bytes(texture)))
     img.load()
     mat = PBRMaterial(baseColorTexture=img, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=False)
+    lo, hi = atlas_.vertices.min(axis=0), atlas_.vertices.max(axis=0)
+    centre = (lo + hi) / 2.0
     m = trimesh.Trimesh(
-        atlas_.vertices,
+        atlas_.vertices - centre,
         atlas_.faces,
         vertex_normals=normals,
         visual=TextureVisuals(uv=atlas_.uv, material=mat),
         process=False,
     )
-    glb = m.export(file_type="glb")
+    scene = trimesh.Scene()
+    parent = scene.graph.base_frame
+    if frame is not None:
+        R = np.eye(4)
+        R[:3, :3] = frame.rotation
+        # A node of its own even for the identity (a Z-up scene written Z-up): readers find the frame's
+        # description in its extras either way.
+        scene.graph.update(frame_from=parent, frame_to=GLB_FRAME_NODE, matrix=R, metadata=frame.describe())
+        parent = GLB_FRAME_NODE
+    T = np.eye(4)
+    T[:3, 3] = centre
+    scene.add_geometry(m, geom_name=GLB_MESH_NODE, node_name=GLB_MESH_NODE, parent_node_name=parent, transform=T)
+    glb = scene.export(file_type="glb")
     assert isinstance(glb, bytes)  # (trimesh returns bytes for binary formats)
     return glb
