@@ -438,6 +438,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, metavar="FILE", help="write the cloud here (default: SCENE/dense/fused.ply)")
     s.add_argument("--force", action="store_true", help="replace the output file if it exists")
     s.set_defaults(func=_cmd_densify)
+
+    from sketchfit.batch.cli import add_batch_parser  # its parser only: Dask is imported when a batch runs
+
+    add_batch_parser(sub)  # after fit: a batch takes fit's options
     return p
 
 
