@@ -327,3 +327,97 @@ def test_gf_quaternion_of_a_frame_matches_the_matrix():
     M = np.array(xf.GetLocalTransformation())
     assert np.allclose(M[:3, :3].T, Q @ np.diag([2, 3, 4]), atol=1e-12) and np.allclose(M[3, :3], [1, 2, 3])
     assert isinstance(xf.GetOrderedXformOps()[1].Get(), Gf.Quatd)
+
+
+def _to_local(prim, world) -> np.ndarray:
+    M = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    return (np.asarray(world, np.float64) - M[3, :3]) @ np.linalg.inv(M[:3, :3])
+
+
+def test_real_fits_of_the_new_kinds_lie_on_their_prims(tmp_path):
+    """Sphere, box and cone fitted by sketchfit.fitting from sampled surfaces: the points the fit saw,
+    taken into each UsdGeom prim's own frame, lie on that prim's surface as USD defines it (sphere
+    |x| = radius; cube max |x_i| = size / 2; cone radius * (height / 2 - z) / height at z, apex at +z)."""
+    from sketchfit.fitting import fit_surface
+
+    rng = np.random.default_rng(21)
+    sphere = trimesh.creation.icosphere(4, radius=0.5)
+    sphere.vertices += [1.0, 2.0, 3.0]
+    box = trimesh.creation.box([0.6, 1.0, 1.4])
+    box.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
+    cone = trimesh.creation.cone(0.4, 1.0, sections=64)
+    turn = trimesh.transformations.random_rotation_matrix(rng.random(3))
+    cone.apply_transform(turn)
+    base_normal = turn[:3, :3] @ [0.0, 0.0, -1.0]  # trimesh's cone stands on a disc at z = 0
+    samples, results = [], []
+    for kind, mesh in (("sphere", sphere), ("box", box), ("cone", cone)):
+        P, fi = trimesh.sample.sample_surface(mesh, 4000, seed=len(results))
+        N = mesh.face_normals[fi]
+        if kind == "cone":  # the mantle only (the base is a disc, not the cone's surface)
+            keep = N @ base_normal < 0.99
+            P, N = P[keep], N[keep]
+        r = fit_surface(kind, P, N)
+        assert r, r.reason
+        samples.append(P)
+        results.append(r)
+    path = tmp_path / "fits.usdc"
+    su.export_usd(path, None, results)
+    stage = Usd.Stage.Open(str(path))
+    for i, (r, P) in enumerate(zip(results, samples)):
+        prim = stage.GetPrimAtPath(f"/World/Primitives/p{i:03d}_{r.kind}/surface")
+        q = _to_local(prim, P @ Z_TO_Y.T)  # the stage is Y-up: /World turns the scene's +z to +Y
+        if r.kind == "sphere":
+            d = np.linalg.norm(q, axis=1) - UsdGeom.Sphere(prim).GetRadiusAttr().Get()
+        elif r.kind == "box":
+            d = np.abs(q).max(axis=1) - UsdGeom.Cube(prim).GetSizeAttr().Get() / 2  # (in units of the half sizes)
+        else:
+            c = UsdGeom.Cone(prim)
+            h, rad = c.GetHeightAttr().Get(), c.GetRadiusAttr().Get()
+            d = np.linalg.norm(q[:, :2], axis=1) - rad * (h / 2 - q[:, 2]) / h
+            assert q[:, 2].max() <= h / 2 + 1e-6 and q[:, 2].min() >= -h / 2 - 1e-3
+        assert np.sqrt(np.mean(d**2)) < 1e-3, (r.kind, np.sqrt(np.mean(d**2)))
+
+
+def test_a_failed_stage_is_reported_and_the_rest_written(tmp_path, monkeypatch, capsys):
+    """``fit --usd`` whose stage cannot be made: exit 2, one line naming the USD step, the other files and
+    report.json (with ``usd_error``) written all the same."""
+    from sketchfit.cli import main
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no stage today")
+
+    monkeypatch.setattr(su, "export_usd", broken)
+    out = tmp_path / "out"
+    argv = ["fit", str(EXAMPLE), str(EXAMPLE / "session.json"), "--out", str(out), "--no-close", "--usd", "--quiet"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["sketchfit: error: usd: RuntimeError: no stage today (everything else was written)"]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["usd_error"] == "RuntimeError: no stage today" and "usd" not in rep
+    assert (out / "primitives" / "000_cylinder.ply").is_file() and not (out / "scene.usdc").exists()
+
+
+def test_gui_call_bakes_from_the_photos_and_cancels_cleanly(tmp_path, sphere_scene):
+    """``export_usd(..., texture=SIZE)`` (File > Export USD): the bake from the scene's photos is the
+    stage's material; Cancel during the bake leaves no file."""
+    from sketchfit.errors import Cancelled
+    from sketchfit.progress import Progress
+
+    sc, sphere, _ = sphere_scene
+    path = tmp_path / "gui.usdc"
+    files = su.export_usd(path, sc, [], sphere, texture=64)
+    assert files == [path, tmp_path / "gui_texture.png"]
+    assert [p for p in su.validate_stage(path) if p.startswith("ERROR")] == []
+    stage = Usd.Stage.Open(str(path))
+    st = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Closed")).GetPrimvar("st")
+    assert len(st.GetIndices()) == 3 * len(sphere.faces)
+    assert len(stage.GetPrimAtPath("/World/Cameras").GetChildren()) == len(sc.views)
+
+    def on(fraction, message):
+        if fraction >= 0.5:
+            prog.cancel()
+
+    prog = Progress(on)
+    with pytest.raises(Cancelled):
+        su.export_usd(tmp_path / "c.usdc", sc, [], sphere, texture=64, progress=prog)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gui.usdc", "gui_texture.png"]

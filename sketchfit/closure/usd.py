@@ -319,7 +319,8 @@ def export_usd(
     """Write a USD stage of a fit (layout, frames, units and cameras: the module docstring).
 
     What the GUI's File > Export USD calls: ``export_usd(path, scene, results, closed.mesh,
-    texture=bake(closed.mesh, scene))`` (:func:`sketchfit.closure.texture.bake`).
+    texture=2048, progress=progress)`` (in a worker: the bake takes seconds), or with a bake it
+    has already made for a .glb, ``texture=(atlas, image)``.
 
     Parameters
     ----------
@@ -336,9 +337,11 @@ def export_usd(
         The stage's upAxis.
     meters_per_unit : float
         The stage's metersPerUnit (1.0: the scene is in metres, or its unit is not known).
-    texture : (Atlas, (T, T, 3) uint8), optional
-        A bake of ``closed_mesh`` (its faces in the same order): written as ``FILE_texture.png``
-        beside the stage, bound through a UsdPreviewSurface, uv as the ``st`` primvar.
+    texture : (Atlas, (T, T, 3) uint8) or int, optional
+        A bake of ``closed_mesh`` (its faces in the same order), or the side in texels of one to
+        bake from ``scene``'s photos here (:func:`sketchfit.closure.texture.bake`): written as
+        ``FILE_texture.png`` beside the stage, bound through a UsdPreviewSurface, uv as the ``st``
+        primvar.
     cameras : bool
         Write the views as cameras.
     progress : Progress, optional
@@ -413,6 +416,19 @@ def export_usd(
             normals=_mesh_normals(closed_mesh),
             colours=_mesh_colours(closed_mesh),
         )
+        if isinstance(texture, int) and not isinstance(texture, bool):
+            from sketchfit.closure.texture import bake
+
+            if scene is None:
+                raise ValueError("texture=SIZE bakes from the photos: give the scene")
+            colours = _mesh_colours(closed_mesh)
+            texture = bake(
+                closed_mesh,
+                scene,
+                texture_size=texture,
+                vertex_colours=None if colours is None else colours[:, :3],
+                progress=progress.sub(0.4, 0.9) if progress is not None else None,
+            )
         if texture is not None:
             at, image = texture
             if len(at.faces) != len(closed_mesh.faces) or not np.array_equal(
@@ -429,7 +445,7 @@ def export_usd(
             mat = _material(stage, "/World/Looks", f"./{tex_path.name}")
             UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
             png_image = image
-    report(progress, 0.7, "USD: cameras")
+    report(progress, 0.9, "USD: cameras")
 
     if cameras and views:
         UsdGeom.Scope.Define(stage, "/World/Cameras")
