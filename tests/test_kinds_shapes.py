@@ -331,6 +331,23 @@ def test_the_refinement_fits_a_box_open_on_its_unseen_sides():
         assert np.isclose(moved[i], grow * (1 if i in seen_axes else 2), rtol=0.02), (i, moved)
 
 
+def test_the_analytic_jacobians_are_the_residuals_derivatives():
+    from scipy.optimize._numdiff import approx_derivative
+
+    from sketchfit.fitting import cone, torus
+
+    rng = np.random.default_rng(22)
+    Q = rng.normal(size=(50, 3))
+    d0 = np.array([0.2, 0.3, 0.9]) / np.linalg.norm([0.2, 0.3, 0.9])
+    frame = (d0, *perpendicular_frame(d0))
+    x = np.array([0.05, -0.03, 0.1, 0.2, 0.8, 0.3])
+    fd = approx_derivative(lambda t: cone._cone_residuals(t, Q, *frame), x, method="3-point")
+    assert np.abs(fd - cone._cone_jac(x, Q, *frame)).max() < 1e-7
+    c0, x = np.array([0.1, 0.0, -0.2]), np.array([0.05, -0.03, 0.1, 0.2, -0.1, 1.2, 0.3])
+    fd = approx_derivative(lambda t: torus._theta_residuals(t, Q, c0, *frame), x, method="3-point")
+    assert np.abs(fd - torus._theta_jac(x, Q, c0, *frame)).max() < 1e-7
+
+
 # ------------------------------------------------------------------------------- explained failures
 
 

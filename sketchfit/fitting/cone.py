@@ -59,6 +59,29 @@ def _cone_residuals(theta, Q, d0, u0, v0):
     return (rho - theta[4] - theta[5] * t) / np.sqrt(1.0 + theta[5] * theta[5])
 
 
+def _cone_jac(theta, Q, d0, u0, v0):
+    """The Jacobian (n, 6) of :func:`_cone_residuals` (analytic)."""
+    g = d0 + theta[0] * u0 + theta[1] * v0
+    gn = float(np.linalg.norm(g))
+    d = g / gn
+    D = Q - (theta[2] * u0 + theta[3] * v0)
+    t = D @ d
+    radial = D - np.outer(t, d)
+    rho = np.maximum(np.linalg.norm(radial, axis=1), 1e-300)
+    e = radial / rho[:, None]
+    k = float(theta[5])
+    S = float(np.sqrt(1.0 + k * k))
+    J = np.empty((len(Q), 6))
+    tilt = (-t / rho - k) / S  # d residual / d t along a change of the axis
+    for j, b in enumerate((u0, v0)):
+        J[:, j] = tilt * (D @ ((b - (b @ d) * d) / gn))
+    grad_c = (-e + k * d) / S
+    J[:, 2], J[:, 3] = grad_c @ u0, grad_c @ v0
+    J[:, 4] = -1.0 / S
+    J[:, 5] = -t / S - (rho - theta[4] - k * t) * k / S**3
+    return J
+
+
 #: :func:`_linear_start`: trimming rounds and the band kept (robust noise levels), as the sphere's start.
 TRIM_ROUNDS, TRIM_K = 3, 3.0
 
@@ -227,6 +250,7 @@ def fit_cone(
         _cone_residuals,
         ((_linear_start(Qs, d0), (d0, *perpendicular_frame(d0))) for d0 in cands),
         Qs,
+        jac=_cone_jac,
         loss=loss,
         f_scale=fs,
     )
@@ -237,6 +261,7 @@ def fit_cone(
         lambda th, q: _cone_residuals(th, q, *frame),
         x,
         Q,
+        jac=lambda th, q: _cone_jac(th, q, *frame),
         loss=loss,
         f_scale=fs,
         inlier_threshold=inlier_threshold,

@@ -154,7 +154,7 @@ def centred_points(kind: str, points, normals, advice_flat: str):
     return P, N, m, s, Q
 
 
-def best_start(fun, starts, Q: np.ndarray, *, loss: str, f_scale: float | None, max_nfev: int = 25):
+def best_start(fun, starts, Q: np.ndarray, *, jac="2-point", loss: str, f_scale: float | None, max_nfev: int = 25):
     """The start with the lowest robust cost after a short refinement of each (the cylinder's ranking).
 
     Parameters
@@ -165,6 +165,8 @@ def best_start(fun, starts, Q: np.ndarray, *, loss: str, f_scale: float | None, 
         Non-finite starts are skipped.
     Q : (m, 3) float
         The (subsampled) points the starts are ranked on.
+    jac : callable or str
+        ``jac(x, Q, *args) -> (m, k)``, or a finite-difference scheme.
     loss, f_scale
         As :func:`refine_robust`'s; each start is refined with its own robust scale, then all are
         scored (Cauchy) at the smallest of those scales.
@@ -181,7 +183,9 @@ def best_start(fun, starts, Q: np.ndarray, *, loss: str, f_scale: float | None, 
         if x0 is None or not np.all(np.isfinite(x0)):
             continue
         scale = f_scale or max(robust_scale(fun(x0, Q, *args)), 1e-6)
-        sol = least_squares(fun, x0, args=(Q, *args), loss=loss, f_scale=scale, x_scale="jac", max_nfev=max_nfev)
+        sol = least_squares(
+            fun, x0, jac=jac, args=(Q, *args), loss=loss, f_scale=scale, x_scale="jac", max_nfev=max_nfev
+        )
         nfev += int(sol.nfev)
         done.append((sol.x, args, fun(sol.x, Q, *args)))
     if not done:

@@ -120,6 +120,29 @@ def _theta_residuals(theta, Q, c0, d0, u0, v0):
     return np.hypot(rho - theta[5], h) - theta[6]
 
 
+def _theta_jac(theta, Q, c0, d0, u0, v0):
+    """The Jacobian (n, 7) of :func:`_theta_residuals` (analytic: 8 residual evaluations less per step)."""
+    g = d0 + theta[0] * u0 + theta[1] * v0
+    gn = float(np.linalg.norm(g))
+    d = g / gn
+    D = Q - (c0 + theta[2] * u0 + theta[3] * v0 + theta[4] * d0)
+    h = D @ d
+    radial = D - np.outer(h, d)
+    rho = np.maximum(np.linalg.norm(radial, axis=1), 1e-300)
+    e = radial / rho[:, None]
+    dr = rho - theta[5]
+    w = np.maximum(np.hypot(dr, h), 1e-300)
+    n = (dr / w)[:, None] * e + (h / w)[:, None] * d  # the outward normal; the residual's -gradient in c
+    J = np.empty((len(Q), 7))
+    tilt = h * theta[5] / (rho * w)  # d residual / d h along a change of the axis
+    for j, b in enumerate((u0, v0)):
+        J[:, j] = tilt * (D @ ((b - (b @ d) * d) / gn))
+    J[:, 2], J[:, 3], J[:, 4] = -(n @ u0), -(n @ v0), -(n @ d0)
+    J[:, 5] = -dr / w
+    J[:, 6] = -1.0
+    return J
+
+
 def _from_theta(theta, c0, d0, u0, v0):
     d = d0 + theta[0] * u0 + theta[1] * v0
     return c0 + theta[2] * u0 + theta[3] * v0 + theta[4] * d0, d / np.linalg.norm(d), float(theta[5]), float(theta[6])
@@ -217,7 +240,7 @@ def fit_torus(
         for c in cands
         if c is not None and np.all(np.isfinite(c))
     )
-    best = best_start(_theta_residuals, starts, Qs, loss=loss, f_scale=fs, max_nfev=40)
+    best = best_start(_theta_residuals, starts, Qs, jac=_theta_jac, loss=loss, f_scale=fs, max_nfev=40)
     if best is None:
         return refuse("torus", "torus: no start determines a ring through the points", ADVICE_TORUS_MORE, n)
     x, frame, nfev, n_starts = best
@@ -225,6 +248,7 @@ def fit_torus(
         lambda th, q: _theta_residuals(th, q, *frame),
         x,
         Q,
+        jac=lambda th, q: _theta_jac(th, q, *frame),
         loss=loss,
         f_scale=fs,
         inlier_threshold=inlier_threshold,
