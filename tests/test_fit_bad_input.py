@@ -39,7 +39,7 @@ CASES = {
     "no_points": (_mutate(lambda d: d["strokes"][0].update(points=[])), ["strokes[0].points"]),
     "unknown_image": (_mutate(lambda d: d["strokes"][0].update(image="nope.png")), ["strokes[0].image", "nope.png"]),
     "curve_one_group": (_mutate(lambda d: d["primitives"][0].update(kind="extrude")), ["primitives[0]", "extrude"]),
-    "unknown_kind": (_mutate(lambda d: d["primitives"][0].update(kind="torus")), ["primitives[0].kind", "torus"]),
+    "unknown_kind": (_mutate(lambda d: d["primitives"][0].update(kind="pyramid")), ["primitives[0].kind", "pyramid"]),
     "nan": (json.dumps(GOOD).replace("100.0, 100.0", "NaN, 100.0"), ["strokes[0].points[0]"]),
     "group_without_strokes": (_mutate(lambda d: d["primitives"][0].update(groups=[5])), ["primitives[0].groups", "5"]),
 }

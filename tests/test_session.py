@@ -122,7 +122,7 @@ def test_primitive_params_become_plain_json():
 
 def test_primitive_validation():
     with pytest.raises(InputError, match="unknown primitive kind"):
-        Primitive(kind="sphere", groups=[0])
+        Primitive(kind="pyramid", groups=[0])
     with pytest.raises(InputError, match="2 group numbers for extrude"):
         Primitive(kind="extrude", groups=[0])
     with pytest.raises(InputError, match="1 group number for plane"):
@@ -297,7 +297,7 @@ def test_validation_on_add(session):
     s = session
     before = state(s)
     with pytest.raises(InputError, match="unknown primitive kind"):
-        s.add_primitive("torus", [0])
+        s.add_primitive("pyramid", [0])
     with pytest.raises(InputError, match="profile curve, path curve"):
         s.add_primitive("extrude", [0])
     with pytest.raises(InputError):

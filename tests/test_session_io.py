@@ -288,9 +288,9 @@ BAD = [
     ("primitive not object", _set(["primitives", 0], "cylinder"), "primitives[0]", "primitive object"),
     (
         "unknown kind",
-        _set(["primitives", 1, "kind"], "sphere"),
+        _set(["primitives", 1, "kind"], "pyramid"),
         "primitives[1].kind",
-        'unknown primitive kind "sphere"',
+        'unknown primitive kind "pyramid"',
     ),
     ("kind not string", _set(["primitives", 0, "kind"], 3), "primitives[0].kind", "unknown primitive kind 3"),
     ("kind missing", _set(["primitives", 0, "kind"], DELETE), "primitives[0].kind", "missing"),
