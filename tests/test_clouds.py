@@ -411,3 +411,16 @@ def test_nan_coordinates_refused(ply, tmp_path):
         ValueError, match=r"nan\.e57: points: 1 points have NaN or infinite coordinates \(first: point 17\)"
     ):
         read_cloud(tmp_path / "nan.e57")
+
+
+def test_e57_scan_longer_than_a_decoding_block(ply, tmp_path):
+    """One posed scan of all 123,600 points: decoded block by block, every block lands in its rows."""
+    from sketchfit.scene import clouds
+
+    assert len(ply.points) > 1.5 * clouds._E57_BLOCK
+    R = rotation(POSE_AXIS, POSE_ANGLE)
+    write_e57(tmp_path / "one.e57", [((ply.points - POSE_T) @ R, ply.colors, ply.normals @ R, R, POSE_T)])
+    cloud = read_cloud(tmp_path / "one.e57")
+    assert np.abs(cloud.points - ply.points).max() < 1e-12 * max(1.0, np.abs(POSE_T).max()) * 100
+    np.testing.assert_array_equal(cloud.colors, ply.colors)
+    np.testing.assert_allclose(cloud.normals, ply.normals, atol=1e-6)

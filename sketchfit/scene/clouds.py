@@ -16,9 +16,11 @@ with no LAZ backend installed, an E57 file without points, NaN coordinates, an e
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -95,10 +97,17 @@ def _read_ply(path: Path) -> Cloud:
 _LAS_NORMAL_NAMES = (("nx", "ny", "nz"), ("normalx", "normaly", "normalz"))
 
 
-def _read_las(path: Path) -> Cloud:
+@contextmanager
+def open_las_checked(path: Path) -> Iterator[tuple[Any, np.ndarray | None]]:
+    """Open a LAS/LAZ file with its header checked: ``(laspy reader, mapped records or None)``.
+
+    Uncompressed records come mapped (np.memmap) after the file's size was checked against the
+    header's count; LAZ records (None) are left to the reader, after the count was checked
+    against the file's size and the LAZ backend was found.  :func:`_read_las` and the point
+    store's summary (``sketchfit info``) both open files through this.
+    """
     import laspy  # type: ignore[import-untyped]
 
-    kind = path.suffix.lower().lstrip(".")
     size = path.stat().st_size
     try:
         reader = laspy.open(path)
@@ -111,6 +120,7 @@ def _read_las(path: Path) -> Cloud:
         n = int(header.point_count)
         if n == 0:
             raise InputError(path, "the cloud has no points (the header's point count is 0)", "header point count")
+        arr = None
         if header.are_points_compressed:
             if not laspy.LazBackend.detect_available():
                 raise InputError(
@@ -140,7 +150,15 @@ def _read_las(path: Path) -> Cloud:
             # Uncompressed records are mapped, not read: the conversion below is then the only pass
             # over them (laspy would first copy the whole file into memory).
             arr = np.memmap(path, dtype=header.point_format.dtype(), mode="r", offset=start, shape=(n,))
-        if header.are_points_compressed:
+        yield reader, arr
+
+
+def _read_las(path: Path) -> Cloud:
+    kind = path.suffix.lower().lstrip(".")
+    with open_las_checked(path) as (reader, arr):
+        header = reader.header
+        n = int(header.point_count)
+        if arr is None:  # LAZ: decompressed here
             try:
                 arr = reader.read_points(n).array
             except Exception as e:  # lazrs.LazrsError, laspy's own errors: a corrupt or truncated chunk
@@ -277,7 +295,9 @@ def _read_e57(path: Path) -> Cloud:
     return Cloud(points, colors, normals, "e57", None if colors is None else source)
 
 
-#: rows transformed at a time when a scan's pose is applied (bounds the temporary to 24 MB)
+#: points decoded at a time (64k: 2.5 MB of buffers with colours and normals, within the caches)
+_E57_BLOCK = 1 << 16
+#: rows transformed at a time when a scan's pose is applied (bounds the temporaries to a few tens of MB)
 _POSE_CHUNK = 1 << 20
 
 
@@ -293,11 +313,10 @@ def _read_e57_scan(path: Path, e57, header, index: int, points, colors, normals,
     n = len(points)
     fields = set(header.point_fields)
     imf = e57.image_file
-    buffers = libe57.VectorSourceDestBuffer()
+    wanted: list[tuple[str, np.ndarray]] = []  # (field, where its n values go: a column of the output)
 
     def into(name: str, array: np.ndarray) -> None:
-        stride = array.strides[0] if array.ndim == 1 else 0
-        buffers.append(libe57.SourceDestBuffer(imf, name, array, n, True, True, stride))
+        wanted.append((name, array))
 
     cartesian = {"cartesianX", "cartesianY", "cartesianZ"} <= fields
     if cartesian:
@@ -332,13 +351,28 @@ def _read_e57_scan(path: Path, e57, header, index: int, points, colors, normals,
     if normals is not None:
         for k, c in enumerate(_E57_NORMALS):
             into(c, normals[:, k])
+    # libE57 decodes into contiguous buffers about a fifth faster than into strided columns: a block
+    # at a time into small contiguous buffers, each block then copied into its rows.
+    cap = min(n, _E57_BLOCK)
+    staging = [np.empty(cap, dtype=dest.dtype) for _, dest in wanted]
+    buffers = libe57.VectorSourceDestBuffer()
+    for (name, _), buf in zip(wanted, staging, strict=True):
+        buffers.append(libe57.SourceDestBuffer(imf, name, buf, cap, True, True))
     reader = header.points.reader(buffers)
+    done = 0
     try:
-        got = reader.read()
+        while done < n:
+            got = int(reader.read())
+            if got <= 0:
+                break
+            got = min(got, n - done)
+            for (_, dest), buf in zip(wanted, staging, strict=True):
+                dest[done : done + got] = buf[:got]
+            done += got
     finally:
         reader.close()
-    if got < n:
-        raise InputError(path, f"truncated: the scan declares {n} points, {got} could be read", f"data3D[{index}]")
+    if done < n:
+        raise InputError(path, f"truncated: the scan declares {n} points, {done} could be read", f"data3D[{index}]")
     if state is not None:
         keep &= state == 0  # 0 valid, 1 direction only, 2 invalid
     if spherical is not None:
@@ -355,13 +389,26 @@ def _read_e57_scan(path: Path, e57, header, index: int, points, colors, normals,
             colors[:] = _grey(intensity, lo, hi)
     if header.has_pose():
         R, t = _e57_pose(header)
-        Rf = R.T.astype(np.float32)
-        for a in range(0, n, _POSE_CHUNK):
-            block = slice(a, a + _POSE_CHUNK)
-            points[block] = points[block] @ R.T + t
-            if normals is not None:
-                normals[block] = normals[block] @ Rf
+        _transform_rows(points, R, t)
+        if normals is not None:
+            _transform_rows(normals, R)
     return source
+
+
+def _transform_rows(rows: np.ndarray, R: np.ndarray, t: np.ndarray | None = None) -> None:
+    """``rows[:] = rows @ R.T + t`` in place, block by block and column by column: numpy's matmul
+    with three columns goes through BLAS at about a sixth of this speed (0.11 s against 0.017 s for
+    500,000 points on this machine)."""
+    for a in range(0, len(rows), _POSE_CHUNK):
+        block = rows[a : a + _POSE_CHUNK]
+        x, y, z = (block[:, k].copy() for k in range(3))
+        for k in range(3):
+            col = block[:, k]
+            np.multiply(x, R[k, 0], out=col, casting="unsafe")
+            col += y * R[k, 1]
+            col += z * R[k, 2]
+            if t is not None:
+                col += t[k]
 
 
 def _e57_pose(header) -> tuple[np.ndarray, np.ndarray]:
