@@ -50,7 +50,16 @@ def local_cluster(n_workers: int | None = None, *, quiet: bool = True):
     from distributed import LocalCluster
 
     n = int(n_workers or os.cpu_count() or 1)
-    config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    config = {
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.scheduler.worker-saturation": 1.0,
+        # Dask sets MALLOC_TRIM_THRESHOLD_=65536 in its workers (less memory reported as unmanaged);
+        # an explicit malloc threshold also turns off glibc's adaptive mmap threshold, so numpy's
+        # large temporaries are mmapped and page-faulted afresh each time: project_points and a
+        # z-buffer over 500k points took 19,000 page faults and 0.070 s of CPU a call with it,
+        # 4,500 and 0.025 s without (as in a plain process, where the variable alone gives 19,000).
+        "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    }
     with dask.config.set(config):
         return LocalCluster(
             n_workers=n,
