@@ -292,6 +292,39 @@ def test_run_name_of_the_summary_and_missing_manifest(tmp_path, capsys):
     assert "runs[0].name" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+def test_run_cloud_is_fits_cloud_option(scenes, reference, client, tmp_path):
+    """A run's ``cloud`` is ``fit --cloud``: half the post box's points, the same as fit given them."""
+    from sketchfit.io.ply import read_ply, write_ply
+
+    cloud = read_ply(scenes / "postbox" / "dense" / "fused.ply")
+    half = tmp_path / "half.ply"
+    keep = slice(None, None, 2)
+    write_ply(
+        half,
+        cloud.points[keep],
+        normals=None if cloud.normals is None else cloud.normals[keep],
+        colors=None if cloud.colors is None else cloud.colors[keep],
+    )
+    s = scenes / "postbox"
+    ref = tmp_path / "ref"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(os, "cpu_count", lambda: 1)
+        args = ["fit", "--quiet", str(s), str(s / "session.json"), "--out", str(ref), "--cloud", str(half)]
+        assert main([*args, *FIT_OPTIONS]) == 0
+    runs = [{"name": "half", "scene": str(s), "session": str(s / "session.json"), "cloud": str(half)}]
+    manifest = write_manifest(tmp_path / "m.json", runs)
+    out = tmp_path / "out"
+    summary, code = batch(manifest, out, client)
+    assert code == 0, [(r["status"], r["error"]) for r in summary["runs"]]
+    assert comparable(out / "half") == comparable(ref)
+    counts = [
+        [p["n_points"] for p in json.loads((f / "report.json").read_text())["primitives"]]
+        for f in (out / "half", reference / "postbox")
+    ]
+    assert all(0 < h < 0.75 * f for h, f in zip(*counts)), counts  # the half cloud was the one fitted
+
+
 # ------------------------------------------------------------------------------ data locality
 def _free_port() -> int:
     with socket.socket() as s:
