@@ -382,21 +382,7 @@ def test_real_model_counts_agree_with_pycolmap(name, tmp_path, capsys):
     assert np.abs(ours - ref).max() < 1e-9 + 10 * f * qdev
 
 
-#: sketchfit keeps a text model's quaternion as pycolmap 4 reads it when its matrix is within
-#: ROTATION_TOLERANCE of a rotation, instead of normalising it as COLMAP 3 did (and as it does
-#: beyond that tolerance): 3.8e-4 px (crane mast) and 6.6e-4 px (Maupertuis) off pycolmap's
-#: projection as read, 1.2e-3 / 1.8e-3 px off the normalised one.  Normalising every quaternion
-#: in scene/colmap.read_colmap gives 1e-12 px.
-_UNNORMALISED = pytest.mark.xfail(strict=True, reason="read_colmap does not normalise a text model's quaternions")
-
-
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(m, marks=_UNNORMALISED) if any((REAL / m).glob("*.txt.xz")) else m  # the text models
-        for m in READ_MODELS
-    ],
-)
+@pytest.mark.parametrize("name", READ_MODELS)
 def test_real_model_reprojection_equals_pycolmap(name, tmp_path):
     """Every track element reprojected through sketchfit's cameras and poses lands where pycolmap's
     ``Image.project_point`` puts it, to 1e-9 px; so the mean reprojection error (per point over its

@@ -407,8 +407,10 @@ def read_colmap(model_dir: Path, image_dir: Path | None = None):
         t = np.asarray(pose.translation)
         q = np.asarray(pose.rotation.quat, dtype=np.float64)  # x y z w, as stored: pycolmap 4 keeps its length
         msg = quaternion_problem(q[[3, 0, 1, 2]])  # a zero quaternion reads as the identity matrix
-        if msg is None and pose_problem(R, t) is not None and np.all(np.isfinite(t)):
-            # Not unit length: pycolmap 4 makes a non-rotation of it (COLMAP 3 normalised on reading). Normalise.
+        if msg is None and np.all(np.isfinite(t)):
+            # Always from the normalised quaternion, as COLMAP 3 read it: pycolmap 4 keeps its length,
+            # and a text model's 7-digit quaternions (|q| - 1 up to 4e-7) made matrices ~1e-3 px off
+            # COLMAP's on real models (tests/test_camera_models.py); far from unit length, a non-rotation.
             R = quat_to_rotation(q[[3, 0, 1, 2]])
         msg = msg or pose_problem(R, t)
         if msg is not None:
