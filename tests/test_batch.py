@@ -178,6 +178,56 @@ def test_rerun_skips_complete_runs_and_force_redoes_them(batch_out, scenes, clie
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
+def test_cluster_started_with_the_dask_commands(scenes, reference, tmp_path):
+    """The README's cluster: ``dask scheduler`` and ``dask worker`` processes, then ``batch --scheduler``."""
+    import subprocess
+    import sys
+
+    dask_cli = Path(sys.executable).with_name("dask")
+    if not dask_cli.exists():
+        pytest.skip("no dask command beside this Python")
+    info = tmp_path / "scheduler.json"
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMP_", "OPENBLAS_", "MKL_"))}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    sched = subprocess.Popen([str(dask_cli), "scheduler", "--port", "0", "--scheduler-file", str(info)], **quiet)
+    worker = None
+    try:
+        deadline = time.monotonic() + 60
+        while not info.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        worker = subprocess.Popen(
+            [str(dask_cli), "worker", "--scheduler-file", str(info), "--nthreads", "1", "--nworkers", "2"], **quiet
+        )
+        address = json.loads(info.read_text())["address"]
+        manifest = write_manifest(scenes / "manifest_cluster.json", runs_of(scenes, ["postbox", "ramp"]))
+        out = tmp_path / "out"
+        cmd = ["batch", "--quiet", str(manifest), "--out", str(out), "--scheduler", address, "--workers", "2"]
+        assert main(cmd) == 0
+        summary = json.loads((out / "batch.json").read_text())
+        assert [r["status"] for r in summary["runs"]] == ["ok", "ok"]
+        for n in ("postbox", "ramp"):
+            assert comparable(out / n) == comparable(reference / n), n  # one solver thread there too
+
+        from distributed import Client
+
+        with Client(address) as c:  # every library of a worker on one thread (the nanny and the plugin see to it)
+
+            def limits():
+                from threadpoolctl import threadpool_info
+
+                return os.environ.get("OMP_NUM_THREADS"), sorted({i["num_threads"] for i in threadpool_info()})
+
+            assert set(map(str, c.run(limits).values())) == {str(("1", [1]))}
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+        for p in (worker, sched):
+            if p is not None:
+                p.wait(30)
+
+
 # ----------------------------------------------------------------------------------- faults
 @pytest.mark.slow
 def test_killed_worker_is_retried_and_leaves_no_partial_folder(scenes, reference, client, tmp_path):
