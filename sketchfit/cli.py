@@ -117,7 +117,9 @@ def float_in(lo: float, hi: float):
 def _cmd_info(args) -> int:
     from sketchfit.scene import load_scene
 
-    scene = load_scene(args.scene, cloud=args.cloud)
+    # Headers only: the cloud file's count and bounds (exact from LAS/LAZ headers or the point
+    # cache, else from a sample: "bounds_exact"), never its points (sketchfit.scene.store).
+    scene = load_scene(args.scene, cloud=args.cloud, cloud_mode="header")
     info = scene.info()
     if args.json:
         print(json.dumps(info))
@@ -130,7 +132,8 @@ def _cmd_info(args) -> int:
     print(f"cameras    {info['cameras']} ({', '.join(info['camera_models'])})")
     print(f"points     {info['points']} ({'dense' if info['dense'] else 'sparse'}, from {info['cloud']})")
     lo, hi = info["bounds"]
-    print(f"bounds     [{lo[0]:.3f}, {lo[1]:.3f}, {lo[2]:.3f}] .. [{hi[0]:.3f}, {hi[1]:.3f}, {hi[2]:.3f}]")
+    how = "" if info["bounds_exact"] else " (from a sample of the points)"
+    print(f"bounds     [{lo[0]:.3f}, {lo[1]:.3f}, {lo[2]:.3f}] .. [{hi[0]:.3f}, {hi[1]:.3f}, {hi[2]:.3f}]{how}")
     return EXIT_OK
 
 

@@ -17,10 +17,35 @@ from sketchfit.scene.scene import Scene, check_photos
 DENSE_CANDIDATES = ("dense/fused.ply", "dense/0/fused.ply", "fused.ply", "points.ply")
 
 
-def _attach_cloud(scene: Scene, cloud_path: Path, dense: bool = True) -> Scene:
+def _attach_cloud(scene: Scene, cloud_path: Path, dense: bool = True, mode: str = "read") -> Scene:
     """Make the cloud in ``cloud_path`` (PLY, LAS, LAZ or E57: :func:`~sketchfit.scene.clouds.read_cloud`)
-    the scene's, in place of its sparse points (and their tracks)."""
-    cloud = read_cloud(cloud_path)
+    the scene's, in place of its sparse points (and their tracks).
+
+    ``mode`` (:func:`load_scene`'s ``cloud_mode``): ``"read"`` reads the file; ``"store"`` goes
+    through the point store (:func:`sketchfit.scene.store.open_store`: its cache when valid,
+    ``scene.extra["store"]`` keeps it); ``"header"`` reads only the file's summary
+    (:func:`~sketchfit.scene.store.summarize_cloud`): the scene's points are then a sample,
+    ``scene.extra["cloud_summary"]`` has the count and bounds.
+    """
+    if mode == "header":
+        from sketchfit.scene.store import summarize_cloud
+
+        summary = summarize_cloud(cloud_path, scene.root)
+        if scene.tracks is not None:
+            scene.extra["model_points"] = scene.points
+        scene.points, scene.normals = summary.sample, None
+        scene.colors = np.full((len(summary.sample), 3), 200, np.uint8)
+        scene.cloud_path, scene.dense, scene.tracks = cloud_path, dense, None
+        scene.extra["cloud_format"], scene.extra["cloud_summary"] = summary.format, summary
+        return scene
+    if mode == "store":
+        from sketchfit.scene.store import open_store
+
+        store = open_store(cloud_path, scene.root)
+        scene.extra["store"] = store
+        cloud = store.cloud()
+    else:
+        cloud = read_cloud(cloud_path)
     if scene.tracks is not None:  # the model's own points, triangulated from its cameras: the frame test's reference
         scene.extra["model_points"] = scene.points
     colors = cloud.colors if cloud.colors is not None else np.full((len(cloud.points), 3), 200, np.uint8)
@@ -151,7 +176,13 @@ def _check_extent(scene, path) -> None:
             )
 
 
-def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) -> Scene:
+#: ``SKETCHFIT_POINT_STORE=1``: :func:`load_scene` reads cloud files through the point store by default
+POINT_STORE_ENV = "SKETCHFIT_POINT_STORE"
+
+
+def load_scene(
+    path: str | os.PathLike, cloud: str | os.PathLike | None = None, *, cloud_mode: str | None = None
+) -> Scene:
     """Open a scene.
 
     Parameters
@@ -163,6 +194,13 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
     cloud : path, optional
         Use this cloud (PLY, LAS, LAZ or E57) instead of the lookup order; by default the one
         :func:`given_cloud` names for this scene, if any.
+    cloud_mode : {"read", "store", "header"}, optional
+        How a cloud file is read: ``"read"`` (the default) reads it whole; ``"store"`` through the
+        point store's cache (:mod:`sketchfit.scene.store`; positions then carry float32 rounding of
+        their offset from the store's origin, so it is opt-in; ``SKETCHFIT_POINT_STORE=1`` makes it
+        the default); ``"header"`` (``sketchfit info``) reads the file's count and bounds and a
+        sample of its points, which stand in for ``scene.points``: such a scene is for describing,
+        not for selection or fitting.
 
     Every reader validates what it reads (intrinsics, poses, names, points, counts;
     see :mod:`sketchfit.scene.colmap`, :mod:`sketchfit.scene.nvm`, :mod:`sketchfit.scene.bundler`,
@@ -177,13 +215,17 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
         Naming the file and field at fault.
     """
     path = Path(path)
+    if cloud_mode is None:
+        cloud_mode = "store" if os.environ.get(POINT_STORE_ENV, "") not in ("", "0") else "read"
+    if cloud_mode not in ("read", "store", "header"):
+        raise ValueError(f"cloud_mode must be 'read', 'store' or 'header', not {cloud_mode!r}")
     if not path.exists():
         raise InputError(path, "no such file or folder")
     if path.is_file():
         if path.suffix.lower() == ".out":
-            scene = _load_bundler(path)
+            scene = _load_bundler(path, cloud_mode)
         elif path.suffix.lower() == ".nvm":
-            scene = _load_nvm(path)
+            scene = _load_nvm(path, cloud_mode)
         else:
             raise InputError(path, "a scene is a COLMAP folder, a VisualSFM .nvm file or a Bundler .out file")
     else:
@@ -195,9 +237,9 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
 
         bundle = find_bundle_file(path) if model_dir is None and not nvms else None
         if model_dir is None and nvms:
-            scene = _load_nvm(nvms[0])
+            scene = _load_nvm(nvms[0], cloud_mode)
         elif bundle is not None:
-            scene = _load_bundler(bundle)
+            scene = _load_bundler(bundle, cloud_mode)
         elif model_dir is None:
             raise InputError(
                 path,
@@ -205,11 +247,11 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
                 "images, points3D as .txt or .bin), no .nvm file and no Bundler bundle.out",
             )
         else:
-            scene = _load_colmap(path, model_dir)
+            scene = _load_colmap(path, model_dir, cloud_mode)
     if cloud is None and _GIVEN_CLOUDS:
         cloud = _GIVEN_CLOUDS.get(_scene_key(path))
     if cloud is not None:
-        _attach_cloud(scene, Path(cloud))
+        _attach_cloud(scene, Path(cloud), mode=cloud_mode)
     if len(scene.points) == 0:
         raise InputError(scene.cloud_path or path, "the scene has no points")
     _check_extent(scene, path)
@@ -220,7 +262,7 @@ def load_scene(path: str | os.PathLike, cloud: str | os.PathLike | None = None) 
     return scene
 
 
-def _load_colmap(root: Path, model_dir: Path) -> Scene:
+def _load_colmap(root: Path, model_dir: Path, mode: str = "read") -> Scene:
     from sketchfit.scene.colmap import read_colmap
 
     views, points, colors, tracks, fmt = read_colmap(model_dir)
@@ -245,12 +287,12 @@ def _load_colmap(root: Path, model_dir: Path) -> Scene:
     )
     for rel in DENSE_CANDIDATES:
         if (root / rel).is_file():
-            _attach_cloud(scene, root / rel, dense=True)
+            _attach_cloud(scene, root / rel, dense=True, mode=mode)
             break
     return scene
 
 
-def _load_bundler(path: Path) -> Scene:
+def _load_bundler(path: Path, mode: str = "read") -> Scene:
     from sketchfit.scene.bundler import read_bundler
 
     views, points, colors, tracks, root = read_bundler(path)
@@ -258,12 +300,12 @@ def _load_bundler(path: Path) -> Scene:
     # PMVS output (pmvs/models/*.ply) or the usual dense clouds, beside the image list.
     for c in [*sorted(root.glob("pmvs/models/*.ply")), *(root / rel for rel in DENSE_CANDIDATES)]:
         if c.is_file():
-            _attach_cloud(scene, c, dense=True)
+            _attach_cloud(scene, c, dense=True, mode=mode)
             break
     return scene
 
 
-def _load_nvm(path: Path) -> Scene:
+def _load_nvm(path: Path, mode: str = "read") -> Scene:
     from sketchfit.scene.nvm import read_nvm
 
     views, points, colors, tracks = read_nvm(path)
@@ -277,6 +319,6 @@ def _load_nvm(path: Path) -> Scene:
     ]
     for c in cands:
         if c.is_file():
-            _attach_cloud(scene, c, dense=True)
+            _attach_cloud(scene, c, dense=True, mode=mode)
             break
     return scene

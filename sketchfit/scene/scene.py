@@ -383,22 +383,36 @@ class Scene:
         return len({v.camera_id for v in self.views}) if self.views else 0
 
     def info(self) -> dict:
-        """The ``sketchfit info --json`` object (FORMATS.md section 4)."""
+        """The ``sketchfit info --json`` object (FORMATS.md section 4).
+
+        ``bounds_exact`` is False when the bounds come from a sample of the cloud file's points
+        (a scene loaded with ``cloud_mode="header"`` whose file gives no bounds and has no point
+        cache: :class:`~sketchfit.scene.store.CloudSummary`); ``bounds_from`` says where they came
+        from (``"points"`` when every point was read).
+        """
         cloud = self.cloud_path
         if cloud is not None:
             try:
                 cloud = cloud.relative_to(self.root)
             except ValueError:
                 pass
+        summary = self.extra.get("cloud_summary")
+        if summary is not None:
+            n, bounds, source = int(summary.n), np.asarray(summary.bounds).tolist(), summary.bounds_from
+        else:
+            n, source = int(len(self.points)), "points"
+            bounds = self.bounds.tolist() if len(self.points) else None
         return {
             "images": len(self.views),
             "images_missing": self.images_missing,
             "cameras": self.n_cameras,
             "camera_models": self.camera_models,
-            "points": int(len(self.points)),
+            "points": n,
             "dense": bool(self.dense),
             "cloud": None if cloud is None else Path(cloud).as_posix(),
-            "bounds": self.bounds.tolist() if len(self.points) else None,
+            "bounds": bounds,
+            "bounds_exact": source != "sample",
+            "bounds_from": source,
         }
 
     def with_cloud(
