@@ -225,5 +225,7 @@ def load_manifest(
         )
         for k, v in (overrides or {}).items():
             setattr(ns, k, v)
+        if "cloud" in (overrides or {}) and ns.cloud is not None:  # given to the batch: every run's, from here
+            cloud = ns.cloud = resolve(str(ns.cloud), Path.cwd())
         specs.append(RunSpec(name, scene, session, cloud, ns, i, storage))
     return specs
