@@ -337,6 +337,34 @@ def test_info_takes_las_bounds_from_the_header(suffix, tmp_path, capsys, monkeyp
     assert len(err.splitlines()) == 1 and str(cloud) in err and words in err, err
 
 
+def test_info_on_big_e57_files_reads_scan_headers(tmp_path, capsys, monkeypatch):
+    """E57: the scans' counts; bounds from their cartesianBounds when the file has them (pye57's
+    writer, no rotation: exact), else from the first points of each scan (libE57 writer, one scan
+    posed), which lie inside the true bounds."""
+    import pye57
+
+    from tests.test_clouds import POSE_T, split_posed, write_e57
+
+    monkeypatch.setattr(store, "EXACT_BOUNDS_MAX", 1000)
+    base = read_cloud(EXAMPLE / "dense" / "fused.ply")
+    p, c, nrm = base.points, base.colors, base.normals
+    h, R, local, local_n = split_posed(p, nrm)
+    plain = tmp_path / "scans.e57"
+    write_e57(plain, [(p[:h], c[:h], nrm[:h], None, None), (local, c[h:], local_n, R, POSE_T)])
+    assert main(["info", str(EXAMPLE), "--cloud", str(plain), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["points"] == len(p) and info["bounds_from"] == "sample" and not info["bounds_exact"]
+    lo, hi = np.asarray(info["bounds"])
+    assert (lo >= p.min(axis=0) - 1e-9).all() and (hi <= p.max(axis=0) + 1e-9).all()
+    bounded = tmp_path / "bounded.e57"
+    with pye57.E57(str(bounded), "w") as e:
+        e.write_scan_raw({"cartesianX": p[:, 0], "cartesianY": p[:, 1], "cartesianZ": p[:, 2]})
+    assert main(["info", str(EXAMPLE), "--cloud", str(bounded), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["points"] == len(p) and info["bounds_from"] == "header" and info["bounds_exact"]
+    np.testing.assert_allclose(info["bounds"], [p.min(axis=0), p.max(axis=0)], rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("small", [True, False])
 def test_info_on_a_truncated_ply_is_one_line(small, tmp_path, capsys, monkeypatch):
     if not small:  # the header path

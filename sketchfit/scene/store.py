@@ -557,9 +557,10 @@ class CloudSummary:
         Points the file holds.
     bounds : (2, 3) float64
     bounds_from : str
-        ``"cache"`` (the store's exact bounds), ``"header"`` (declared by the file: LAS/LAZ),
-        ``"sample"`` (of the points sampled below: a box inside the true one) or ``"points"``
-        (every point read: files with no cheaper way).
+        ``"cache"`` (the store's exact bounds), ``"header"`` (declared by the file: LAS/LAZ, E57
+        scans without rotation), ``"header_box"`` (E57 scans' declared bounds turned by their
+        poses: a box around the true one), ``"sample"`` (of the points sampled below: a box
+        inside the true one) or ``"points"`` (every point read: small files, other formats).
     sample : (m, 3) float64
         Points spread through the file (at most SAMPLE_POINTS), for the frame check.
     has_colors, has_normals : bool
@@ -576,6 +577,8 @@ class CloudSummary:
 
     @property
     def bounds_exact(self) -> bool:
+        """False for ``"sample"`` and ``"header_box"`` (an E57 scan's declared bounds turned by
+        its pose: a box around the true one)."""
         return self.bounds_from in ("cache", "header", "points")
 
 
@@ -609,6 +612,8 @@ def summarize_cloud(path: str | os.PathLike, root: str | os.PathLike | None = No
         summary = _ply_summary(path)
     elif suffix in (".las", ".laz") and path.is_file():
         summary = _las_summary(path)
+    elif suffix == ".e57" and path.is_file():
+        summary = _e57_summary(path)
     if summary is not None and not (np.isfinite(summary.sample).all() and np.isfinite(summary.bounds).all()):
         summary = None  # NaN coordinates: read whole, for read_cloud's message naming the first
     if summary is None:  # read whole: read_cloud's own checks and messages
@@ -741,3 +746,107 @@ def _laz_complete(path: Path, start: int) -> bool:
             path, f"truncated: the chunk table lies at byte {table}, the file has {size} bytes", "point data"
         )
     return True
+
+
+_E57_XYZ = ("cartesianX", "cartesianY", "cartesianZ")
+
+
+def _e57_summary(path: Path) -> CloudSummary | None:
+    """An E57 file's count (every scan's header) and bounds (the scans' ``cartesianBounds``), with
+    a sample of the first points of each scan; None (read whole) for a small file, spherical
+    scans, or anything libE57 refuses (reading whole then gives the message)."""
+    import pye57  # type: ignore[import-untyped]
+    from pye57 import libe57
+
+    from sketchfit.scene.clouds import _e57_pose
+
+    try:
+        e57 = pye57.E57(str(path))
+    except Exception:  # not an E57 file, cut short, bad checksum: read_cloud says which
+        return None
+    try:
+        with e57:
+            headers = [e57.get_header(i) for i in range(e57.scan_count)]
+            counts = [int(h.point_count) for h in headers]
+            total = sum(counts)
+            if total <= EXACT_BOUNDS_MAX:
+                return None
+            fields = [set(h.point_fields) for h in headers]
+            if not all(set(_E57_XYZ) <= f for f, n in zip(fields, counts, strict=True) if n):
+                return None
+            per = max(1, (SAMPLE_RUNS * SAMPLE_RUN) // len(headers))
+            samples: list[np.ndarray] = []
+            boxes: list[tuple[np.ndarray, np.ndarray]] | None = []
+            exact = True
+            for h, f, n in zip(headers, fields, counts, strict=True):
+                if n == 0:
+                    continue
+                local = _e57_first_points(e57, h, f, min(n, per))
+                R, t = _e57_pose(h) if h.has_pose() else (np.eye(3), np.zeros(3))
+                world = local @ R.T + t
+                samples.append(world)
+                box = _e57_declared_box(h, world, R, t)
+                if box is None:
+                    boxes = None
+                elif boxes is not None:
+                    boxes.append(box[0])
+                    exact = exact and box[1]
+    except libe57.E57Exception:
+        return None
+    sample = np.concatenate(samples) if samples else np.zeros((0, 3))
+    has_colors = any({"colorRed", "colorGreen", "colorBlue"} <= f or "intensity" in f for f in fields)
+    has_normals = all({"nor:normalX", "nor:normalY", "nor:normalZ"} <= f for f in fields)
+    if boxes:
+        lo = np.min([b[0] for b in boxes], axis=0)
+        hi = np.max([b[1] for b in boxes], axis=0)
+        how = "header" if exact else "header_box"
+    else:
+        lo, hi, how = sample.min(axis=0), sample.max(axis=0), "sample"
+    return CloudSummary(path, "e57", total, np.stack([lo, hi]), how, sample, has_colors, has_normals)
+
+
+def _e57_first_points(e57, header, fields: set, k: int) -> np.ndarray:
+    """(m, 3) the first ``k`` points of a scan in its own frame, invalid ones left out."""
+    from pye57 import libe57
+
+    cols = [np.empty(k, np.float64) for _ in _E57_XYZ]
+    buffers = libe57.VectorSourceDestBuffer()
+    for name, col in zip(_E57_XYZ, cols, strict=True):
+        buffers.append(libe57.SourceDestBuffer(e57.image_file, name, col, k, True, True))
+    state = np.zeros(k, np.int8) if "cartesianInvalidState" in fields else None
+    if state is not None:
+        buffers.append(libe57.SourceDestBuffer(e57.image_file, "cartesianInvalidState", state, k, True, True))
+    reader = header.points.reader(buffers)
+    try:
+        got = int(reader.read())
+    finally:
+        reader.close()
+    pts = np.stack([c[:got] for c in cols], axis=1)
+    return pts if state is None else pts[state[:got] == 0]
+
+
+def _e57_declared_box(header, world: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """A scan's ``cartesianBounds`` in the file's frame, and whether it is exact; None when absent
+    or when its sampled points lie outside it.
+
+    The standard puts the bounds in the scan's own frame (turned by the pose here: exact when the
+    pose does not rotate); some writers (pye57's) store them in the file's frame, so the box is
+    taken as it is when the sample lies in it and not in the turned one.
+    """
+    try:
+        lo = np.array([header.xMinimum, header.yMinimum, header.zMinimum], np.float64)
+        hi = np.array([header.xMaximum, header.yMaximum, header.zMaximum], np.float64)
+    except Exception:  # no cartesianBounds node
+        return None
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        return None
+    corners = np.array(
+        [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[m][2]] for i in (0, 1) for j in (0, 1) for m in (0, 1)]
+    )
+    turned = corners @ R.T + t
+    rotates = not np.allclose(R, np.eye(3), atol=1e-12)
+    slack = 1e-6 * max(1.0, float(np.abs(world).max(initial=0.0)))
+    for box, exact in (((turned.min(axis=0), turned.max(axis=0)), not rotates), ((lo, hi), True)):
+        if len(world) == 0 or ((world >= box[0] - slack) & (world <= box[1] + slack)).all():
+            return box, exact
+    return None
