@@ -25,6 +25,8 @@ messages.
 ``export_done``          ``text``: the folder or file written, "" on failure
 ``reconstruct_done``     ``text``: the new scene folder, "" on failure
 ``densify_done``         ``result``: the DensifyResult, or None
+``cloud_done``           ``text``: the cloud file now shown (File > Open Point Cloud), "" on
+                         failure or Cancel
 ``running_changed``      the running jobs changed (:attr:`Workspace.running`)
 ``progress``             ``value``: fraction in [0, 1], ``text``: message, ``label``: the job
 ``autosave_scheduled``   ``value``: milliseconds until the autosave is due (None: not due)
@@ -67,6 +69,7 @@ WORKSPACE_EVENT_TYPES = frozenset(
         "export_done",
         "reconstruct_done",
         "densify_done",
+        "cloud_done",
         "running_changed",
         "progress",
         "autosave_scheduled",

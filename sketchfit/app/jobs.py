@@ -231,8 +231,43 @@ def export_textured(path, mesh, scene, texture_size=None, progress=None):
         scene,
         texture_size=int(texture_size or DEFAULT_TEXTURE_SIZE),
         vertex_colours=vc,
+        up="y",  # glTF is Y-up; the rotation is a root node's (as ``sketchfit fit`` writes it)
         progress=progress,
     )
+
+
+#: the texture side File > Export USD bakes (texels), as ``sketchfit fit --texture`` does
+USD_TEXTURE_SIZE = 2048
+
+
+def export_usd(path, scene, results, mesh=None, progress=None):
+    """A USD stage of the fits (``results`` in the session's order), the closed ``mesh`` with a
+    texture baked from the photos when there is one, and the cameras; returns the files written.
+
+    :func:`sketchfit.closure.usd.export_usd` with the window's choices: Y-up, 1 metre per unit
+    (COLMAP and NVM carry no unit), the bake only with a closed mesh to put it on.
+    """
+    from sketchfit.closure.usd import export_usd as _export
+
+    texture = USD_TEXTURE_SIZE if mesh is not None else None
+    return _export(Path(path), scene, list(results), mesh, texture=texture, progress=progress)
+
+
+def load_cloud(scene_path, cloud_path, progress=None):
+    """The scene at ``scene_path`` with the cloud of ``cloud_path`` (PLY, LAS, LAZ or E57) instead
+    of its own: ``load_scene(scene_path, cloud=cloud_path)``, as ``--cloud FILE`` does.
+
+    The readers take no progress: the fraction moves at the steps (reading, then checked), and a
+    Cancel pressed while the file is read takes effect when it is read (Cancelled, nothing
+    installed).  Raises InputError naming the cloud file and field.
+    """
+    from sketchfit.progress import report
+    from sketchfit.scene import load_scene
+
+    report(progress, 0.0, f"reading {Path(cloud_path).name}")
+    scene = load_scene(Path(scene_path), cloud=Path(cloud_path))
+    report(progress, 1.0, f"{len(scene.points):,} points")
+    return scene
 
 
 def reconstruct(photos_dir, out_dir, progress=None):

@@ -130,15 +130,6 @@ class LongWork:
         if self.scene is None or self.closed_result is None or "texture" in self.tasks:
             return None
         path = Path(path)
-
-        def done(res) -> None:
-            if isinstance(res, BaseException):
-                self._long_failed("Texture export", res)
-                self.events.emit("export_done", text="")
-                return
-            self.status(f"Exported {', '.join(p.name for p in res)} to {path.parent}", 8000)
-            self.events.emit("export_done", text=str(path))
-
         return self._start_long(
             "texture",
             "Baking the texture",
@@ -146,8 +137,69 @@ class LongWork:
             path,
             self.closed_result.mesh,
             self.scene,
-            on_result=done,
+            on_result=self._files_written("Texture export", path),
         )
+
+    def _files_written(self, what: str, path: Path):
+        """The end of a file export: ``export_done`` with ``path`` (or "" after a failure, said)."""
+
+        def done(res) -> None:
+            if isinstance(res, BaseException):
+                self._long_failed(what, res)
+                self.events.emit("export_done", text="")
+                return
+            self.status(f"Exported {', '.join(p.name for p in res)} to {path.parent}", 8000)
+            self.events.emit("export_done", text=str(path))
+
+        return done
+
+    def export_usd_to(self, path) -> Handle | None:
+        """File > Export USD: a USD stage of the fits, the closed mesh (with a texture baked from
+        the photos, when there is a closed mesh) and the cameras, with progress and Cancel."""
+        if self.scene is None or "usd" in self.tasks:
+            return None
+        path = Path(path)
+        mesh = self.closed_result.mesh if self.closed_result is not None else None
+        results = [p.result for p in self.session.primitives]
+        done = self._files_written("USD export", path)
+        return self._start_long(
+            "usd", "Exporting USD", jobs.export_usd, path, self.scene, results, mesh, on_result=done
+        )
+
+    # ================================================================== another cloud
+
+    def open_cloud(self, cloud_path) -> Handle | None:
+        """File > Open Point Cloud: the current scene's cameras with the cloud of ``cloud_path``
+        (PLY, LAS, LAZ, E57), read in the background with progress and Cancel, as ``--cloud FILE``
+        reads it; the photos, the session and its undo history stay, the primitives are refitted
+        on the new cloud.  On failure or Cancel the scene stays as it was."""
+        if self.scene is None or self.scene_path is None:
+            self.error("No scene", "Open a scene first (Ctrl+O), then a point cloud for its cameras.")
+            return None
+        if "cloud" in self.tasks:
+            return None
+        scene_path, cloud_path = self.scene_path, Path(cloud_path)
+        return self._start_long(
+            "cloud",
+            "Loading the cloud",
+            jobs.load_cloud,
+            scene_path,
+            cloud_path,
+            on_result=lambda r: self._on_cloud(scene_path, cloud_path, r),
+        )
+
+    def _on_cloud(self, scene_path: Path, cloud_path: Path, res) -> None:
+        if isinstance(res, BaseException):
+            self._long_failed("Loading the cloud", res)
+            self.events.emit("cloud_done", text="")
+            return
+        if self.scene_path != scene_path:
+            self.status(f"{cloud_path.name} was read for {scene_path.name}, which is no longer open", 8000)
+            self.events.emit("cloud_done", text="")
+            return
+        self.install(scene_path, None, res, keep_session=True)
+        self.status(f"Cloud: {len(res.points):,} points from {cloud_path}", 8000)
+        self.events.emit("cloud_done", text=str(cloud_path))
 
     # ================================================================== photos to a scene
 
@@ -231,11 +283,19 @@ class LongWork:
         task = self.runner.submit(key, fn, *args, with_progress=True, heavy=True)
         if key in self.tasks:
             self.tasks[key] = task
-        task.progress_changed.connect(lambda f, m: self.events.emit("progress", value=f, text=m, label=label))
+        task.progress_changed.connect(lambda f, m: self._progress(key, label, f, m))
         task.finished.connect(on_result)
         task.failed.connect(lambda e, tb: on_result(e))
         task.done.connect(done)
         return task
+
+    def _progress(self, key: str, label: str, fraction: float, message: str) -> None:
+        """A long job's progress: its line in :meth:`running_text` becomes ``label: message``
+        (one line), replacing the job's previous one."""
+        message = " ".join(str(message).split())
+        if key in self.running:
+            self.running[key] = (f"{label}: {message}" if message else f"{label}…", True)
+        self.events.emit("progress", value=fraction, text=message, label=label)
 
     def _long_failed(self, what: str, e: BaseException) -> str:
         """Report why ``what`` stopped: a status message, and an error unless cancelled."""
@@ -258,6 +318,7 @@ class LongWork:
         self.events.emit("running_changed")
 
     def running_text(self) -> str:
+        """What is running, one entry per job (a long job's with its latest progress message)."""
         texts = [t for t, _ in self.running.values()]
         if self.selection.selector.busy or self.selection.previewer.busy:
             texts.append("Selecting…")

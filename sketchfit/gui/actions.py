@@ -4,7 +4,9 @@ Each action is one row of :data:`ACTIONS`: its name (the window gets ``act_<name
 the window's slot (a dotted path from the window: ``"view3d.set_cloud_visible"``), shortcut,
 tip, and whether it is a checkable toggle.  :data:`MENUS` and :data:`TOOLBAR` name the actions
 in their order (``None``: a separator; ``"#attr"``: a widget of the window; ``"@attr"``: a dock's
-show/hide action).  :func:`build_actions` makes them.
+show/hide action; ``"%attr"``: a submenu of the window).  :func:`build_actions` makes them.
+Where Qt has a standard key sequence (``QKeySequence.StandardKey``: undo, redo, save as,
+delete, help...) the action uses it, so that the keys are the platform's.
 """
 
 from __future__ import annotations
@@ -38,7 +40,14 @@ ACTIONS: tuple[ActionSpec, ...] = (
         "open_folder", "Open Scene &Folder…", "open_folder_dialog", "Ctrl+Shift+O", "Open a COLMAP scene folder"
     ),
     ActionSpec("save", "&Save", "save", K.Save, "Save the session"),
-    ActionSpec("save_as", "Save &As…", "save_as", "Ctrl+Shift+S", "Save the session to a new file"),
+    ActionSpec("save_as", "Save &As…", "save_as", K.SaveAs, "Save the session to a new file"),
+    ActionSpec(
+        "open_cloud",
+        "Open Point &Cloud…",
+        "open_cloud_dialog",
+        "Ctrl+Shift+P",
+        "Replace the scene's cloud with a PLY, LAS, LAZ or E57 file in the cameras' frame",
+    ),
     ActionSpec("export", "&Export…", "export_dialog", "Ctrl+E", "Write the meshes and report.json to a folder"),
     ActionSpec(
         "export_textured",
@@ -46,6 +55,13 @@ ACTIONS: tuple[ActionSpec, ...] = (
         "export_textured_dialog",
         "Ctrl+Shift+E",
         "The closed mesh with a texture baked from the photos (.glb or .obj)",
+    ),
+    ActionSpec(
+        "export_usd",
+        "Export &USD…",
+        "export_usd_dialog",
+        None,
+        "A USD stage: the fits, the closed mesh with its texture, the cameras (.usdc)",
     ),
     ActionSpec(
         "reconstruct",
@@ -62,8 +78,8 @@ ACTIONS: tuple[ActionSpec, ...] = (
         "Dense stereo on the current scene's photos (writes dense/fused.ply)",
     ),
     ActionSpec("quit", "&Quit", "close", K.Quit),
-    ActionSpec("undo", "&Undo", "session.undo", "Ctrl+Z", "Undo"),
-    ActionSpec("redo", "&Redo", "session.redo", ["Ctrl+Shift+Z", "Ctrl+Y"], "Redo"),
+    ActionSpec("undo", "&Undo", "session.undo", K.Undo, "Undo"),
+    ActionSpec("redo", "&Redo", "session.redo", K.Redo, "Redo"),
     ActionSpec("pen", "&Pen", "use_tool", "B", "Draw strokes", True, True, "tools", ("pen",)),
     ActionSpec("eraser", "&Eraser", "use_tool", "E", "Erase strokes", True, False, "tools", ("eraser",)),
     ActionSpec("thinner", "Thinner brush", "scale_brush", "[", args=(1 / 1.25,)),
@@ -76,7 +92,7 @@ ACTIONS: tuple[ActionSpec, ...] = (
     ActionSpec("fit_photo", "Fit Photo to Window", "canvas.fit_to_view", Qt.Key.Key_Home),
     ActionSpec("fit", "&Fit", "fit", "F", "Fit the chosen kind to the current pen"),
     ActionSpec("fit_all", "Fit &All", "workspace.fit_all", "Ctrl+Shift+F", "Fit every primitive of the session again"),
-    ActionSpec("delete", "&Delete Primitive", "delete_selected", Qt.Key.Key_Delete, "Delete the selected primitive"),
+    ActionSpec("delete", "&Delete Primitive", "delete_selected", K.Delete, "Delete the selected primitive"),
     ActionSpec(
         "close_mesh",
         "&Close Mesh",
@@ -84,7 +100,21 @@ ACTIONS: tuple[ActionSpec, ...] = (
         "Ctrl+Shift+C",
         "Build one closed mesh from the primitives and the cloud",
     ),
-    ActionSpec("look", "&Look Through Camera", "look_through", "C", "Put the 3D view at the current photo's camera"),
+    ActionSpec(
+        "look",
+        "&Look Through Camera",
+        "look_through",
+        ["Num+0", "C", "Alt+0"],
+        "The 3D view through the current photo: its camera's pose and field of view",
+    ),
+    # Blender's numpad views (7 top, 1 front, 3 side); the digit row picks pens, so Alt+digit too.
+    ActionSpec("view_top", "&Top View", "standard_view", ["Num+7", "Alt+7"], "Look down on the scene", args=("top",)),
+    ActionSpec(
+        "view_front", "&Front View", "standard_view", ["Num+1", "Alt+1"], "The scene from the front", args=("front",)
+    ),
+    ActionSpec(
+        "view_side", "&Side View", "standard_view", ["Num+3", "Alt+3"], "The scene from its right", args=("side",)
+    ),
     ActionSpec(
         "cams", "Show &All Cameras", "view3d.set_show_all_cameras", "A", "Show every camera in the 3D view", True
     ),
@@ -92,7 +122,8 @@ ACTIONS: tuple[ActionSpec, ...] = (
     ActionSpec("show_cloud", "Show &Cloud", "view3d.set_cloud_visible", None, "", True, True),
     ActionSpec("show_prims", "Show &Primitives", "view3d.set_primitives_visible", None, "", True, True),
     ActionSpec("show_closed", "Show Closed &Mesh", "view3d.set_closed_visible", None, "", True, True),
-    ActionSpec("help", "&Help", "show_help", Qt.Key.Key_F1, "Shortcuts and the workflow"),
+    ActionSpec("help", "&Help", "show_help", K.HelpContents, "Shortcuts and the workflow"),
+    ActionSpec("about", "&About sketchfit", "show_about", None, "The version and the licences"),
     ActionSpec("dismiss", "Dismiss Message", "notice.dismiss", Qt.Key.Key_Escape, "Hide the message bar"),
 )
 
@@ -102,6 +133,8 @@ MENUS: tuple[tuple[str, tuple], ...] = (
         (
             "open",
             "open_folder",
+            "%recent_menu",
+            "open_cloud",
             None,
             "reconstruct",
             "densify",
@@ -111,11 +144,15 @@ MENUS: tuple[tuple[str, tuple], ...] = (
             None,
             "export",
             "export_textured",
+            "export_usd",
             None,
             "quit",
         ),
     ),
-    ("&Edit", ("undo", "redo", None, "pen", "eraser", "thinner", "wider", None, "new_group", "clear_group")),
+    (
+        "&Edit",
+        ("undo", "redo", "@dock_history", None, "pen", "eraser", "thinner", "wider", None, "new_group", "clear_group"),
+    ),
     ("&Model", ("fit", "fit_all", "delete", None, "close_mesh", "export")),
     (
         "&View",
@@ -125,6 +162,9 @@ MENUS: tuple[tuple[str, tuple], ...] = (
             "fit_photo",
             None,
             "look",
+            "view_top",
+            "view_front",
+            "view_side",
             "cams",
             "reset3d",
             "show_cloud",
@@ -135,7 +175,7 @@ MENUS: tuple[tuple[str, tuple], ...] = (
             "@dock_primitives",
         ),
     ),
-    ("&Help", ("help",)),
+    ("&Help", ("help", None, "about")),
 )
 
 TOOLBAR: tuple = (
@@ -172,6 +212,9 @@ def _resolve(obj, dotted: str):
 def _shortcuts(shortcut) -> list[QKeySequence]:
     if isinstance(shortcut, list):
         return [QKeySequence(s) for s in shortcut]
+    if isinstance(shortcut, QKeySequence.StandardKey):
+        # Every binding of the platform (Redo: Ctrl+Shift+Z and Ctrl+Y on X11), not only the first.
+        return list(QKeySequence.keyBindings(shortcut))
     return [QKeySequence(shortcut)]
 
 
@@ -238,6 +281,8 @@ def build_menus(window, actions: dict[str, QAction]) -> None:
                 m.addSeparator()
             elif n.startswith("@"):
                 m.addAction(getattr(window, n[1:]).toggleViewAction())
+            elif n.startswith("%"):
+                m.addMenu(getattr(window, n[1:]))
             else:
                 m.addAction(actions[n])
     tb = window.addToolBar("Main")

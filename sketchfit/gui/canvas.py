@@ -7,6 +7,9 @@ Input
 - pen (``QTabletEvent``): pressure modulates the drawn width and is stored
   per point; the pen's eraser end erases;
 - touch: one finger draws, two fingers pan and pinch-zoom together;
+- palm rejection: while the pen is near the tablet (in proximity) or was used within the last
+  :data:`PALM_REJECT_S`, a finger does not draw (the hand resting on the screen), and a touch
+  stroke in progress when the pen comes down is dropped;
 - touchpad pinch (``QNativeGestureEvent``) zooms.
 
 Coordinates
@@ -28,13 +31,15 @@ import math
 import time
 
 import numpy as np
-from PySide6.QtCore import QEvent, QPointF, QRect, QRectF, QSize, Qt, Signal
+from PySide6.QtCore import QEvent, QObject, QPointF, QRect, QRectF, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPainterPath, QPen, QPixmap, QPointingDevice, QTabletEvent
-from PySide6.QtWidgets import QSizePolicy, QWidget
+from PySide6.QtWidgets import QApplication, QSizePolicy, QWidget
 
 BACKGROUND = QColor("#1f2023")  # dark neutral: photos read true against it
 LIVE_OPACITY = 0.95
 INK_OPACITY = 0.62
+#: after the pen's last event (or its leaving the tablet's proximity), fingers draw again after this (s)
+PALM_REJECT_S = 1.0
 
 
 def chaikin(points: np.ndarray, iterations: int = 2) -> np.ndarray:
@@ -114,6 +119,29 @@ def strokes_hit(strokes: list[tuple[np.ndarray, float]], pts: np.ndarray, radius
     return hit
 
 
+class _ProximityWatch(QObject):
+    """Tells the canvas when a pen enters or leaves the tablet's proximity.
+
+    Qt sends those events to the application, not to a widget, so this filter watches the
+    application's events (a child of the canvas: Qt drops the filter with it).
+    """
+
+    def __init__(self, canvas: PhotoCanvas):
+        super().__init__(canvas)
+        self.canvas = canvas
+        app = QApplication.instance()
+        if app is not None:
+            app.installEventFilter(self)
+
+    def eventFilter(self, obj, e) -> bool:
+        t = e.type()
+        if t == QEvent.Type.TabletEnterProximity:
+            self.canvas.pen_proximity(True)
+        elif t == QEvent.Type.TabletLeaveProximity:
+            self.canvas.pen_proximity(False)
+        return False
+
+
 class PhotoCanvas(QWidget):
     """Shows one photo and its strokes; turns pointer input into stroke requests.
 
@@ -178,6 +206,12 @@ class PhotoCanvas(QWidget):
         self._erase_preview: set[int] = set()
         self.message = ""  # drawn centred when there is no photo
         self.last_paint_s = 0.0
+        # Palm rejection: when the pen was last seen, and whether it hovers over the tablet.
+        self.clock = time.monotonic  # (tests put a fake clock here)
+        self._pen_seen = -math.inf
+        self._pen_near = False
+        self.touches_rejected = 0
+        self._proximity = _ProximityWatch(self)
 
     # ------------------------------------------------------------------ content
 
@@ -532,10 +566,26 @@ class PhotoCanvas(QWidget):
 
     # ------------------------------------------------------------------ tablet, touch, gestures
 
+    def pen_proximity(self, near: bool) -> None:
+        """The pen entered (True) or left (False) the tablet's proximity."""
+        self._pen_near = bool(near)
+        self._pen_seen = self.clock()
+
+    @property
+    def palm_rejecting(self) -> bool:
+        """True while a finger must not draw: the pen is near, or was used less than
+        :data:`PALM_REJECT_S` ago."""
+        return self._pen_near or self.clock() - self._pen_seen < PALM_REJECT_S
+
     def tabletEvent(self, e: QTabletEvent) -> None:
         pos, pressure = e.position(), float(e.pressure())
         eraser = e.pointerType() == QPointingDevice.PointerType.Eraser
         t = e.type()
+        self._pen_seen = self.clock()
+        if self._mode is not None and self._device == "touch":
+            # The palm touched first: its stroke is not the artist's.
+            self.cancel_interaction()
+            self.touches_rejected += 1
         if t == QEvent.Type.TabletPress:
             if self._space or e.button() == Qt.MouseButton.MiddleButton:
                 self._begin("pan", "tablet", pos)
@@ -587,7 +637,10 @@ class PhotoCanvas(QWidget):
                 self._pinch = (centre, dist)
         elif len(pts) == 1 and self._mode != "pinch":
             pos = pts[0].position()
-            if self._mode is None:
+            if self._mode is None and self.palm_rejecting:
+                if t == QEvent.Type.TouchBegin:
+                    self.touches_rejected += 1
+            elif self._mode is None:
                 self._begin(self._draw_mode(), "touch", pos)
             elif self._device == "touch":
                 self._move(pos)

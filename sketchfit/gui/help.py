@@ -6,7 +6,9 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QDialog, QDialogButtonBox, QTextBrowser, QVBoxLayout, QWidget
 
 SHORTCUTS = [
-    ("Ctrl+O", "Open a scene (COLMAP folder or .nvm) or a session (.json)"),
+    ("Ctrl+O", "Open a scene (COLMAP folder, .nvm or Bundler .out) or a session (.json)"),
+    ("Drag and drop", "A scene folder or file, a session (.json), or a cloud (.ply .las .laz .e57) onto the window"),
+    ("Ctrl+Shift+P", "Open a point cloud for the scene's cameras (PLY, LAS, LAZ, E57)"),
     ("Ctrl+S / Ctrl+Shift+S", "Save the session / save it as"),
     ("Ctrl+Z / Ctrl+Shift+Z", "Undo / redo (strokes, pens, primitives, fits)"),
     (
@@ -23,14 +25,15 @@ SHORTCUTS = [
     ("Home", "Fit the photo to the window"),
     ("F", "Fit the chosen kind to the current pen"),
     ("Delete", "Delete the selected primitive"),
-    ("C", "Look through the current photo's camera in 3D"),
+    ("Numpad 0, C", "Look through the current photo's camera in 3D"),
+    ("Numpad 7 / 1 / 3 (or Alt+7 / 1 / 3)", "Top / front / side view of the scene (its up from the cameras)"),
     ("A", "Show or hide all cameras in 3D"),
     ("R", "Reset the 3D view"),
     ("Ctrl+Shift+C", "Close: one watertight mesh from the primitives and the cloud"),
     ("Ctrl+E", "Export the meshes and report.json to a folder"),
     ("Ctrl+Shift+E", "Export the closed mesh with a texture baked from the photos (.glb or .obj)"),
     ("Esc", "Dismiss the message bar (failed fits and other problems stay there until dismissed)"),
-    ("F1", "This help"),
+    ("F1", "This help (Edit > History lists every step; click one to go back to it)"),
 ]
 
 WORKFLOW = """
@@ -65,16 +68,23 @@ def help_html() -> str:
 
 
 class HelpDialog(QDialog):
-    """A non-modal help window."""
+    """A non-modal window of rich text with a Close button: the help (F1), or ``html`` under
+    ``title`` (Help > About uses it too)."""
 
-    def __init__(self, parent: QWidget | None = None):
+    def __init__(
+        self,
+        parent: QWidget | None = None,
+        title: str = "sketchfit help",
+        html: str | None = None,
+        size: tuple[int, int] = (620, 640),
+    ):
         super().__init__(parent)
-        self.setWindowTitle("sketchfit help")
+        self.setWindowTitle(title)
         self.setModal(False)
-        self.resize(620, 640)
+        self.resize(*size)
         self.text = QTextBrowser(self)
         self.text.setOpenExternalLinks(True)
-        self.text.setHtml(help_html())
+        self.text.setHtml(help_html() if html is None else html)
         buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Close, self)
         buttons.rejected.connect(self.close)
         lay = QVBoxLayout(self)

@@ -16,15 +16,19 @@ from PySide6.QtCore import QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QColor
 from PySide6.QtWidgets import QApplication, QColorDialog, QDockWidget, QMainWindow, QSplitter, QVBoxLayout, QWidget
 
+from sketchfit.app.files import Dropped, RecentEntry, sort_dropped
 from sketchfit.app.runner import Latest
 from sketchfit.app.workspace import AUTOSAVE_MS, Workspace, scene_root_for
+from sketchfit.gui.about import AboutDialog
 from sketchfit.gui.actions import build_actions, build_menus, build_toolbar_widgets
 from sketchfit.gui.canvas import PhotoCanvas
 from sketchfit.gui.help import HelpDialog
+from sketchfit.gui.history_panel import HistoryPanel
 from sketchfit.gui.meshes import PrimitiveMeshes
 from sketchfit.gui.notice import NoticeBar
 from sketchfit.gui.panels import FrameStrip, GroupPanel, PrimitivePanel
 from sketchfit.gui.prompts import Prompts
+from sketchfit.gui.recent import RecentMenu
 from sketchfit.gui.status import WorkStatus
 from sketchfit.gui.theme import apply_theme
 from sketchfit.gui.view3d import View3D
@@ -40,6 +44,7 @@ SIGNALS = {
     "export_done": ("text",),
     "densify_done": ("result",),
     "reconstruct_done": ("text",),
+    "cloud_done": ("text",),
 }
 
 
@@ -60,7 +65,10 @@ class MainWindow(QMainWindow):
     scene_loaded(), load_failed(str), selection_shown(float latency_s or -1: failed),
     preview_shown(float latency_s), fit_done(int index or -1, FitResult), closure_done(object),
     export_done(str), reconstruct_done(str scene folder or ""), densify_done(object DensifyResult
-    or None), busy_changed()
+    or None), cloud_done(str cloud file or ""), busy_changed()
+
+    Files reach it from the menus, File > Open Recent (:class:`~sketchfit.gui.recent.RecentMenu`)
+    and drag and drop (:meth:`open_dropped`): scenes, clouds for the current scene and sessions.
     """
 
     scene_loaded = Signal()
@@ -72,6 +80,7 @@ class MainWindow(QMainWindow):
     export_done = Signal(str)
     reconstruct_done = Signal(str)
     densify_done = Signal(object)
+    cloud_done = Signal(str)
     busy_changed = Signal()
 
     def __init__(self, settings: QSettings | None = None, confirm_close: bool = True, autosave_ms: int = AUTOSAVE_MS):
@@ -93,8 +102,13 @@ class MainWindow(QMainWindow):
         self._closed_flag = False
         self._thumbs_pending = 0
         self.help_dialog: HelpDialog | None = None
+        self.about_dialog: AboutDialog | None = None
+        self._pending_cloud: Path | None = None  # dropped with a scene: opened once the scene is
+        self._pen_restored = False
         self._build_widgets()
+        self.recent_menu = RecentMenu(self)
         build_menus(self, build_actions(self))
+        self.setAcceptDrops(True)
         self.work_status = WorkStatus(self.statusBar(), ws)
         self.progress_bar, self.cancel_btn = self.work_status.progress_bar, self.work_status.cancel_btn
         self.meshes = PrimitiveMeshes(self.view3d, ws)
@@ -160,6 +174,14 @@ class MainWindow(QMainWindow):
             )
             self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
             setattr(self, name, dock)
+        self.history_panel = HistoryPanel(ws.session, self)
+        self.dock_history = QDockWidget("History", self)
+        self.dock_history.setObjectName("dock_history")
+        self.dock_history.setWidget(self.history_panel)
+        self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.dock_history)
+        self.dock_history.toggleViewAction().setText("&History")
+        self.dock_history.toggleViewAction().setStatusTip("The undo history: click a step to go back to it")
+        self.dock_history.hide()
         self.resizeDocks([self.dock_pens, self.dock_primitives], [190, 420], Qt.Orientation.Vertical)
         self.resizeDocks([self.dock_pens], [270], Qt.Orientation.Horizontal)
         self.resize(1260, 800)
@@ -210,6 +232,9 @@ class MainWindow(QMainWindow):
             signal = getattr(self, etype)
             on(lambda e, sig=signal, f=fields: sig.emit(*(getattr(e, x) for x in f)), etype)
         on(lambda e: e.text and self.open_scene(e.text), "reconstruct_done")
+        on(self._loaded, "scene_loaded")
+        on(lambda e: self._remember_recent(), "saved")
+        on(self._pen_changed, "pen_changed")
         ws.session.events.connect(lambda e: self._chrome_timer.start())
         # At once: Undo must be enabled the moment there is something to undo.
         ws.session.events.connect(lambda e: self._refresh_chrome(), ("undo_changed", "dirty_changed"))
@@ -238,6 +263,7 @@ class MainWindow(QMainWindow):
         s.setValue("window/state", self.saveState())
         s.setValue("window/splitter", self.splitter.saveState())
         s.setValue("pen/width", float(self.canvas.brush_width))
+        self._store_pen()
         s.setValue("view/all_cameras", self.act_cams.isChecked())
         s.setValue("closure/depth", int(self.workspace.closure_depth))
         s.sync()
@@ -252,13 +278,17 @@ class MainWindow(QMainWindow):
         self.act_undo.setEnabled(s.can_undo)
         self.act_redo.setEnabled(s.can_redo)
         # The text stays short (the toolbar must not jump); the tip says what.
-        self.act_undo.setToolTip(f"Undo {s.undo_text} (Ctrl+Z)" if s.can_undo else "Nothing to undo")
-        self.act_redo.setToolTip(f"Redo {s.redo_text} (Ctrl+Shift+Z)" if s.can_redo else "Nothing to redo")
+        keys = self.act_undo.shortcut().toString(), self.act_redo.shortcut().toString()
+        self.act_undo.setToolTip(f"Undo {s.undo_text} ({keys[0]})" if s.can_undo else "Nothing to undo")
+        self.act_redo.setToolTip(f"Redo {s.redo_text} ({keys[1]})" if s.can_redo else "Nothing to redo")
         self.act_undo.setStatusTip(self.act_undo.toolTip())
         self.act_redo.setStatusTip(self.act_redo.toolTip())
         has_scene = ws.scene is not None
-        for a in (self.act_fit, self.act_export, self.act_look):
+        for a in (self.act_fit, self.act_export, self.act_look, self.act_view_top, self.act_view_front):
             a.setEnabled(has_scene)
+        self.act_view_side.setEnabled(has_scene)
+        self.act_open_cloud.setEnabled(has_scene and "cloud" not in ws.tasks)
+        self.act_export_usd.setEnabled(has_scene and "usd" not in ws.tasks)
         self.act_close_mesh.setEnabled(
             has_scene and "close" not in ws.tasks and any(p.result is not None and p.result.ok for p in s.primitives)
         )
@@ -336,6 +366,100 @@ class MainWindow(QMainWindow):
         """A message that stays until the user dismisses it (failures, refusals, recoveries)."""
         self.notice.show_notice(text, kind, advice)
 
+    # ================================================================== recent files, the pen, drops
+
+    def _loaded(self, _ev) -> None:
+        self._remember_recent()
+        if not self._pen_restored:
+            self._pen_restored = True
+            self._restore_pen()
+        cloud, self._pending_cloud = self._pending_cloud, None
+        if cloud is not None:
+            self.open_cloud(cloud)
+
+    def _remember_recent(self) -> None:
+        sp, session = self.workspace.scene_path, self.session.path
+        if sp is not None and sp.exists():
+            self.recent_menu.add(sp, session if session is not None and session.is_file() else None)
+
+    def open_recent(self, entry: RecentEntry):
+        """File > Open Recent: the entry's scene and session, if they are still there."""
+        if not entry.exists:
+            self.statusBar().showMessage(f"{entry.label} is gone: removed from Open Recent", 6000)
+            self.recent_menu.rebuild()
+            return None
+        return self.open_scene(entry.scene, entry.session)
+
+    def _pen_changed(self, _ev) -> None:
+        self._store_pen()
+
+    def _store_pen(self) -> None:
+        # Not before the first opening restored it: opening makes pen 0 current first.
+        g = self.session.groups.get(self.workspace.current_group)
+        if g is not None and self._pen_restored:
+            self.settings.setValue("pen/group", int(g.id))
+            self.settings.setValue("pen/color", g.color)
+
+    def _restore_pen(self) -> None:
+        """The pen last used, when this session has it: the same pen (id and colour), else the pen
+        of that colour, else the same id (a session's pens are its own: none is added or changed)."""
+        s = self.settings
+        gid, color = s.value("pen/group"), s.value("pen/color")
+        groups = self.session.groups
+        try:
+            gid = None if gid is None else int(gid)
+        except (TypeError, ValueError):
+            gid = None
+        same = gid if gid in groups and groups[gid].color == color else None
+        by_colour = next((g for g in sorted(groups) if groups[g].color == color), None)
+        pick = next((g for g in (same, by_colour, gid) if g is not None and g in groups), None)
+        if pick is not None and pick != self.workspace.current_group:
+            self.workspace.set_current_group(pick)
+
+    def dragEnterEvent(self, e) -> None:
+        if not sort_dropped(self._dropped_paths(e)).empty:
+            e.acceptProposedAction()
+        else:
+            e.ignore()
+
+    def dragMoveEvent(self, e) -> None:
+        self.dragEnterEvent(e)
+
+    def dropEvent(self, e) -> None:
+        d = self.open_dropped(self._dropped_paths(e))
+        if d.empty:
+            e.ignore()
+        else:
+            e.acceptProposedAction()
+
+    @staticmethod
+    def _dropped_paths(e) -> list[Path]:
+        md = e.mimeData()
+        return [Path(u.toLocalFile()) for u in md.urls() if u.isLocalFile()] if md.hasUrls() else []
+
+    def open_dropped(self, paths) -> Dropped:
+        """Open what was dropped: a scene (folder, .nvm, .out, a COLMAP model file) with the
+        session dropped with it, a session (.json) on the current scene, a cloud (.ply .las .laz
+        .e57) for the current scene, or for the scene dropped with it once that is open."""
+        d = sort_dropped(paths)
+        if d.scene is not None:
+            self._pending_cloud = None
+            if self.open_scene(scene_root_for(d.scene), d.session) is not None:
+                self._pending_cloud = d.cloud
+        else:
+            if d.session is not None:
+                self.open_session(d.session)
+            if d.cloud is not None:
+                self.open_cloud(d.cloud)
+        if d.ignored:
+            names = ", ".join(p.name for p in d.ignored[:3]) + ("…" if len(d.ignored) > 3 else "")
+            self.statusBar().showMessage(
+                f"Not opened: {names} (sketchfit opens scenes, .json sessions and .ply/.las/.laz/.e57 clouds; "
+                "one of each at a time)",
+                8000,
+            )
+        return d
+
     # ================================================================== opening and saving
 
     def open_dialog(self) -> None:
@@ -384,7 +508,7 @@ class MainWindow(QMainWindow):
     def save_as(self) -> bool:
         sp = self.workspace.scene_path
         base = self.session.path or (sp / "session.json" if sp else Path("session.json"))
-        path = self.prompts.save_path(str(base))
+        path = self.prompts.save_path(str(base), keep_suggestion=self.session.path is not None)
         return self.save_to(path) if path else False
 
     def save_to(self, path) -> bool:
@@ -392,6 +516,27 @@ class MainWindow(QMainWindow):
         ok = self.workspace.save_to(path)
         self._refresh_chrome()
         return ok
+
+    def open_cloud_dialog(self) -> None:
+        """File > Open Point Cloud: a cloud for the current scene's cameras."""
+        path = self.prompts.open_cloud_path()
+        if path:
+            self.open_cloud(path)
+
+    def open_cloud(self, path):
+        """Replace the scene's cloud with ``path`` (PLY, LAS, LAZ, E57) in the background."""
+        return self.workspace.open_cloud(path)
+
+    def export_usd_dialog(self) -> None:
+        """File > Export USD: pick a .usdc (or .usda), then write it in a worker."""
+        sp = self.workspace.scene_path
+        path = self.prompts.usd_path(str((sp / "usd" / "scene.usdc").resolve()) if sp else "scene.usdc")
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            self.export_usd_to(path)
+
+    def export_usd_to(self, path):
+        return self.workspace.export_usd_to(path)
 
     def export_dialog(self) -> None:
         sp = self.workspace.scene_path
@@ -483,6 +628,22 @@ class MainWindow(QMainWindow):
         if self.workspace.scene is not None:
             self.view3d.look_through(self.workspace.scene.views[self.workspace.frame_index])
 
+    def standard_view(self, which: str) -> None:
+        """View > Top / Front / Side: the scene's up from its cameras (as the exports use it)."""
+        scene = self.workspace.scene
+        if scene is None:
+            return
+        from sketchfit.geometry.upaxis import scene_up
+
+        up, _ = scene_up([v.R for v in scene.views])
+        self.view3d.standard_view(which, up)
+
+    def show_about(self) -> None:
+        if self.about_dialog is None:
+            self.about_dialog = AboutDialog(self)
+        self.about_dialog.show()
+        self.about_dialog.raise_()
+
     def show_help(self) -> None:
         if self.help_dialog is None:
             self.help_dialog = HelpDialog(self)
@@ -517,6 +678,7 @@ class MainWindow(QMainWindow):
         self.runner.wait(15000)
         if not self.session.dirty:
             self.workspace.discard_autosaves()
-        if self.help_dialog is not None:
-            self.help_dialog.close()
+        for dlg in (self.help_dialog, self.about_dialog):
+            if dlg is not None:
+                dlg.close()
         self.view3d.close_view()

@@ -3,6 +3,10 @@
 :class:`Prompts` asks (unsaved changes, recovery) and chooses files (open, save, export); its
 ``error`` shows a non-modal message.  :class:`ExportFolderDialog` chooses an export folder that
 may not exist yet.
+
+Every chooser remembers its last folder (``dialogs/<name>`` in the window's settings) and opens
+there next time, in this run and the next: an open dialog in the folder it was last used in, a
+save dialog there with the suggested file name.
 """
 
 from __future__ import annotations
@@ -21,6 +25,29 @@ class Prompts:
         self.window = window
         self.last_error: str | None = None
         self.box: QMessageBox | None = None
+
+    # ------------------------------------------------------------------ remembered folders
+
+    def last_folder(self, dialog: str) -> Path | None:
+        """The folder chooser ``dialog`` was last used in (None: never, or it is gone)."""
+        v = self.window.settings.value(f"dialogs/{dialog}")
+        return Path(str(v)) if v and Path(str(v)).is_dir() else None
+
+    def remember(self, dialog: str, chosen: str | None) -> str | None:
+        """Remember the folder holding ``chosen`` (a file's folder; for a folder chooser, the
+        folder around the one chosen, so that next time shows it beside its siblings)."""
+        if chosen:
+            self.window.settings.setValue(f"dialogs/{dialog}", str(Path(chosen).parent))
+        return chosen
+
+    def start(self, dialog: str, suggestion: str = "", keep_suggestion: bool = False) -> str:
+        """Where ``dialog`` opens: its last folder (with the suggestion's file name), else the
+        suggestion; ``keep_suggestion``: the suggestion whenever there is one (Save As of a
+        session that has a file)."""
+        last = self.last_folder(dialog)
+        if last is None or (keep_suggestion and suggestion):
+            return suggestion
+        return str(last / Path(suggestion).name) if suggestion else str(last)
 
     def error(self, title: str, text: str) -> None:
         """A non-modal message: the window stays usable behind it."""
@@ -58,46 +85,80 @@ class Prompts:
         path, _ = QFileDialog.getOpenFileName(
             self.window,
             "Open a session or a scene",
-            "",
-            "Sessions and scenes (*.json *.nvm cameras.txt cameras.bin images.txt images.bin);;"
-            "Session (*.json);;VisualSFM scene (*.nvm);;COLMAP model (cameras.* images.* points3D.*)",
+            self.start("open"),
+            "Sessions and scenes (*.json *.nvm *.out cameras.txt cameras.bin images.txt images.bin);;"
+            "Session (*.json);;VisualSFM scene (*.nvm);;Bundler scene (*.out);;"
+            "COLMAP model (cameras.* images.* points3D.*)",
         )
-        return path or None
+        return self.remember("open", path or None)
 
     def open_folder(self) -> str | None:
-        return QFileDialog.getExistingDirectory(self.window, "Open a COLMAP scene folder") or None
+        path = QFileDialog.getExistingDirectory(self.window, "Open a COLMAP scene folder", self.start("folder"))
+        return self.remember("folder", path or None)
 
-    def save_path(self, suggestion: str) -> str | None:
-        path, _ = QFileDialog.getSaveFileName(self.window, "Save the session", suggestion, "Session (*.json)")
+    def open_cloud_path(self) -> str | None:
+        """A point cloud for the current scene's cameras (File > Open Point Cloud)."""
+        path, _ = QFileDialog.getOpenFileName(
+            self.window,
+            "Open a point cloud for this scene",
+            self.start("cloud"),
+            "Point clouds (*.ply *.las *.laz *.e57);;PLY (*.ply);;LAS / LAZ (*.las *.laz);;E57 (*.e57)",
+        )
+        return self.remember("cloud", path or None)
+
+    def save_path(self, suggestion: str, keep_suggestion: bool = False) -> str | None:
+        path, _ = QFileDialog.getSaveFileName(
+            self.window, "Save the session", self.start("save", suggestion, keep_suggestion), "Session (*.json)"
+        )
         if path and not path.lower().endswith(".json"):
             path += ".json"
-        return path or None
+        return self.remember("save", path or None)
+
+    def usd_path(self, suggestion: str) -> str | None:
+        """Where File > Export USD writes the stage (.usdc; .usda for text)."""
+        filters = (("USD binary", ".usdc"), ("USD text", ".usda"))
+        return self._save_file("usd", "Export a USD stage", suggestion, filters, also=(".usd",))
+
+    def _save_file(self, dialog: str, title: str, suggestion: str, filters, also=()) -> str | None:
+        """A file to write, by a save dialog with ``filters`` (``(label, suffix)``, the default
+        first); a name typed without one of their suffixes gets the chosen filter's."""
+        path, flt = QFileDialog.getSaveFileName(
+            self.window,
+            title,
+            self.start(dialog, suggestion),
+            ";;".join(f"{label} (*{suffix})" for label, suffix in filters),
+        )
+        if path and Path(path).suffix.lower() not in {s for _, s in filters} | set(also):
+            path += next((suffix for label, suffix in filters if flt.startswith(label)), filters[0][1])
+        return self.remember(dialog, path or None)
 
     def export_dialog(self, suggestion: str) -> ExportFolderDialog:
         """The export folder chooser (not yet shown): opens in the nearest existing folder of
         ``suggestion`` with its last part typed in, so a new folder is made by typing its name."""
-        return ExportFolderDialog(self.window, suggestion)
+        return ExportFolderDialog(self.window, self.start("export", suggestion))
 
     def export_dir(self, suggestion: str) -> str | None:
         dlg = self.export_dialog(suggestion)
-        return dlg.chosen if dlg.exec() else None
+        return self.remember("export", dlg.chosen if dlg.exec() else None)
 
     def textured_path(self, suggestion: str) -> str | None:
         """Where to write the textured closed mesh (.glb, or .obj with .mtl and .png beside it)."""
-        path, flt = QFileDialog.getSaveFileName(
-            self.window, "Export the textured mesh", suggestion, "glTF binary (*.glb);;Wavefront OBJ (*.obj)"
-        )
-        if path and Path(path).suffix.lower() not in (".glb", ".obj"):
-            path += ".obj" if "obj" in flt else ".glb"
-        return path or None
+        filters = (("glTF binary", ".glb"), ("Wavefront OBJ", ".obj"))
+        return self._save_file("textured", "Export the textured mesh", suggestion, filters)
 
     def photos_dir(self) -> str | None:
         """The folder of photos to reconstruct from."""
-        return QFileDialog.getExistingDirectory(self.window, "Reconstruct from a folder of photos") or None
+        path = QFileDialog.getExistingDirectory(
+            self.window, "Reconstruct from a folder of photos", self.start("photos")
+        )
+        return self.remember("photos", path or None)
 
     def reconstruct_out_dir(self, suggestion: str) -> str | None:
         """The scene folder the reconstruction writes (``images/``, ``sparse/0/``)."""
-        return QFileDialog.getExistingDirectory(self.window, "Write the new scene to a folder", suggestion) or None
+        path = QFileDialog.getExistingDirectory(
+            self.window, "Write the new scene to a folder", self.start("reconstruct", suggestion)
+        )
+        return self.remember("reconstruct", path or None)
 
 
 class ExportFolderDialog(QFileDialog):

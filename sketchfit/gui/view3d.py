@@ -100,6 +100,9 @@ class View3D(QWidget):
         flay.setContentsMargins(0, 0, 0, 0)
         self.plotter = QtInteractor(parent=self.frame, auto_update=False, multi_samples=0)
         flay.addWidget(self.plotter.interactor)
+        # pyvistaqt's interactor adds any dropped file as a mesh (pyvista.read); the window's own
+        # drop (scenes, clouds, sessions) must get it instead.
+        self.plotter.setAcceptDrops(False)
         self.plotter.set_background(BG_BOTTOM, top=BG_TOP)
         # No FXAA: it costs a third of a frame with software GL; points need none.
         self._closed = False
@@ -430,6 +433,54 @@ class View3D(QWidget):
         fy = view.camera.focal[1]
         # VTK's view angle is vertical (UseHorizontalViewAngle off), like fy and the height.
         cam.SetViewAngle(math.degrees(2 * math.atan(view.camera.height / (2 * fy))))
+        # The principal point off the photo's centre: VTK's window centre shifts the frustum so
+        # that the optical axis lands where it does in the photo (the photo's height fills the
+        # view's; its width scales with it).
+        w, h = view.camera.width, view.camera.height
+        cx, cy = (float(c) for c in view.camera.principal_point)
+        vw, vh = self.plotter.interactor.width(), self.plotter.interactor.height()
+        ndc_x = 2 * (cx - w / 2) * (vh / h) / max(vw, 1)
+        ndc_y = -(2 * cy / h - 1)
+        cam.SetWindowCenter(-ndc_x, -ndc_y)
+        self._camera_set()
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+
+    def standard_view(self, which: str, up, forward=None) -> None:
+        """Blender's standard views of the cloud: ``"top"`` (looking down ``-up``), ``"front"``
+        (looking along ``forward``) or ``"side"`` (from the right: looking along
+        ``-(forward x up)``), framing the cloud's robust bounds.
+
+        Parameters
+        ----------
+        up : (3,) float
+            The scene's up, world frame (:func:`sketchfit.geometry.upaxis.scene_up`).
+        forward : (3,) float, optional
+            The front view's direction, made horizontal; default: the photos' mean viewing
+            direction (the side they were taken from is the front).
+        """
+        if self.scene is None or not len(self.scene.points):
+            return
+        u = np.asarray(up, np.float64)
+        u = u / np.linalg.norm(u)
+        if forward is None and self.scene.views:
+            forward = np.mean([v.R[2] for v in self.scene.views], axis=0)
+        f = np.zeros(3) if forward is None else np.asarray(forward, np.float64)
+        f = f - (f @ u) * u
+        if np.linalg.norm(f) < 1e-6:  # the photos look straight down (or there are none)
+            f = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        f /= np.linalg.norm(f)
+        right = np.cross(f, u)
+        direction, view_up = {"top": (-u, f), "front": (f, u), "side": (-right, u)}[which]
+        pts = np.asarray(self.scene.points)
+        lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
+        centre = (lo + hi) / 2
+        cam = self.plotter.renderer.GetActiveCamera()
+        cam.SetWindowCenter(0.0, 0.0)
+        cam.SetPosition(*(centre - direction))
+        cam.SetFocalPoint(*centre)
+        cam.SetViewUp(*view_up)
+        self.plotter.renderer.ResetCamera(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
         self._camera_set()
         self.plotter.renderer.ResetCameraClippingRange()
         self.request_render()
@@ -446,6 +497,7 @@ class View3D(QWidget):
         lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
         centre = (lo + hi) / 2
         cam = self.plotter.renderer.GetActiveCamera()  # pyvista's .camera property may render
+        cam.SetWindowCenter(0.0, 0.0)  # (look_through may have shifted it)
         if view is not None:
             d = centre - view.center
             d /= max(np.linalg.norm(d), 1e-12)

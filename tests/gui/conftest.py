@@ -167,10 +167,32 @@ def tablet_device(eraser: bool = False):
     )
 
 
+def tablet_event(etype, dev, pos, global_pos, pressure: float = 0.0, button=None, buttons=None):
+    """A QTabletEvent of ``dev`` (no tilt, rotation or tangential pressure, no modifier)."""
+    from PySide6.QtCore import QPointF, Qt
+    from PySide6.QtGui import QTabletEvent
+
+    none = Qt.MouseButton.NoButton
+    return QTabletEvent(
+        etype,
+        dev,
+        QPointF(pos),
+        QPointF(global_pos),
+        float(pressure),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        Qt.KeyboardModifier.NoModifier,
+        none if button is None else button,
+        none if buttons is None else buttons,
+    )
+
+
 def draw_tablet(canvas, image_points, pressures, eraser: bool = False):
     """A pen stroke of QTabletEvents (sent with QApplication.sendEvent)."""
     from PySide6.QtCore import QEvent, QPointF, Qt
-    from PySide6.QtGui import QTabletEvent
     from PySide6.QtWidgets import QApplication
 
     dev = tablet_device(eraser)
@@ -178,39 +200,12 @@ def draw_tablet(canvas, image_points, pressures, eraser: bool = False):
     left, none = Qt.MouseButton.LeftButton, Qt.MouseButton.NoButton
     for k, (p, pr) in enumerate(zip(pts, pressures)):
         t = QEvent.Type.TabletPress if k == 0 else QEvent.Type.TabletMove
-        e = QTabletEvent(
-            t,
-            dev,
-            p,
-            QPointF(canvas.mapToGlobal(p.toPoint())),
-            float(pr),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            Qt.KeyboardModifier.NoModifier,
-            left if k == 0 else none,
-            left,
-        )
+        g = QPointF(canvas.mapToGlobal(p.toPoint()))
+        e = tablet_event(t, dev, p, g, float(pr), left if k == 0 else none, left)
         QApplication.sendEvent(canvas, e)
         assert e.isAccepted()
-    e = QTabletEvent(
-        QEvent.Type.TabletRelease,
-        dev,
-        pts[-1],
-        QPointF(canvas.mapToGlobal(pts[-1].toPoint())),
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        Qt.KeyboardModifier.NoModifier,
-        left,
-        none,
-    )
-    QApplication.sendEvent(canvas, e)
+    g = QPointF(canvas.mapToGlobal(pts[-1].toPoint()))
+    QApplication.sendEvent(canvas, tablet_event(QEvent.Type.TabletRelease, dev, pts[-1], g, 0.0, left, none))
 
 
 # ----------------------------------------------------------------------------- where to draw
