@@ -409,3 +409,28 @@ def test_scene_through_the_store_gives_the_same_cloud_and_selection(tmp_path, ca
         assert main([*argv, "--out", str(tmp_path / f"sel{mode}.ply")]) == 0
         runs[mode] = json.loads(capsys.readouterr().out)["n_selected"]
     assert runs["0"] > 1000 and abs(runs["1"] - runs["0"]) <= 0.001 * runs["0"]
+
+
+def test_store_mode_bad_clouds_are_one_line(tmp_path, capsys, monkeypatch):
+    """Through the store, a truncated PLY and a missing --cloud file give the reader's one line
+    (exit 2), and no cache is left behind."""
+    scene, _ = _scene_with_cloud(tmp_path, 5000)
+    ply = scene / "dense" / "fused.ply"
+    whole = ply.read_bytes()
+    monkeypatch.setenv("SKETCHFIT_POINT_STORE", "1")
+    session = str(scene / "session.json")
+    nope = tmp_path / "nope.ply"
+    for extra, path, words, blob in (
+        ([], ply, "truncated", whole[:-500]),
+        (["--cloud", str(nope)], nope, "no such file", None),
+    ):
+        if blob is not None:
+            ply.write_bytes(blob)
+        argv = ["select", str(scene), session, "--group", "0", "--out", str(tmp_path / "sel.ply"), *extra]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err and str(path) in err, err
+        if blob is not None:  # nothing cached from a file that could not be read
+            assert not (scene / store.CACHE_FOLDER).exists()
+        ply.write_bytes(whole)
+        shutil.rmtree(scene / store.CACHE_FOLDER, ignore_errors=True)  # the intact file's, for the next case

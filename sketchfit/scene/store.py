@@ -378,9 +378,18 @@ def open_store(
 def build_store(
     source: str | os.PathLike, root: str | os.PathLike | None = None, cloud: Cloud | None = None
 ) -> PointStore:
-    """Read ``source`` and write its cache (beside ``root``, else in the user cache folder)."""
+    """Read ``source`` and write its cache (beside ``root``, else in the user cache folder).
+
+    The key is taken before the file is read, so a file changed while it is read leaves a cache
+    that the next opening finds stale.  A place where the cache cannot be written (read-only,
+    full, not ours) gives way to the next one.
+    """
     path = Path(source)
-    key = source_key(path)
+    try:
+        key = source_key(path)
+    except OSError:
+        read_cloud(path)  # a missing or unreadable file: the reader's one-line message
+        raise
     if cloud is None:
         cloud = read_cloud(path)
     errors = []
@@ -396,6 +405,10 @@ def build_store(
         try:
             meta = _write_arrays(tmp, cloud, key)
             _install(tmp, folder)
+        except OSError as e:  # no room left, a quota: the next place
+            shutil.rmtree(tmp, ignore_errors=True)
+            errors.append(f"{folder.parent}: {e.strerror or e}")
+            continue
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
