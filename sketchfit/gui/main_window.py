@@ -233,6 +233,8 @@ class MainWindow(QMainWindow):
             on(lambda e, sig=signal, f=fields: sig.emit(*(getattr(e, x) for x in f)), etype)
         on(lambda e: e.text and self.open_scene(e.text), "reconstruct_done")
         on(self._loaded, "scene_loaded")
+        # A cloud dropped with a scene belongs to that scene only: not to the next one opened.
+        on(lambda e: setattr(self, "_pending_cloud", None), "load_failed")
         on(lambda e: self._remember_recent(), "saved")
         on(self._pen_changed, "pen_changed")
         ws.session.events.connect(lambda e: self._chrome_timer.start())

@@ -219,6 +219,12 @@ def test_drag_and_drop_scene_session_and_cloud(qtbot, window, scene_dir, tmp_pat
     assert not w.session.strokes
     e = _drop(w, [junk])
     assert not e.isAccepted()
+    # A scene and a cloud together: the scene opens, then the cloud replaces its own.
+    with qtbot.waitSignal(w.cloud_done, timeout=240_000) as sig:
+        _drop(w, [las, scene_dir])
+    assert sig.args[0] == str(las) and w.scene_path == scene_dir
+    assert len(w.scene.points) == len(pts)
+    wait_idle(qtbot, w)
 
 
 def test_open_point_cloud_progress_cancel_and_errors(qtbot, window, scene_dir, tmp_path):
