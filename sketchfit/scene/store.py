@@ -108,18 +108,25 @@ class Grid:
         return out
 
 
-def _radix_argsort(codes: np.ndarray) -> np.ndarray:
-    """The stable argsort of 30-bit codes as two stable passes over 15-bit keys.
+def _morton_sort(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(order, codes[order])``: the stable argsort of (n,) uint32 codes, and the sorted codes.
 
-    numpy sorts 16-bit keys with a radix sort (linear time); sorting the uint32 codes
-    directly takes a comparison sort, measured 1.6x slower on 10M codes (2.8 s against 1.8 s).
+    Each code and its row are packed into one uint64 (code in the high half) and sorted by
+    value: numpy's vectorised sort of 64-bit keys, measured 0.30 s on 10M codes against 0.72 s
+    for two stable radix passes over 15-bit halves and 1.38 s for ``argsort(kind="stable")``;
+    the row breaks ties (stable), and the sorted codes come out of the keys without a gather.
     """
-    low = (codes & np.uint32(0x7FFF)).astype(np.uint16)
-    first = np.argsort(low, kind="stable")
-    del low
-    high = (codes[first] >> np.uint32(15)).astype(np.uint16)
-    second = np.argsort(high, kind="stable")
-    return first[second]
+    n = len(codes)
+    if n >= 2**32:  # the row does not fit in the low half
+        order = np.argsort(codes, kind="stable")
+        return order, codes[order]
+    key = codes.astype(np.uint64)
+    key <<= np.uint64(32)
+    key |= np.arange(n, dtype=np.uint64)
+    key.sort()
+    order = (key & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    key >>= np.uint64(32)
+    return order, key.astype(np.uint32)
 
 
 # -- where the cache lives --------------------------------------------------------------------------
@@ -468,22 +475,26 @@ def _write_arrays(tmp: Path, cloud: Cloud, key: dict) -> dict:
     codes = np.empty(n, np.uint32)
     for a in range(0, n, _BLOCK):
         codes[a : a + _BLOCK] = morton_codes(grid.cells(points[a : a + _BLOCK]))
-    order = _radix_argsort(codes)
+    order, in_order = _morton_sort(codes)
+    del codes
     _save(tmp, "order", _order_dtype(n), (n,))[:] = order
     sorted_codes = _save(tmp, "codes", np.uint32, (n,))
+    sorted_codes[:] = in_order
+    del in_order
     positions = _save(tmp, "positions", np.float32, (n, 3))
     outputs = [(cloud.colors, _save(tmp, "colors", np.uint8, (n, 3)) if cloud.colors is not None else None)]
     outputs.append((cloud.normals, _save(tmp, "normals", np.float32, (n, 3)) if cloud.normals is not None else None))
     for a in range(0, n, _BLOCK):
         idx = order[a : a + _BLOCK]
-        sorted_codes[a : a + len(idx)] = np.take(codes, idx)
         block = _take_rows(points, idx)
+        offsets = np.empty((len(idx), 3), np.float32)
         for k in range(3):
-            positions[a : a + len(idx), k] = block[:, k] - origin[k]
+            np.subtract(block[:, k], origin[k], out=offsets[:, k], casting="same_kind")
+        positions[a : a + len(idx)] = offsets
         for src, dst in outputs:
             if src is not None and dst is not None:
                 dst[a : a + len(idx)] = _take_rows(src, idx)
-    del codes, order
+    del order
     chunks = _chunk_table(np.asarray(sorted_codes), positions, origin)
     np.save(tmp / "chunks.npy", chunks, allow_pickle=False)
     # the pages are written by the fsync before the rename (_install)
