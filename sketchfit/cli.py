@@ -267,11 +267,30 @@ SESSION_HELP = "a session file (strokes and primitives, FORMATS.md section 2)"
 EXAMPLE = "examples/postbox"
 
 
+def _installed_files() -> str:
+    """The main help's lines naming the installed FORMATS.md and bundled example (:mod:`sketchfit.resources`).
+
+    In the description, not the epilog: the epilog ends with the examples, one command line each.
+    """
+    from sketchfit.resources import ResourceMissing, example_scene, formats_document
+
+    def where(find) -> str:
+        try:
+            return str(find())
+        except ResourceMissing as e:  # a broken install: say so in the help rather than fail it
+            return f"missing ({e})"
+
+    return (
+        f"See FORMATS.md for files and this command line: {where(formats_document)}\n"
+        f"The bundled example scene ({EXAMPLE} in the repository): {where(example_scene)}"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sketchfit",
         description="Sketch on calibrated photos; get trimmed primitive meshes and one closed mesh. "
-        "With no command: the GUI (no arguments: the bundled example).",
+        "With no command: the GUI (no arguments: the bundled example).\n\n" + _installed_files(),
         formatter_class=HelpFormatter,
         epilog="sketchfit [SCENE [SESSION.json]] opens the GUI.  See FORMATS.md for files.\n\n"
         + _example(f"sketchfit fit {EXAMPLE} {EXAMPLE}/session.json --out out", f"sketchfit {EXAMPLE}"),
