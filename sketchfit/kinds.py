@@ -162,6 +162,13 @@ class Refinement:
         The growth may not enter points a marked view sees outside its strokes' outline
         dilated by this many sigmas (a tangent surface is indistinguishable within the
         noise); None: no such veto.
+    veto_below : bool
+        The veto holds only below the region selection (the feet lower along the cameras' up
+        than its 5th percentile): what it keeps out of a cap's or a dome's selection is the body
+        or the walls it sits on, and everywhere else it cut the growth over the top and round
+        the back that the strokes did not reach (random scenes' caps and boulders: recall
+        0.21-0.82 -> 0.67-0.99 at the same purity; ``docs/design/selection.md``).  Everywhere
+        when the cameras agree on no up.
     bridge : float
         The growth also keeps on-surface candidates joined to the kept ones on a connectivity
         grid this many times coarser (``refine_to_surface``'s ``bridge``); 1: no second grid.
@@ -171,6 +178,7 @@ class Refinement:
     fit_options: tuple[tuple[str, Any], ...] = ()
     refit: bool = False
     veto: float | None = None
+    veto_below: bool = False
     bridge: float = 1.0
 
 
@@ -394,7 +402,7 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _ELLIPSOID,
                 # The quadric fit is least squares: refitted without the spill.  The veto: a dome on
                 # its walls.
-                Refinement(_F + "ellipsoid:region_of_interest", refit=True, veto=1.5),
+                Refinement(_F + "ellipsoid:region_of_interest", refit=True, veto=1.5, veto_below=True),
                 evidence_ref=_F + "evidence:ellipsoid_evidence_mesh",
             ),
             Kind(
@@ -435,7 +443,7 @@ KINDS: Mapping[str, Kind] = MappingProxyType(
                 _F + "sphere:distance",
                 _SPHERE,
                 # A robust geometric fit (no refit); the veto as the ellipsoid's: a ball on its plinth.
-                Refinement(_F + "sphere:region_of_interest", veto=1.5),
+                Refinement(_F + "sphere:region_of_interest", veto=1.5, veto_below=True),
                 evidence_ref=_F + "sphere:evidence_mesh",
                 size_ref=_F + "sphere:size",
             ),

@@ -286,7 +286,14 @@ def _continues(points: np.ndarray, curve: np.ndarray, noise: float) -> bool:
     d, idx = cKDTree(dense).query(points)
     beyond = (idx <= 1) | (idx >= len(dense) - 2)
     on = d <= _REFIT_SIGMAS * noise
-    return bool(np.mean(beyond | on) > 0.5)
+    if np.mean(beyond | on) > 0.5:
+        return True
+    # A hooked end (a GTM curve's ends are its least certain part): a strand past it projects onto
+    # one point near that end, where a strand alongside spreads along the curve (random scene 14:
+    # an edge split in two by an occluder's dropped points, the far half all on sample 350 of 400).
+    lo, hi = np.percentile(idx, [5, 95])
+    n = len(dense)
+    return bool(hi - lo <= 0.05 * n and (hi <= 0.2 * n or lo >= 0.8 * n))
 
 
 def robust_curve_fit(points, *, progress: Progress | None = None, **gparams):

@@ -281,3 +281,33 @@ def _grow_unseen(ctx, base, blocked, seeds, k=10):
     out = np.zeros(n, bool)
     out[work[region_w]] = True
     return out
+
+
+#: :func:`veto_below`: the region selection's height percentile below which the veto holds.
+VETO_BELOW_PERCENTILE = 5.0
+
+
+def veto_below(vetoed, ctx, mask: np.ndarray):
+    """A veto (:func:`symmetric_veto`'s ``vetoed(idx, feet)``) that holds only below a selection.
+
+    A foot is vetoed when ``vetoed`` says so and it lies lower, along the cameras' up
+    (:func:`sketchfit.geometry.frames.world_up`), than the :data:`VETO_BELOW_PERCENTILE`
+    percentile of the ``mask`` points' heights: the spill a dome's or a cap's selection must
+    not take is the walls or the body it sits on, below it, while over its top and round its
+    back (where the loose strokes did not reach) the growth is the point (:class:`sketchfit.kinds.Refinement`,
+    ``veto_below``).  The plain ``vetoed`` when the cameras agree on no up.
+    """
+    from sketchfit.geometry.frames import world_up
+
+    up = world_up([v.R for v in ctx.scene.views])
+    if up is None:
+        return vetoed
+    heights = np.asarray(ctx.points[np.flatnonzero(mask)], np.float64) @ up
+    if len(heights) == 0:
+        return vetoed
+    h_lo = float(np.percentile(heights, VETO_BELOW_PERCENTILE))
+
+    def below(idx: np.ndarray, feet: np.ndarray) -> np.ndarray:
+        return vetoed(idx, feet) & (np.asarray(feet, np.float64) @ up < h_lo)
+
+    return below

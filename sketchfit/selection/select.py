@@ -25,7 +25,7 @@ from sketchfit.kinds import KINDS
 from sketchfit.progress import report
 from sketchfit.selection.context import SelectionContext, as_context
 from sketchfit.selection.refine import refine_to_surface
-from sketchfit.selection.region import grow_region, symmetric_veto
+from sketchfit.selection.region import grow_region, symmetric_veto, veto_below
 from sketchfit.selection.scoring import tube_scores
 from sketchfit.selection.strokes import stroke_gaussians, strokes_by_image
 
@@ -224,6 +224,16 @@ def select_group(
     n = ctx.n
     mask = score > threshold  # (-inf never is)
     timings["score"] = time.perf_counter() - t1
+    if mode == "tube" and visibility and mask.sum() > 0:
+        # An occluder the user traced across (a pillar in front of the edge): its points under the
+        # tubes lie off the edge's depth along the strokes (selection.occluders).
+        from sketchfit.selection.occluders import off_edge_depth
+
+        sel_idx = np.flatnonzero(mask)
+        off, _ = off_edge_depth(ctx.points[sel_idx], by_img, ctx.scene.view)
+        if off.any() and (~off).sum() >= 10:
+            mask[sel_idx[off]] = False
+            info["depth_dropped"] = int(off.sum())
     if mode == "region" and mask.any():
         t2 = time.perf_counter()
         report(progress, 0.7, "growing the region")
@@ -240,6 +250,8 @@ def select_group(
             # noisy points, keeps the inner side of the noise (region.symmetric_veto;
             # docs/design/fitting.md, "Which side of the noise survives").
             blocked = symmetric_veto(ctx, by_img, visibility, dilate=how.veto)
+            if how.veto_below:
+                blocked = veto_below(blocked, ctx, mask)
         mask, refinement = refine_to_surface(
             ctx,
             mask,
