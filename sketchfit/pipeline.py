@@ -179,14 +179,28 @@ def _stroke_tracer(scene, session, groups):
     (:mod:`sketchfit.selection.trace`).  ``params.trace = false`` in a session
     turns it off.
     """
-    from sketchfit.selection.trace import trace_curve_on_strokes
+    from sketchfit.selection.edges import EDGE_MIN_MOVED, edge_window, snap_to_boundary
+    from sketchfit.selection.trace import trace_curve_on_strokes, tube_radius
 
     def hook(i, curve):
+        strokes = session.strokes_of_group(groups[i])
+        edge: dict = {}
         try:
-            r = trace_curve_on_strokes(curve, session.strokes_of_group(groups[i]), scene.view)
+            # Onto the boundary of the surface the cloud shows beside it (selection.edges): the
+            # tube's points lie on one side of a free edge or a corner, and the curve inside.
+            R, noise = edge_window(curve, scene.points, tube_radius(curve, strokes, scene.view))
+            snap = snap_to_boundary(curve, scene.points, scene.normals, radius=R, noise=noise)
+            edge = {"edge_radius": float(R), "edge_moved": float(snap.moved.mean())}
+            if snap.moved.mean() >= EDGE_MIN_MOVED:
+                curve = snap.curve
+                edge["edge_shift_median"] = float(np.median(snap.shift[snap.moved]))
+        except Exception as e:  # the snap only improves a curve: never lose the fit to it
+            edge = {"edge_error": f"{type(e).__name__}: {e}"}
+        try:
+            r = trace_curve_on_strokes(curve, strokes, scene.view)
         except Exception as e:  # the tracing only improves a curve: never lose the fit to it
-            return curve, {"error": f"{type(e).__name__}: {e}"}
-        return r.curve, {"trimmed": list(r.trimmed), "extended": list(r.extended), **r.info}
+            return curve, {"error": f"{type(e).__name__}: {e}", **edge}
+        return r.curve, {"trimmed": list(r.trimmed), "extended": list(r.extended), **r.info, **edge}
 
     return hook
 

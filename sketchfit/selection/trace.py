@@ -141,6 +141,17 @@ class _Tube:
         return np.asarray(out)
 
 
+def tube_radius(curve, strokes, view_of) -> float:
+    """The strokes' tube radius in 3D at the middle of ``curve`` (:meth:`_Tube.radius`: the
+    smallest sigma x depth / focal over the marked views); NaN behind every camera."""
+    from sketchfit.selection.strokes import strokes_by_image
+
+    by_img = strokes_by_image(list(strokes))
+    c = np.asarray(curve, float)
+    tube = _Tube([view_of(name) for name in by_img], by_img, None)
+    return tube.radius(c[len(c) // 2])
+
+
 def _arc2(m: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(m, axis=0), axis=1))])
 
