@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
+import subprocess
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -382,3 +386,33 @@ def test_up_z_and_none_and_the_frame_is_invariant(fitted, tmp_path):
         )
         if Q is half_turn:  # snapped: exactly the unturned file
             assert np.allclose(wq, wy, atol=1e-6)
+
+
+#: Khronos glTF-Validator (npm), installed by ``./dev test`` into .venv/node when npm is there.
+GLTF_VALIDATOR = Path(os.environ.get("SKETCHFIT_GLTF_VALIDATOR", REPO / ".venv/node/node_modules/gltf-validator"))
+
+_VALIDATE_JS = """
+const validator = require(process.argv[2]);
+const data = new Uint8Array(require('fs').readFileSync(process.argv[3]));
+validator.validateBytes(data).then((r) => {
+  console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings,
+                              messages: r.issues.messages.map((m) => m.code + ': ' + m.message)}));
+}).catch((e) => { console.error(String(e)); process.exit(1); });
+"""
+
+
+@pytest.mark.skipif(
+    shutil.which("node") is None or not GLTF_VALIDATOR.is_dir(),
+    reason="Khronos glTF-Validator not installed (./dev test installs it with npm when npm is there)",
+)
+def test_fit_glb_passes_khronos_gltf_validator(fitted, tmp_path):
+    """The Y-up .glb of the example: 0 errors and 0 warnings from Khronos's own validator."""
+    out, _ = fitted
+    js = tmp_path / "validate.js"
+    js.write_text(_VALIDATE_JS)
+    run = subprocess.run(
+        ["node", str(js), str(GLTF_VALIDATOR), str(out / "closed.glb")], capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["errors"] == 0 and report["warnings"] == 0, report["messages"][:10]
