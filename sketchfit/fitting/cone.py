@@ -27,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 from sketchfit.fitting.guards import ADVICE_FEW, refuse
-from sketchfit.fitting.meshing import angular_range, clean_mesh, reject_unknown, seen_from_inside
+from sketchfit.fitting.meshing import angular_range, clean_mesh, reject_unknown
 from sketchfit.fitting.result import FitResult
-from sketchfit.fitting.sphere import best_start, centred_points, refine_robust
+from sketchfit.fitting.sphere import best_start, centred_points, inliers_seen_from_inside, refine_robust
 from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.geometry.grid import grid_faces
 from sketchfit.geometry.normals import local_normals
@@ -305,11 +305,9 @@ def fit_cone(
     ang_range = None
     if angular_trim:
         ang_range = angular_range(np.arctan2(W @ fv, W @ fu), min_gap=max(4 * np.pi / resolution, np.radians(10.0)))
-    inward = False
-    if N is not None:
-        idx = np.flatnonzero(inliers)[:: max(1, int(np.count_nonzero(inliers)) // 5000)]
-        _, outward, _ = distance({"apex": apex_q, "axis": d, "half_angle": half}, Q[idx])
-        inward = seen_from_inside(N[idx], outward)
+    inward = inliers_seen_from_inside(
+        N, Q, inliers, lambda q: distance({"apex": apex_q, "axis": d, "half_angle": half}, q)[1]
+    )
     extent = [s * t0, s * t1]
     mesh = cone_mesh(apex, d, half, extent, resolution, frame=(fu, fv), angle_range=ang_range, inward=inward)
     if mesh is None:

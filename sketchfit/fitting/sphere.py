@@ -129,6 +129,17 @@ def refine_robust(
     return x, r, noise, inliers, nfev
 
 
+def inliers_seen_from_inside(normals, Q: np.ndarray, inliers: np.ndarray, outward_of) -> bool:
+    """:func:`~sketchfit.fitting.meshing.seen_from_inside` on every k-th inlier (at most about 5000):
+    ``outward_of(points) -> (m, 3)`` gives the fitted surface's outward normals there.  False
+    without normals."""
+    if normals is None:
+        return False
+    idx = np.flatnonzero(inliers)
+    idx = idx[:: max(1, len(idx) // 5000)]
+    return seen_from_inside(normals[idx], outward_of(Q[idx]))
+
+
 def centred_points(kind: str, points, normals, advice_flat: str):
     """The fit's input checked, centred on its mean and divided by its RMS radius.
 

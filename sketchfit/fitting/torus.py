@@ -30,9 +30,9 @@ from __future__ import annotations
 import numpy as np
 
 from sketchfit.fitting.guards import ADVICE_FEW, refuse
-from sketchfit.fitting.meshing import angular_range, clean_mesh, reject_unknown, seen_from_inside
+from sketchfit.fitting.meshing import angular_range, clean_mesh, reject_unknown
 from sketchfit.fitting.result import FitResult
-from sketchfit.fitting.sphere import best_start, centred_points, refine_robust
+from sketchfit.fitting.sphere import best_start, centred_points, inliers_seen_from_inside, refine_robust
 from sketchfit.geometry.frames import perpendicular_frame
 from sketchfit.geometry.grid import grid_faces
 from sketchfit.geometry.normals import local_normals
@@ -288,11 +288,8 @@ def fit_torus(
     psi = np.arctan2(h, rho - R)
     gap = max(4 * np.pi / resolution, np.radians(10.0))
     ang_range, tube_range = angular_range(phi, gap), angular_range(psi, gap)
-    inward = False
-    if N is not None:
-        idx = np.flatnonzero(inliers)[:: max(1, int(np.count_nonzero(inliers)) // 5000)]
-        _, outward, _ = distance({"center": c, "axis": d, "major_radius": R, "minor_radius": r}, Q[idx])
-        inward = seen_from_inside(N[idx], outward)
+    ring = {"center": c, "axis": d, "major_radius": R, "minor_radius": r}
+    inward = inliers_seen_from_inside(N, Q, inliers, lambda q: distance(ring, q)[1])
     center = m + s * c
     mesh = torus_mesh(
         center, d, s * R, s * r, resolution, frame=(fu, fv), angle_range=ang_range if trim else None, inward=inward

@@ -109,6 +109,12 @@ def distances_to_polyline(
     return out
 
 
+def arc_lengths(polyline: np.ndarray) -> np.ndarray:
+    """``(m,)`` cumulative arc length at each vertex of a polyline ``(m, k)`` (0 at the first)."""
+    seg = np.linalg.norm(np.diff(np.asarray(polyline, float), axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
 def resample_polyline(polyline: np.ndarray, n_samples: int) -> np.ndarray:
     """Resample a polyline uniformly by arc length.
 
@@ -124,8 +130,7 @@ def resample_polyline(polyline: np.ndarray, n_samples: int) -> np.ndarray:
         Points equally spaced by arc length from the first vertex to the last.
     """
     polyline = np.asarray(polyline, float)
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = arc_lengths(polyline)
     if s[-1] <= 0:
         return np.repeat(polyline[:1], n_samples, axis=0)
     u = np.linspace(0.0, s[-1], int(n_samples))

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sketchfit.geometry.polyline import arc_lengths
+
 DEPTH_DEGREE = 3  # the inverse depth along a stroke: a cubic in its arc length
 TRIM_KEEP = 0.6  # the trimmed fit keeps this share of the points nearest it
 OFF_SIGMAS = 3.0  # off the edge: by this many robust deviations of the inverse depths about the fit
@@ -106,7 +108,7 @@ def off_edge_depth(points, strokes_by_img: dict, view_of, *, min_views: int = OF
             mu, sg = stroke_gaussians([st])
             if len(mu) == 0:
                 continue
-            a = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mu, axis=0), axis=1))])
+            a = arc_lengths(mu)
             mus.append(mu)
             sigs.append(sg)
             sids.append(np.full(len(mu), i))

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sketchfit.geometry.polyline import arc_lengths, resample_polyline
+
 #: A view's score is clamped this far (nats) below its tube bound.
 TRACK_CLAMP_EXTRA = 3.0
 
@@ -62,7 +64,7 @@ class _Tube:
             mus, sigs, sids, arcs, lens, tans = [], [], [], [], [], []
             for i, st in enumerate(strokes_of[v.name]):
                 m, sg = stroke_gaussians([st])
-                a = _arc2(m)
+                a = arc_lengths(m)
                 t = np.gradient(m, axis=0) if len(m) > 1 else np.zeros_like(m)
                 t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
                 mus.append(m)
@@ -152,20 +154,6 @@ def tube_radius(curve, strokes, view_of) -> float:
     return tube.radius(c[len(c) // 2])
 
 
-def _arc2(m: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(m, axis=0), axis=1))])
-
-
-def _arc(curve: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))])
-
-
-def _resample(curve: np.ndarray, n: int) -> np.ndarray:
-    s = _arc(curve)
-    at = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(at, s, curve[:, k]) for k in range(3)], axis=1)
-
-
 def _perp_basis(d: np.ndarray):
     a = np.eye(3)[int(np.argmin(np.abs(d)))]
     u = np.cross(d, a)
@@ -200,7 +188,7 @@ def _track(
     hist = [p for p in pts[-(back + 1) :]]
     # The initial direction: the chord over the last stretch of the fitted curve (GTM ends are
     # its least certain part, so not the last segment alone).
-    s = _arc(pts)
+    s = arc_lengths(pts)
     j = int(np.searchsorted(s, s[-1] - max(4 * h, 0.05 * s[-1])))
     d = pts[-1] - pts[min(j, len(pts) - 2)]
     if np.linalg.norm(d) == 0:
@@ -364,7 +352,7 @@ def trace_curve_on_strokes(
     by_img = strokes_by_image(list(strokes))
     views = [view_of(name) for name in by_img]
     tube = _Tube(views, by_img, agree)
-    length = float(_arc(c)[-1])
+    length = float(arc_lengths(c)[-1])
     same = TraceResult(c, (0.0, 0.0), (0.0, 0.0), (0, 0), float("nan"))
     if len(views) < max(2, tube.agree) or len(c) < 3 or length <= 0:
         same.info["reason"] = (
@@ -377,7 +365,7 @@ def trace_curve_on_strokes(
     if len(under) == 0:
         same.info["reason"] = "the curve is nowhere under the strokes of enough views"
         return same
-    s = _arc(c)
+    s = arc_lengths(c)
     # 1. Trim each end back to the first point under the tube (at most max_trim of the length).
     i0 = int(under[0]) if s[under[0]] <= max_trim * length else 0
     i1 = int(under[-1]) if length - s[under[-1]] <= max_trim * length else len(c) - 1
@@ -410,12 +398,12 @@ def trace_curve_on_strokes(
         sm[tracked] = avg[tracked]
         full = sm
     spacing = length / max(len(c) - 1, 1)
-    new_len = float(_arc(full)[-1])
+    new_len = float(arc_lengths(full)[-1])
     n = int(n_samples) if n_samples else max(len(c), int(round(new_len / spacing)) + 1)
-    out = _resample(full, n)
+    out = resample_polyline(full, n)
     ext = (
-        float(_arc(np.concatenate([start, core[:1]]))[-1]) if len(start) else 0.0,
-        float(_arc(np.concatenate([core[-1:], end]))[-1]) if len(end) else 0.0,
+        float(arc_lengths(np.concatenate([start, core[:1]]))[-1]) if len(start) else 0.0,
+        float(arc_lengths(np.concatenate([core[-1:], end]))[-1]) if len(end) else 0.0,
     )
     return TraceResult(
         out,
